@@ -1,0 +1,21 @@
+//! heapflow: a discrete-element (DEM) digital twin of a granular heap relaxing on a
+//! vertically vibrated disk (Tsuji, Otsuki & Katsuragi, PRE 99, 062902, 2019).
+//!
+//! Layers, from the inside out:
+//! - [`dem`]: the DEM core (grains, contacts, neighbours, integrator, base, piles). It
+//!   works in the paper's dimensionless units (d = m = g = 1) and knows nothing of ROS.
+//! - [`scene`]: scene files (YAML, ROS 2 parameter-file form, physical units) and their
+//!   validation.
+//! - [`profiler`]: the simulated KEYENCE laser line profiler and the paper's Eq. (13)
+//!   smoothed profile.
+//! - [`msgs`], [`cdr`], [`bag`]: the ROS 2 messages, their CDR encoding and rosbag2 MCAP
+//!   bags.
+//! - [`run`]: drives a scene from pile to bag; the CLI in `main.rs` is a thin adapter.
+
+pub mod bag;
+pub mod cdr;
+pub mod dem;
+pub mod msgs;
+pub mod profiler;
+pub mod run;
+pub mod scene;
