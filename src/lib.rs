@@ -19,3 +19,4 @@ pub mod msgs;
 pub mod profiler;
 pub mod run;
 pub mod scene;
+pub mod sim;

@@ -1,1 +1,635 @@
-//! placeholder
+//! The ROS 2 messages heapflow publishes and records, as plain serde structs.
+//!
+//! Each struct lists its fields in the order of its `.msg` file, because that order
+//! *is* the wire format: [`crate::cdr`] writes fields one after the other with no names
+//! or tags. A struct here and its `.msg` text must therefore never drift apart; for
+//! heapflow's own types (`heapflow_msgs`) the text is taken from `msg/msg/*.msg` with
+//! `include_str!`, so the interface package a ROS 2 user builds with colcon and the
+//! schema embedded in our bags are the same file.
+//!
+//! [`RosMessage`] ties a struct to its ROS type name, the full `ros2msg` definition text
+//! (what rosbag2 embeds in an MCAP schema so readers need no installed package) and the
+//! DDS type name used on the wire.
+//!
+//! Units are SI (REP 103) throughout.
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeSet;
+
+/// Why a [`Time`] could not be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TimeError {
+    /// heapflow's stamps are never negative; a negative time is a bug upstream, and
+    /// clamping it to 0 would hide it.
+    #[error("time {0} s is negative; heapflow stamps start at 0")]
+    Negative(f64),
+    /// NaN or infinite.
+    #[error("time {0} s is not a finite number")]
+    NotFinite(f64),
+    /// `builtin_interfaces/Time.sec` is an int32: about 68 years.
+    #[error("time {0} s does not fit builtin_interfaces/Time (sec is an int32)")]
+    TooLarge(f64),
+}
+
+/// `builtin_interfaces/msg/Time`: a point in time, as whole seconds plus nanoseconds.
+///
+/// In heapflow this is simulated time on the bag's clock (0 at the start of the
+/// vibration ramp), so it never goes below zero.
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize,
+)]
+pub struct Time {
+    /// [s] whole seconds.
+    pub sec: i32,
+    /// [ns] nanoseconds to add to `sec`, in `0..1_000_000_000`.
+    pub nanosec: u32,
+}
+
+impl Time {
+    const NS_PER_S: u64 = 1_000_000_000;
+
+    /// A time of `ns` nanoseconds; fails only past `i32::MAX` seconds (year 2038 of an
+    /// epoch, far beyond any simulation).
+    pub fn from_nanos(ns: u64) -> Result<Time, TimeError> {
+        let sec = i32::try_from(ns / Self::NS_PER_S)
+            .map_err(|_| TimeError::TooLarge(ns as f64 * 1e-9))?;
+        Ok(Time {
+            sec,
+            nanosec: (ns % Self::NS_PER_S) as u32,
+        })
+    }
+
+    /// A time of `t` seconds, rounded to the nearest nanosecond. Negative, NaN,
+    /// infinite and too-large values are errors, never clamped.
+    pub fn from_secs_f64(t: f64) -> Result<Time, TimeError> {
+        if !t.is_finite() {
+            return Err(TimeError::NotFinite(t));
+        }
+        if t < 0.0 {
+            return Err(TimeError::Negative(t));
+        }
+        // Split before scaling: t * 1e9 as one product loses nanoseconds once t is
+        // large, while the fraction alone keeps its full precision.
+        let whole = t.floor();
+        let mut sec = whole;
+        let mut nanosec = ((t - whole) * 1e9).round();
+        if nanosec >= 1e9 {
+            sec += 1.0;
+            nanosec -= 1e9;
+        }
+        if sec > f64::from(i32::MAX) {
+            return Err(TimeError::TooLarge(t));
+        }
+        Ok(Time {
+            sec: sec as i32,
+            nanosec: nanosec as u32,
+        })
+    }
+
+    /// [ns] this time as signed nanoseconds (messages from other programs may carry
+    /// negative `sec`).
+    pub fn to_nanos(self) -> i64 {
+        i64::from(self.sec) * Self::NS_PER_S as i64 + i64::from(self.nanosec)
+    }
+
+    /// [s] this time as a float.
+    pub fn as_secs_f64(self) -> f64 {
+        f64::from(self.sec) + f64::from(self.nanosec) * 1e-9
+    }
+}
+
+/// `std_msgs/msg/Header`: when and in which frame a stamped message was taken.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Header {
+    /// Simulated time of the data.
+    pub stamp: Time,
+    /// Coordinate frame of the data, e.g. `"profiler"`.
+    pub frame_id: String,
+}
+
+/// `rosgraph_msgs/msg/Clock`: the simulated time published on `/clock` for nodes that
+/// run with `use_sim_time`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Clock {
+    /// Current simulated time.
+    pub clock: Time,
+}
+
+/// `heapflow_msgs/msg/ProfileScan`: one scan of the laser line profiler. See
+/// `msg/msg/ProfileScan.msg` for the geometry.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ProfileScan {
+    /// Stamp: time of the scan; frame: `"profiler"`.
+    pub header: Header,
+    /// [m] position of pixel 0 along the line (0 = centre of the disk).
+    pub x_min: f32,
+    /// [m] pixel pitch (50e-6 for the LJ-V7080).
+    pub x_increment: f32,
+    /// [s] time between two scans (0.02 at 50 Hz).
+    pub scan_time: f32,
+    /// [s] time between two pixels of one scan (0: all at once).
+    pub time_increment: f32,
+    /// [m] lowest height the sensor reports; below is no return.
+    pub z_min: f32,
+    /// [m] highest height the sensor reports; above is no return.
+    pub z_max: f32,
+    /// [m] surface height above the disk per pixel; NaN = no return.
+    pub heights: Vec<f32>,
+    /// [1] return strength per pixel, 0..1 (0 where `heights` is NaN).
+    pub intensities: Vec<f32>,
+}
+
+/// `heapflow_msgs/msg/VibrationState`: the state of the vibrating disk,
+/// z_b(t) = ramp(t) A sin(2 pi f t). See `msg/msg/VibrationState.msg`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct VibrationState {
+    /// Stamp: simulated time on the bag's clock (0 at the start of the ramp).
+    pub header: Header,
+    /// [s] the paper's time: 0 at the end of the ramp, negative during it.
+    pub t: f64,
+    /// [m] amplitude A the base is driven to after the ramp.
+    pub amplitude: f64,
+    /// [Hz] vibration frequency f.
+    pub frequency: f64,
+    /// [1] dimensionless acceleration A (2 pi f)^2 / g.
+    pub gamma: f64,
+    /// [m/s] maximum vibration velocity A 2 pi f.
+    pub v_vib: f64,
+    /// [1] ramp factor 0..1 applied to A (1 after the ramp).
+    pub ramp: f64,
+    /// [m] base displacement z_b(t).
+    pub displacement: f64,
+    /// [m/s] base velocity dz_b/dt.
+    pub velocity: f64,
+    /// [rad] vibration phase 2 pi f t, wrapped to [0, 2 pi).
+    pub phase: f64,
+    /// [1] free grains still on the disk.
+    pub grains_on_disk: u32,
+    /// [1] grains that left the disk (r > R) since the start of the run.
+    pub grains_removed: u32,
+}
+
+/// `sensor_msgs/msg/PointField`: one named field of the points in a [`PointCloud2`].
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PointField {
+    /// Field name, e.g. `"x"`.
+    pub name: String,
+    /// [bytes] offset of the field from the start of a point.
+    pub offset: u32,
+    /// One of the datatype constants ([`PointField::FLOAT32`], ...).
+    pub datatype: u8,
+    /// [1] number of elements in the field (1 for scalars).
+    pub count: u32,
+}
+
+impl PointField {
+    pub const INT8: u8 = 1;
+    pub const UINT8: u8 = 2;
+    pub const INT16: u8 = 3;
+    pub const UINT16: u8 = 4;
+    pub const INT32: u8 = 5;
+    pub const UINT32: u8 = 6;
+    pub const FLOAT32: u8 = 7;
+    pub const FLOAT64: u8 = 8;
+}
+
+/// `sensor_msgs/msg/PointCloud2`: a cloud of points with arbitrary fields, packed in
+/// `data`. heapflow uses it for the grains (see [`grains_cloud`]).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PointCloud2 {
+    /// Stamp: time of the snapshot; frame of the point coordinates.
+    pub header: Header,
+    /// [1] rows (1 for an unordered cloud).
+    pub height: u32,
+    /// [1] points per row.
+    pub width: u32,
+    /// Layout of one point.
+    pub fields: Vec<PointField>,
+    /// Byte order of `data`.
+    pub is_bigendian: bool,
+    /// [bytes] size of one point.
+    pub point_step: u32,
+    /// [bytes] size of one row.
+    pub row_step: u32,
+    /// The points, `row_step * height` bytes.
+    #[serde(with = "crate::cdr::bytes")]
+    pub data: Vec<u8>,
+    /// True if no point has an invalid (NaN/inf) coordinate.
+    pub is_dense: bool,
+}
+
+/// One grain as a point of the `/grains` cloud built by [`grains_cloud`].
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct GrainPoint {
+    /// [m] position.
+    pub x: f32,
+    /// [m] position.
+    pub y: f32,
+    /// [m] position.
+    pub z: f32,
+    /// [m/s] velocity.
+    pub vx: f32,
+    /// [m/s] velocity.
+    pub vy: f32,
+    /// [m/s] velocity.
+    pub vz: f32,
+    /// [m] grain diameter.
+    pub diameter: f32,
+    /// Grain id, stable over a run.
+    pub id: u32,
+}
+
+/// [bytes] size of one grain point in the cloud built by [`grains_cloud`].
+pub const GRAIN_POINT_STEP: u32 = 32;
+
+/// The `/grains` cloud: an unordered (height 1), little-endian PointCloud2 with float32
+/// fields x, y, z, vx, vy, vz, diameter and a uint32 id, 32 bytes a point.
+///
+/// `is_dense` is true unless some grain has a non-finite coordinate, so viewers that
+/// trust the flag never meet a NaN they were promised would not be there.
+///
+/// # Panics
+/// With more than `u32::MAX / 32` (134 million) grains, which a PointCloud2 cannot
+/// describe.
+pub fn grains_cloud(header: Header, grains: &[GrainPoint]) -> PointCloud2 {
+    const F32_NAMES: [&str; 7] = ["x", "y", "z", "vx", "vy", "vz", "diameter"];
+    let width = u32::try_from(grains.len())
+        .ok()
+        .filter(|n| n.checked_mul(GRAIN_POINT_STEP).is_some())
+        .expect("too many grains for one PointCloud2");
+    let mut fields: Vec<PointField> = F32_NAMES
+        .iter()
+        .enumerate()
+        .map(|(i, name)| PointField {
+            name: (*name).to_string(),
+            offset: 4 * i as u32,
+            datatype: PointField::FLOAT32,
+            count: 1,
+        })
+        .collect();
+    fields.push(PointField {
+        name: "id".to_string(),
+        offset: 28,
+        datatype: PointField::UINT32,
+        count: 1,
+    });
+    let mut data = Vec::with_capacity(grains.len() * GRAIN_POINT_STEP as usize);
+    for g in grains {
+        for v in [g.x, g.y, g.z, g.vx, g.vy, g.vz, g.diameter] {
+            data.extend_from_slice(&v.to_le_bytes());
+        }
+        data.extend_from_slice(&g.id.to_le_bytes());
+    }
+    PointCloud2 {
+        header,
+        height: 1,
+        width,
+        fields,
+        is_bigendian: false,
+        point_step: GRAIN_POINT_STEP,
+        row_step: GRAIN_POINT_STEP * width,
+        data,
+        is_dense: grains
+            .iter()
+            .all(|g| g.x.is_finite() && g.y.is_finite() && g.z.is_finite()),
+    }
+}
+
+/// The definition of one ROS 2 message type: its own `.msg` text and the message
+/// types it uses, so the full schema text can be assembled the way rosbag2 does.
+#[derive(Debug)]
+pub struct MsgDef {
+    /// `pkg/msg/Type`.
+    pub type_name: &'static str,
+    /// The type's `.msg` text (comments may be stripped for standard types).
+    pub text: &'static str,
+    /// Every non-primitive type the text refers to, each once.
+    pub deps: &'static [&'static MsgDef],
+}
+
+const DELIMITER: &str =
+    "================================================================================\n";
+
+impl MsgDef {
+    /// `pkg/Type`: the name as `.msg` files and the `MSG:` lines of a schema write it.
+    pub fn short_name(&self) -> String {
+        self.type_name.replacen("/msg/", "/", 1)
+    }
+
+    /// The full `ros2msg` schema text, byte for byte as rosbag2's local message
+    /// definition source builds it: the type's text, then depth-first for each
+    /// dependency not yet written (in sorted order of `pkg/Type`), a newline, a line
+    /// of 80 `=`, `MSG: pkg/Type` and that type's text.
+    pub fn full_text(&self) -> String {
+        fn append(def: &MsgDef, seen: &mut BTreeSet<&'static str>, out: &mut String) {
+            out.push_str(def.text);
+            let mut deps: Vec<&MsgDef> = def.deps.to_vec();
+            deps.sort_by_key(|d| d.short_name());
+            for dep in deps {
+                if seen.insert(dep.type_name) {
+                    out.push('\n');
+                    out.push_str(DELIMITER);
+                    out.push_str("MSG: ");
+                    out.push_str(&dep.short_name());
+                    out.push('\n');
+                    append(dep, seen, out);
+                }
+            }
+        }
+        let mut out = String::new();
+        append(self, &mut BTreeSet::new(), &mut out);
+        out
+    }
+
+    /// `pkg::msg::dds_::Type_`: the type name on the DDS wire.
+    pub fn dds_type_name(&self) -> String {
+        match self.type_name.split('/').collect::<Vec<_>>().as_slice() {
+            [pkg, kind, name] => format!("{pkg}::{kind}::dds_::{name}_"),
+            _ => self.type_name.replace('/', "::"),
+        }
+    }
+}
+
+/// A struct that is a ROS 2 message: CDR-serialisable, with a type name and schema.
+pub trait RosMessage: Serialize + DeserializeOwned {
+    /// The type's definition.
+    const DEF: &'static MsgDef;
+    /// `pkg/msg/Type`, e.g. `"heapflow_msgs/msg/ProfileScan"`.
+    const TYPE_NAME: &'static str = Self::DEF.type_name;
+
+    /// The full `ros2msg` schema text (see [`MsgDef::full_text`]).
+    fn definition() -> String {
+        Self::DEF.full_text()
+    }
+
+    /// The DDS type name, e.g. `"heapflow_msgs::msg::dds_::ProfileScan_"`.
+    fn dds_type_name() -> String {
+        Self::DEF.dds_type_name()
+    }
+}
+
+/// Definitions of every message type in this module.
+pub mod defs {
+    use super::MsgDef;
+
+    // Standard types: the field and constant lines of the ROS 2 Jazzy files, comments
+    // stripped (readers only need the fields).
+    pub static TIME: MsgDef = MsgDef {
+        type_name: "builtin_interfaces/msg/Time",
+        text: "int32 sec\nuint32 nanosec\n",
+        deps: &[],
+    };
+    pub static HEADER: MsgDef = MsgDef {
+        type_name: "std_msgs/msg/Header",
+        text: "builtin_interfaces/Time stamp\nstring frame_id\n",
+        deps: &[&TIME],
+    };
+    pub static CLOCK: MsgDef = MsgDef {
+        type_name: "rosgraph_msgs/msg/Clock",
+        text: "builtin_interfaces/Time clock\n",
+        deps: &[&TIME],
+    };
+    pub static POINT_FIELD: MsgDef = MsgDef {
+        type_name: "sensor_msgs/msg/PointField",
+        text: "uint8 INT8    = 1\nuint8 UINT8   = 2\nuint8 INT16   = 3\nuint8 UINT16  = 4\n\
+               uint8 INT32   = 5\nuint8 UINT32  = 6\nuint8 FLOAT32 = 7\nuint8 FLOAT64 = 8\n\
+               string name\nuint32 offset\nuint8  datatype\nuint32 count\n",
+        deps: &[],
+    };
+    pub static POINT_CLOUD2: MsgDef = MsgDef {
+        type_name: "sensor_msgs/msg/PointCloud2",
+        text: "std_msgs/Header header\nuint32 height\nuint32 width\nPointField[] fields\n\
+               bool    is_bigendian\nuint32  point_step\nuint32  row_step\nuint8[] data\n\
+               bool is_dense\n",
+        deps: &[&HEADER, &POINT_FIELD],
+    };
+    // heapflow's own types: the interface package's files are the single source.
+    pub static PROFILE_SCAN: MsgDef = MsgDef {
+        type_name: "heapflow_msgs/msg/ProfileScan",
+        text: include_str!("../msg/msg/ProfileScan.msg"),
+        deps: &[&HEADER],
+    };
+    pub static VIBRATION_STATE: MsgDef = MsgDef {
+        type_name: "heapflow_msgs/msg/VibrationState",
+        text: include_str!("../msg/msg/VibrationState.msg"),
+        deps: &[&HEADER],
+    };
+
+    /// All of the above, for checks that must cover every type.
+    pub static ALL: [&MsgDef; 7] = [
+        &TIME,
+        &HEADER,
+        &CLOCK,
+        &POINT_FIELD,
+        &POINT_CLOUD2,
+        &PROFILE_SCAN,
+        &VIBRATION_STATE,
+    ];
+}
+
+impl RosMessage for Time {
+    const DEF: &'static MsgDef = &defs::TIME;
+}
+impl RosMessage for Header {
+    const DEF: &'static MsgDef = &defs::HEADER;
+}
+impl RosMessage for Clock {
+    const DEF: &'static MsgDef = &defs::CLOCK;
+}
+impl RosMessage for PointField {
+    const DEF: &'static MsgDef = &defs::POINT_FIELD;
+}
+impl RosMessage for PointCloud2 {
+    const DEF: &'static MsgDef = &defs::POINT_CLOUD2;
+}
+impl RosMessage for ProfileScan {
+    const DEF: &'static MsgDef = &defs::PROFILE_SCAN;
+}
+impl RosMessage for VibrationState {
+    const DEF: &'static MsgDef = &defs::VIBRATION_STATE;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Field type names as rosbag2 finds them: the first token of every line that
+    /// starts with a type (comments start with '#'), bare names in the own package.
+    fn parsed_deps(def: &MsgDef) -> BTreeSet<String> {
+        const PRIMITIVES: [&str; 15] = [
+            "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
+            "int32", "uint32", "int64", "uint64", "string", "wstring",
+        ];
+        let pkg = def.type_name.split('/').next().unwrap();
+        def.text
+            .lines()
+            .filter_map(|line| {
+                let tok: String = line
+                    .trim_start()
+                    .chars()
+                    .take_while(|c| c.is_ascii_alphanumeric() || *c == '_' || *c == '/')
+                    .collect();
+                (!tok.is_empty()).then_some(tok)
+            })
+            .filter(|t| !PRIMITIVES.contains(&t.as_str()))
+            .map(|t| {
+                if t.contains('/') {
+                    t
+                } else {
+                    format!("{pkg}/{t}")
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn declared_dependencies_match_the_text() {
+        for def in defs::ALL {
+            let declared: BTreeSet<String> = def.deps.iter().map(|d| d.short_name()).collect();
+            assert_eq!(declared, parsed_deps(def), "{}", def.type_name);
+        }
+    }
+
+    #[test]
+    fn profile_scan_definition_is_the_msg_file_then_header_then_time() {
+        let bar = "=".repeat(80);
+        let expected = format!(
+            "{}\n{bar}\nMSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n\
+             \n{bar}\nMSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n",
+            include_str!("../msg/msg/ProfileScan.msg")
+        );
+        assert_eq!(ProfileScan::definition(), expected);
+        assert_eq!(ProfileScan::TYPE_NAME, "heapflow_msgs/msg/ProfileScan");
+        assert_eq!(
+            ProfileScan::dds_type_name(),
+            "heapflow_msgs::msg::dds_::ProfileScan_"
+        );
+    }
+
+    #[test]
+    fn point_cloud2_definition_lists_each_nested_type_once_in_sorted_order() {
+        let text = PointCloud2::definition();
+        let msg_lines: Vec<&str> = text.lines().filter(|l| l.starts_with("MSG: ")).collect();
+        assert_eq!(
+            msg_lines,
+            [
+                "MSG: sensor_msgs/PointField",
+                "MSG: std_msgs/Header",
+                "MSG: builtin_interfaces/Time"
+            ]
+        );
+        assert_eq!(text.matches(&"=".repeat(80)).count(), 3);
+        assert_eq!(Clock::dds_type_name(), "rosgraph_msgs::msg::dds_::Clock_");
+    }
+
+    #[test]
+    fn time_from_secs_rounds_to_nearest_nanosecond() {
+        assert_eq!(
+            Time::from_secs_f64(0.02 * 3.0).unwrap(),
+            Time {
+                sec: 0,
+                nanosec: 60_000_000
+            }
+        );
+        assert_eq!(
+            Time::from_secs_f64(1.999_999_999_6).unwrap(),
+            Time { sec: 2, nanosec: 0 }
+        );
+        assert_eq!(
+            Time::from_secs_f64(12_345.000_000_001).unwrap(),
+            Time {
+                sec: 12345,
+                nanosec: 1
+            }
+        );
+        assert_eq!(Time::from_secs_f64(-0.0).unwrap(), Time::default());
+    }
+
+    #[test]
+    fn time_rejects_what_it_cannot_represent() {
+        assert_eq!(Time::from_secs_f64(-1e-9), Err(TimeError::Negative(-1e-9)));
+        assert!(matches!(
+            Time::from_secs_f64(f64::NAN),
+            Err(TimeError::NotFinite(_))
+        ));
+        assert!(matches!(
+            Time::from_secs_f64(f64::INFINITY),
+            Err(TimeError::NotFinite(_))
+        ));
+        assert!(matches!(
+            Time::from_secs_f64(3e9),
+            Err(TimeError::TooLarge(_))
+        ));
+        assert!(matches!(
+            Time::from_nanos(u64::MAX),
+            Err(TimeError::TooLarge(_))
+        ));
+    }
+
+    #[test]
+    fn time_nanos_round_trip() {
+        let t = Time::from_nanos(3_020_000_001).unwrap();
+        assert_eq!(
+            t,
+            Time {
+                sec: 3,
+                nanosec: 20_000_001
+            }
+        );
+        assert_eq!(t.to_nanos(), 3_020_000_001);
+        assert!((t.as_secs_f64() - 3.020_000_001).abs() < 1e-12);
+        let max = Time::from_nanos(i32::MAX as u64 * 1_000_000_000 + 999_999_999).unwrap();
+        assert_eq!(max.sec, i32::MAX);
+    }
+
+    #[test]
+    fn grains_cloud_packs_32_byte_little_endian_points() {
+        let g = [
+            GrainPoint {
+                x: 1.0,
+                y: 2.0,
+                z: 3.0,
+                vx: -1.0,
+                vy: 0.5,
+                vz: 0.25,
+                diameter: 0.002,
+                id: 7,
+            },
+            GrainPoint {
+                id: 0xDEAD_BEEF,
+                ..Default::default()
+            },
+        ];
+        let c = grains_cloud(Header::default(), &g);
+        assert_eq!(
+            (c.height, c.width, c.point_step, c.row_step),
+            (1, 2, 32, 64)
+        );
+        assert_eq!(c.data.len(), 64);
+        assert!(!c.is_bigendian && c.is_dense);
+        let names: Vec<&str> = c.fields.iter().map(|f| f.name.as_str()).collect();
+        assert_eq!(names, ["x", "y", "z", "vx", "vy", "vz", "diameter", "id"]);
+        let f = |name: &str| c.fields.iter().find(|f| f.name == name).unwrap();
+        assert_eq!(
+            (f("vz").offset, f("vz").datatype),
+            (20, PointField::FLOAT32)
+        );
+        assert_eq!((f("id").offset, f("id").datatype), (28, PointField::UINT32));
+        let at = |p: usize, off: usize| &c.data[p * 32 + off..p * 32 + off + 4];
+        assert_eq!(at(0, 12), (-1.0f32).to_le_bytes());
+        assert_eq!(at(0, 24), 0.002f32.to_le_bytes());
+        assert_eq!(at(0, 28), 7u32.to_le_bytes());
+        assert_eq!(at(1, 28), 0xDEAD_BEEFu32.to_le_bytes());
+    }
+
+    #[test]
+    fn grains_cloud_is_not_dense_with_a_nan_position() {
+        let g = [GrainPoint {
+            z: f32::NAN,
+            ..Default::default()
+        }];
+        assert!(!grains_cloud(Header::default(), &g).is_dense);
+        assert!(grains_cloud(Header::default(), &[]).is_dense);
+    }
+}

@@ -1,1 +1,251 @@
-//! placeholder
+//! The simulated laser line profiler (KEYENCE LJ-V7080, paper Sec. II A) and the
+//! paper's smoothed DEM profile, Eq. (13).
+//!
+//! A scan casts one vertical ray per pixel along the line y = 0 from the disk's centre
+//! outward and reports the height of the first surface it meets: max over the grains the
+//! ray passes through of z_i + sqrt(r_i^2 - (x_p - x_i)^2 - y_i^2). In 3D only the grains
+//! the laser plane cuts are seen. Optional Gaussian height noise and dropouts (NaN) model
+//! the real sensor; heights outside [z_min, z_max] are no return, as on the hardware.
+
+use crate::dem::dim::Dim;
+use crate::dem::grains::Grains;
+use crate::msgs::{Header, ProfileScan};
+use crate::scene::Scene;
+use crate::sim::Units;
+use rand::{RngExt, SeedableRng};
+use rand_distr::{Distribution, Normal};
+use rand_pcg::Pcg64;
+
+/// Geometry and noise of the profiler, SI units.
+#[derive(Clone, Debug)]
+pub struct Profiler {
+    /// Number of pixels.
+    pub pixels: usize,
+    /// Position of pixel 0 [m].
+    pub x_min: f64,
+    /// Pixel pitch [m].
+    pub pitch: f64,
+    /// Time between scans [s].
+    pub scan_time: f64,
+    /// RMS height noise [m].
+    pub noise: f64,
+    /// Probability of a dropout per pixel.
+    pub dropout: f64,
+    /// Measuring range [m].
+    pub z_min: f64,
+    /// Measuring range [m].
+    pub z_max: f64,
+    rng: Pcg64,
+}
+
+impl Profiler {
+    /// The profiler of a scene; its noise stream is seeded from the scene's seed.
+    pub fn new(scene: &Scene) -> Profiler {
+        let p = &scene.profiler;
+        Profiler {
+            pixels: p.pixels,
+            x_min: 0.0,
+            pitch: p.pitch_um * 1e-6,
+            scan_time: 1.0 / p.rate_hz,
+            noise: p.noise_um * 1e-6,
+            dropout: p.dropout_prob,
+            z_min: p.z_min_mm * 1e-3,
+            z_max: p.z_max_mm * 1e-3,
+            // A stream of its own, so turning noise on does not change the pile.
+            rng: Pcg64::seed_from_u64(scene.seed ^ 0x9e37_79b9_7f4a_7c15),
+        }
+    }
+
+    /// Noise-free heights [m] of the grains' surface at every pixel; NaN where no grain
+    /// is hit.
+    pub fn heights<D: Dim>(&self, grains: &Grains<D>, units: &Units) -> Vec<f64> {
+        let l = units.length_m;
+        let mut h = vec![f64::NEG_INFINITY; self.pixels];
+        let (x0, pitch) = (self.x_min / l, self.pitch / l);
+        let last = self.pixels as f64 - 1.0;
+        for i in 0..grains.len() {
+            let [x, y, z] = D::xyz(&grains.pos[i]);
+            let r = grains.radius[i];
+            // The circle the laser plane cuts from the grain.
+            let c2 = r * r - y * y;
+            if c2 <= 0.0 {
+                continue;
+            }
+            let c = c2.sqrt();
+            let p_lo = ((x - c - x0) / pitch).ceil().max(0.0);
+            let p_hi = ((x + c - x0) / pitch).floor().min(last);
+            if p_lo > p_hi {
+                continue;
+            }
+            let p0 = p_lo as usize;
+            for (k, hp) in h[p0..=p_hi as usize].iter_mut().enumerate() {
+                let dx = x0 + (p0 + k) as f64 * pitch - x;
+                let top = z + (c2 - dx * dx).max(0.0).sqrt();
+                if top > *hp {
+                    *hp = top;
+                }
+            }
+        }
+        h.into_iter()
+            .map(|v| if v.is_finite() { v * l } else { f64::NAN })
+            .collect()
+    }
+
+    /// One scan of the grains: heights with noise, dropouts and range limits applied.
+    pub fn scan<D: Dim>(
+        &mut self,
+        grains: &Grains<D>,
+        units: &Units,
+        header: Header,
+    ) -> ProfileScan {
+        let clean = self.heights(grains, units);
+        let normal = Normal::new(0.0, self.noise.max(0.0)).expect("noise is finite and >= 0");
+        let mut heights = Vec::with_capacity(self.pixels);
+        let mut intensities = Vec::with_capacity(self.pixels);
+        for h in clean {
+            let mut v = h;
+            if self.noise > 0.0 {
+                v += normal.sample(&mut self.rng);
+            }
+            if self.dropout > 0.0 && self.rng.random::<f64>() < self.dropout {
+                v = f64::NAN;
+            }
+            if !(v >= self.z_min && v <= self.z_max) {
+                v = f64::NAN;
+            }
+            heights.push(v as f32);
+            intensities.push(if v.is_nan() { 0.0 } else { 1.0 });
+        }
+        ProfileScan {
+            header,
+            x_min: self.x_min as f32,
+            x_increment: self.pitch as f32,
+            scan_time: self.scan_time as f32,
+            time_increment: 0.0,
+            z_min: self.z_min as f32,
+            z_max: self.z_max as f32,
+            heights,
+            intensities,
+        }
+    }
+}
+
+/// The paper's smoothed profile, Eq. (13), in units of d: `tops` are (r, top height) of
+/// the grains (r the horizontal distance from the axis, top = z + radius); the height of
+/// each 1 d bin over r in [0, r_max) is that of its highest grain (0, the disk surface,
+/// where a bin is empty), then a moving average over 5 bins (fewer at the ends).
+pub fn smoothed_profile(tops: impl Iterator<Item = (f64, f64)>, r_max: f64) -> Vec<f64> {
+    let n = r_max.ceil().max(0.0) as usize;
+    let mut act = vec![0.0f64; n];
+    for (r, top) in tops {
+        if r >= 0.0 && r < r_max {
+            let b = (r.floor() as usize).min(n - 1);
+            act[b] = act[b].max(top);
+        }
+    }
+    (0..n)
+        .map(|k| {
+            let lo = k.saturating_sub(2);
+            let hi = (k + 2).min(n - 1);
+            act[lo..=hi].iter().sum::<f64>() / (hi - lo + 1) as f64
+        })
+        .collect()
+}
+
+/// Least-squares slope dh/dr of the points with r in [r_lo, r_hi].
+pub fn fit_slope(points: &[(f64, f64)], r_lo: f64, r_hi: f64) -> Option<f64> {
+    let sel: Vec<&(f64, f64)> = points
+        .iter()
+        .filter(|p| p.0 >= r_lo && p.0 <= r_hi && p.1.is_finite())
+        .collect();
+    if sel.len() < 2 {
+        return None;
+    }
+    let n = sel.len() as f64;
+    let mx = sel.iter().map(|p| p.0).sum::<f64>() / n;
+    let my = sel.iter().map(|p| p.1).sum::<f64>() / n;
+    let sxy: f64 = sel.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
+    let sxx: f64 = sel.iter().map(|p| (p.0 - mx).powi(2)).sum();
+    (sxx > 0.0).then(|| sxy / sxx)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dem::dim::{Dim2, Dim3};
+    use crate::dem::grains::{GrainInit, Kind};
+
+    fn units() -> Units {
+        Units {
+            length_m: 5e-4,
+            time_s: (5e-4f64 / 9.8).sqrt(),
+            gravity_m_s2: 9.8,
+        }
+    }
+
+    #[test]
+    fn ray_cast_sees_the_top_of_a_grain_and_nothing_beside_it() {
+        let scene = Scene::default();
+        let p = Profiler::new(&scene);
+        let g = Grains::<Dim2>::new(&[GrainInit {
+            id: 0,
+            pos: Dim2::vec(10.0, 0.0, 3.0),
+            vel: Dim2::vec(0.0, 0.0, 0.0),
+            omega: 0.0,
+            diameter: 1.0,
+            kind: Kind::Free,
+        }]);
+        let h = p.heights(&g, &units());
+        // Pixel at x = 10 d = 5 mm = pixel 100: top of the grain, 3.5 d = 1.75 mm.
+        assert!((h[100] - 1.75e-3).abs() < 1e-12, "{}", h[100]);
+        // 0.2 d off centre: z + sqrt(0.25 - 0.04).
+        let off = 3.0 + (0.25f64 - 0.04).sqrt();
+        assert!((h[102] - off * 5e-4).abs() < 1e-12);
+        assert!(h[110].is_nan() && h[0].is_nan());
+    }
+
+    #[test]
+    fn three_d_scan_sees_only_grains_cut_by_the_laser_plane() {
+        let scene = Scene::default();
+        let p = Profiler::new(&scene);
+        let mk = |y: f64| GrainInit::<Dim3> {
+            id: 0,
+            pos: Dim3::vec(10.0, y, 3.0),
+            vel: Dim3::vec(0.0, 0.0, 0.0),
+            omega: Dim3::ang(0.0, 0.0, 0.0),
+            diameter: 1.0,
+            kind: Kind::Free,
+        };
+        let h = p.heights(&Grains::new(&[mk(0.6)]), &units());
+        assert!(h[100].is_nan(), "a grain beside the plane is invisible");
+        let h = p.heights(&Grains::new(&[mk(0.3)]), &units());
+        let expect = (3.0 + (0.25f64 - 0.09).sqrt()) * 5e-4;
+        assert!((h[100] - expect).abs() < 1e-12);
+    }
+
+    #[test]
+    fn smoothed_profile_is_a_five_bin_average_of_bin_maxima() {
+        let tops = [
+            (0.5, 10.0),
+            (0.7, 12.0),
+            (1.5, 11.0),
+            (2.2, 9.0),
+            (3.9, 8.0),
+            (4.1, 7.0),
+        ];
+        let h = smoothed_profile(tops.into_iter(), 6.0);
+        assert_eq!(h.len(), 6);
+        // Bins: [12, 11, 9, 8, 7, 0].
+        assert!((h[2] - (12.0 + 11.0 + 9.0 + 8.0 + 7.0) / 5.0).abs() < 1e-12);
+        assert!((h[0] - (12.0 + 11.0 + 9.0) / 3.0).abs() < 1e-12);
+        assert!((h[5] - (8.0 + 7.0 + 0.0) / 3.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn slope_fit_recovers_a_line() {
+        let pts: Vec<(f64, f64)> = (0..50)
+            .map(|k| (k as f64, 30.0 - 0.35 * k as f64))
+            .collect();
+        assert!((fit_slope(&pts, 10.0, 40.0).unwrap() + 0.35).abs() < 1e-12);
+    }
+}

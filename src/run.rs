@@ -1,1 +1,325 @@
-//! placeholder
+//! `heapflow sim`: runs a scene from its pile to the end of the vibration run and records
+//! every output into a rosbag2 MCAP bag. A run that fails (blow-up) still finalizes the
+//! bag with everything written before the failure, so it stays readable.
+
+use crate::bag::{BagSummary, BagWriter, Qos, TopicHandle};
+use crate::dem::dim::{Dim, Dim2, Dim3};
+use crate::msgs::{Clock, PointCloud2, ProfileScan, VibrationState};
+use crate::scene::Scene;
+use crate::sim::{Output, Progress, SimError, Simulation, Start};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Topic names, as ROS 2 users see them.
+pub mod topics {
+    /// Laser profiler scans.
+    pub const PROFILE: &str = "/profile";
+    /// Base vibration state.
+    pub const VIBRATION: &str = "/vibration";
+    /// Simulated time.
+    pub const CLOCK: &str = "/clock";
+    /// Grain positions and velocities.
+    pub const GRAINS: &str = "/grains";
+}
+
+/// QoS every heapflow topic is offered with: reliable, volatile, keep-last 10, which
+/// `ros2 topic echo` and `ros2 bag record` match with their defaults.
+pub const TOPIC_QOS: Qos = Qos::reliable_volatile(10);
+
+/// Options of a run.
+#[derive(Clone, Debug, Default)]
+pub struct RunOptions {
+    /// Worker threads (0: rayon's default, one per core).
+    pub threads: usize,
+    /// No progress bar.
+    pub quiet: bool,
+    /// Start from this saved pile instead of building one.
+    pub load_pile: Option<PathBuf>,
+    /// Save the settled pile here before vibrating.
+    pub save_pile: Option<PathBuf>,
+}
+
+/// What a run did.
+#[derive(Clone, Debug)]
+pub struct RunReport {
+    /// Dimension.
+    pub dimension: u8,
+    /// Free grains at the start of the vibration run.
+    pub grains_at_start: usize,
+    /// Free grains at the end.
+    pub grains_at_end: usize,
+    /// Steps of the vibration run.
+    pub steps: u64,
+    /// Steps spent settling (0 when loaded or explicit).
+    pub settle_steps: u64,
+    /// Settling simulated time [s].
+    pub settle_s: f64,
+    /// Time step [s].
+    pub dt_s: f64,
+    /// Shortest collision time [s].
+    pub t_col_s: f64,
+    /// Wall time of settling [s].
+    pub settle_wall_s: f64,
+    /// Wall time of the vibration run [s].
+    pub run_wall_s: f64,
+    /// Particle-steps per second over the vibration run (free grains x steps / wall).
+    pub particle_steps_per_s: f64,
+    /// Bag contents.
+    pub bag: BagSummary,
+    /// Stage timers of the whole run (settling included).
+    pub timers: crate::dem::world::StageTimers,
+}
+
+/// Error of a run; when the bag was written up to the failure, it says so.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// Scene, pile or numerics.
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    /// The failure happened during the run; the bag holds everything before it.
+    #[error(
+        "{error}\nthe bag {bag} was finalized with the {messages} messages written before the failure"
+    )]
+    Partial {
+        /// The failure.
+        error: Box<SimError>,
+        /// Bag directory.
+        bag: String,
+        /// Messages in it.
+        messages: u64,
+    },
+    /// Writing the bag failed.
+    #[error(transparent)]
+    Bag(#[from] crate::bag::BagError),
+    /// Thread pool could not be built.
+    #[error("thread pool: {0}")]
+    Threads(String),
+}
+
+struct Bar {
+    bar: Option<ProgressBar>,
+    phase: &'static str,
+}
+
+impl Bar {
+    fn new(quiet: bool) -> Bar {
+        let bar = (!quiet).then(|| {
+            let b = ProgressBar::new(1000);
+            b.set_style(
+                ProgressStyle::with_template("{prefix:>8} [{bar:30}] {msg} (wall {elapsed})")
+                    .unwrap()
+                    .progress_chars("=> "),
+            );
+            b
+        });
+        Bar { bar, phase: "" }
+    }
+    fn set(&mut self, phase: &'static str, frac: f64, msg: String) {
+        if let Some(b) = &self.bar {
+            if self.phase != phase {
+                b.set_prefix(phase);
+                b.reset_elapsed();
+                self.phase = phase;
+            }
+            b.set_position((frac.clamp(0.0, 1.0) * 1000.0) as u64);
+            b.set_message(msg);
+        }
+    }
+    fn finish(&self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
+}
+
+struct BarProgress<'a> {
+    bar: &'a mut Bar,
+    start: Instant,
+}
+
+impl Progress for BarProgress<'_> {
+    fn settling(&mut self, t: f64, ke: f64, max_s: f64) {
+        self.bar.set(
+            "settling",
+            t / max_s,
+            format!("t = {t:.3} s, KE/grain = {ke:.2e} m g d"),
+        );
+    }
+    fn running(&mut self, t: f64, total: f64) {
+        let wall = self.start.elapsed().as_secs_f64();
+        self.bar.set(
+            "vibrating",
+            t / total,
+            format!(
+                "t = {t:.3} / {total:.3} s sim, {:.2} s sim per s wall",
+                t / wall.max(1e-9)
+            ),
+        );
+    }
+}
+
+/// Runs `scene` and writes the bag into `out` (which must not exist or be empty).
+pub fn run_to_bag(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunReport, RunError> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(opts.threads)
+        .build()
+        .map_err(|e| RunError::Threads(e.to_string()))?;
+    pool.install(|| match scene.dimension {
+        2 => run_dim::<Dim2>(scene, out, opts),
+        _ => run_dim::<Dim3>(scene, out, opts),
+    })
+}
+
+struct Topics {
+    profile: TopicHandle<ProfileScan>,
+    vibration: TopicHandle<VibrationState>,
+    clock: TopicHandle<Clock>,
+    grains: Option<TopicHandle<PointCloud2>>,
+}
+
+fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunReport, RunError> {
+    // Create the bag first: a bad output directory should fail before minutes of settling.
+    let mut bag = BagWriter::create(out)?;
+    let topics = Topics {
+        profile: bag.add_topic(topics::PROFILE, TOPIC_QOS)?,
+        vibration: bag.add_topic(topics::VIBRATION, TOPIC_QOS)?,
+        clock: bag.add_topic(topics::CLOCK, TOPIC_QOS)?,
+        grains: if scene.grains_topic_rate_hz > 0.0 {
+            Some(bag.add_topic(topics::GRAINS, TOPIC_QOS)?)
+        } else {
+            None
+        },
+    };
+    let mut bar = Bar::new(opts.quiet);
+    let t_settle = Instant::now();
+    let start = match &opts.load_pile {
+        Some(p) => Start::Load(p),
+        None => Start::Build,
+    };
+    let mut sim = {
+        let mut prog = BarProgress {
+            bar: &mut bar,
+            start: Instant::now(),
+        };
+        Simulation::<D>::prepare(scene, start, &mut prog)?
+    };
+    let settle_wall_s = t_settle.elapsed().as_secs_f64();
+    if let Some(p) = &opts.save_pile {
+        sim.save_pile(p)?;
+    }
+    let grains_at_start = sim.world.grains.n_free();
+    let total_s = scene.vibration.ramp_s + scene.duration_s;
+    let t_run = Instant::now();
+    let mut prog = BarProgress {
+        bar: &mut bar,
+        start: Instant::now(),
+    };
+    let mut last_report = Instant::now();
+    let result: Result<(), RunError> = loop {
+        let outs = match sim.advance() {
+            Ok(o) => o,
+            Err(e) => break Err(RunError::Sim(e)),
+        };
+        if outs.is_empty() && sim.finished() {
+            break Ok(());
+        }
+        let mut w = || -> Result<(), crate::bag::BagError> {
+            for o in &outs {
+                match o {
+                    Output::Profile(m) => {
+                        bag.write(&topics.profile, m.header.stamp.to_nanos() as u64, m)?
+                    }
+                    Output::Vibration(m) => {
+                        bag.write(&topics.vibration, m.header.stamp.to_nanos() as u64, m)?
+                    }
+                    Output::Clock(m) => bag.write(&topics.clock, m.clock.to_nanos() as u64, m)?,
+                    Output::Grains(m) => {
+                        if let Some(t) = &topics.grains {
+                            bag.write(t, m.header.stamp.to_nanos() as u64, m)?
+                        }
+                    }
+                }
+            }
+            Ok(())
+        };
+        if let Err(e) = w() {
+            break Err(RunError::Bag(e));
+        }
+        if last_report.elapsed().as_millis() > 100 {
+            prog.running(sim.bag_time_s(), total_s);
+            last_report = Instant::now();
+        }
+    };
+    bar.finish();
+    let run_wall_s = t_run.elapsed().as_secs_f64();
+    let summary = bag.finish()?;
+    match result {
+        Err(RunError::Sim(error)) => {
+            return Err(RunError::Partial {
+                error: Box::new(error),
+                bag: out.display().to_string(),
+                messages: summary.message_count,
+            });
+        }
+        Err(e) => return Err(e),
+        Ok(()) => {}
+    }
+    let steps = sim.run_steps();
+    let settled = sim.settled;
+    Ok(RunReport {
+        dimension: scene.dimension,
+        grains_at_start,
+        grains_at_end: sim.world.grains.n_free(),
+        steps,
+        settle_steps: settled.map_or(0, |s| s.steps),
+        settle_s: settled.map_or(0.0, |s| s.time * sim.units.time_s),
+        dt_s: sim.world.dt * sim.units.time_s,
+        t_col_s: sim.step.t_col_min * sim.units.time_s,
+        settle_wall_s,
+        run_wall_s,
+        particle_steps_per_s: (grains_at_start + sim.world.grains.n_free()) as f64
+            * 0.5
+            * steps as f64
+            / run_wall_s.max(1e-9),
+        bag: summary,
+        timers: sim.world.timers,
+    })
+}
+
+/// Builds and settles the scene's pile and saves it to `out`. Returns (grains, settling
+/// time [s]).
+pub fn build_pile(
+    scene: &Scene,
+    out: &Path,
+    threads: usize,
+    quiet: bool,
+) -> Result<(usize, f64), RunError> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| RunError::Threads(e.to_string()))?;
+    pool.install(|| match scene.dimension {
+        2 => build_pile_dim::<Dim2>(scene, out, quiet),
+        _ => build_pile_dim::<Dim3>(scene, out, quiet),
+    })
+}
+
+fn build_pile_dim<D: Dim>(
+    scene: &Scene,
+    out: &Path,
+    quiet: bool,
+) -> Result<(usize, f64), RunError> {
+    let mut bar = Bar::new(quiet);
+    let sim = {
+        let mut prog = BarProgress {
+            bar: &mut bar,
+            start: Instant::now(),
+        };
+        Simulation::<D>::prepare(scene, Start::Build, &mut prog)?
+    };
+    bar.finish();
+    sim.save_pile(out)?;
+    let t = sim.settled.map_or(0.0, |s| s.time * sim.units.time_s);
+    Ok((sim.world.grains.n_free(), t))
+}

@@ -1,0 +1,195 @@
+//! The grain store: one flat array per field (structure of arrays), as the hot loops
+//! want it.
+//!
+//! Static grains (the vibrating base and fixed obstacles) come first, at indices
+//! `0..n_static`, and never move in the arrays; free grains follow. Every grain carries a
+//! stable `id` that survives removals and re-orderings, so contact history and outputs
+//! can refer to grains across neighbour-list rebuilds (and, later, across MPI ranks).
+//! All quantities are in the model's dimensionless units (d = m = g = 1).
+
+use super::dim::{Dim, Quantity};
+
+/// How a grain moves.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kind {
+    /// Integrated by Newton's equations.
+    Free,
+    /// Part of the base: follows the prescribed vertical drive z_b(t).
+    Base,
+    /// An immobile obstacle.
+    Fixed,
+}
+
+/// Initial state of one grain, for building a store.
+#[derive(Clone, Copy, Debug)]
+pub struct GrainInit<D: Dim> {
+    /// Stable identifier.
+    pub id: u32,
+    /// Position of the centre [d].
+    pub pos: D::V,
+    /// Velocity [sqrt(g d)].
+    pub vel: D::V,
+    /// Angular velocity [sqrt(g/d)].
+    pub omega: D::W,
+    /// Diameter [d].
+    pub diameter: f64,
+    /// How it moves.
+    pub kind: Kind,
+}
+
+/// All grains of a simulation, structure of arrays.
+#[derive(Clone, Debug)]
+pub struct Grains<D: Dim> {
+    /// Stable identifiers.
+    pub id: Vec<u32>,
+    /// Centre positions [d].
+    pub pos: Vec<D::V>,
+    /// Velocities [sqrt(g d)].
+    pub vel: Vec<D::V>,
+    /// Angular velocities [sqrt(g/d)].
+    pub omega: Vec<D::W>,
+    /// Total force of the current step [m g].
+    pub force: Vec<D::V>,
+    /// Total torque of the current step [m g d].
+    pub torque: Vec<D::W>,
+    /// Radii [d].
+    pub radius: Vec<f64>,
+    /// Masses [m]; static grains carry the mass their size would give (unused).
+    pub mass: Vec<f64>,
+    /// 1 / mass, 0 for static grains.
+    pub inv_mass: Vec<f64>,
+    /// 1 / moment of inertia, 0 for static grains (and for free grains whose rotation a
+    /// caller has locked).
+    pub inv_inertia: Vec<f64>,
+    /// Number of static grains (they occupy indices `0..n_static`).
+    pub n_static: usize,
+    /// Rest positions of the static grains (the base is displaced from these by z_b).
+    pub home: Vec<D::V>,
+    /// Kind of each static grain (Base or Fixed), indexed like `home`.
+    pub static_kind: Vec<Kind>,
+}
+
+/// Mass of a grain of diameter `d` (in units of the largest diameter) at constant density.
+pub fn mass_of<D: Dim>(diameter: f64) -> f64 {
+    diameter.powi(D::MASS_EXP)
+}
+
+impl<D: Dim> Grains<D> {
+    /// Builds a store; static grains are moved to the front, free grains keep their order.
+    pub fn new(grains: &[GrainInit<D>]) -> Self {
+        let mut g = Grains {
+            id: Vec::new(),
+            pos: Vec::new(),
+            vel: Vec::new(),
+            omega: Vec::new(),
+            force: Vec::new(),
+            torque: Vec::new(),
+            radius: Vec::new(),
+            mass: Vec::new(),
+            inv_mass: Vec::new(),
+            inv_inertia: Vec::new(),
+            n_static: 0,
+            home: Vec::new(),
+            static_kind: Vec::new(),
+        };
+        let statics = grains.iter().filter(|gi| gi.kind != Kind::Free);
+        let frees = grains.iter().filter(|gi| gi.kind == Kind::Free);
+        for gi in statics.chain(frees) {
+            let r = 0.5 * gi.diameter;
+            let m = mass_of::<D>(gi.diameter);
+            let free = gi.kind == Kind::Free;
+            g.id.push(gi.id);
+            g.pos.push(gi.pos);
+            g.vel.push(if free { gi.vel } else { D::V::zero() });
+            g.omega.push(if free { gi.omega } else { D::W::zero() });
+            g.force.push(D::V::zero());
+            g.torque.push(D::W::zero());
+            g.radius.push(r);
+            g.mass.push(m);
+            g.inv_mass.push(if free { 1.0 / m } else { 0.0 });
+            g.inv_inertia.push(if free {
+                1.0 / (D::INERTIA * m * gi.diameter * gi.diameter)
+            } else {
+                0.0
+            });
+            if !free {
+                g.n_static += 1;
+                g.home.push(gi.pos);
+                g.static_kind.push(gi.kind);
+            }
+        }
+        g
+    }
+
+    /// Number of grains, static included.
+    pub fn len(&self) -> usize {
+        self.id.len()
+    }
+
+    /// True when there are no grains at all.
+    pub fn is_empty(&self) -> bool {
+        self.id.is_empty()
+    }
+
+    /// Number of free (moving) grains.
+    pub fn n_free(&self) -> usize {
+        self.len() - self.n_static
+    }
+
+    /// Largest radius present [d] (0 when empty).
+    pub fn max_radius(&self) -> f64 {
+        self.radius.iter().copied().fold(0.0, f64::max)
+    }
+
+    /// Drops the free grains whose index is flagged in `remove` (indexed like the
+    /// store); order is kept. Returns the number removed.
+    pub fn remove_flagged(&mut self, remove: &[bool]) -> usize {
+        debug_assert_eq!(remove.len(), self.len());
+        debug_assert!(remove[..self.n_static].iter().all(|r| !r));
+        let before = self.len();
+        compact(&mut self.id, remove);
+        compact(&mut self.pos, remove);
+        compact(&mut self.vel, remove);
+        compact(&mut self.omega, remove);
+        compact(&mut self.force, remove);
+        compact(&mut self.torque, remove);
+        compact(&mut self.radius, remove);
+        compact(&mut self.mass, remove);
+        compact(&mut self.inv_mass, remove);
+        compact(&mut self.inv_inertia, remove);
+        before - self.len()
+    }
+
+    /// Kinetic energy (translational + rotational) of the free grains [m g d], summed in
+    /// a fixed order so that it does not depend on the thread count.
+    pub fn kinetic_energy(&self) -> f64 {
+        let mut e = 0.0;
+        for i in self.n_static..self.len() {
+            e += 0.5 * self.mass[i] * self.vel[i].norm2();
+            if self.inv_inertia[i] > 0.0 {
+                e += 0.5 * self.omega[i].norm2() / self.inv_inertia[i];
+            }
+        }
+        e
+    }
+
+    /// Gravitational potential energy of the free grains relative to z = 0 [m g d] for
+    /// gravity `g` (a vector in units of g).
+    pub fn potential_energy(&self, g: &D::V) -> f64 {
+        let mut e = 0.0;
+        for i in self.n_static..self.len() {
+            e -= self.mass[i] * self.pos[i].dot(g);
+        }
+        e
+    }
+}
+
+/// Keeps the elements whose `remove` flag is false, in order.
+fn compact<T>(v: &mut Vec<T>, remove: &[bool]) {
+    let mut k = 0;
+    v.retain(|_| {
+        let keep = !remove[k];
+        k += 1;
+        keep
+    });
+}

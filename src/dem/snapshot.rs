@@ -1,0 +1,312 @@
+//! Saved piles: the grains and their contact history in a small binary file, so that
+//! vibration runs start from a settled pile without settling it again (and, later,
+//! checkpoints of long runs).
+//!
+//! Layout (little-endian): magic `HFPILE01`, dimension (u32), the fingerprint (the scene
+//! keys the pile depends on, as text pairs), the grains (id, kind, diameter, position,
+//! velocity, angular velocity), the contact history (pair key, u), and an FNV-1a hash
+//! of everything before it, so truncated or damaged files are refused instead of
+//! loading a different pile.
+
+use super::dim::Dim;
+use super::grains::{GrainInit, Grains, Kind};
+use super::neighbours::HistoryEntry;
+use super::world::World;
+use std::io::Write;
+use std::path::Path;
+
+const MAGIC: &[u8; 8] = b"HFPILE01";
+
+/// Why a saved pile could not be written or used.
+#[derive(Debug, thiserror::Error)]
+pub enum SnapshotError {
+    /// Reading or writing the file failed.
+    #[error("pile file {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The file is not a heapflow pile, or is damaged.
+    #[error("pile file {path}: {message}")]
+    Format {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// The pile was made for a scene that differs in a key the pile depends on.
+    #[error(
+        "pile file {path} was made with scene key `{key}` = {saved}, this scene has {scene}; \
+         build a new pile for this scene"
+    )]
+    Mismatch {
+        /// The file.
+        path: String,
+        /// The differing key.
+        key: String,
+        /// Its value in the file.
+        saved: String,
+        /// Its value in the scene.
+        scene: String,
+    },
+}
+
+fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+struct Out(Vec<u8>);
+impl Out {
+    fn u8(&mut self, v: u8) {
+        self.0.push(v);
+    }
+    fn u32(&mut self, v: u32) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn u64(&mut self, v: u64) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn f64(&mut self, v: f64) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn str(&mut self, s: &str) {
+        self.u32(s.len() as u32);
+        self.0.extend_from_slice(s.as_bytes());
+    }
+}
+
+struct In<'a> {
+    b: &'a [u8],
+    at: usize,
+    path: &'a str,
+}
+impl<'a> In<'a> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8], SnapshotError> {
+        if self.at + n > self.b.len() {
+            return Err(SnapshotError::Format {
+                path: self.path.into(),
+                message: format!("truncated at byte {}", self.at),
+            });
+        }
+        let s = &self.b[self.at..self.at + n];
+        self.at += n;
+        Ok(s)
+    }
+    fn u8(&mut self) -> Result<u8, SnapshotError> {
+        Ok(self.take(1)?[0])
+    }
+    fn u32(&mut self) -> Result<u32, SnapshotError> {
+        Ok(u32::from_le_bytes(self.take(4)?.try_into().unwrap()))
+    }
+    fn u64(&mut self) -> Result<u64, SnapshotError> {
+        Ok(u64::from_le_bytes(self.take(8)?.try_into().unwrap()))
+    }
+    fn f64(&mut self) -> Result<f64, SnapshotError> {
+        Ok(f64::from_le_bytes(self.take(8)?.try_into().unwrap()))
+    }
+    fn str(&mut self) -> Result<String, SnapshotError> {
+        let n = self.u32()? as usize;
+        String::from_utf8(self.take(n)?.to_vec()).map_err(|_| SnapshotError::Format {
+            path: self.path.into(),
+            message: "a text field is not UTF-8".into(),
+        })
+    }
+}
+
+fn put_v<D: Dim>(o: &mut Out, v: &D::V) {
+    let c = D::xyz(v);
+    o.f64(c[0]);
+    if D::D == 3 {
+        o.f64(c[1]);
+    }
+    o.f64(c[2]);
+}
+
+fn get_v<D: Dim>(i: &mut In) -> Result<D::V, SnapshotError> {
+    let x = i.f64()?;
+    let y = if D::D == 3 { i.f64()? } else { 0.0 };
+    let z = i.f64()?;
+    Ok(D::vec(x, y, z))
+}
+
+/// Writes the world's grains and contact history with the scene fingerprint.
+pub fn save<D: Dim>(
+    path: &Path,
+    w: &World<D>,
+    fingerprint: &[(String, String)],
+) -> Result<(), SnapshotError> {
+    let g = &w.grains;
+    let mut o = Out(Vec::new());
+    o.0.extend_from_slice(MAGIC);
+    o.u32(D::D as u32);
+    o.u32(fingerprint.len() as u32);
+    for (k, v) in fingerprint {
+        o.str(k);
+        o.str(v);
+    }
+    o.u64(g.len() as u64);
+    for i in 0..g.len() {
+        o.u32(g.id[i]);
+        let kind = if i < g.n_static {
+            g.static_kind[i]
+        } else {
+            Kind::Free
+        };
+        o.u8(match kind {
+            Kind::Free => 0,
+            Kind::Base => 1,
+            Kind::Fixed => 2,
+        });
+        o.f64(2.0 * g.radius[i]);
+        put_v::<D>(
+            &mut o,
+            if i < g.n_static {
+                &g.home[i]
+            } else {
+                &g.pos[i]
+            },
+        );
+        put_v::<D>(&mut o, &g.vel[i]);
+        let wv = g.omega[i];
+        if D::D == 3 {
+            let c = omega_components::<D>(&wv);
+            o.f64(c[0]);
+            o.f64(c[1]);
+            o.f64(c[2]);
+        } else {
+            o.f64(omega_components::<D>(&wv)[1]);
+        }
+    }
+    let hist = w.nlist.extract_history(g);
+    o.u64(hist.len() as u64);
+    for h in &hist {
+        o.u64(h.key);
+        put_v::<D>(&mut o, &h.u);
+    }
+    let sum = fnv1a(&o.0);
+    o.u64(sum);
+    let tmp = path.with_extension("tmp");
+    let io = |e| SnapshotError::Io {
+        path: path.display().to_string(),
+        source: e,
+    };
+    let mut f = std::fs::File::create(&tmp).map_err(io)?;
+    f.write_all(&o.0).map_err(io)?;
+    f.sync_all().map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(io)?;
+    Ok(())
+}
+
+/// Components (wx, wy, wz) of an angular velocity; only wy is non-zero in 2D.
+fn omega_components<D: Dim>(w: &D::W) -> [f64; 3] {
+    // D::W is f64 (about y) in 2D and a 3-vector in 3D; D::ang builds it from components,
+    // so probe it with unit components to read them back without knowing the type.
+    let ex = D::ang(1.0, 0.0, 0.0);
+    let ey = D::ang(0.0, 1.0, 0.0);
+    let ez = D::ang(0.0, 0.0, 1.0);
+    use super::dim::Quantity;
+    [w.dot(&ex), w.dot(&ey), w.dot(&ez)]
+}
+
+/// Reads a saved pile, refusing one whose fingerprint differs from `fingerprint`.
+pub fn load<D: Dim>(
+    path: &Path,
+    fingerprint: &[(String, String)],
+) -> Result<(Grains<D>, Vec<HistoryEntry<D>>), SnapshotError> {
+    let p = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|e| SnapshotError::Io {
+        path: p.clone(),
+        source: e,
+    })?;
+    let bad = |m: &str| SnapshotError::Format {
+        path: p.clone(),
+        message: m.to_string(),
+    };
+    if bytes.len() < 16 || &bytes[..8] != MAGIC {
+        return Err(bad("not a heapflow pile file (wrong magic)"));
+    }
+    let body = &bytes[..bytes.len() - 8];
+    let sum = u64::from_le_bytes(bytes[bytes.len() - 8..].try_into().unwrap());
+    if fnv1a(body) != sum {
+        return Err(bad("checksum mismatch: the file is truncated or damaged"));
+    }
+    let mut i = In {
+        b: body,
+        at: 8,
+        path: &p,
+    };
+    let dim = i.u32()?;
+    if dim as usize != D::D {
+        return Err(SnapshotError::Mismatch {
+            path: p.clone(),
+            key: "dimension".into(),
+            saved: dim.to_string(),
+            scene: D::D.to_string(),
+        });
+    }
+    let nf = i.u32()? as usize;
+    let mut saved = Vec::with_capacity(nf);
+    for _ in 0..nf {
+        saved.push((i.str()?, i.str()?));
+    }
+    for (k, v) in fingerprint {
+        let s = saved
+            .iter()
+            .find(|(sk, _)| sk == k)
+            .map(|(_, sv)| sv.clone());
+        if s.as_deref() != Some(v.as_str()) {
+            return Err(SnapshotError::Mismatch {
+                path: p.clone(),
+                key: k.clone(),
+                saved: s.unwrap_or_else(|| "(absent)".into()),
+                scene: v.clone(),
+            });
+        }
+    }
+    let n = i.u64()? as usize;
+    let mut init = Vec::with_capacity(n);
+    for _ in 0..n {
+        let id = i.u32()?;
+        let kind = match i.u8()? {
+            0 => Kind::Free,
+            1 => Kind::Base,
+            2 => Kind::Fixed,
+            _ => return Err(bad("unknown grain kind")),
+        };
+        let diameter = i.f64()?;
+        let pos = get_v::<D>(&mut i)?;
+        let vel = get_v::<D>(&mut i)?;
+        let omega = if D::D == 3 {
+            let (a, b, c) = (i.f64()?, i.f64()?, i.f64()?);
+            D::ang(a, b, c)
+        } else {
+            D::ang(0.0, i.f64()?, 0.0)
+        };
+        init.push(GrainInit {
+            id,
+            pos,
+            vel,
+            omega,
+            diameter,
+            kind,
+        });
+    }
+    let nh = i.u64()? as usize;
+    let mut hist = Vec::with_capacity(nh);
+    for _ in 0..nh {
+        let key = i.u64()?;
+        let u = get_v::<D>(&mut i)?;
+        hist.push(HistoryEntry { key, u });
+    }
+    if i.at != body.len() {
+        return Err(bad("trailing bytes after the contact history"));
+    }
+    Ok((Grains::new(&init), hist))
+}

@@ -1,0 +1,28 @@
+//! Stage 4: the disk's edge. A free grain whose centre is farther than R from the axis
+//! has left the disk: it falls into the catch container, is removed from the simulation
+//! and recorded (its id and the time), as the experiment counts the outflow.
+
+use crate::dem::dim::Dim;
+use crate::dem::world::World;
+
+/// Removes the grains past the edge. The neighbour list keeps their partners' history by
+/// id and is rebuilt at the next neighbour stage.
+pub fn apply<D: Dim>(w: &mut World<D>) {
+    let Some(edge) = w.edge else { return };
+    let g = &w.grains;
+    let n0 = g.n_static;
+    let out = g.pos[n0..].iter().any(|p| D::radial(p) > edge);
+    if !out {
+        return;
+    }
+    let flags: Vec<bool> = (0..g.len())
+        .map(|i| i >= n0 && D::radial(&g.pos[i]) > edge)
+        .collect();
+    for (i, &f) in flags.iter().enumerate() {
+        if f {
+            w.removed.push((g.id[i], w.time));
+        }
+    }
+    w.nlist.invalidate(&w.grains);
+    w.grains.remove_flagged(&flags);
+}

@@ -1,0 +1,81 @@
+//! Stage 6: blow-up checks. A run whose numbers have gone wrong must stop and say where,
+//! not keep producing plausible-looking output: non-finite states (every step), grains
+//! faster than the scene can make them (every step), and, while nothing drives the
+//! system, mechanical energy that grows (every `energy_every` steps).
+
+use crate::dem::dim::{Dim, Quantity};
+use crate::dem::world::{BlowUp, BlowUpKind, World};
+use rayon::prelude::*;
+
+/// Runs the checks due after a step.
+pub fn after_step<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
+    let g = &w.grains;
+    let n0 = g.n_static;
+    let vmax2 = w.limits.max_speed * w.limits.max_speed;
+    // The first offending grain by index, so the report does not depend on threads.
+    let bad = (n0..g.len())
+        .into_par_iter()
+        .with_min_len(4096)
+        .find_first(|&i| {
+            let v2 = g.vel[i].norm2();
+            !(g.pos[i].is_finite() && v2.is_finite() && g.omega[i].is_finite()) || v2 > vmax2
+        });
+    if let Some(i) = bad {
+        let v2 = g.vel[i].norm2();
+        let kind = if g.pos[i].is_finite() && v2.is_finite() && g.omega[i].is_finite() {
+            BlowUpKind::Runaway {
+                speed: v2.sqrt(),
+                limit: w.limits.max_speed,
+            }
+        } else {
+            BlowUpKind::NonFinite
+        };
+        return Err(BlowUp {
+            step: w.steps,
+            time: w.time,
+            grain: Some(g.id[i]),
+            position: Some(D::xyz(&g.pos[i])),
+            kind,
+        });
+    }
+
+    if w.limits.energy_every > 0 && w.steps.is_multiple_of(w.limits.energy_every) {
+        if w.drive.active(w.time) {
+            w.energy_ref = None;
+        } else if w.nlist.valid {
+            // (Right after a removal the list is stale and the elastic energy cannot be
+            // counted; the check waits for the rebuild.)
+            let e = w.mechanical_energy();
+            match w.energy_ref {
+                None => w.energy_ref = Some((w.time, e)),
+                Some((_, e_ref)) => {
+                    // Tolerance relative to the energy scale, with a floor of one
+                    // thousandth of m g d per grain so a pile at rest is not flagged for
+                    // round-off.
+                    let scale = e_ref.abs() + g.n_free() as f64;
+                    if e > e_ref + w.limits.energy_tolerance * scale {
+                        let (i, _) = (n0..g.len())
+                            .map(|i| (i, g.vel[i].norm2()))
+                            .fold((usize::MAX, -1.0), |a, b| if b.1 > a.1 { b } else { a });
+                        return Err(BlowUp {
+                            step: w.steps,
+                            time: w.time,
+                            grain: (i != usize::MAX).then(|| g.id[i]),
+                            position: (i != usize::MAX).then(|| D::xyz(&g.pos[i])),
+                            kind: BlowUpKind::EnergyGrowth {
+                                reference: e_ref,
+                                now: e,
+                            },
+                        });
+                    }
+                    // Dissipation lowers the reference, so growth is measured from the
+                    // lowest energy reached.
+                    if e < e_ref {
+                        w.energy_ref = Some((w.time, e));
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}

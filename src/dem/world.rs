@@ -1,0 +1,244 @@
+//! The state of one DEM simulation and its step pipeline's configuration.
+//!
+//! A [`World`] owns the grain store, the neighbour list (with contact history), the
+//! contact law, the base drive and the per-stage timers. [`World::step`] runs the
+//! pipeline of [`super::step`], which holds no state of its own.
+
+use super::base::Drive;
+use super::contact::ContactLaw;
+use super::dim::{Dim, Quantity};
+use super::grains::Grains;
+use super::neighbours::NeighbourList;
+use std::time::Duration;
+
+/// Wall time spent in each stage of the step pipeline.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StageTimers {
+    /// Both halves of the velocity-Verlet integration, base drive included.
+    pub integrate: Duration,
+    /// Displacement checks and neighbour-list rebuilds.
+    pub neighbours: Duration,
+    /// Contact forces (pair evaluation and per-grain gathering).
+    pub forces: Duration,
+    /// Boundary: grains leaving the disk.
+    pub boundary: Duration,
+    /// Blow-up checks.
+    pub checks: Duration,
+    /// Outputs (profiles, messages), accounted by the caller.
+    pub output: Duration,
+}
+
+impl StageTimers {
+    /// Sum of all stages.
+    pub fn total(&self) -> Duration {
+        self.integrate + self.neighbours + self.forces + self.boundary + self.checks + self.output
+    }
+}
+
+/// Why a run was stopped.
+#[derive(Clone, Debug, PartialEq)]
+pub enum BlowUpKind {
+    /// A position or velocity became NaN or infinite.
+    NonFinite,
+    /// Two grains overlap by more than the allowed fraction of d.
+    Overlap {
+        /// The overlap [d].
+        overlap: f64,
+        /// The other grain's id.
+        other: u32,
+    },
+    /// The mechanical energy grew while nothing drives the system.
+    EnergyGrowth {
+        /// Energy at the reference check [m g d].
+        reference: f64,
+        /// Energy now [m g d].
+        now: f64,
+    },
+    /// A grain moves faster than anything in the scene can make it.
+    Runaway {
+        /// Its speed [sqrt(g d)].
+        speed: f64,
+        /// The limit [sqrt(g d)].
+        limit: f64,
+    },
+}
+
+/// A numerical blow-up, with where and when it was seen.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BlowUp {
+    /// Step count at which it was detected.
+    pub step: u64,
+    /// World time [sqrt(d/g)].
+    pub time: f64,
+    /// Stable id of the grain concerned, if one is.
+    pub grain: Option<u32>,
+    /// Position of that grain [d], (x, y, z).
+    pub position: Option<[f64; 3]>,
+    /// What happened.
+    pub kind: BlowUpKind,
+}
+
+/// Limits of the blow-up checks.
+#[derive(Clone, Copy, Debug)]
+pub struct CheckLimits {
+    /// Largest overlap allowed [d] (0.1 = 10 % of d).
+    pub max_overlap: f64,
+    /// Steps between energy checks.
+    pub energy_every: u64,
+    /// Relative energy growth tolerated when undriven.
+    pub energy_tolerance: f64,
+    /// Speed no grain may exceed [sqrt(g d)].
+    pub max_speed: f64,
+}
+
+impl Default for CheckLimits {
+    fn default() -> Self {
+        CheckLimits {
+            max_overlap: 0.1,
+            energy_every: 500,
+            energy_tolerance: 1e-3,
+            max_speed: 100.0,
+        }
+    }
+}
+
+/// Per-pair scratch results of the force pass.
+#[derive(Clone, Copy, Debug)]
+pub struct PairOut<D: Dim> {
+    /// Force on the lower-index grain.
+    pub force: D::V,
+    /// Torque on the lower-index grain.
+    pub ti: D::W,
+    /// Torque on the higher-index grain.
+    pub tj: D::W,
+}
+
+/// One DEM simulation.
+#[derive(Clone, Debug)]
+pub struct World<D: Dim> {
+    /// The grains.
+    pub grains: Grains<D>,
+    /// Neighbour list and contact history.
+    pub nlist: NeighbourList<D>,
+    /// Contact constants.
+    pub law: ContactLaw,
+    /// Time step [sqrt(d/g)].
+    pub dt: f64,
+    /// Gravity [g]; (0, .., -1) in every scene, tilted in some tests.
+    pub gravity: D::V,
+    /// The base's vertical drive.
+    pub drive: Drive,
+    /// Grains whose horizontal distance from the axis exceeds this [d] leave the
+    /// simulation (the disk's edge); `None`: no edge.
+    pub edge: Option<f64>,
+    /// World time [sqrt(d/g)].
+    pub time: f64,
+    /// Steps taken.
+    pub steps: u64,
+    /// Ids of grains removed at the edge, in order of removal, with the removal time.
+    pub removed: Vec<(u32, f64)>,
+    /// Blow-up check limits.
+    pub limits: CheckLimits,
+    /// Stage timers.
+    pub timers: StageTimers,
+    /// Largest overlap seen in the last force pass [d].
+    pub last_max_overlap: f64,
+    /// Energy reference for the undriven energy check: (time, energy).
+    pub energy_ref: Option<(f64, f64)>,
+    pub(crate) pair_out: Vec<PairOut<D>>,
+    pub(crate) primed: bool,
+}
+
+impl<D: Dim> World<D> {
+    /// A world at time 0 with forces not yet computed.
+    pub fn new(grains: Grains<D>, law: ContactLaw, dt: f64, skin: f64) -> Self {
+        let mut g = D::V::zero();
+        g -= D::up();
+        World {
+            grains,
+            nlist: NeighbourList::new(skin, 0.0),
+            law,
+            dt,
+            gravity: g,
+            drive: Drive::off(),
+            edge: None,
+            time: 0.0,
+            steps: 0,
+            removed: Vec::new(),
+            limits: CheckLimits::default(),
+            timers: StageTimers::default(),
+            last_max_overlap: 0.0,
+            energy_ref: None,
+            pair_out: Vec::new(),
+            primed: false,
+        }
+    }
+
+    /// Starts the base drive now (the ramp begins at the current time).
+    pub fn start_drive(&mut self, amplitude: f64, omega: f64, ramp: f64) {
+        self.drive = Drive {
+            amplitude,
+            omega,
+            ramp,
+            start: Some(self.time),
+        };
+        if (self.nlist.base_margin - self.drive.reach()).abs() > 0.0 {
+            self.nlist.base_margin = self.drive.reach();
+            self.nlist.invalidate(&self.grains);
+        }
+        self.energy_ref = None;
+    }
+
+    /// Advances one step (see [`super::step`]).
+    pub fn step(&mut self) -> Result<(), BlowUp> {
+        super::step::run(self)
+    }
+
+    /// Mechanical energy: kinetic + gravitational + elastic [m g d].
+    pub fn mechanical_energy(&self) -> f64 {
+        self.grains.kinetic_energy()
+            + self.grains.potential_energy(&self.gravity)
+            + self.elastic_energy()
+    }
+
+    /// Energy stored in the contact springs [m g d].
+    pub fn elastic_energy(&self) -> f64 {
+        let g = &self.grains;
+        let nl = &self.nlist;
+        if !nl.valid {
+            return 0.0;
+        }
+        let mut e = 0.0;
+        for i in 0..nl.first.len() - 1 {
+            for k in nl.first[i] as usize..nl.first[i + 1] as usize {
+                let j = nl.partner[k] as usize;
+                let delta = g.radius[i] + g.radius[j] - (g.pos[i] - g.pos[j]).norm2().sqrt();
+                if delta > 0.0 {
+                    e += 0.5 * self.law.kn * delta * delta
+                        + 0.5 * self.law.kt * nl.history[k].norm2();
+                }
+            }
+        }
+        e
+    }
+
+    /// Number of pairs currently in contact (overlapping).
+    pub fn contact_count(&self) -> usize {
+        let g = &self.grains;
+        let nl = &self.nlist;
+        if !nl.valid {
+            return 0;
+        }
+        let mut c = 0;
+        for i in 0..nl.first.len() - 1 {
+            for k in nl.first[i] as usize..nl.first[i + 1] as usize {
+                let j = nl.partner[k] as usize;
+                let r = g.radius[i] + g.radius[j];
+                if (g.pos[i] - g.pos[j]).norm2() < r * r {
+                    c += 1;
+                }
+            }
+        }
+        c
+    }
+}

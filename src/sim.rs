@@ -1,0 +1,626 @@
+//! A scene made runnable: converts the scene's physical units to the DEM's
+//! dimensionless ones, builds (or loads) the pile, chooses the time step, and drives the
+//! world through the vibration run, producing the outputs of the simulated instruments
+//! (profiles, vibration state, clock, grains) at their rates.
+//!
+//! This is the one place that knows both the scene and the DEM core; the bag recorder
+//! (and, later, the ROS 2 node) only consume [`Output`]s.
+
+use crate::dem::contact::{ContactLaw, collision_time, eta_for_restitution};
+use crate::dem::dim::Dim;
+use crate::dem::grains::{GrainInit, Grains, Kind};
+use crate::dem::pile::{FillSpec, PileError, SettleReport, SettleSpec, random_fill, settle};
+use crate::dem::{BlowUp, BlowUpKind, World, base, snapshot};
+use crate::msgs::{
+    Clock, GrainPoint, Header, PointCloud2, ProfileScan, Time, VibrationState, grains_cloud,
+};
+use crate::profiler::{self, Profiler};
+use crate::scene::{Scene, SceneError};
+use std::f64::consts::PI;
+use std::path::Path;
+
+/// The time step refused without `integrator.allow_large_dt`: t_col / 20 (paper
+/// Sec. II B 1).
+pub const MAX_DT_OVER_TCOL: f64 = 0.05;
+
+/// Physical units of the dimensionless model: d = grain.diameter_mm, g = gravity.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Units {
+    /// Length unit d [m].
+    pub length_m: f64,
+    /// Time unit sqrt(d/g) [s].
+    pub time_s: f64,
+    /// Gravity [m/s^2].
+    pub gravity_m_s2: f64,
+}
+
+impl Units {
+    /// The scene's units.
+    pub fn of(scene: &Scene) -> Units {
+        let l = scene.grain.diameter_mm * 1e-3;
+        Units {
+            length_m: l,
+            time_s: (l / scene.gravity_m_s2).sqrt(),
+            gravity_m_s2: scene.gravity_m_s2,
+        }
+    }
+    /// Velocity unit sqrt(g d) [m/s].
+    pub fn velocity_m_s(&self) -> f64 {
+        self.length_m / self.time_s
+    }
+}
+
+/// Collision times and the time step chosen for a scene, dimensionless.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TimeStep {
+    /// The contact law.
+    pub law: ContactLaw,
+    /// Shortest collision time in the scene [sqrt(d/g)].
+    pub t_col_min: f64,
+    /// Reduced mass of the pair that has it [m].
+    pub m_eff_min: f64,
+    /// Collision time of two largest grains, Eq. (12) [sqrt(d/g)].
+    pub t_col_largest: f64,
+    /// The step before alignment to the output period [sqrt(d/g)].
+    pub dt: f64,
+}
+
+/// Masses of the free grains a scene starts with (or will have, for a pile) and
+/// whether it has static grains: what the shortest collision time depends on.
+fn collision_partners(scene: &Scene, dim_exp: i32) -> (Vec<f64>, bool) {
+    let d = scene.grain.diameter_mm;
+    match &scene.grains {
+        Some(list) => {
+            let mut free: Vec<f64> = list
+                .iter()
+                .filter(|g| !g.fixed)
+                .map(|g| (g.diameter_mm / d).powi(dim_exp))
+                .collect();
+            free.sort_by(f64::total_cmp);
+            (free, scene.base.enabled || list.iter().any(|g| g.fixed))
+        }
+        None => {
+            let m = scene.grain.size_ratio.powi(dim_exp);
+            (vec![m, m], scene.base.enabled)
+        }
+    }
+}
+
+/// The contact law and the time step of a scene; refuses a step above t_col/20 unless
+/// the scene allows it, and says why.
+pub fn time_step(scene: &Scene) -> Result<TimeStep, SceneError> {
+    let c = &scene.contact;
+    let kn = c.k_n;
+    let law = ContactLaw {
+        kn,
+        kt: c.kt_over_kn * kn,
+        eta_n: eta_for_restitution(kn, c.restitution),
+        mu: c.friction,
+    };
+    let exp = if scene.dimension == 2 { 2 } else { 3 };
+    let (free, has_static) = collision_partners(scene, exp);
+    // Candidate pairs: the two lightest free grains, and the lightest against a static
+    // grain (infinite mass: the reduced mass is its own).
+    let mut pairs = Vec::new();
+    if free.len() >= 2 {
+        pairs.push(free[0] * free[1] / (free[0] + free[1]));
+    }
+    if has_static && !free.is_empty() {
+        pairs.push(free[0]);
+    }
+    if pairs.is_empty() {
+        // Nothing can collide; keep the time scale of two such grains anyway.
+        pairs.push(free.first().copied().unwrap_or(1.0) / 2.0);
+    }
+    let mut best = (f64::INFINITY, 0.5);
+    for &m in &pairs {
+        // An overdamped pair has no rebound; its stiffness still sets the time scale.
+        let t = collision_time(kn, law.eta_n, m).unwrap_or(PI * (m / kn).sqrt());
+        if t < best.0 {
+            best = (t, m);
+        }
+    }
+    let t_col_largest = collision_time(kn, law.eta_n, 0.5).unwrap_or(PI * (0.5 / kn).sqrt());
+    let ratio = scene.integrator.dt_over_tcol;
+    let units = Units::of(scene);
+    if ratio > MAX_DT_OVER_TCOL && !scene.integrator.allow_large_dt {
+        return Err(SceneError {
+            key: Some("integrator.dt_over_tcol".into()),
+            message: format!(
+                "{ratio} gives dt = {:.3e} s, above t_col/20 = {:.3e} s: the shortest \
+                 collision time in this scene is t_col = {:.3e} s (reduced mass {:.3} m, \
+                 k_n = {kn}, e = {}), and the paper's results hold only for dt < t_col/20. \
+                 Use a value <= 0.05, or set integrator.allow_large_dt: true to run anyway",
+                ratio * best.0 * units.time_s,
+                MAX_DT_OVER_TCOL * best.0 * units.time_s,
+                best.0 * units.time_s,
+                best.1,
+                c.restitution
+            ),
+            origin: "scene".into(),
+        });
+    }
+    Ok(TimeStep {
+        law,
+        t_col_min: best.0,
+        m_eff_min: best.1,
+        t_col_largest,
+        dt: ratio * best.0,
+    })
+}
+
+/// Why a run stopped early.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// The scene is not usable.
+    #[error(transparent)]
+    Scene(#[from] SceneError),
+    /// The pile could not be built or did not settle.
+    #[error("{0}")]
+    Pile(String),
+    /// The numbers blew up.
+    #[error("{0}")]
+    BlowUp(String),
+    /// A saved pile could not be used.
+    #[error(transparent)]
+    Snapshot(#[from] snapshot::SnapshotError),
+}
+
+/// One output of the simulated instruments, stamped on the bag's clock.
+#[derive(Clone, Debug)]
+pub enum Output {
+    /// `/profile`.
+    Profile(ProfileScan),
+    /// `/vibration`.
+    Vibration(VibrationState),
+    /// `/clock`.
+    Clock(Clock),
+    /// `/grains`.
+    Grains(PointCloud2),
+}
+
+/// A periodic output: event k is due at k * period_ns on the bag's clock.
+#[derive(Clone, Copy, Debug)]
+struct Schedule {
+    rate_hz: f64,
+    next: u64,
+}
+
+impl Schedule {
+    fn new(rate_hz: f64) -> Option<Schedule> {
+        (rate_hz > 0.0).then_some(Schedule { rate_hz, next: 0 })
+    }
+    fn stamp_ns(&self, k: u64) -> u64 {
+        (k as f64 * 1e9 / self.rate_hz).round() as u64
+    }
+}
+
+/// Where the initial state comes from.
+#[derive(Clone, Copy, Debug)]
+pub enum Start<'a> {
+    /// Build and settle the scene's pile (or place its explicit grains).
+    Build,
+    /// Load a pile saved by [`Simulation::save_pile`].
+    Load(&'a Path),
+}
+
+/// Progress reports while preparing and running.
+pub trait Progress {
+    /// Settling: time settled [s], kinetic energy per grain [m g d], max settling [s].
+    fn settling(&mut self, _t_s: f64, _ke: f64, _max_s: f64) {}
+    /// Running: bag time [s] out of `total` [s].
+    fn running(&mut self, _t_s: f64, _total_s: f64) {}
+}
+
+/// No progress reports.
+pub struct Quiet;
+impl Progress for Quiet {}
+
+/// A scene's simulation from the settled pile to the end of the vibration run.
+pub struct Simulation<D: Dim> {
+    /// The DEM world.
+    pub world: World<D>,
+    /// The scene (physical units).
+    pub scene: Scene,
+    /// Units of the world.
+    pub units: Units,
+    /// The time step chosen.
+    pub step: TimeStep,
+    /// Settling, when the pile was built here.
+    pub settled: Option<SettleReport>,
+    profiler: Profiler,
+    /// Steps per profile period (the step is aligned so profiles fall on steps).
+    steps_per_scan: u64,
+    removed_at_start: usize,
+    vib_started: bool,
+    step_at_start: u64,
+    total_steps: u64,
+    profile: Option<Schedule>,
+    vibration: Option<Schedule>,
+    clock: Option<Schedule>,
+    grains: Option<Schedule>,
+}
+
+/// Error text of a blow-up in physical units.
+pub fn describe_blowup<D: Dim>(b: &BlowUp, units: &Units, t_start: f64) -> String {
+    let t = (b.time - t_start) * units.time_s;
+    let what = match &b.kind {
+        BlowUpKind::NonFinite => "position or velocity became NaN/infinite".to_string(),
+        BlowUpKind::Overlap { overlap, other } => format!(
+            "overlap of {:.1} % of d with grain {other} (limit 10 %): the contact springs are \
+             too soft or the step too large for the impact speeds",
+            overlap * 100.0
+        ),
+        BlowUpKind::EnergyGrowth { reference, now } => format!(
+            "mechanical energy grew from {reference:.6e} to {now:.6e} m g d with nothing driving \
+             the system"
+        ),
+        BlowUpKind::Runaway { speed, limit } => format!(
+            "speed {:.3} m/s, above the {:.3} m/s nothing in this scene can produce",
+            speed * units.velocity_m_s(),
+            limit * units.velocity_m_s()
+        ),
+    };
+    let grain = match (b.grain, b.position) {
+        (Some(id), Some(p)) => format!(
+            ", grain {id} at ({:.3}, {:.3}, {:.3}) mm",
+            p[0] * units.length_m * 1e3,
+            p[1] * units.length_m * 1e3,
+            p[2] * units.length_m * 1e3
+        ),
+        (Some(id), None) => format!(", grain {id}"),
+        _ => String::new(),
+    };
+    format!(
+        "numerical blow-up at t = {t:.6} s (step {}){grain}: {what}",
+        b.step
+    )
+}
+
+impl<D: Dim> Simulation<D> {
+    /// Prepares the scene: time step, grains (built and settled, explicit, or loaded).
+    pub fn prepare(
+        scene: &Scene,
+        start: Start,
+        progress: &mut dyn Progress,
+    ) -> Result<Self, SimError> {
+        assert_eq!(
+            scene.dimension as usize,
+            D::D,
+            "scene dimension and Simulation<D> differ"
+        );
+        let units = Units::of(scene);
+        let step = time_step(scene)?;
+        let len_mm = scene.grain.diameter_mm;
+        let tau = units.time_s;
+        // Align the step so that a profile period is a whole number of steps: scans then
+        // come exactly every 1/rate, as from the hardware.
+        let scan_period = 1.0 / scene.profiler.rate_hz / tau;
+        let steps_per_scan = (scan_period / step.dt).ceil().max(1.0) as u64;
+        let dt = scan_period / steps_per_scan as f64;
+
+        let edge = scene.base.enabled.then(|| scene.base.radius_mm / len_mm);
+        let mut settled = None;
+        let world = match start {
+            Start::Load(path) => {
+                let (grains, history) = snapshot::load::<D>(path, &pile_fingerprint(scene))?;
+                let mut w = World::new(grains, step.law, dt, scene.integrator.skin_d);
+                w.nlist.set_pending_history(history);
+                w
+            }
+            Start::Build => {
+                let mut init: Vec<GrainInit<D>> = Vec::new();
+                if scene.base.enabled {
+                    init.extend(base::base_grains::<D>(scene.base.radius_mm / len_mm, 0));
+                }
+                let first_free = init.len() as u32;
+                match &scene.grains {
+                    Some(list) => {
+                        let (v, w) = (units.velocity_m_s() * 1e3, 1.0 / tau);
+                        for (k, g) in list.iter().enumerate() {
+                            init.push(GrainInit {
+                                id: first_free + k as u32,
+                                pos: D::vec(g.x_mm / len_mm, g.y_mm / len_mm, g.z_mm / len_mm),
+                                vel: D::vec(g.vx_mm_s / v, g.vy_mm_s / v, g.vz_mm_s / v),
+                                omega: D::ang(g.wx_rad_s / w, g.wy_rad_s / w, g.wz_rad_s / w),
+                                diameter: g.diameter_mm / len_mm,
+                                kind: if g.fixed { Kind::Fixed } else { Kind::Free },
+                            });
+                        }
+                        let mut w =
+                            World::new(Grains::new(&init), step.law, dt, scene.integrator.skin_d);
+                        w.edge = edge;
+                        w
+                    }
+                    None => {
+                        let spec = FillSpec {
+                            radius: scene.fill_radius_mm() / len_mm,
+                            slope: scene.pile.fill_slope,
+                            packing_fraction: scene.packing_fraction(),
+                            size_ratio: scene.grain.size_ratio,
+                            seed: scene.seed,
+                        };
+                        init.extend(random_fill::<D>(&spec, first_free).map_err(pile_error)?);
+                        let mut w =
+                            World::new(Grains::new(&init), step.law, dt, scene.integrator.skin_d);
+                        w.edge = edge;
+                        let s = SettleSpec {
+                            ke_per_grain: scene.pile.settle_ke,
+                            min_time: scene.pile.min_settle_s / tau,
+                            max_time: scene.pile.max_settle_s / tau,
+                        };
+                        let max_s = scene.pile.max_settle_s;
+                        let t0 = w.time;
+                        let report =
+                            settle(&mut w, &s, |t, ke| progress.settling(t * tau, ke, max_s))
+                                .map_err(|e| match e {
+                                    PileError::BlowUp(b) => SimError::BlowUp(format!(
+                                        "while settling: {}",
+                                        describe_blowup::<D>(&b, &units, t0)
+                                    )),
+                                    other => pile_error(other),
+                                })?;
+                        settled = Some(report);
+                        w
+                    }
+                }
+            }
+        };
+        let mut world = world;
+        world.edge = edge;
+        let v_vib = scene.vibration.amplitude_mm * 2.0 * PI * scene.vibration.frequency_hz * 1e-3
+            / units.velocity_m_s();
+        // Nothing in a scene makes a grain faster than free fall from far above the pile
+        // plus many times the base's speed.
+        world.limits.max_speed = 20.0 + 50.0 * v_vib;
+        let total = scene.vibration.ramp_s + scene.duration_s;
+        let total_steps = (total / tau / dt).round() as u64;
+        Ok(Simulation {
+            world,
+            scene: scene.clone(),
+            units,
+            step,
+            settled,
+            profiler: Profiler::new(scene),
+            steps_per_scan,
+            removed_at_start: 0,
+            vib_started: false,
+            step_at_start: 0,
+            total_steps,
+            profile: Schedule::new(scene.profiler.rate_hz),
+            vibration: Schedule::new(scene.vibration_rate_hz),
+            clock: Schedule::new(scene.clock_rate_hz),
+            grains: Schedule::new(scene.grains_topic_rate_hz),
+        })
+    }
+
+    /// Saves the current (settled) pile so later runs can start from it.
+    pub fn save_pile(&self, path: &Path) -> Result<(), SimError> {
+        snapshot::save(path, &self.world, &pile_fingerprint(&self.scene))?;
+        Ok(())
+    }
+
+    /// Steps of the vibration run (ramp + duration).
+    pub fn total_steps(&self) -> u64 {
+        self.total_steps
+    }
+
+    /// Steps per profile scan.
+    pub fn steps_per_scan(&self) -> u64 {
+        self.steps_per_scan
+    }
+
+    /// Steps taken in the vibration run so far.
+    pub fn run_steps(&self) -> u64 {
+        self.world.steps - self.step_at_start
+    }
+
+    /// Bag time [s]: 0 at the start of the ramp.
+    pub fn bag_time_s(&self) -> f64 {
+        self.run_steps() as f64 * self.world.dt * self.units.time_s
+    }
+
+    /// True when the run is over.
+    pub fn finished(&self) -> bool {
+        self.vib_started && self.run_steps() >= self.total_steps
+    }
+
+    fn start(&mut self) {
+        let v = &self.scene.vibration;
+        let (l, tau) = (self.units.length_m, self.units.time_s);
+        self.world.start_drive(
+            v.amplitude_mm * 1e-3 / l,
+            2.0 * PI * v.frequency_hz * tau,
+            v.ramp_s / tau,
+        );
+        self.removed_at_start = self.world.removed.len();
+        self.step_at_start = self.world.steps;
+        self.vib_started = true;
+    }
+
+    /// Advances to the next step at which some output is due and returns the outputs of
+    /// that step (the first call returns those at bag time 0 without stepping). Returns
+    /// an empty list once the run is finished.
+    pub fn advance(&mut self) -> Result<Vec<Output>, SimError> {
+        if !self.vib_started {
+            self.start();
+            return Ok(self.outputs_due());
+        }
+        while !self.finished() {
+            self.world.step().map_err(|b| {
+                let t0 = self.world.drive.start.unwrap_or(0.0);
+                SimError::BlowUp(describe_blowup::<D>(&b, &self.units, t0))
+            })?;
+            let out = self.outputs_due();
+            if !out.is_empty() {
+                return Ok(out);
+            }
+        }
+        Ok(Vec::new())
+    }
+
+    /// Outputs whose nominal time is at most half a step from now.
+    fn outputs_due(&mut self) -> Vec<Output> {
+        let t0 = std::time::Instant::now();
+        let step_ns = self.world.dt * self.units.time_s * 1e9;
+        let now_ns = self.run_steps() as f64 * step_ns;
+        let end_ns = self.total_steps as f64 * step_ns + 0.5 * step_ns;
+        let mut out = Vec::new();
+        let due = |s: &mut Option<Schedule>| -> Option<u64> {
+            let s = s.as_mut()?;
+            let t = s.stamp_ns(s.next);
+            if (t as f64) <= now_ns + 0.5 * step_ns && (t as f64) <= end_ns {
+                s.next += 1;
+                Some(t)
+            } else {
+                None
+            }
+        };
+        if let Some(t) = due(&mut self.clock) {
+            out.push(Output::Clock(Clock { clock: stamp(t) }));
+        }
+        if let Some(t) = due(&mut self.vibration) {
+            out.push(Output::Vibration(self.vibration_state(t)));
+        }
+        if let Some(t) = due(&mut self.profile) {
+            let scan = self
+                .profiler
+                .scan(&self.world.grains, &self.units, header(t, "profiler"));
+            out.push(Output::Profile(scan));
+        }
+        if let Some(t) = due(&mut self.grains) {
+            out.push(Output::Grains(self.grains_cloud(t)));
+        }
+        self.world.timers.output += t0.elapsed();
+        out
+    }
+
+    /// The base's state at bag time `t_ns`, from the drive's closed form (exact at the
+    /// stamp even if it falls between steps).
+    fn vibration_state(&self, t_ns: u64) -> VibrationState {
+        let v = &self.scene.vibration;
+        let (l, tau) = (self.units.length_m, self.units.time_s);
+        let tb = t_ns as f64 * 1e-9;
+        let drive = &self.world.drive;
+        let tw = drive.start.unwrap_or(0.0) + tb / tau;
+        let a = v.amplitude_mm * 1e-3;
+        let w = 2.0 * PI * v.frequency_hz;
+        VibrationState {
+            header: header(t_ns, "base"),
+            t: tb - v.ramp_s,
+            amplitude: a,
+            frequency: v.frequency_hz,
+            gamma: a * w * w / self.units.gravity_m_s2,
+            v_vib: a * w,
+            ramp: drive.ramp_factor(tw),
+            displacement: drive.displacement(tw) * l,
+            velocity: drive.velocity(tw) * l / tau,
+            phase: (w * tb).rem_euclid(2.0 * PI),
+            grains_on_disk: self.world.grains.n_free() as u32,
+            grains_removed: (self.world.removed.len() - self.removed_at_start) as u32,
+        }
+    }
+
+    fn grains_cloud(&self, t_ns: u64) -> PointCloud2 {
+        let g = &self.world.grains;
+        let (l, v) = (self.units.length_m, self.units.velocity_m_s());
+        let pts: Vec<GrainPoint> = (g.n_static..g.len())
+            .map(|i| {
+                let p = D::xyz(&g.pos[i]);
+                let u = D::xyz(&g.vel[i]);
+                GrainPoint {
+                    x: (p[0] * l) as f32,
+                    y: (p[1] * l) as f32,
+                    z: (p[2] * l) as f32,
+                    vx: (u[0] * v) as f32,
+                    vy: (u[1] * v) as f32,
+                    vz: (u[2] * v) as f32,
+                    diameter: (2.0 * g.radius[i] * l) as f32,
+                    id: g.id[i],
+                }
+            })
+            .collect();
+        grains_cloud(header(t_ns, "disk"), &pts)
+    }
+
+    /// The Eq. (13) smoothed profile of the current state: (r [m], h [m]) per 1 d bin.
+    pub fn smoothed_profile(&self) -> Vec<(f64, f64)> {
+        let g = &self.world.grains;
+        let l = self.units.length_m;
+        let r_max = self.scene.base.radius_mm / self.scene.grain.diameter_mm;
+        let tops =
+            (g.n_static..g.len()).map(|i| (D::radial(&g.pos[i]), D::z(&g.pos[i]) + g.radius[i]));
+        profiler::smoothed_profile(tops, r_max)
+            .into_iter()
+            .enumerate()
+            .map(|(k, h)| ((k as f64 + 0.5) * l, h * l))
+            .collect()
+    }
+}
+
+/// Stamp from integer nanoseconds on the bag clock (never negative by construction).
+fn stamp(t_ns: u64) -> Time {
+    Time::from_nanos(t_ns).expect("bag stamps fit a ROS time")
+}
+
+fn header(t_ns: u64, frame: &str) -> Header {
+    Header {
+        stamp: stamp(t_ns),
+        frame_id: frame.to_string(),
+    }
+}
+
+fn pile_error(e: PileError) -> SimError {
+    SimError::Pile(match e {
+        PileError::Jammed {
+            packing_fraction,
+            overlap,
+        } => format!(
+            "scene key `pile.packing_fraction`: the random fill at {packing_fraction} could not \
+             be freed of overlaps (largest left {overlap:.3} d); use a lower packing fraction"
+        ),
+        PileError::NotSettled {
+            ke_per_grain,
+            threshold,
+            time,
+        } => format!(
+            "the pile did not settle: kinetic energy per grain {ke_per_grain:.3e} m g d after \
+             {time:.0} time units, threshold `pile.settle_ke` = {threshold:.3e}; raise \
+             `pile.max_settle_s` or `pile.settle_ke`"
+        ),
+        PileError::BlowUp(b) => format!("{b:?}"),
+    })
+}
+
+/// The scene keys a settled pile depends on, as (key, value) text: a saved pile is only
+/// reused by a scene that agrees on all of them.
+pub fn pile_fingerprint(scene: &Scene) -> Vec<(String, String)> {
+    let keys = |k: &str| {
+        k == "dimension"
+            || k == "seed"
+            || k == "gravity_m_s2"
+            || k.starts_with("grain.")
+            || k.starts_with("contact.")
+            || k.starts_with("base.")
+            || k.starts_with("pile.")
+    };
+    let mut out: Vec<(String, String)> = scene
+        .params()
+        .into_iter()
+        .filter(|(k, _)| keys(k))
+        .map(|(k, v)| (k, format!("{v:?}")))
+        .collect();
+    // Resolved defaults matter, not whether they were written out.
+    out.push((
+        "pile.packing_fraction (resolved)".into(),
+        format!("{}", scene.packing_fraction()),
+    ));
+    out.push((
+        "pile.fill_radius_mm (resolved)".into(),
+        format!("{}", scene.fill_radius_mm()),
+    ));
+    if let Some(g) = &scene.grains {
+        out.push(("grains".into(), format!("{g:?}")));
+    }
+    out
+}

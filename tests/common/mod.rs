@@ -1,0 +1,224 @@
+//! Shared by the integration tests: a Python interpreter with the third-party peer
+//! programs (tests/peers/requirements.txt) installed, a way to run the peer scripts,
+//! and scratch directories.
+//!
+//! Peers are never skipped: a test that needs one and cannot get it fails and says
+//! what to install, because a peer check that silently does not run proves nothing.
+
+#![allow(dead_code)] // each test crate uses its own subset
+
+use std::ffi::OsStr;
+use std::fs;
+use std::io::ErrorKind;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+/// The Python modules the peers import, checked before a test relies on them.
+const PEER_MODULES: &str = "rosbags, mcap, mcap_ros2, numpy";
+
+pub fn repo_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn requirements() -> PathBuf {
+    repo_root().join("tests/peers/requirements.txt")
+}
+
+/// Cargo's target directory (honours CARGO_TARGET_DIR), where the venv lives.
+fn target_dir() -> PathBuf {
+    Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .parent()
+        .expect("CARGO_TARGET_TMPDIR lies inside the target directory")
+        .to_path_buf()
+}
+
+/// A Python interpreter with tests/peers/requirements.txt installed: the one named by
+/// `HEAPFLOW_PEER_PYTHON` if set, else a venv at `<target dir>/peer-venv`, created on
+/// first use (once, under a lock, so parallel test processes do not race).
+///
+/// # Panics
+/// When no such interpreter can be had, saying what to install.
+pub fn peer_python() -> PathBuf {
+    static CACHE: Mutex<Option<PathBuf>> = Mutex::new(None);
+    let mut cache = CACHE.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(p) = cache.as_ref() {
+        return p.clone();
+    }
+    let python = match std::env::var_os("HEAPFLOW_PEER_PYTHON") {
+        Some(p) => {
+            let p = PathBuf::from(p);
+            check_modules(&p, "HEAPFLOW_PEER_PYTHON");
+            p
+        }
+        None => {
+            let p = ensure_venv(&target_dir().join("peer-venv"));
+            check_modules(&p, "the peer venv");
+            p
+        }
+    };
+    *cache = Some(python.clone());
+    python
+}
+
+fn check_modules(python: &Path, origin: &str) {
+    let out = Command::new(python)
+        .args(["-c", &format!("import {PEER_MODULES}")])
+        .output()
+        .unwrap_or_else(|e| {
+            panic!(
+                "{origin} = {} cannot be run: {e}. Point HEAPFLOW_PEER_PYTHON at a Python 3 \
+                 with `pip install -r tests/peers/requirements.txt`, or unset it to let the \
+                 tests build a venv",
+                python.display()
+            )
+        });
+    assert!(
+        out.status.success(),
+        "{origin} = {} lacks the peer modules ({PEER_MODULES}): {}\n\
+         install them with `{} -m pip install -r {}`",
+        python.display(),
+        String::from_utf8_lossy(&out.stderr).trim(),
+        python.display(),
+        requirements().display()
+    );
+}
+
+/// Removes the lock directory when the holder is done, also when it panics.
+struct LockGuard(PathBuf);
+impl Drop for LockGuard {
+    fn drop(&mut self) {
+        let _ = fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Takes the lock `dir` (an atomic mkdir), waiting for another holder, and taking over
+/// a lock whose holder process no longer exists.
+fn lock(dir: &Path) -> LockGuard {
+    let deadline = Instant::now() + Duration::from_secs(30 * 60);
+    loop {
+        match fs::create_dir(dir) {
+            Ok(()) => {
+                fs::write(dir.join("pid"), std::process::id().to_string())
+                    .expect("write the peer-venv lock's pid file");
+                return LockGuard(dir.to_path_buf());
+            }
+            Err(e) if e.kind() == ErrorKind::AlreadyExists => {
+                let holder = fs::read_to_string(dir.join("pid")).ok();
+                let alive = holder
+                    .as_deref()
+                    .and_then(|p| p.trim().parse::<u32>().ok())
+                    .is_some_and(|pid| {
+                        pid != std::process::id() && Path::new(&format!("/proc/{pid}")).exists()
+                    });
+                // No pid file yet: the holder is between mkdir and write; wait.
+                if holder.is_some() && !alive {
+                    let _ = fs::remove_dir_all(dir);
+                    continue;
+                }
+                assert!(
+                    Instant::now() < deadline,
+                    "waited 30 min for the peer-venv lock {}; remove it if no test is \
+                     installing the venv",
+                    dir.display()
+                );
+                std::thread::sleep(Duration::from_millis(500));
+            }
+            Err(e) => panic!("cannot create the lock {}: {e}", dir.display()),
+        }
+    }
+}
+
+fn ensure_venv(venv: &Path) -> PathBuf {
+    let python = venv.join("bin/python");
+    let marker = venv.join(".heapflow-requirements");
+    let wanted = fs::read_to_string(requirements())
+        .unwrap_or_else(|e| panic!("read {}: {e}", requirements().display()));
+    let ready = || fs::read_to_string(&marker).is_ok_and(|have| have == wanted) && python.exists();
+    if ready() {
+        return python;
+    }
+    fs::create_dir_all(venv.parent().unwrap()).expect("create the target directory");
+    let _guard = lock(&venv.with_extension("lock"));
+    if ready() {
+        return python; // another process built it while we waited
+    }
+    eprintln!(
+        "creating the peer venv {} (once; set HEAPFLOW_PEER_PYTHON to use another)",
+        venv.display()
+    );
+    run_or_explain(
+        Command::new("python3").arg("-m").arg("venv").arg(venv),
+        "python3 -m venv",
+        "install Python 3 with venv support (Debian: apt-get install python3 python3-venv)",
+    );
+    run_or_explain(
+        Command::new(&python)
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--disable-pip-version-check",
+                "-q",
+                "-r",
+            ])
+            .arg(requirements()),
+        "pip install -r tests/peers/requirements.txt",
+        "pip needs to reach PyPI; or set HEAPFLOW_PEER_PYTHON to a Python with those \
+         requirements installed",
+    );
+    fs::write(&marker, wanted).expect("write the peer venv's marker");
+    python
+}
+
+fn run_or_explain(cmd: &mut Command, what: &str, remedy: &str) {
+    match cmd.output() {
+        Ok(out) if out.status.success() => {}
+        Ok(out) => panic!(
+            "{what} failed ({}): {}\n{}\n{remedy}",
+            out.status,
+            String::from_utf8_lossy(&out.stdout).trim(),
+            String::from_utf8_lossy(&out.stderr).trim()
+        ),
+        Err(e) => panic!("{what} could not be started: {e}; {remedy}"),
+    }
+}
+
+/// Runs the peer script `tests/peers/<script>` with `args` under [`peer_python`].
+pub fn run_peer<S: AsRef<OsStr>>(script: &str, args: &[S]) -> Output {
+    let path = repo_root().join("tests/peers").join(script);
+    Command::new(peer_python())
+        .arg(&path)
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {}: {e}", path.display()))
+}
+
+/// A fresh directory under Cargo's per-test tmp dir, removed when the test passes and
+/// kept (with its path printed) when it fails, for a look at what went wrong.
+pub struct ScratchDir(PathBuf);
+
+impl ScratchDir {
+    pub fn new(name: &str) -> ScratchDir {
+        let dir =
+            Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{name}-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("create {}: {e}", dir.display()));
+        ScratchDir(dir)
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for ScratchDir {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            eprintln!("test files kept in {}", self.0.display());
+        } else {
+            let _ = fs::remove_dir_all(&self.0);
+        }
+    }
+}
