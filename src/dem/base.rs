@@ -83,8 +83,10 @@ impl Drive {
 }
 
 /// The base grains for a disk of radius `radius` [d]: diameter 1, centres at z = -1/2 on
-/// a line (2D) or square lattice (3D) of spacing 1, every grain wholly on the disk
-/// (|centre| + 1/2 <= R), the layout centred on the axis. Ids start at `first_id`.
+/// a line (2D) or square lattice (3D) of spacing 1, centred on the axis. In 2D the row
+/// spans exactly [-R, R]; in 3D every lattice site with its centre within R carries a
+/// grain (as the LAMMPS decks' `region cylinder` does), so the jagged rim reaches R.
+/// Ids start at `first_id`.
 pub fn base_grains<D: Dim>(radius: f64, first_id: u32) -> Vec<GrainInit<D>> {
     let mut out = Vec::new();
     // Number of lattice sites across the disk; the row is centred on r = 0.
@@ -114,7 +116,7 @@ pub fn base_grains<D: Dim>(radius: f64, first_id: u32) -> Vec<GrainInit<D>> {
         for ky in 0..n {
             for kx in 0..n {
                 let (x, y) = (site(kx), site(ky));
-                if (x * x + y * y).sqrt() + 0.5 <= radius + 1e-9 {
+                if (x * x + y * y).sqrt() <= radius + 1e-9 {
                     push(x, y);
                 }
             }
@@ -134,8 +136,8 @@ mod tests {
         assert_eq!(b.len(), 160);
         assert!((b[0].pos.x + 79.5).abs() < 1e-12 && (b[159].pos.x - 79.5).abs() < 1e-12);
         let b3 = base_grains::<Dim3>(10.0, 0);
-        // Area of the disk of radius R - 1/2 in unit cells, roughly.
-        let expect = std::f64::consts::PI * 9.5f64.powi(2);
+        // Area of the disk in unit cells, roughly.
+        let expect = std::f64::consts::PI * 10.0f64.powi(2);
         assert!(
             (b3.len() as f64 - expect).abs() < 0.1 * expect,
             "{}",

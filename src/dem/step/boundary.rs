@@ -1,6 +1,8 @@
 //! Stage 4: the disk's edge. A free grain whose centre is farther than R from the axis
 //! has left the disk: it falls into the catch container, is removed from the simulation
-//! and recorded (its id and the time), as the experiment counts the outflow.
+//! and recorded (its id and the time), as the experiment counts the outflow. So is a
+//! grain that has dropped below the base (through the jagged rim of a 3D base): it can
+//! only be falling into the container too.
 
 use crate::dem::dim::Dim;
 use crate::dem::world::World;
@@ -11,13 +13,13 @@ pub fn apply<D: Dim>(w: &mut World<D>) {
     let Some(edge) = w.edge else { return };
     let g = &w.grains;
     let n0 = g.n_static;
-    let out = g.pos[n0..].iter().any(|p| D::radial(p) > edge);
-    if !out {
+    // Below the bottom of the base grains (centres at -1/2, radius 1/2) at their lowest.
+    let floor = -1.0 - w.drive.reach() - 1.0;
+    let gone = |p: &D::V| D::radial(p) > edge || D::z(p) < floor;
+    if !g.pos[n0..].iter().any(gone) {
         return;
     }
-    let flags: Vec<bool> = (0..g.len())
-        .map(|i| i >= n0 && D::radial(&g.pos[i]) > edge)
-        .collect();
+    let flags: Vec<bool> = (0..g.len()).map(|i| i >= n0 && gone(&g.pos[i])).collect();
     for (i, &f) in flags.iter().enumerate() {
         if f {
             w.removed.push((g.id[i], w.time));

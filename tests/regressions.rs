@@ -1,0 +1,155 @@
+//! Regression tests, each named after what broke or what must never break.
+
+use heapflow::dem::base::base_grains;
+use heapflow::dem::contact::{ContactLaw, collision_time, eta_for_restitution};
+use heapflow::dem::dim::{Dim, Dim2, Dim3, Quantity};
+use heapflow::dem::pile::{FillSpec, random_fill};
+use heapflow::dem::{GrainInit, Grains, Kind, World};
+
+fn law() -> ContactLaw {
+    ContactLaw {
+        kn: 1e4,
+        kt: 2.0 / 7.0 * 1e4,
+        eta_n: eta_for_restitution(1e4, 0.8),
+        mu: 0.8,
+    }
+}
+
+/// A small random pile collapsing on a base of half-width `r`, grains falling off.
+fn collapsing_pile<D: Dim>(r: f64, skin: f64, seed: u64) -> World<D> {
+    let mut init = base_grains::<D>(r, 0);
+    let spec = FillSpec {
+        radius: r,
+        slope: 0.9,
+        packing_fraction: if D::D == 2 { 0.75 } else { 0.55 },
+        size_ratio: 0.7071,
+        seed,
+    };
+    let first = init.len() as u32;
+    init.extend(random_fill::<D>(&spec, first).unwrap());
+    let l = law();
+    let dt = 0.05 * collision_time(l.kn, l.eta_n, 0.25).unwrap();
+    let mut w = World::new(Grains::new(&init), l, dt, skin);
+    w.edge = Some(r);
+    w
+}
+
+/// Found on paper_2d.yaml: right after grains fell off the edge the neighbour list was
+/// stale, the energy check counted no elastic energy, took that as its reference and
+/// called the next check's (correct) energy a blow-up.
+#[test]
+fn energy_check_after_edge_removal_is_not_a_blowup() {
+    let mut w = collapsing_pile::<Dim2>(12.0, 0.3, 3);
+    w.limits.energy_every = 1;
+    for _ in 0..40_000 {
+        w.step().unwrap();
+    }
+    assert!(
+        !w.removed.is_empty(),
+        "the test needs grains to fall off the edge"
+    );
+}
+
+/// Contact history is keyed by grain ids, so rebuilding the list every step (a tiny skin)
+/// or rarely (a large one), with grains removed on the way, gives the same trajectory
+/// to the last bit.
+#[test]
+fn contact_history_survives_rebuilds_and_removals() {
+    fn run<D: Dim>(skin: f64) -> (World<D>, u64) {
+        let mut w = collapsing_pile::<D>(10.0, skin, 5);
+        for _ in 0..15_000 {
+            w.step().unwrap();
+        }
+        let builds = w.nlist.builds;
+        (w, builds)
+    }
+    fn same<D: Dim>() {
+        let (a, ba) = run::<D>(0.5);
+        let (b, bb) = run::<D>(0.01);
+        assert!(
+            bb > 5 * ba,
+            "{}D: the small skin must rebuild far more often ({bb} vs {ba})",
+            D::D
+        );
+        assert!(
+            !a.removed.is_empty(),
+            "{}D: grains must have been removed",
+            D::D
+        );
+        assert_eq!(a.removed, b.removed);
+        assert_eq!(a.grains.id, b.grains.id);
+        for i in 0..a.grains.len() {
+            assert!(
+                a.grains.pos[i] == b.grains.pos[i] && a.grains.vel[i] == b.grains.vel[i],
+                "{}D: grain {} differs: {:?} vs {:?}",
+                D::D,
+                a.grains.id[i],
+                a.grains.pos[i],
+                b.grains.pos[i]
+            );
+        }
+        // And the history really was in use.
+        assert!(a.nlist.active_history() > a.grains.n_free() / 2);
+    }
+    same::<Dim2>();
+    same::<Dim3>();
+}
+
+/// Found on a small 3D pile: a grain slipped off the jagged rim of the square-lattice
+/// base at r < R, fell forever and ended the run as a "runaway". Anything below the
+/// base has left the disk.
+#[test]
+fn grain_falling_below_the_3d_base_is_removed() {
+    let mut init = base_grains::<Dim3>(5.0, 0);
+    init.push(GrainInit {
+        id: 1000,
+        pos: Dim3::vec(0.0, 0.0, -3.0),
+        vel: Dim3::vec(0.0, 0.0, -1.0),
+        omega: Dim3::ang(0.0, 0.0, 0.0),
+        diameter: 1.0,
+        kind: Kind::Free,
+    });
+    let mut w = World::new(Grains::new(&init), law(), 1e-3, 0.3);
+    w.edge = Some(5.0);
+    w.step().unwrap();
+    assert_eq!(w.grains.n_free(), 0);
+    assert_eq!(w.removed.len(), 1);
+    assert_eq!(w.removed[0].0, 1000);
+}
+
+/// 1 and 2 threads give the same state to the last bit (no order-dependent sums).
+#[test]
+fn thread_count_does_not_change_results() {
+    fn run<D: Dim>(threads: usize) -> World<D> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut w = collapsing_pile::<D>(14.0, 0.3, 9);
+            for _ in 0..5_000 {
+                w.step().unwrap();
+            }
+            w
+        })
+    }
+    let (a, b) = (run::<Dim3>(1), run::<Dim3>(2));
+    assert_eq!(a.grains.id, b.grains.id);
+    assert!(a.grains.pos.iter().zip(&b.grains.pos).all(|(p, q)| p == q));
+    assert!(
+        a.grains
+            .omega
+            .iter()
+            .zip(&b.grains.omega)
+            .all(|(p, q)| p == q)
+    );
+    assert!(
+        a.nlist
+            .history
+            .iter()
+            .zip(&b.nlist.history)
+            .all(|(p, q)| p == q)
+    );
+    let moved: f64 = a.grains.vel.iter().map(|v| v.norm2()).sum();
+    assert!(moved > 0.0);
+}
