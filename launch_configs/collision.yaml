@@ -12,6 +12,7 @@ heapflow_sim:
     dimension: 2
     seed: 1
     duration_s: 0.05             # simulated time, s (no ramp: ramp_s = 0)
+    grains_topic_rate_hz: 10000.0   # /grains every 0.1 ms: the collision is resolved in the bag
     grain: {diameter_mm: 0.5}    # d, the unit of k_n
     contact: {k_n: 1.0e4, kt_over_kn: 0.2857, friction: 0.8, restitution: 0.8}  # k_n in m g / d
     integrator: {dt_over_tcol: 0.01}   # fine steps: t_col / 100

@@ -242,6 +242,58 @@ mod tests {
     }
 
     #[test]
+    fn noise_and_dropouts_have_the_configured_statistics() {
+        let mut scene = Scene::default();
+        scene.profiler.noise_um = 20.0;
+        scene.profiler.dropout_prob = 0.1;
+        let mut p = Profiler::new(&scene);
+        let base = Grains::<Dim2>::new(&crate::dem::base::base_grains::<Dim2>(80.0, 0));
+        let u = units();
+        let clean = p.heights(&base, &u);
+        let (mut n, mut nan, mut s2) = (0usize, 0usize, 0.0f64);
+        for _ in 0..50 {
+            let scan = p.scan(&base, &u, Header::default());
+            for (h, c) in scan.heights.iter().zip(&clean) {
+                n += 1;
+                if h.is_nan() {
+                    nan += 1;
+                } else {
+                    s2 += (*h as f64 - c).powi(2);
+                }
+            }
+            assert!(
+                scan.heights
+                    .iter()
+                    .zip(&scan.intensities)
+                    .all(|(h, i)| h.is_nan() == (*i == 0.0))
+            );
+        }
+        let sigma = (s2 / (n - nan) as f64).sqrt();
+        assert!((sigma - 20e-6).abs() < 1e-6, "sigma = {sigma}");
+        let frac = nan as f64 / n as f64;
+        assert!((frac - 0.1).abs() < 0.01, "dropout fraction {frac}");
+    }
+
+    #[test]
+    fn heights_outside_the_measuring_range_are_no_return() {
+        let mut scene = Scene::default();
+        scene.profiler.z_max_mm = 1.0;
+        let mut p = Profiler::new(&scene);
+        let g = Grains::<Dim2>::new(&[GrainInit {
+            id: 0,
+            pos: Dim2::vec(10.0, 0.0, 3.0),
+            vel: Dim2::vec(0.0, 0.0, 0.0),
+            omega: 0.0,
+            diameter: 1.0,
+            kind: Kind::Free,
+        }]);
+        let scan = p.scan(&g, &units(), Header::default());
+        assert!(scan.heights[100].is_nan(), "1.75 mm is above z_max = 1 mm");
+        assert_eq!(scan.heights.len(), 800);
+        assert_eq!(scan.x_increment, 50e-6);
+    }
+
+    #[test]
     fn slope_fit_recovers_a_line() {
         let pts: Vec<(f64, f64)> = (0..50)
             .map(|k| (k as f64, 30.0 - 0.35 * k as f64))

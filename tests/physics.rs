@@ -252,3 +252,40 @@ fn grain_on_incline_sticks_below_friction_angle_and_slides_above() {
         }
     }
 }
+
+/// The shipped two-grain scene, end to end through the bag: the grains' velocities on
+/// /grains before and after the collision give e = 0.8.
+#[test]
+fn collision_scene_bag_shows_the_restitution() {
+    use heapflow::bag::BagReader;
+    use heapflow::msgs::PointCloud2;
+    use heapflow::run::{RunOptions, run_to_bag};
+    use heapflow::scene::Scene;
+    let scene = Scene::from_file("launch_configs/collision.yaml".as_ref()).unwrap();
+    let dir = std::env::temp_dir().join(format!("heapflow-collision-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let opts = RunOptions {
+        quiet: true,
+        ..Default::default()
+    };
+    run_to_bag(&scene, &dir, &opts).unwrap();
+    let clouds = BagReader::open(&dir)
+        .unwrap()
+        .read::<PointCloud2>("/grains")
+        .unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    let vx = |c: &PointCloud2, k: usize| {
+        let o = k * c.point_step as usize + 12;
+        f32::from_le_bytes(c.data[o..o + 4].try_into().unwrap()) as f64
+    };
+    let rel = |c: &PointCloud2| vx(c, 1) - vx(c, 0);
+    let (first, last) = (&clouds.first().unwrap().1, &clouds.last().unwrap().1);
+    assert_eq!(first.width, 2);
+    let (before, after) = (rel(first), rel(last));
+    assert!(
+        (before + 0.020).abs() < 1e-6,
+        "approach at 20 mm/s, got {before}"
+    );
+    let e = -after / before;
+    assert!((e - 0.8).abs() < 0.008, "restitution from the bag: {e}");
+}

@@ -153,3 +153,79 @@ fn thread_count_does_not_change_results() {
     let moved: f64 = a.grains.vel.iter().map(|v| v.norm2()).sum();
     assert!(moved > 0.0);
 }
+
+fn two_grains(v: f64, kn: f64, eta_n: f64) -> World<Dim2> {
+    let gs = [
+        GrainInit::<Dim2> {
+            id: 7,
+            pos: Dim2::vec(-0.6, 0.0, 0.0),
+            vel: Dim2::vec(v, 0.0, 0.0),
+            omega: 0.0,
+            diameter: 1.0,
+            kind: Kind::Free,
+        },
+        GrainInit::<Dim2> {
+            id: 8,
+            pos: Dim2::vec(0.6, 0.0, 0.0),
+            vel: Dim2::vec(-v, 0.0, 0.0),
+            omega: 0.0,
+            diameter: 1.0,
+            kind: Kind::Free,
+        },
+    ];
+    let l = ContactLaw {
+        kn,
+        kt: 0.0,
+        eta_n,
+        mu: 0.0,
+    };
+    let mut w = World::new(Grains::new(&gs), l, 1e-4, 0.3);
+    w.gravity = Dim2::vec(0.0, 0.0, 0.0);
+    w
+}
+
+fn first_blowup(w: &mut World<Dim2>, steps: usize) -> heapflow::dem::BlowUp {
+    for _ in 0..steps {
+        if let Err(b) = w.step() {
+            return b;
+        }
+    }
+    panic!("no blow-up in {steps} steps");
+}
+
+/// Each blow-up check fires, and names the step and a grain.
+#[test]
+fn blowup_checks_stop_the_run_and_name_the_grain() {
+    use heapflow::dem::BlowUpKind;
+    // Soft springs and a fast impact: the overlap passes 10 % of d.
+    let mut w = two_grains(5.0, 100.0, 0.0);
+    let b = first_blowup(&mut w, 10_000);
+    assert!(
+        matches!(b.kind, BlowUpKind::Overlap { overlap, .. } if overlap > 0.1),
+        "{b:?}"
+    );
+    assert!(b.grain == Some(7) || b.grain == Some(8));
+    assert!(b.step > 0 && b.time > 0.0);
+
+    // Negative damping pumps energy in with nothing driving: energy growth.
+    let mut w = two_grains(0.5, 1e4, -5.0);
+    w.limits.energy_every = 10;
+    let b = first_blowup(&mut w, 100_000);
+    assert!(
+        matches!(
+            b.kind,
+            BlowUpKind::EnergyGrowth { .. } | BlowUpKind::Runaway { .. }
+        ),
+        "{b:?}"
+    );
+
+    // A non-finite velocity is caught at the end of the step it appears in.
+    let mut w = two_grains(0.1, 1e4, 1.0);
+    w.step().unwrap();
+    w.grains.vel[1] = Dim2::vec(f64::NAN, 0.0, 0.0);
+    let b = first_blowup(&mut w, 1);
+    assert_eq!(b.kind, BlowUpKind::NonFinite);
+    // The NaN reaches its contact partner within the same step; either may be named.
+    assert!(b.grain == Some(7) || b.grain == Some(8), "{b:?}");
+    assert_eq!(b.step, 2);
+}

@@ -326,13 +326,12 @@ fn one_and_two_threads_write_identical_bags() {
         "2D: --seed 2 gave the same bag as seed 1"
     );
 
-    // A small cone of spheres; the fill stays inside the disk (see the report on
-    // grains falling past the rim of a small 3D base).
+    // A small cone of spheres (about 180 on a disk of R = 3 mm).
     let d3 = write_scene(
         w,
         "small_3d.yaml",
         "    dimension: 3\n    duration_s: 0.1\n    base: {radius_mm: 3.0}\n    \
-         pile: {fill_slope: 0.6, fill_radius_mm: 2.0}\n",
+         pile: {fill_slope: 0.6}\n",
     );
     let one = run_into(w, "3d_t1", &d3, &["--threads", "1"]);
     let two = run_into(w, "3d_t2", &d3, &["--threads", "2"]);
