@@ -76,10 +76,20 @@ struct SimArgs {
 }
 
 fn load_scene(path: Option<&Path>) -> Result<Scene> {
-    Ok(match path {
-        Some(p) => Scene::from_file(p)?,
-        None => Scene::from_yaml_str(DEFAULT_SCENE, "embedded default.yaml")?,
-    })
+    let (scene, origin) = match path {
+        Some(p) => (Scene::from_file(p)?, p.display().to_string()),
+        None => (
+            Scene::from_yaml_str(DEFAULT_SCENE, "embedded default.yaml")?,
+            "embedded default.yaml".to_string(),
+        ),
+    };
+    // The time-step rule needs the collision time; check it here so the error names
+    // the file.
+    heapflow::sim::time_step(&scene).map_err(|mut e| {
+        e.origin = origin;
+        e
+    })?;
+    Ok(scene)
 }
 
 fn override_key(scene: &mut Scene, key: &str, flag: &str, v: ParamValue) -> Result<()> {
@@ -159,6 +169,20 @@ fn sim(args: SimArgs) -> Result<()> {
         r.particle_steps_per_s,
         r.grains_at_end
     );
+    let t = &r.timers;
+    let total = t.total().as_secs_f64().max(1e-9);
+    let pct = |d: std::time::Duration| 100.0 * d.as_secs_f64() / total;
+    eprintln!(
+        "stages (settling + run, {:.1} s): integrate {:.0} %, neighbours {:.0} %, forces {:.0} %, \
+         boundary {:.0} %, checks {:.0} %, output {:.0} %",
+        total,
+        pct(t.integrate),
+        pct(t.neighbours),
+        pct(t.forces),
+        pct(t.boundary),
+        pct(t.checks),
+        pct(t.output)
+    );
     eprintln!(
         "bag: {} ({} messages)",
         r.bag.dir.display(),
@@ -173,8 +197,15 @@ fn sim(args: SimArgs) -> Result<()> {
     Ok(())
 }
 
-fn main() -> Result<()> {
-    let cli = Cli::parse();
+fn main() {
+    // Errors are for users: the message and its causes, no backtrace.
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
     match cli.command {
         None => sim(SimArgs::default()),
         Some(Command::Sim(a)) => sim(a),

@@ -141,7 +141,8 @@ pub struct ProfileScan {
 }
 
 /// `heapflow_msgs/msg/VibrationState`: the state of the vibrating disk,
-/// z_b(t) = ramp(t) A sin(2 pi f t). See `msg/msg/VibrationState.msg`.
+/// z_b(s) = ramp(s) A sin(2 pi f s), s = time since the start of the ramp. See
+/// `msg/msg/VibrationState.msg`.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct VibrationState {
     /// Stamp: simulated time on the bag's clock (0 at the start of the ramp).
@@ -162,7 +163,7 @@ pub struct VibrationState {
     pub displacement: f64,
     /// [m/s] base velocity dz_b/dt.
     pub velocity: f64,
-    /// [rad] vibration phase 2 pi f t, wrapped to [0, 2 pi).
+    /// [rad] vibration phase 2 pi f s (s: time since the ramp start), wrapped to [0, 2 pi).
     pub phase: f64,
     /// [1] free grains still on the disk.
     pub grains_on_disk: u32,

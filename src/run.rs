@@ -95,6 +95,9 @@ pub enum RunError {
     /// Thread pool could not be built.
     #[error("thread pool: {0}")]
     Threads(String),
+    /// The output directory cannot take a bag.
+    #[error("{0}")]
+    Output(String),
 }
 
 struct Bar {
@@ -178,19 +181,32 @@ struct Topics {
     grains: Option<TopicHandle<PointCloud2>>,
 }
 
+/// Refuses an output directory that exists and is not empty, before any work is done.
+fn check_output_dir(out: &Path) -> Result<(), RunError> {
+    match std::fs::read_dir(out) {
+        Ok(entries) => {
+            let mut entries = entries;
+            if entries.next().is_some() {
+                return Err(RunError::Output(format!(
+                    "bag directory {} already exists and is not empty; choose a new --out",
+                    out.display()
+                )));
+            }
+            Ok(())
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(RunError::Output(format!(
+            "bag directory {}: {e}",
+            out.display()
+        ))),
+    }
+}
+
 fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunReport, RunError> {
-    // Create the bag first: a bad output directory should fail before minutes of settling.
-    let mut bag = BagWriter::create(out)?;
-    let topics = Topics {
-        profile: bag.add_topic(topics::PROFILE, TOPIC_QOS)?,
-        vibration: bag.add_topic(topics::VIBRATION, TOPIC_QOS)?,
-        clock: bag.add_topic(topics::CLOCK, TOPIC_QOS)?,
-        grains: if scene.grains_topic_rate_hz > 0.0 {
-            Some(bag.add_topic(topics::GRAINS, TOPIC_QOS)?)
-        } else {
-            None
-        },
-    };
+    // A bad output directory should fail before minutes of settling, but the bag is
+    // only created once the scene has been accepted and the pile is ready, so a refused
+    // run leaves nothing behind.
+    check_output_dir(out)?;
     let mut bar = Bar::new(opts.quiet);
     let t_settle = Instant::now();
     let start = match &opts.load_pile {
@@ -208,6 +224,17 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
     if let Some(p) = &opts.save_pile {
         sim.save_pile(p)?;
     }
+    let mut bag = BagWriter::create(out)?;
+    let topics = Topics {
+        profile: bag.add_topic(topics::PROFILE, TOPIC_QOS)?,
+        vibration: bag.add_topic(topics::VIBRATION, TOPIC_QOS)?,
+        clock: bag.add_topic(topics::CLOCK, TOPIC_QOS)?,
+        grains: if scene.grains_topic_rate_hz > 0.0 {
+            Some(bag.add_topic(topics::GRAINS, TOPIC_QOS)?)
+        } else {
+            None
+        },
+    };
     let grains_at_start = sim.world.grains.n_free();
     let total_s = scene.vibration.ramp_s + scene.duration_s;
     let t_run = Instant::now();

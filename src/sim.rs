@@ -233,7 +233,6 @@ pub struct Simulation<D: Dim> {
     steps_per_scan: u64,
     removed_at_start: usize,
     vib_started: bool,
-    step_at_start: u64,
     total_steps: u64,
     profile: Option<Schedule>,
     vibration: Option<Schedule>,
@@ -306,6 +305,9 @@ impl<D: Dim> Simulation<D> {
                 let (grains, history) = snapshot::load::<D>(path, &pile_fingerprint(scene))?;
                 let mut w = World::new(grains, step.law, dt, scene.integrator.skin_d);
                 w.nlist.set_pending_history(history);
+                // The saved forces are those of the saved state: priming again would
+                // advance the contact history by one extra step.
+                w.primed = true;
                 w
             }
             Start::Build => {
@@ -385,7 +387,6 @@ impl<D: Dim> Simulation<D> {
             steps_per_scan,
             removed_at_start: 0,
             vib_started: false,
-            step_at_start: 0,
             total_steps,
             profile: Schedule::new(scene.profiler.rate_hz),
             vibration: Schedule::new(scene.vibration_rate_hz),
@@ -412,7 +413,11 @@ impl<D: Dim> Simulation<D> {
 
     /// Steps taken in the vibration run so far.
     pub fn run_steps(&self) -> u64 {
-        self.world.steps - self.step_at_start
+        if self.vib_started {
+            self.world.steps
+        } else {
+            0
+        }
     }
 
     /// Bag time [s]: 0 at the start of the ramp.
@@ -434,7 +439,6 @@ impl<D: Dim> Simulation<D> {
             v.ramp_s / tau,
         );
         self.removed_at_start = self.world.removed.len();
-        self.step_at_start = self.world.steps;
         self.vib_started = true;
     }
 
@@ -608,7 +612,7 @@ pub fn pile_fingerprint(scene: &Scene) -> Vec<(String, String)> {
         .params()
         .into_iter()
         .filter(|(k, _)| keys(k))
-        .map(|(k, v)| (k, format!("{v:?}")))
+        .map(|(k, v)| (k, v.to_string()))
         .collect();
     // Resolved defaults matter, not whether they were written out.
     out.push((

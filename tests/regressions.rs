@@ -22,7 +22,7 @@ fn collapsing_pile<D: Dim>(r: f64, skin: f64, seed: u64) -> World<D> {
         radius: r,
         slope: 0.9,
         packing_fraction: if D::D == 2 { 0.75 } else { 0.55 },
-        size_ratio: 0.7071,
+        size_ratio: std::f64::consts::FRAC_1_SQRT_2,
         seed,
     };
     let first = init.len() as u32;
@@ -127,6 +127,11 @@ fn thread_count_does_not_change_results() {
             .unwrap();
         pool.install(|| {
             let mut w = collapsing_pile::<D>(14.0, 0.3, 9);
+            // Split the work finely, so two threads really share every stage.
+            w.par = heapflow::dem::world::Parallelism {
+                grains_per_task: 64,
+                pair_chunks_per_task: 1,
+            };
             for _ in 0..5_000 {
                 w.step().unwrap();
             }

@@ -10,13 +10,13 @@ mod common;
 
 use common::ScratchDir;
 use heapflow::bag::BagReader;
-use heapflow::msgs::{Clock, ProfileScan, VibrationState};
+use heapflow::msgs::{Clock, PointCloud2, ProfileScan, VibrationState};
 use serde_json::Value;
 use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-/// Profiles at 50 Hz, /vibration at 50 Hz, /clock at 100 Hz (the scene defaults).
+/// Profiles at 50 Hz, /vibration at 1 kHz, /clock at 100 Hz (the scene defaults).
 const PROFILE_NS: u64 = 20_000_000;
 const CLOCK_NS: u64 = 10_000_000;
 /// The default scene's ramp [ms].
@@ -188,7 +188,8 @@ fn default_scene_bag_decodes_and_keeps_the_paper_clock() {
     let n_clock = 1 + (RAMP_MS + duration_ms) * 100 / 1000;
     assert_eq!(n_profiles, 28);
     assert_eq!(peer_count(&v, "/profile"), n_profiles);
-    assert_eq!(peer_count(&v, "/vibration"), n_profiles);
+    let n_vib = 1 + (RAMP_MS + duration_ms);
+    assert_eq!(peer_count(&v, "/vibration"), n_vib);
     assert_eq!(peer_count(&v, "/clock"), n_clock);
     for topic in ["/profile", "/vibration", "/clock"] {
         let t = &v["topics"][topic];
@@ -245,8 +246,9 @@ fn default_scene_bag_decodes_and_keeps_the_paper_clock() {
     }
     let vib = r.read::<VibrationState>("/vibration").unwrap();
     assert_eq!(vib[0].1.t, -0.25, "/vibration.t starts at -ramp_s");
+    assert_eq!(vib.len() as u64, n_vib);
     for (k, (log_ns, m)) in vib.iter().enumerate() {
-        let tb = k as u64 * PROFILE_NS;
+        let tb = k as u64 * 1_000_000;
         assert_eq!(
             (*log_ns, stamp_ns(m.header.stamp)),
             (tb, tb),
@@ -257,11 +259,19 @@ fn default_scene_bag_decodes_and_keeps_the_paper_clock() {
             "vibration {k}"
         );
         assert!((m.gamma - 6.44).abs() < 0.01 && (m.v_vib - 0.0503).abs() < 1e-4);
-        let ramp = (tb as f64 * 1e-9 / 0.25).min(1.0);
+        let s = tb as f64 * 1e-9;
+        let ramp = (s / 0.25).min(1.0);
         assert!(
             (m.ramp - ramp).abs() < 1e-9,
             "vibration {k}: ramp {}",
             m.ramp
+        );
+        // z_b = ramp A sin(2 pi f s): resolved at 1 kHz, not aliased.
+        let zb = ramp * 4e-5 * (2.0 * std::f64::consts::PI * 200.0 * s).sin();
+        assert!(
+            (m.displacement - zb).abs() < 1e-12,
+            "vibration {k}: z_b {} vs {zb}",
+            m.displacement
         );
     }
     let clock = r.read::<Clock>("/clock").unwrap();
@@ -704,16 +714,79 @@ fn a_pile_from_another_scene_or_a_damaged_pile_is_refused() {
     sim_with(&scene, &pile, "bag_ok").expect_ok();
 }
 
-/// g. The two-grain validation scene runs and its bag decodes.
+/// /grains, when a scene asks for it: one PointCloud2 per period with every free grain
+/// in SI units, decoded alike by both readers.
+#[test]
+fn grains_topic_carries_every_grain_in_si_units() {
+    let work = ScratchDir::new("e2e_grains");
+    let w = work.path();
+    let scene = write_scene(
+        w,
+        "grains.yaml",
+        "    duration_s: 0.05\n    base: {radius_mm: 10.0}\n    grains_topic_rate_hz: 10.0\n",
+    );
+    let bag = run_into(w, "grains", &scene, &[]);
+    let v = peer_check(&bag, w);
+    assert_eq!(
+        peer_topics(&v),
+        ["/clock", "/grains", "/profile", "/vibration"]
+    );
+    assert_eq!(peer_count(&v, "/grains"), 1 + (RAMP_MS + 50) * 10 / 1000);
+    let names: Vec<&str> = v["topics"]["/grains"]["mcap"]["cloud"]["fields"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["x", "y", "z", "vx", "vy", "vz", "diameter", "id"]);
+
+    let r = BagReader::open(&bag).unwrap();
+    let vib = r.read::<VibrationState>("/vibration").unwrap();
+    for (k, (t, c)) in r.read::<PointCloud2>("/grains").unwrap().iter().enumerate() {
+        assert_eq!(*t, k as u64 * 100_000_000, "cloud {k}");
+        let on_disk = vib.iter().find(|(tv, _)| tv == t).unwrap().1.grains_on_disk;
+        assert_eq!(
+            c.width, on_disk,
+            "cloud {k}: one point per grain on the disk"
+        );
+        assert_eq!((c.height, c.point_step), (1, 32));
+        assert_eq!(c.data.len(), 32 * c.width as usize);
+        for p in c.data.chunks_exact(32) {
+            let f = |i| point_f32(p, i);
+            let (x, y, z, d) = (f(0), f(1), f(2), f(6));
+            assert!(x.abs() <= 0.010 + 1e-6, "cloud {k}: x = {x} m off the disk");
+            assert_eq!(y, 0.0, "cloud {k}: 2D grains lie in the x-z plane");
+            assert!(z > 0.0 && z < 0.02, "cloud {k}: z = {z} m");
+            assert!(
+                (0.35e-3..=0.5e-3 + 1e-9).contains(&d),
+                "cloud {k}: d = {d} m"
+            );
+        }
+    }
+}
+
+/// Little-endian f32 field `i` (4-byte slot) of a 32-byte /grains point.
+fn point_f32(p: &[u8], i: usize) -> f32 {
+    f32::from_le_bytes(p[4 * i..4 * i + 4].try_into().unwrap())
+}
+
+fn point_id(p: &[u8]) -> u32 {
+    u32::from_le_bytes(p[28..32].try_into().unwrap())
+}
+
+/// g. The two-grain validation scene runs, its bag decodes, and (when the scene records
+/// /grains, as the shipped one does) the rebound in the bag has the scene's restitution.
 #[test]
 fn collision_scene_runs_and_decodes() {
     let work = ScratchDir::new("e2e_collision");
+    let path = launch_config("collision.yaml");
+    let scene = heapflow::scene::Scene::from_file(&path).unwrap();
     let bag = work.path().join("collision_bag");
     heapflow(
         work.path(),
         &[
             "sim".as_ref(),
-            launch_config("collision.yaml").as_os_str(),
+            path.as_os_str(),
             "--out".as_ref(),
             bag.as_os_str(),
             "--quiet".as_ref(),
@@ -721,13 +794,11 @@ fn collision_scene_runs_and_decodes() {
     )
     .expect_ok();
     let v = peer_check(&bag, work.path());
-    assert_eq!(peer_topics(&v), ["/clock", "/profile", "/vibration"]);
-    // duration 0.05 s, no ramp: scans at 0, 20 and 40 ms.
-    assert_eq!(peer_count(&v, "/profile"), 3);
-    let vib = BagReader::open(&bag)
-        .unwrap()
-        .read::<VibrationState>("/vibration")
-        .unwrap();
+    let dur_ms = (scene.duration_s * 1000.0).round() as u64;
+    // No ramp: scans at 0, 20, 40 ms for 50 ms.
+    assert_eq!(peer_count(&v, "/profile"), 1 + dur_ms * 50 / 1000);
+    let r = BagReader::open(&bag).unwrap();
+    let vib = r.read::<VibrationState>("/vibration").unwrap();
     assert_eq!(vib[0].1.t, 0.0, "no ramp: the paper's t starts at 0");
     for (k, (_, m)) in vib.iter().enumerate() {
         assert_eq!(
@@ -736,10 +807,38 @@ fn collision_scene_runs_and_decodes() {
             "vibration {k}"
         );
         assert_eq!((m.amplitude, m.displacement), (0.0, 0.0), "vibration {k}");
-        if k > 0 {
-            assert_eq!(m.ramp, 1.0, "vibration {k}: no ramp");
-        }
+        assert_eq!(
+            m.ramp, 1.0,
+            "vibration {k}: no ramp, full amplitude from t = 0"
+        );
     }
+    if scene.grains_topic_rate_hz == 0.0 {
+        assert_eq!(peer_topics(&v), ["/clock", "/profile", "/vibration"]);
+        return;
+    }
+    let clouds = r.read::<PointCloud2>("/grains").unwrap();
+    let want = 1 + (scene.duration_s * scene.grains_topic_rate_hz + 1e-9).floor() as usize;
+    assert_eq!(clouds.len(), want);
+    // vx of grain ids (lower, higher) in a cloud [m/s].
+    let vx = |c: &PointCloud2| {
+        let mut pts: Vec<(u32, f32)> = c
+            .data
+            .chunks_exact(32)
+            .map(|p| (point_id(p), point_f32(p, 3)))
+            .collect();
+        assert_eq!(pts.len(), 2);
+        pts.sort_by_key(|p| p.0);
+        (f64::from(pts[0].1), f64::from(pts[1].1))
+    };
+    let (a0, b0) = vx(&clouds[0].1);
+    let (a1, b1) = vx(&clouds[clouds.len() - 1].1);
+    assert!(b0 - a0 < 0.0, "the grains approach: {a0} {b0}");
+    let e = (b1 - a1) / (a0 - b0);
+    let want_e = scene.contact.restitution;
+    assert!(
+        (e - want_e).abs() < 0.01 * want_e,
+        "restitution from the bag {e}, scene {want_e}"
+    );
 }
 
 /// h. `heapflow scene-keys` prints exactly the generated table of docs/scene.md.

@@ -39,8 +39,9 @@ impl Drive {
     pub fn ramp_factor(&self, t: f64) -> f64 {
         match self.since_start(t) {
             None => 0.0,
+            Some(_) if self.ramp <= 0.0 => 1.0,
             Some(s) if s <= 0.0 => 0.0,
-            Some(s) if self.ramp <= 0.0 || s >= self.ramp => 1.0,
+            Some(s) if s >= self.ramp => 1.0,
             Some(s) => s / self.ramp,
         }
     }

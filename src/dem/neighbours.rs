@@ -141,22 +141,23 @@ impl<D: Dim> NeighbourList<D> {
     }
 
     /// Largest squared displacement of a free grain since the last build [d^2].
-    fn max_displacement2(&self, grains: &Grains<D>) -> f64 {
+    fn max_displacement2(&self, grains: &Grains<D>, per_task: usize) -> f64 {
         let n0 = grains.n_static;
         grains.pos[n0..]
             .par_iter()
             .zip(self.pos_at_build[n0..].par_iter())
-            .with_min_len(4096)
+            .with_min_len(per_task)
             .map(|(p, q)| (*p - *q).norm2())
             .reduce(|| 0.0, f64::max)
     }
 
     /// Rebuilds when the list is invalid or a grain moved more than skin/2. Returns true
     /// when it rebuilt.
-    pub fn update(&mut self, grains: &Grains<D>) -> bool {
+    /// `per_task`: grains per parallel task in the displacement check.
+    pub fn update(&mut self, grains: &Grains<D>, per_task: usize) -> bool {
         if self.valid && self.pos_at_build.len() == grains.len() {
             let lim = 0.5 * self.skin;
-            if self.max_displacement2(grains) <= lim * lim {
+            if self.max_displacement2(grains, per_task) <= lim * lim {
                 return false;
             }
         }

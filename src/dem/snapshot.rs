@@ -4,7 +4,8 @@
 //!
 //! Layout (little-endian): magic `HFPILE01`, dimension (u32), the fingerprint (the scene
 //! keys the pile depends on, as text pairs), the grains (id, kind, diameter, position,
-//! velocity, angular velocity), the contact history (pair key, u), and an FNV-1a hash
+//! velocity, angular velocity, force, torque: velocity Verlet needs the forces of the
+//! state to take its next step), the contact history (pair key, u), and an FNV-1a hash
 //! of everything before it, so truncated or damaged files are refused instead of
 //! loading a different pile.
 
@@ -21,12 +22,12 @@ const MAGIC: &[u8; 8] = b"HFPILE01";
 #[derive(Debug, thiserror::Error)]
 pub enum SnapshotError {
     /// Reading or writing the file failed.
-    #[error("pile file {path}: {source}")]
+    #[error("pile file {path}: {error}")]
     Io {
         /// The file.
         path: String,
         /// The cause.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The file is not a heapflow pile, or is damaged.
     #[error("pile file {path}: {message}")]
@@ -174,15 +175,9 @@ pub fn save<D: Dim>(
             },
         );
         put_v::<D>(&mut o, &g.vel[i]);
-        let wv = g.omega[i];
-        if D::D == 3 {
-            let c = omega_components::<D>(&wv);
-            o.f64(c[0]);
-            o.f64(c[1]);
-            o.f64(c[2]);
-        } else {
-            o.f64(omega_components::<D>(&wv)[1]);
-        }
+        put_w::<D>(&mut o, &g.omega[i]);
+        put_v::<D>(&mut o, &g.force[i]);
+        put_w::<D>(&mut o, &g.torque[i]);
     }
     let hist = w.nlist.extract_history(g);
     o.u64(hist.len() as u64);
@@ -195,13 +190,33 @@ pub fn save<D: Dim>(
     let tmp = path.with_extension("tmp");
     let io = |e| SnapshotError::Io {
         path: path.display().to_string(),
-        source: e,
+        error: e,
     };
     let mut f = std::fs::File::create(&tmp).map_err(io)?;
     f.write_all(&o.0).map_err(io)?;
     f.sync_all().map_err(io)?;
     std::fs::rename(&tmp, path).map_err(io)?;
     Ok(())
+}
+
+fn put_w<D: Dim>(o: &mut Out, w: &D::W) {
+    let c = omega_components::<D>(w);
+    if D::D == 3 {
+        o.f64(c[0]);
+        o.f64(c[1]);
+        o.f64(c[2]);
+    } else {
+        o.f64(c[1]);
+    }
+}
+
+fn get_w<D: Dim>(i: &mut In) -> Result<D::W, SnapshotError> {
+    Ok(if D::D == 3 {
+        let (a, b, c) = (i.f64()?, i.f64()?, i.f64()?);
+        D::ang(a, b, c)
+    } else {
+        D::ang(0.0, i.f64()?, 0.0)
+    })
 }
 
 /// Components (wx, wy, wz) of an angular velocity; only wy is non-zero in 2D.
@@ -223,7 +238,7 @@ pub fn load<D: Dim>(
     let p = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|e| SnapshotError::Io {
         path: p.clone(),
-        source: e,
+        error: e,
     })?;
     let bad = |m: &str| SnapshotError::Format {
         path: p.clone(),
@@ -272,6 +287,7 @@ pub fn load<D: Dim>(
     }
     let n = i.u64()? as usize;
     let mut init = Vec::with_capacity(n);
+    let mut forces = Vec::with_capacity(n);
     for _ in 0..n {
         let id = i.u32()?;
         let kind = match i.u8()? {
@@ -283,12 +299,8 @@ pub fn load<D: Dim>(
         let diameter = i.f64()?;
         let pos = get_v::<D>(&mut i)?;
         let vel = get_v::<D>(&mut i)?;
-        let omega = if D::D == 3 {
-            let (a, b, c) = (i.f64()?, i.f64()?, i.f64()?);
-            D::ang(a, b, c)
-        } else {
-            D::ang(0.0, i.f64()?, 0.0)
-        };
+        let omega = get_w::<D>(&mut i)?;
+        forces.push((get_v::<D>(&mut i)?, get_w::<D>(&mut i)?));
         init.push(GrainInit {
             id,
             pos,
@@ -308,5 +320,13 @@ pub fn load<D: Dim>(
     if i.at != body.len() {
         return Err(bad("trailing bytes after the contact history"));
     }
-    Ok((Grains::new(&init), hist))
+    let mut grains = Grains::new(&init);
+    if grains.id.iter().zip(&init).any(|(id, gi)| *id != gi.id) {
+        return Err(bad("static grains are not stored first"));
+    }
+    for (k, (f, t)) in forces.into_iter().enumerate() {
+        grains.force[k] = f;
+        grains.torque[k] = t;
+    }
+    Ok((grains, hist))
 }

@@ -102,6 +102,27 @@ impl Default for CheckLimits {
     }
 }
 
+/// How finely the stages split their work over threads. Results never depend on it
+/// (chunk boundaries are fixed and every sum has a fixed order); only speed does. On
+/// small machines waking a second thread costs more than a few thousand grains' work,
+/// hence the large defaults.
+#[derive(Clone, Copy, Debug)]
+pub struct Parallelism {
+    /// Grains per parallel task in the per-grain stages (integration, gather, checks).
+    pub grains_per_task: usize,
+    /// Pair chunks (of 2048 pairs) per parallel task in the pair pass.
+    pub pair_chunks_per_task: usize,
+}
+
+impl Default for Parallelism {
+    fn default() -> Self {
+        Parallelism {
+            grains_per_task: 16_384,
+            pair_chunks_per_task: 16,
+        }
+    }
+}
+
 /// Per-pair scratch results of the force pass.
 #[derive(Clone, Copy, Debug)]
 pub struct PairOut<D: Dim> {
@@ -141,6 +162,8 @@ pub struct World<D: Dim> {
     pub limits: CheckLimits,
     /// Stage timers.
     pub timers: StageTimers,
+    /// Work splitting over threads.
+    pub par: Parallelism,
     /// Largest overlap seen in the last force pass [d].
     pub last_max_overlap: f64,
     /// Energy reference for the undriven energy check: (time, energy).
@@ -167,6 +190,7 @@ impl<D: Dim> World<D> {
             removed: Vec::new(),
             limits: CheckLimits::default(),
             timers: StageTimers::default(),
+            par: Parallelism::default(),
             last_max_overlap: 0.0,
             energy_ref: None,
             pair_out: Vec::new(),
@@ -174,13 +198,17 @@ impl<D: Dim> World<D> {
         }
     }
 
-    /// Starts the base drive now (the ramp begins at the current time).
+    /// Starts the base drive now: the world's clock and step count restart at 0 with the
+    /// ramp, so a run depends only on the state it starts from (a freshly settled pile
+    /// and the same pile loaded from a file continue identically).
     pub fn start_drive(&mut self, amplitude: f64, omega: f64, ramp: f64) {
+        self.time = 0.0;
+        self.steps = 0;
         self.drive = Drive {
             amplitude,
             omega,
             ramp,
-            start: Some(self.time),
+            start: Some(0.0),
         };
         if (self.nlist.base_margin - self.drive.reach()).abs() > 0.0 {
             self.nlist.base_margin = self.drive.reach();

@@ -773,11 +773,11 @@ static DESCRIPTORS: &[ParamDescriptor] = &[
     ),
     param!(
         "vibration_rate_hz",
-        Double(50.0),
+        Double(1000.0),
         "Hz",
         ParamRange::open_closed(0.0, 1e5),
         LIVE,
-        "rate of /vibration",
+        "rate of /vibration (well above the drive frequency, so the base motion is resolved)",
         |s| s.vibration_rate_hz
     ),
     param!(

@@ -12,14 +12,20 @@ pub fn after_step<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
     let g = &w.grains;
     let n0 = g.n_static;
     let vmax2 = w.limits.max_speed * w.limits.max_speed;
+    let bad_at = |i: usize| {
+        let v2 = g.vel[i].norm2();
+        v2.is_nan() || v2 > vmax2 || !g.pos[i].is_finite() || !g.omega[i].is_finite()
+    };
     // The first offending grain by index, so the report does not depend on threads.
-    let bad = (n0..g.len())
-        .into_par_iter()
-        .with_min_len(4096)
-        .find_first(|&i| {
-            let v2 = g.vel[i].norm2();
-            !(g.pos[i].is_finite() && v2.is_finite() && g.omega[i].is_finite()) || v2 > vmax2
-        });
+    let per_task = w.par.grains_per_task;
+    let bad = if g.len() - n0 < 4 * per_task {
+        (n0..g.len()).find(|&i| bad_at(i))
+    } else {
+        (n0..g.len())
+            .into_par_iter()
+            .with_min_len(per_task)
+            .find_first(|&i| bad_at(i))
+    };
     if let Some(i) = bad {
         let v2 = g.vel[i].norm2();
         let kind = if g.pos[i].is_finite() && v2.is_finite() && g.omega[i].is_finite() {

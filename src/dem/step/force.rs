@@ -8,10 +8,8 @@ use crate::dem::dim::{Dim, Quantity};
 use crate::dem::world::{BlowUp, BlowUpKind, PairOut, World};
 use rayon::prelude::*;
 
-/// Pairs per parallel task; fixed, so the reduction order is fixed too.
+/// Pairs per chunk; fixed, so the reduction order is fixed too.
 const PAIR_CHUNK: usize = 2048;
-/// Grains per parallel task in the gather.
-const GATHER_MIN: usize = 1024;
 
 /// Computes `grains.force` and `grains.torque` for the current positions and advances
 /// the contact history. Fails when an overlap exceeds the limit.
@@ -39,6 +37,7 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
         .par_chunks_mut(PAIR_CHUNK)
         .zip(w.pair_out.par_chunks_mut(PAIR_CHUNK))
         .enumerate()
+        .with_min_len(w.par.pair_chunks_per_task)
         .map(|(c, (hist, out))| {
             let k0 = c * PAIR_CHUNK;
             let mut i = first.partition_point(|&f| f as usize <= k0) - 1;
@@ -91,7 +90,7 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
         .par_iter_mut()
         .zip(torque.par_iter_mut())
         .enumerate()
-        .with_min_len(GATHER_MIN)
+        .with_min_len(w.par.grains_per_task)
         .for_each(|(i, (f, t))| {
             let mut fi = gravity * mass[i];
             let mut ti = D::W::zero();

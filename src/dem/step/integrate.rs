@@ -8,13 +8,11 @@ use crate::dem::grains::Kind;
 use crate::dem::world::World;
 use rayon::prelude::*;
 
-/// Free grains per parallel task.
-const MIN_LEN: usize = 2048;
-
 /// v += dt/2 F/m, x += dt v, w += dt/2 T/I; base grains to z_b(t + dt). Advances time.
 pub fn half_step<D: Dim>(w: &mut World<D>) {
     let dt = w.dt;
     let h = 0.5 * dt;
+    let min_len = w.par.grains_per_task;
     let g = &mut w.grains;
     let n0 = g.n_static;
     let t_new = w.time + dt;
@@ -33,7 +31,7 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
         .zip(vel.par_iter_mut())
         .zip(omega.par_iter_mut())
         .enumerate()
-        .with_min_len(MIN_LEN)
+        .with_min_len(min_len)
         .for_each(|(k, ((x, v), om))| {
             *v += force[k] * (h * im[k]);
             *x += *v * dt;
@@ -45,6 +43,7 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
 /// v += dt/2 F/m, w += dt/2 T/I with the forces of the new positions.
 pub fn final_step<D: Dim>(w: &mut World<D>) {
     let h = 0.5 * w.dt;
+    let min_len = w.par.grains_per_task;
     let g = &mut w.grains;
     let n0 = g.n_static;
     let (vel, omega) = (&mut g.vel[n0..], &mut g.omega[n0..]);
@@ -53,7 +52,7 @@ pub fn final_step<D: Dim>(w: &mut World<D>) {
     vel.par_iter_mut()
         .zip(omega.par_iter_mut())
         .enumerate()
-        .with_min_len(MIN_LEN)
+        .with_min_len(min_len)
         .for_each(|(k, (v, om))| {
             *v += force[k] * (h * im[k]);
             *om += torque[k] * (h * ii[k]);

@@ -6,5 +6,5 @@ use crate::dem::world::World;
 
 /// Checks displacements and rebuilds the list when needed.
 pub fn update<D: Dim>(w: &mut World<D>) {
-    w.nlist.update(&w.grains);
+    w.nlist.update(&w.grains, w.par.grains_per_task);
 }
