@@ -144,19 +144,7 @@ fn write_bag(dir: &Path) -> (u64, u64) {
 
 /// Runs bag_readers.py on `bag`; returns (exit success, printed output, JSON summary).
 fn peer_summary(bag: &Path, json: &Path) -> (bool, String, Value) {
-    let out = common::run_peer(
-        "bag_readers.py",
-        &[bag.as_os_str(), "--summary".as_ref(), json.as_os_str()],
-    );
-    let printed = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let text = std::fs::read_to_string(json)
-        .unwrap_or_else(|e| panic!("bag_readers.py wrote no summary ({e}):\n{printed}"));
-    let v: Value = serde_json::from_str(&text).unwrap();
-    (out.status.success(), printed, v)
+    common::bag_readers(bag, json)
 }
 
 fn stamp_json(t: Time) -> Value {

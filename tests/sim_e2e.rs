@@ -111,20 +111,9 @@ fn peer_check(bag: &Path, work: &Path) -> Value {
         "{}.peer.json",
         bag.file_name().unwrap().to_string_lossy()
     ));
-    let out = common::run_peer(
-        "bag_readers.py",
-        &[bag.as_os_str(), "--summary".as_ref(), json.as_os_str()],
-    );
-    let printed = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let text = std::fs::read_to_string(&json)
-        .unwrap_or_else(|e| panic!("bag_readers.py wrote no summary ({e}):\n{printed}"));
-    let v: Value = serde_json::from_str(&text).unwrap();
+    let (ok, printed, v) = common::bag_readers(bag, &json);
     assert!(
-        out.status.success() && v["ok"] == true,
+        ok && v["ok"] == true,
         "third-party readers rejected {}:\n{printed}",
         bag.display()
     );

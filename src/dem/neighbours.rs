@@ -81,6 +81,14 @@ impl<D: Dim> NeighbourList<D> {
         }
     }
 
+    /// Every listed pair as (i, j, pair index), in list order.
+    pub fn pairs(&self) -> impl Iterator<Item = (usize, usize, usize)> + '_ {
+        (0..self.first.len() - 1).flat_map(move |i| {
+            (self.first[i] as usize..self.first[i + 1] as usize)
+                .map(move |k| (i, self.partner[k] as usize, k))
+        })
+    }
+
     /// Number of pairs in the list.
     pub fn len(&self) -> usize {
         self.partner.len()
@@ -106,17 +114,14 @@ impl<D: Dim> NeighbourList<D> {
         if !self.valid {
             return out;
         }
-        for i in 0..self.first.len() - 1 {
-            for k in self.first[i] as usize..self.first[i + 1] as usize {
-                let u = self.history[k];
-                if u.norm2() > 0.0 {
-                    let j = self.partner[k] as usize;
-                    let (key, flip) = pair_key(grains.id[i], grains.id[j]);
-                    out.push(HistoryEntry {
-                        key,
-                        u: if flip { -u } else { u },
-                    });
-                }
+        for (i, j, k) in self.pairs() {
+            let u = self.history[k];
+            if u.norm2() > 0.0 {
+                let (key, flip) = pair_key(grains.id[i], grains.id[j]);
+                out.push(HistoryEntry {
+                    key,
+                    u: if flip { -u } else { u },
+                });
             }
         }
         out.sort_unstable_by_key(|h| h.key);

@@ -229,44 +229,29 @@ impl<D: Dim> World<D> {
             + self.elastic_energy()
     }
 
-    /// Energy stored in the contact springs [m g d].
-    pub fn elastic_energy(&self) -> f64 {
+    /// Overlap of every listed pair that touches, as (pair index, delta [d]).
+    fn touching(&self) -> impl Iterator<Item = (usize, f64)> + '_ {
         let g = &self.grains;
         let nl = &self.nlist;
-        if !nl.valid {
-            return 0.0;
-        }
-        let mut e = 0.0;
-        for i in 0..nl.first.len() - 1 {
-            for k in nl.first[i] as usize..nl.first[i + 1] as usize {
-                let j = nl.partner[k] as usize;
-                let delta = g.radius[i] + g.radius[j] - (g.pos[i] - g.pos[j]).norm2().sqrt();
-                if delta > 0.0 {
-                    e += 0.5 * self.law.kn * delta * delta
-                        + 0.5 * self.law.kt * nl.history[k].norm2();
-                }
-            }
-        }
-        e
+        // A stale list (right after a removal) no longer matches the store.
+        let pairs = nl.valid.then(|| nl.pairs()).into_iter().flatten();
+        pairs.filter_map(move |(i, j, k)| {
+            let delta = g.radius[i] + g.radius[j] - (g.pos[i] - g.pos[j]).norm2().sqrt();
+            (delta > 0.0).then_some((k, delta))
+        })
+    }
+
+    /// Energy stored in the contact springs [m g d].
+    pub fn elastic_energy(&self) -> f64 {
+        self.touching()
+            .map(|(k, d)| {
+                0.5 * self.law.kn * d * d + 0.5 * self.law.kt * self.nlist.history[k].norm2()
+            })
+            .sum()
     }
 
     /// Number of pairs currently in contact (overlapping).
     pub fn contact_count(&self) -> usize {
-        let g = &self.grains;
-        let nl = &self.nlist;
-        if !nl.valid {
-            return 0;
-        }
-        let mut c = 0;
-        for i in 0..nl.first.len() - 1 {
-            for k in nl.first[i] as usize..nl.first[i + 1] as usize {
-                let j = nl.partner[k] as usize;
-                let r = g.radius[i] + g.radius[j];
-                if (g.pos[i] - g.pos[j]).norm2() < r * r {
-                    c += 1;
-                }
-            }
-        }
-        c
+        self.touching().count()
     }
 }

@@ -222,3 +222,21 @@ impl Drop for ScratchDir {
         }
     }
 }
+
+/// Runs tests/peers/bag_readers.py (rosbags + mcap) on `bag`, writing its JSON summary to
+/// `json`; returns (exit success, printed output, summary).
+pub fn bag_readers(bag: &Path, json: &Path) -> (bool, String, serde_json::Value) {
+    let out = run_peer(
+        "bag_readers.py",
+        &[bag.as_os_str(), "--summary".as_ref(), json.as_os_str()],
+    );
+    let printed = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(json)
+        .unwrap_or_else(|e| panic!("bag_readers.py wrote no summary ({e}):\n{printed}"));
+    let v = serde_json::from_str(&text).unwrap();
+    (out.status.success(), printed, v)
+}
