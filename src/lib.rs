@@ -17,6 +17,7 @@ pub mod cdr;
 pub mod dem;
 pub mod msgs;
 pub mod profiler;
+pub mod ros;
 pub mod run;
 pub mod scene;
 pub mod sim;

@@ -5,9 +5,13 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
+use heapflow::ros::context::RosEnv;
+use heapflow::ros::sim_node::{SimNode, SimNodeOptions};
 use heapflow::run::{RunOptions, run_to_bag};
 use heapflow::scene::{ParamValue, Scene};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// The default scene, embedded so the binary runs without the source tree.
 const DEFAULT_SCENE: &str = include_str!("../launch_configs/default.yaml");
@@ -46,6 +50,54 @@ enum Command {
     },
     /// Print the scene keys (unit, default, range) as a Markdown table.
     SceneKeys,
+    /// Run the simulation node and the recorder on the ROS 2 graph; the bag is written
+    /// from what the recorder receives over DDS.
+    Launch {
+        /// Launch file (ROS 2 parameter-file form; its `heapflow_sim` section is the
+        /// scene); default: the embedded default.
+        launch: Option<PathBuf>,
+        #[command(flatten)]
+        node: NodeArgs,
+        /// Bag directory to create (default: bags/<UTC time>).
+        #[arg(long)]
+        bag_dir: Option<PathBuf>,
+    },
+    /// Run only the simulation node `heapflow_sim`, publishing on the ROS 2 graph.
+    SimNode {
+        /// Scene or launch file; default: the embedded default.
+        scene: Option<PathBuf>,
+        #[command(flatten)]
+        node: NodeArgs,
+    },
+    /// Run only the recorder node `heapflow_recorder` until Ctrl-C (or SIGTERM).
+    Record {
+        /// Bag directory to create (default: bags/<UTC time>).
+        #[arg(long)]
+        bag_dir: Option<PathBuf>,
+    },
+}
+
+/// Options of the ROS 2 nodes.
+#[derive(clap::Args)]
+struct NodeArgs {
+    /// Simulated time after the ramp [s] (overrides duration_s).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Random seed (overrides seed).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Pace simulated time to the wall clock (like the hardware profiler).
+    #[arg(long)]
+    realtime: bool,
+    /// Worker threads (default: one per core).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// Start from a saved pile.
+    #[arg(long)]
+    pile: Option<PathBuf>,
+    /// No progress bar or log lines on stderr.
+    #[arg(long)]
+    quiet: bool,
 }
 
 #[derive(clap::Args, Default)]
@@ -124,27 +176,97 @@ fn utc_stamp() -> String {
     )
 }
 
-fn sim(args: SimArgs) -> Result<()> {
-    let mut scene = load_scene(args.scene.as_deref())?;
-    if let Some(d) = args.duration {
-        override_key(
-            &mut scene,
-            "duration_s",
-            "--duration",
-            ParamValue::Double(d),
-        )?;
+fn apply_overrides(scene: &mut Scene, duration: Option<f64>, seed: Option<u64>) -> Result<()> {
+    if let Some(d) = duration {
+        override_key(scene, "duration_s", "--duration", ParamValue::Double(d))?;
     }
-    if let Some(s) = args.seed {
+    if let Some(s) = seed {
         let v = i64::try_from(s).context("--seed is too large")?;
-        override_key(&mut scene, "seed", "--seed", ParamValue::Integer(v))?;
+        override_key(scene, "seed", "--seed", ParamValue::Integer(v))?;
     }
-    let out = args
-        .out
-        .unwrap_or_else(|| PathBuf::from("bags").join(format!("heapflow-{}", utc_stamp())));
+    Ok(())
+}
+
+/// The bag directory: the one given, or a new time-stamped one under bags/.
+fn bag_dir(given: Option<PathBuf>) -> Result<PathBuf> {
+    let out =
+        given.unwrap_or_else(|| PathBuf::from("bags").join(format!("heapflow-{}", utc_stamp())));
     if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent)
             .with_context(|| format!("creating {}", parent.display()))?;
     }
+    Ok(out)
+}
+
+/// A flag set by Ctrl-C or SIGTERM, for clean shutdown.
+fn stop_flag() -> Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    ctrlc::set_handler(move || s.store(true, Ordering::SeqCst))
+        .context("installing the Ctrl-C handler")?;
+    Ok(stop)
+}
+
+fn node_options(a: &NodeArgs) -> SimNodeOptions {
+    SimNodeOptions {
+        realtime: a.realtime,
+        quiet: a.quiet,
+        threads: a.threads,
+        load_pile: a.pile.clone(),
+    }
+}
+
+fn launch(file: Option<&Path>, a: &NodeArgs, bag: Option<PathBuf>) -> Result<()> {
+    let mut scene = load_scene(file)?;
+    apply_overrides(&mut scene, a.duration, a.seed)?;
+    let out = bag_dir(bag)?;
+    let r = heapflow::ros::launch::launch(&scene, &out, &node_options(a), stop_flag()?)?;
+    eprintln!(
+        "bag: {} ({} messages; published {}, recorded {})",
+        r.bag.dir.display(),
+        r.bag.message_count,
+        r.published.total(),
+        r.recorded.total()
+    );
+    Ok(())
+}
+
+fn sim_node(file: Option<&Path>, a: &NodeArgs) -> Result<()> {
+    let mut scene = load_scene(file)?;
+    apply_overrides(&mut scene, a.duration, a.seed)?;
+    let ctx = RosEnv::from_env()?.context()?;
+    let node = SimNode::new(&ctx, &scene)?;
+    let stop = stop_flag()?;
+    let r = node.run(&scene, &node_options(a), &stop);
+    node.shutdown();
+    r.map(|_| ())
+}
+
+fn record(bag: Option<PathBuf>) -> Result<()> {
+    let out = bag_dir(bag)?;
+    heapflow::run::check_output_dir(&out)?;
+    let stop = stop_flag()?;
+    let ctx = RosEnv::from_env()?.context()?;
+    let mut rec = heapflow::ros::recorder::Recorder::new(&ctx, &out)?;
+    eprintln!(
+        "[heapflow_recorder] recording into {}; Ctrl-C to stop",
+        out.display()
+    );
+    while !stop.load(Ordering::SeqCst) {
+        if rec.poll()? == 0 {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+    }
+    rec.poll()?;
+    let s = rec.finish()?;
+    eprintln!("bag: {} ({} messages)", s.dir.display(), s.message_count);
+    Ok(())
+}
+
+fn sim(args: SimArgs) -> Result<()> {
+    let mut scene = load_scene(args.scene.as_deref())?;
+    apply_overrides(&mut scene, args.duration, args.seed)?;
+    let out = bag_dir(args.out)?;
     let opts = RunOptions {
         threads: args.threads,
         quiet: args.quiet,
@@ -233,6 +355,13 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
+        Some(Command::Launch {
+            launch: f,
+            node,
+            bag_dir,
+        }) => launch(f.as_deref(), &node, bag_dir),
+        Some(Command::SimNode { scene, node }) => sim_node(scene.as_deref(), &node),
+        Some(Command::Record { bag_dir }) => record(bag_dir),
         Some(Command::SceneKeys) => {
             print!("{}", heapflow::scene::markdown_table());
             Ok(())

@@ -100,13 +100,14 @@ pub enum RunError {
     Output(String),
 }
 
-struct Bar {
+/// The progress bar on stderr (none when quiet).
+pub(crate) struct Bar {
     bar: Option<ProgressBar>,
     phase: &'static str,
 }
 
 impl Bar {
-    fn new(quiet: bool) -> Bar {
+    pub(crate) fn new(quiet: bool) -> Bar {
         let bar = (!quiet).then(|| {
             let b = ProgressBar::new(1000);
             b.set_style(
@@ -129,16 +130,26 @@ impl Bar {
             b.set_message(msg);
         }
     }
-    fn finish(&self) {
+    pub(crate) fn finish(&self) {
         if let Some(b) = &self.bar {
             b.finish_and_clear();
         }
     }
 }
 
-struct BarProgress<'a> {
+/// [`Progress`] shown on a [`Bar`].
+pub(crate) struct BarProgress<'a> {
     bar: &'a mut Bar,
     start: Instant,
+}
+
+impl<'a> BarProgress<'a> {
+    pub(crate) fn new(bar: &'a mut Bar) -> Self {
+        BarProgress {
+            bar,
+            start: Instant::now(),
+        }
+    }
 }
 
 impl Progress for BarProgress<'_> {
@@ -182,7 +193,7 @@ struct Topics {
 }
 
 /// Refuses an output directory that exists and is not empty, before any work is done.
-fn check_output_dir(out: &Path) -> Result<(), RunError> {
+pub fn check_output_dir(out: &Path) -> Result<(), RunError> {
     match std::fs::read_dir(out) {
         Ok(entries) => {
             let mut entries = entries;
@@ -214,10 +225,7 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
         None => Start::Build,
     };
     let mut sim = {
-        let mut prog = BarProgress {
-            bar: &mut bar,
-            start: Instant::now(),
-        };
+        let mut prog = BarProgress::new(&mut bar);
         Simulation::<D>::prepare(scene, start, &mut prog)?
     };
     let settle_wall_s = t_settle.elapsed().as_secs_f64();
@@ -238,10 +246,7 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
     let grains_at_start = sim.world.grains.n_free();
     let total_s = scene.vibration.ramp_s + scene.duration_s;
     let t_run = Instant::now();
-    let mut prog = BarProgress {
-        bar: &mut bar,
-        start: Instant::now(),
-    };
+    let mut prog = BarProgress::new(&mut bar);
     let mut last_report = Instant::now();
     let result: Result<(), RunError> = loop {
         let outs = match sim.advance() {
@@ -339,10 +344,7 @@ fn build_pile_dim<D: Dim>(
 ) -> Result<(usize, f64), RunError> {
     let mut bar = Bar::new(quiet);
     let sim = {
-        let mut prog = BarProgress {
-            bar: &mut bar,
-            start: Instant::now(),
-        };
+        let mut prog = BarProgress::new(&mut bar);
         Simulation::<D>::prepare(scene, Start::Build, &mut prog)?
     };
     bar.finish();

@@ -1,0 +1,126 @@
+//! `heapflow launch`: the simulation node and the recorder in one process, each a node
+//! of its own on the graph. The recorder subscribes before the simulation publishes
+//! anything; when the scene is over (or on Ctrl-C) the recorder drains what is in
+//! flight, checks that it holds every message the simulation published, and finalizes
+//! the bag.
+
+use super::context::RosEnv;
+use super::recorder::Recorder;
+use super::sim_node::{Published, SimNode, SimNodeOptions};
+use crate::bag::BagSummary;
+use crate::scene::Scene;
+use anyhow::{Result, bail};
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// What a launch did.
+#[derive(Debug)]
+pub struct LaunchReport {
+    /// Published by the simulation node.
+    pub published: Published,
+    /// Recorded by the recorder.
+    pub recorded: Published,
+    /// The bag.
+    pub bag: BagSummary,
+}
+
+/// How long the recorder may take, after the simulation ends, to receive what is still
+/// in flight.
+const DRAIN_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// Runs `scene` as a simulation node and records it into `bag_dir`. `stop` (Ctrl-C)
+/// ends the run early with a complete bag.
+pub fn launch(
+    scene: &Scene,
+    bag_dir: &Path,
+    opts: &SimNodeOptions,
+    stop: Arc<AtomicBool>,
+) -> Result<LaunchReport> {
+    crate::run::check_output_dir(bag_dir)?;
+    // Refuse an unusable scene before anything appears on the graph.
+    crate::sim::time_step(scene)?;
+    let env = RosEnv::from_env()?;
+    // One DDS participant per node, as if they ran in separate processes: they find
+    // each other by ordinary discovery, which is also what makes the match observable.
+    let rec_ctx = env.context()?;
+    let sim_ctx = env.context()?;
+    let recorder = Arc::new(Mutex::new(Recorder::new(&rec_ctx, bag_dir)?));
+    let sim = SimNode::new(&sim_ctx, scene)?;
+    sim.wait_for_subscribers(Duration::from_secs(10))?;
+
+    let sim_done = Arc::new(AtomicBool::new(false));
+    let rec_thread = {
+        let (recorder, sim_done) = (recorder.clone(), sim_done.clone());
+        std::thread::Builder::new()
+            .name("recorder".into())
+            .spawn(move || -> Result<()> {
+                while !sim_done.load(Ordering::Acquire) {
+                    let n = recorder.lock().unwrap().poll()?;
+                    if n == 0 {
+                        std::thread::sleep(Duration::from_millis(1));
+                    }
+                }
+                Ok(())
+            })?
+    };
+    let run = sim.run(scene, opts, &stop);
+    sim_done.store(true, Ordering::Release);
+    let rec_result = rec_thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the recorder thread panicked"))?;
+    let published = match run {
+        Ok(p) => p,
+        Err(e) => {
+            // Keep what was recorded: finalize the bag before reporting.
+            let mut r = recorder.lock().unwrap();
+            let _ = r.poll();
+            drop(r);
+            let summary = finish(recorder, sim)?;
+            bail!(
+                "{e:#}\nthe bag {} was finalized with the {} messages received",
+                summary.dir.display(),
+                summary.message_count
+            );
+        }
+    };
+    rec_result?;
+    // Drain what is still in flight, until every published message is in the bag.
+    let t0 = Instant::now();
+    loop {
+        let mut r = recorder.lock().unwrap();
+        r.poll()?;
+        if r.received() == published {
+            break;
+        }
+        if t0.elapsed() > DRAIN_TIMEOUT {
+            let got = r.received();
+            drop(r);
+            let summary = finish(recorder, sim)?;
+            bail!(
+                "the recorder lost messages: published {published:?}, recorded {got:?}; the bag {} holds what arrived",
+                summary.dir.display()
+            );
+        }
+        drop(r);
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let recorded = recorder.lock().unwrap().received();
+    let bag = finish(recorder, sim)?;
+    Ok(LaunchReport {
+        published,
+        recorded,
+        bag,
+    })
+}
+
+fn finish(recorder: Arc<Mutex<Recorder>>, sim: SimNode) -> Result<BagSummary> {
+    let rec = Arc::try_unwrap(recorder)
+        .map_err(|_| anyhow::anyhow!("recorder still in use"))?
+        .into_inner()
+        .unwrap();
+    let summary = rec.finish()?;
+    sim.shutdown();
+    Ok(summary)
+}

@@ -1,0 +1,159 @@
+//! The recorder node `heapflow_recorder`: subscribes to heapflow's topics on the DDS
+//! graph and writes every message it receives into a rosbag2 bag of the same format as
+//! `heapflow sim` writes (same readers open it), with the topics' QoS recorded in the
+//! channel metadata and `metadata.yaml`. Messages are logged at their header stamp
+//! (simulated time), so a recorded bag lines up with a directly written one.
+
+use super::{spawn_spinner, topic_qos, topic_qos_for_bag};
+use crate::bag::{BagSummary, BagWriter, TopicHandle};
+use crate::msgs::{Clock, PointCloud2, ProfileScan, RosMessage, VibrationState};
+use crate::ros::sim_node::Published;
+use crate::run::topics;
+use anyhow::{Context as _, Result};
+use ros2_client::qos::History;
+use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Subscription};
+use std::path::Path;
+use std::thread::JoinHandle;
+
+/// The node's name on the graph.
+pub const NODE_NAME: &str = "heapflow_recorder";
+
+/// Reader history: deep, so a burst from a simulation running faster than real time
+/// waits in the reader instead of being overwritten before the recorder takes it.
+const READER_DEPTH: usize = 10_000;
+
+struct Channel<T: RosMessage> {
+    topic: &'static str,
+    sub: Subscription<T>,
+    handle: Option<TopicHandle<T>>,
+    count: u64,
+}
+
+fn channel<T: RosMessage + 'static>(
+    node: &mut Node,
+    topic: &'static str,
+    pkg: &str,
+    ty: &str,
+) -> Result<Channel<T>> {
+    let name =
+        Name::new("/", topic.trim_start_matches('/')).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let t = node
+        .create_topic(&name, MessageTypeName::new(pkg, ty), &topic_qos())
+        .with_context(|| format!("creating topic {topic}"))?;
+    let qos = ros2_client::QosProfile {
+        history: History::KeepLast {
+            depth: READER_DEPTH,
+        },
+        ..topic_qos()
+    };
+    let sub = node
+        .create_subscription::<T>(&t, Some(qos))
+        .with_context(|| format!("subscribing to {topic}"))?;
+    Ok(Channel {
+        topic,
+        sub,
+        handle: None,
+        count: 0,
+    })
+}
+
+impl<T: RosMessage + 'static> Channel<T> {
+    /// Takes everything waiting and writes it; the bag topic is added on the first
+    /// message, so topics nobody publishes do not appear in the bag.
+    fn drain(&mut self, bag: &mut BagWriter, stamp: impl Fn(&T) -> u64) -> Result<u64> {
+        let mut n = 0;
+        while let Some((msg, _info)) = self
+            .sub
+            .take()
+            .map_err(|e| anyhow::anyhow!("reading {}: {e:?}", self.topic))?
+        {
+            let h = match self.handle {
+                Some(h) => h,
+                None => {
+                    let h = bag.add_topic::<T>(self.topic, topic_qos_for_bag())?;
+                    self.handle = Some(h);
+                    h
+                }
+            };
+            bag.write(&h, stamp(&msg), &msg)?;
+            n += 1;
+        }
+        self.count += n;
+        Ok(n)
+    }
+}
+
+fn ns(t: &crate::msgs::Time) -> u64 {
+    t.to_nanos().max(0) as u64
+}
+
+/// The recorder node and its bag.
+pub struct Recorder {
+    node: Node,
+    spinner: Option<JoinHandle<()>>,
+    bag: BagWriter,
+    profile: Channel<ProfileScan>,
+    vibration: Channel<VibrationState>,
+    clock: Channel<Clock>,
+    grains: Channel<PointCloud2>,
+}
+
+impl Recorder {
+    /// Creates the bag (refusing an existing non-empty directory) and the node.
+    pub fn new(ctx: &Context, bag_dir: &Path) -> Result<Recorder> {
+        let bag = BagWriter::create(bag_dir)?;
+        let mut node = ctx
+            .new_node(
+                NodeName::new("/", NODE_NAME).map_err(|e| anyhow::anyhow!("{e:?}"))?,
+                NodeOptions::new().enable_rosout(true),
+            )
+            .context("creating node heapflow_recorder")?;
+        let profile = channel(&mut node, topics::PROFILE, "heapflow_msgs", "ProfileScan")?;
+        let vibration = channel(
+            &mut node,
+            topics::VIBRATION,
+            "heapflow_msgs",
+            "VibrationState",
+        )?;
+        let clock = channel(&mut node, topics::CLOCK, "rosgraph_msgs", "Clock")?;
+        let grains = channel(&mut node, topics::GRAINS, "sensor_msgs", "PointCloud2")?;
+        let spinner = Some(spawn_spinner(&mut node)?);
+        Ok(Recorder {
+            node,
+            spinner,
+            bag,
+            profile,
+            vibration,
+            clock,
+            grains,
+        })
+    }
+
+    /// Writes every message waiting; returns how many.
+    pub fn poll(&mut self) -> Result<u64> {
+        let b = &mut self.bag;
+        Ok(self.profile.drain(b, |m| ns(&m.header.stamp))?
+            + self.vibration.drain(b, |m| ns(&m.header.stamp))?
+            + self.clock.drain(b, |m| ns(&m.clock))?
+            + self.grains.drain(b, |m| ns(&m.header.stamp))?)
+    }
+
+    /// Messages recorded so far, per topic.
+    pub fn received(&self) -> Published {
+        Published {
+            profile: self.profile.count,
+            vibration: self.vibration.count,
+            clock: self.clock.count,
+            grains: self.grains.count,
+        }
+    }
+
+    /// Finalizes the bag and leaves the graph.
+    pub fn finish(mut self) -> Result<BagSummary> {
+        self.node.stop_spinner();
+        if let Some(h) = self.spinner.take() {
+            let _ = h.join();
+        }
+        Ok(self.bag.finish()?)
+    }
+}

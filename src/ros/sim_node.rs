@@ -1,0 +1,314 @@
+//! The simulation node `heapflow_sim`: runs a scene and publishes its outputs live on
+//! `/profile`, `/vibration`, `/clock` (and `/grains` when enabled), stamped with
+//! simulated time. By default it runs as fast as it can; with `realtime` it is paced to
+//! the wall clock, like the hardware profiler, and says when it cannot keep up.
+
+use super::{spawn_spinner, topic_qos};
+use crate::dem::dim::{Dim, Dim2, Dim3};
+use crate::msgs::{Clock, PointCloud2, ProfileScan, VibrationState};
+use crate::run::{Bar, BarProgress, topics};
+use crate::scene::Scene;
+use crate::sim::{Output, Progress, Simulation, Start};
+use anyhow::{Context as _, Result, bail};
+use ros2_client::ros2::LogLevel;
+use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, rosout};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// The node's name on the graph.
+pub const NODE_NAME: &str = "heapflow_sim";
+
+/// How the node runs.
+#[derive(Clone, Debug, Default)]
+pub struct SimNodeOptions {
+    /// Pace simulated time to the wall clock.
+    pub realtime: bool,
+    /// No progress bar.
+    pub quiet: bool,
+    /// Worker threads of the DEM (0: one per core).
+    pub threads: usize,
+    /// Start from a saved pile.
+    pub load_pile: Option<std::path::PathBuf>,
+}
+
+/// Messages published, per topic.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Published {
+    /// `/profile`.
+    pub profile: u64,
+    /// `/vibration`.
+    pub vibration: u64,
+    /// `/clock`.
+    pub clock: u64,
+    /// `/grains`.
+    pub grains: u64,
+}
+
+impl Published {
+    /// All topics.
+    pub fn total(&self) -> u64 {
+        self.profile + self.vibration + self.clock + self.grains
+    }
+}
+
+struct Pubs {
+    profile: Publisher<ProfileScan>,
+    vibration: Publisher<VibrationState>,
+    clock: Publisher<Clock>,
+    grains: Option<Publisher<PointCloud2>>,
+}
+
+/// The simulation node.
+pub struct SimNode {
+    node: Node,
+    spinner: Option<JoinHandle<()>>,
+    pubs: Pubs,
+}
+
+fn publisher<T: serde::Serialize>(
+    node: &mut Node,
+    topic: &str,
+    pkg: &str,
+    ty: &str,
+) -> Result<Publisher<T>> {
+    let name =
+        Name::new("/", topic.trim_start_matches('/')).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let t = node
+        .create_topic(&name, MessageTypeName::new(pkg, ty), &topic_qos())
+        .with_context(|| format!("creating topic {topic}"))?;
+    node.create_publisher::<T>(&t, None)
+        .with_context(|| format!("creating publisher {topic}"))
+}
+
+impl SimNode {
+    /// Creates the node and its publishers on `ctx`.
+    pub fn new(ctx: &Context, scene: &Scene) -> Result<SimNode> {
+        let mut node = ctx
+            .new_node(
+                NodeName::new("/", NODE_NAME).map_err(|e| anyhow::anyhow!("{e:?}"))?,
+                NodeOptions::new().enable_rosout(true),
+            )
+            .context("creating node heapflow_sim")?;
+        let pubs = Pubs {
+            profile: publisher(&mut node, topics::PROFILE, "heapflow_msgs", "ProfileScan")?,
+            vibration: publisher(
+                &mut node,
+                topics::VIBRATION,
+                "heapflow_msgs",
+                "VibrationState",
+            )?,
+            clock: publisher(&mut node, topics::CLOCK, "rosgraph_msgs", "Clock")?,
+            grains: if scene.grains_topic_rate_hz > 0.0 {
+                Some(publisher(
+                    &mut node,
+                    topics::GRAINS,
+                    "sensor_msgs",
+                    "PointCloud2",
+                )?)
+            } else {
+                None
+            },
+        };
+        let spinner = Some(spawn_spinner(&mut node)?);
+        Ok(SimNode {
+            node,
+            spinner,
+            pubs,
+        })
+    }
+
+    /// Waits until every topic of the node has a matched subscription (the in-process
+    /// recorder), so that nothing published is lost to discovery.
+    pub fn wait_for_subscribers(&self, timeout: Duration) -> Result<()> {
+        let t0 = Instant::now();
+        loop {
+            let n = self.pubs.profile.get_subscription_count(&self.node).min(
+                self.pubs
+                    .vibration
+                    .get_subscription_count(&self.node)
+                    .min(self.pubs.clock.get_subscription_count(&self.node)),
+            );
+            let g = self
+                .pubs
+                .grains
+                .as_ref()
+                .map_or(1, |p| p.get_subscription_count(&self.node));
+            if n.min(g) >= 1 {
+                return Ok(());
+            }
+            if t0.elapsed() > timeout {
+                bail!("no subscriber matched heapflow_sim's topics within {timeout:?}");
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// Logs to `/rosout` (and stderr unless quiet).
+    pub fn log(&self, level: LogLevel, quiet: bool, msg: &str) {
+        rosout::RosoutRaw::rosout_raw(
+            &self.node,
+            ros2_client::builtin_interfaces::Time::now(),
+            level,
+            NODE_NAME,
+            msg,
+            file!(),
+            "heapflow_sim",
+            line!(),
+        );
+        if !quiet {
+            eprintln!("[{NODE_NAME}] {msg}");
+        }
+    }
+
+    /// Runs the scene, publishing as it goes, until its duration is over or `stop` is
+    /// set. Returns what was published.
+    pub fn run(
+        &self,
+        scene: &Scene,
+        opts: &SimNodeOptions,
+        stop: &AtomicBool,
+    ) -> Result<Published> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(opts.threads)
+            .build()?;
+        pool.install(|| match scene.dimension {
+            2 => self.run_dim::<Dim2>(scene, opts, stop),
+            _ => self.run_dim::<Dim3>(scene, opts, stop),
+        })
+    }
+
+    fn run_dim<D: Dim>(
+        &self,
+        scene: &Scene,
+        opts: &SimNodeOptions,
+        stop: &AtomicBool,
+    ) -> Result<Published> {
+        let mut bar = Bar::new(opts.quiet);
+        let start = match &opts.load_pile {
+            Some(p) => Start::Load(p),
+            None => Start::Build,
+        };
+        let mut sim = {
+            let mut prog = BarProgress::new(&mut bar);
+            Simulation::<D>::prepare(scene, start, &mut prog)?
+        };
+        bar.finish();
+        self.log(
+            LogLevel::Info,
+            opts.quiet,
+            &format!(
+                "{} grains ready ({}D); vibrating for {} s after a {} s ramp{}",
+                sim.world.grains.n_free(),
+                scene.dimension,
+                scene.duration_s,
+                scene.vibration.ramp_s,
+                if opts.realtime {
+                    ", paced to the wall clock"
+                } else {
+                    ""
+                }
+            ),
+        );
+        let total_s = scene.vibration.ramp_s + scene.duration_s;
+        let mut published = Published::default();
+        let wall0 = Instant::now();
+        let mut last_lag_report: Option<Instant> = None;
+        let mut prog = BarProgress::new(&mut bar);
+        let mut last_progress = Instant::now();
+        while !stop.load(Ordering::Relaxed) {
+            let outs = sim.advance()?;
+            if outs.is_empty() && sim.finished() {
+                break;
+            }
+            if opts.realtime {
+                let due = Duration::from_secs_f64(sim.bag_time_s());
+                let now = wall0.elapsed();
+                if due > now {
+                    std::thread::sleep(due - now);
+                } else if now - due > Duration::from_secs_f64(scene.profiler.rate_hz.recip())
+                    && last_lag_report.is_none_or(|t| t.elapsed() > Duration::from_secs(1))
+                {
+                    self.log(
+                        LogLevel::Warn,
+                        opts.quiet,
+                        &format!(
+                            "cannot keep up with the wall clock: simulated time {:.3} s is {:.3} s behind",
+                            due.as_secs_f64(),
+                            (now - due).as_secs_f64()
+                        ),
+                    );
+                    last_lag_report = Some(Instant::now());
+                }
+            }
+            for o in outs {
+                self.publish(o, &mut published)?;
+            }
+            if last_progress.elapsed() > Duration::from_millis(100) {
+                prog.running(sim.bag_time_s(), total_s);
+                last_progress = Instant::now();
+            }
+        }
+        bar.finish();
+        let how = if stop.load(Ordering::Relaxed) {
+            "stopped"
+        } else {
+            "finished"
+        };
+        self.log(
+            LogLevel::Info,
+            opts.quiet,
+            &format!(
+                "{how} at t = {:.3} s: published {} profiles, {} vibration states, {} clocks, {} grain clouds",
+                sim.bag_time_s(),
+                published.profile,
+                published.vibration,
+                published.clock,
+                published.grains
+            ),
+        );
+        Ok(published)
+    }
+
+    fn publish(&self, o: Output, n: &mut Published) -> Result<()> {
+        match o {
+            Output::Profile(m) => {
+                self.pubs
+                    .profile
+                    .publish(m)
+                    .map_err(|e| anyhow::anyhow!("publishing {}: {e:?}", topics::PROFILE))?;
+                n.profile += 1;
+            }
+            Output::Vibration(m) => {
+                self.pubs
+                    .vibration
+                    .publish(m)
+                    .map_err(|e| anyhow::anyhow!("publishing {}: {e:?}", topics::VIBRATION))?;
+                n.vibration += 1;
+            }
+            Output::Clock(m) => {
+                self.pubs
+                    .clock
+                    .publish(m)
+                    .map_err(|e| anyhow::anyhow!("publishing {}: {e:?}", topics::CLOCK))?;
+                n.clock += 1;
+            }
+            Output::Grains(m) => {
+                if let Some(p) = &self.pubs.grains {
+                    p.publish(m)
+                        .map_err(|e| anyhow::anyhow!("publishing {}: {e:?}", topics::GRAINS))?;
+                    n.grains += 1;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Stops the spinner and leaves the graph cleanly.
+    pub fn shutdown(mut self) {
+        self.node.stop_spinner();
+        if let Some(h) = self.spinner.take() {
+            let _ = h.join();
+        }
+    }
+}
