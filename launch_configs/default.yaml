@@ -16,3 +16,11 @@ heapflow_sim:
     vibration: {amplitude_mm: 0.04, frequency_hz: 200.0, ramp_s: 0.25}   # Gamma = 6.4
     profiler: {pixels: 800, pitch_um: 50.0, rate_hz: 50.0, noise_um: 0.0}  # covers r = 0..40 mm
     grains_topic_rate_hz: 0.0    # /grains output, 0 = off
+
+# The analysis node (heapflow launch): slope and height by least squares at these
+# positions. The paper uses r = 10, 20, 30 mm with r +- 5 mm on R = 40 mm piles; this
+# pile has R = 10 mm, so the positions and the window are scaled down with it.
+heapflow_analysis:
+  ros__parameters:
+    positions_mm: [3.0, 5.0, 7.0]   # mm from the disk centre
+    half_window_mm: 2.5             # fit over r +- 2.5 mm

@@ -12,6 +12,7 @@
 //!   bags.
 //! - [`run`]: drives a scene from pile to bag; the CLI in `main.rs` is a thin adapter.
 
+pub mod analysis;
 pub mod bag;
 pub mod cdr;
 pub mod dem;

@@ -5,6 +5,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
+use heapflow::ros::analysis_node::AnalysisConfig;
 use heapflow::ros::context::RosEnv;
 use heapflow::ros::sim_node::{SimNode, SimNodeOptions};
 use heapflow::run::{RunOptions, run_to_bag};
@@ -220,14 +221,27 @@ fn launch(file: Option<&Path>, a: &NodeArgs, bag: Option<PathBuf>) -> Result<()>
     let mut scene = load_scene(file)?;
     apply_overrides(&mut scene, a.duration, a.seed)?;
     let out = bag_dir(bag)?;
-    let r = heapflow::ros::launch::launch(&scene, &out, &node_options(a), stop_flag()?)?;
+    let (text, origin) = match file {
+        Some(p) => (
+            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+            p.display().to_string(),
+        ),
+        None => (
+            DEFAULT_SCENE.to_string(),
+            "embedded default.yaml".to_string(),
+        ),
+    };
+    let analysis = AnalysisConfig::from_launch_yaml(&text, &origin)?;
+    let r = heapflow::ros::launch::launch(&scene, &analysis, &out, &node_options(a), stop_flag()?)?;
     eprintln!(
-        "bag: {} ({} messages; published {}, recorded {})",
+        "bag: {} ({} messages: heapflow_sim published {}, heapflow_analysis {} /flow; \
+         every one recorded)",
         r.bag.dir.display(),
         r.bag.message_count,
         r.published.total(),
-        r.recorded.total()
+        r.flows
     );
+    debug_assert_eq!(r.recorded, r.published);
     Ok(())
 }
 

@@ -171,6 +171,26 @@ pub struct VibrationState {
     pub grains_removed: u32,
 }
 
+/// `heapflow_msgs/msg/FlowEstimate`: flow estimates from one profile at the analysis
+/// positions. See `msg/msg/FlowEstimate.msg`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct FlowEstimate {
+    /// Stamp: that of the profile analysed; frame `profiler`.
+    pub header: Header,
+    /// [m] analysis positions.
+    pub r: Vec<f32>,
+    /// [1] local slope dh/dr by least squares over r +- half_window.
+    pub slope: Vec<f32>,
+    /// [m] height at r from the same line.
+    pub height: Vec<f32>,
+    /// [1] pixels used in each fit.
+    pub n_points: Vec<u32>,
+    /// Whether each fit had enough pixels.
+    pub valid: Vec<bool>,
+    /// [m] half width of the fitting window.
+    pub half_window: f32,
+}
+
 /// `sensor_msgs/msg/PointField`: one named field of the points in a [`PointCloud2`].
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct PointField {
@@ -417,8 +437,14 @@ pub mod defs {
         deps: &[&HEADER],
     };
 
+    pub static FLOW_ESTIMATE: MsgDef = MsgDef {
+        type_name: "heapflow_msgs/msg/FlowEstimate",
+        text: include_str!("../msg/msg/FlowEstimate.msg"),
+        deps: &[&HEADER],
+    };
+
     /// All of the above, for checks that must cover every type.
-    pub static ALL: [&MsgDef; 7] = [
+    pub static ALL: [&MsgDef; 8] = [
         &TIME,
         &HEADER,
         &CLOCK,
@@ -426,6 +452,7 @@ pub mod defs {
         &POINT_CLOUD2,
         &PROFILE_SCAN,
         &VIBRATION_STATE,
+        &FLOW_ESTIMATE,
     ];
 }
 
@@ -449,6 +476,9 @@ impl RosMessage for ProfileScan {
 }
 impl RosMessage for VibrationState {
     const DEF: &'static MsgDef = &defs::VIBRATION_STATE;
+}
+impl RosMessage for FlowEstimate {
+    const DEF: &'static MsgDef = &defs::FLOW_ESTIMATE;
 }
 
 #[cfg(test)]

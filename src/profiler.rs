@@ -154,19 +154,11 @@ pub fn smoothed_profile(tops: impl Iterator<Item = (f64, f64)>, r_max: f64) -> V
 
 /// Least-squares slope dh/dr of the points with r in [r_lo, r_hi].
 pub fn fit_slope(points: &[(f64, f64)], r_lo: f64, r_hi: f64) -> Option<f64> {
-    let sel: Vec<&(f64, f64)> = points
+    let sel = points
         .iter()
-        .filter(|p| p.0 >= r_lo && p.0 <= r_hi && p.1.is_finite())
-        .collect();
-    if sel.len() < 2 {
-        return None;
-    }
-    let n = sel.len() as f64;
-    let mx = sel.iter().map(|p| p.0).sum::<f64>() / n;
-    let my = sel.iter().map(|p| p.1).sum::<f64>() / n;
-    let sxy: f64 = sel.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
-    let sxx: f64 = sel.iter().map(|p| (p.0 - mx).powi(2)).sum();
-    (sxx > 0.0).then(|| sxy / sxx)
+        .copied()
+        .filter(|p| p.0 >= r_lo && p.0 <= r_hi);
+    crate::analysis::linear_fit(sel).map(|(b, _, _)| b)
 }
 
 #[cfg(test)]

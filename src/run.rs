@@ -21,6 +21,8 @@ pub mod topics {
     pub const CLOCK: &str = "/clock";
     /// Grain positions and velocities.
     pub const GRAINS: &str = "/grains";
+    /// Flow estimates of the analysis node.
+    pub const FLOW: &str = "/flow";
 }
 
 /// QoS every heapflow topic is offered with: reliable, volatile, keep-last 10, which

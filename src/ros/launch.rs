@@ -1,9 +1,11 @@
-//! `heapflow launch`: the simulation node and the recorder in one process, each a node
-//! of its own on the graph. The recorder subscribes before the simulation publishes
-//! anything; when the scene is over (or on Ctrl-C) the recorder drains what is in
-//! flight, checks that it holds every message the simulation published, and finalizes
-//! the bag.
+//! `heapflow launch`: the simulation, analysis and recorder nodes in one process, each a
+//! node of its own on the graph (and a DDS participant of its own, as if they ran on
+//! different machines). The recorder and the analysis subscribe before the simulation
+//! publishes anything; when the scene is over (or on Ctrl-C) the analysis finishes the
+//! profiles in flight, the recorder drains what is left, checks that it holds every
+//! message published, and finalizes the bag.
 
+use super::analysis_node::{AnalysisConfig, AnalysisNode};
 use super::context::RosEnv;
 use super::recorder::Recorder;
 use super::sim_node::{Published, SimNode, SimNodeOptions};
@@ -22,6 +24,8 @@ pub struct LaunchReport {
     pub published: Published,
     /// Recorded by the recorder.
     pub recorded: Published,
+    /// `/flow` messages published by the analysis node (one per profile).
+    pub flows: u64,
     /// The bag.
     pub bag: BagSummary,
 }
@@ -34,6 +38,7 @@ const DRAIN_TIMEOUT: Duration = Duration::from_secs(10);
 /// ends the run early with a complete bag.
 pub fn launch(
     scene: &Scene,
+    analysis: &AnalysisConfig,
     bag_dir: &Path,
     opts: &SimNodeOptions,
     stop: Arc<AtomicBool>,
@@ -45,10 +50,20 @@ pub fn launch(
     // One DDS participant per node, as if they ran in separate processes: they find
     // each other by ordinary discovery, which is also what makes the match observable.
     let rec_ctx = env.context()?;
+    let ana_ctx = env.context()?;
     let sim_ctx = env.context()?;
     let recorder = Arc::new(Mutex::new(Recorder::new(&rec_ctx, bag_dir)?));
+    let analysis = Arc::new(Mutex::new(AnalysisNode::new(&ana_ctx, analysis.clone())?));
     let sim = SimNode::new(&sim_ctx, scene)?;
-    sim.wait_for_subscribers(Duration::from_secs(10))?;
+    // Every publisher needs both readers (recorder and analysis) before it starts.
+    sim.wait_for_subscribers(2, Duration::from_secs(10))?;
+    let t0 = Instant::now();
+    while recorder.lock().unwrap().flow_publishers() < 1 {
+        if t0.elapsed() > Duration::from_secs(10) {
+            bail!("the recorder did not discover the analysis node's /flow within 10 s");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
 
     let sim_done = Arc::new(AtomicBool::new(false));
     let rec_thread = {
@@ -74,10 +89,9 @@ pub fn launch(
         Ok(p) => p,
         Err(e) => {
             // Keep what was recorded: finalize the bag before reporting.
-            let mut r = recorder.lock().unwrap();
-            let _ = r.poll();
-            drop(r);
-            let summary = finish(recorder, sim)?;
+            let _ = analysis.lock().unwrap().poll();
+            let _ = recorder.lock().unwrap().poll();
+            let summary = finish(recorder, analysis, sim)?;
             bail!(
                 "{e:#}\nthe bag {} was finalized with the {} messages received",
                 summary.dir.display(),
@@ -89,17 +103,23 @@ pub fn launch(
     // Drain what is still in flight, until every published message is in the bag.
     let t0 = Instant::now();
     loop {
+        let flows = {
+            let mut a = analysis.lock().unwrap();
+            a.poll()?;
+            a.analysed
+        };
         let mut r = recorder.lock().unwrap();
         r.poll()?;
-        if r.received() == published {
+        if r.received() == published && flows == published.profile && r.received_flow() == flows {
             break;
         }
         if t0.elapsed() > DRAIN_TIMEOUT {
-            let got = r.received();
+            let (got, got_flow) = (r.received(), r.received_flow());
             drop(r);
-            let summary = finish(recorder, sim)?;
+            let summary = finish(recorder, analysis, sim)?;
             bail!(
-                "the recorder lost messages: published {published:?}, recorded {got:?}; the bag {} holds what arrived",
+                "messages were lost: published {published:?} and {flows} /flow, recorded {got:?} and \
+                 {got_flow} /flow; the bag {} holds what arrived",
                 summary.dir.display()
             );
         }
@@ -107,20 +127,29 @@ pub fn launch(
         std::thread::sleep(Duration::from_millis(2));
     }
     let recorded = recorder.lock().unwrap().received();
-    let bag = finish(recorder, sim)?;
+    let flows = analysis.lock().unwrap().analysed;
+    let bag = finish(recorder, analysis, sim)?;
     Ok(LaunchReport {
         published,
         recorded,
+        flows,
         bag,
     })
 }
 
-fn finish(recorder: Arc<Mutex<Recorder>>, sim: SimNode) -> Result<BagSummary> {
+fn finish(
+    recorder: Arc<Mutex<Recorder>>,
+    analysis: Arc<Mutex<AnalysisNode>>,
+    sim: SimNode,
+) -> Result<BagSummary> {
     let rec = Arc::try_unwrap(recorder)
         .map_err(|_| anyhow::anyhow!("recorder still in use"))?
         .into_inner()
         .unwrap();
     let summary = rec.finish()?;
+    if let Ok(a) = Arc::try_unwrap(analysis) {
+        a.into_inner().unwrap().shutdown();
+    }
     sim.shutdown();
     Ok(summary)
 }

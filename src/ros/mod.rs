@@ -3,6 +3,7 @@
 //! that writes what it receives into a rosbag2 bag. Thin adapters: the physics is in
 //! [`crate::sim`], the bag format in [`crate::bag`].
 
+pub mod analysis_node;
 pub mod context;
 pub mod launch;
 pub mod recorder;

@@ -6,7 +6,7 @@
 
 use super::{spawn_spinner, topic_qos, topic_qos_for_bag};
 use crate::bag::{BagSummary, BagWriter, TopicHandle};
-use crate::msgs::{Clock, PointCloud2, ProfileScan, RosMessage, VibrationState};
+use crate::msgs::{Clock, FlowEstimate, PointCloud2, ProfileScan, RosMessage, VibrationState};
 use crate::ros::sim_node::Published;
 use crate::run::topics;
 use anyhow::{Context as _, Result};
@@ -96,6 +96,7 @@ pub struct Recorder {
     vibration: Channel<VibrationState>,
     clock: Channel<Clock>,
     grains: Channel<PointCloud2>,
+    flow: Channel<FlowEstimate>,
 }
 
 impl Recorder {
@@ -117,6 +118,7 @@ impl Recorder {
         )?;
         let clock = channel(&mut node, topics::CLOCK, "rosgraph_msgs", "Clock")?;
         let grains = channel(&mut node, topics::GRAINS, "sensor_msgs", "PointCloud2")?;
+        let flow = channel(&mut node, topics::FLOW, "heapflow_msgs", "FlowEstimate")?;
         let spinner = Some(spawn_spinner(&mut node)?);
         Ok(Recorder {
             node,
@@ -126,6 +128,7 @@ impl Recorder {
             vibration,
             clock,
             grains,
+            flow,
         })
     }
 
@@ -135,10 +138,11 @@ impl Recorder {
         Ok(self.profile.drain(b, |m| ns(&m.header.stamp))?
             + self.vibration.drain(b, |m| ns(&m.header.stamp))?
             + self.clock.drain(b, |m| ns(&m.clock))?
-            + self.grains.drain(b, |m| ns(&m.header.stamp))?)
+            + self.grains.drain(b, |m| ns(&m.header.stamp))?
+            + self.flow.drain(b, |m| ns(&m.header.stamp))?)
     }
 
-    /// Messages recorded so far, per topic.
+    /// Messages recorded so far from the simulation's topics.
     pub fn received(&self) -> Published {
         Published {
             profile: self.profile.count,
@@ -146,6 +150,16 @@ impl Recorder {
             clock: self.clock.count,
             grains: self.grains.count,
         }
+    }
+
+    /// Publishers matched on `/flow`.
+    pub fn flow_publishers(&self) -> usize {
+        self.flow.sub.get_publisher_count(&self.node)
+    }
+
+    /// `/flow` messages recorded so far.
+    pub fn received_flow(&self) -> u64 {
+        self.flow.count
     }
 
     /// Finalizes the bag and leaves the graph.

@@ -118,23 +118,23 @@ impl SimNode {
         })
     }
 
-    /// Waits until every topic of the node has a matched subscription (the in-process
-    /// recorder), so that nothing published is lost to discovery.
-    pub fn wait_for_subscribers(&self, timeout: Duration) -> Result<()> {
+    /// Waits until `/profile` has `min` matched subscriptions and the other topics at
+    /// least one, so that nothing published is lost to discovery.
+    pub fn wait_for_subscribers(&self, min: usize, timeout: Duration) -> Result<()> {
         let t0 = Instant::now();
         loop {
-            let n = self.pubs.profile.get_subscription_count(&self.node).min(
-                self.pubs
-                    .vibration
-                    .get_subscription_count(&self.node)
-                    .min(self.pubs.clock.get_subscription_count(&self.node)),
-            );
+            let p = self.pubs.profile.get_subscription_count(&self.node);
+            let n = self
+                .pubs
+                .vibration
+                .get_subscription_count(&self.node)
+                .min(self.pubs.clock.get_subscription_count(&self.node));
             let g = self
                 .pubs
                 .grains
                 .as_ref()
                 .map_or(1, |p| p.get_subscription_count(&self.node));
-            if n.min(g) >= 1 {
+            if p >= min && n.min(g) >= 1 {
                 return Ok(());
             }
             if t0.elapsed() > timeout {
