@@ -70,6 +70,23 @@ enum Command {
         #[command(flatten)]
         node: NodeArgs,
     },
+    /// Run only the analysis node `heapflow_analysis` until Ctrl-C (or SIGTERM).
+    AnalysisNode {
+        /// Launch file whose `heapflow_analysis` section holds the node's parameters;
+        /// default: the embedded default.
+        launch: Option<PathBuf>,
+    },
+    /// Republish a bag on the ROS 2 graph with its original timing.
+    Play {
+        /// The bag directory (or .mcap file).
+        bag: PathBuf,
+        /// Speed factor (2 = twice as fast as recorded).
+        #[arg(long, default_value_t = 1.0)]
+        rate: f64,
+        /// Wait (up to 10 s) for this many /profile subscribers before playing.
+        #[arg(long, default_value_t = 0)]
+        wait_for_subscribers: usize,
+    },
     /// Run only the recorder node `heapflow_recorder` until Ctrl-C (or SIGTERM).
     Record {
         /// Bag directory to create (default: bags/<UTC time>).
@@ -256,6 +273,36 @@ fn sim_node(file: Option<&Path>, a: &NodeArgs) -> Result<()> {
     r.map(|_| ())
 }
 
+fn launch_text(file: Option<&Path>) -> Result<(String, String)> {
+    Ok(match file {
+        Some(p) => (
+            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+            p.display().to_string(),
+        ),
+        None => (
+            DEFAULT_SCENE.to_string(),
+            "embedded default.yaml".to_string(),
+        ),
+    })
+}
+
+fn analysis_node(file: Option<&Path>) -> Result<()> {
+    let (text, origin) = launch_text(file)?;
+    let cfg = AnalysisConfig::from_launch_yaml(&text, &origin)?;
+    let stop = stop_flag()?;
+    let ctx = RosEnv::from_env()?.context()?;
+    let mut node = heapflow::ros::analysis_node::AnalysisNode::new(&ctx, cfg)?;
+    eprintln!("[heapflow_analysis] analysing /profile into /flow; Ctrl-C to stop");
+    while !stop.load(Ordering::SeqCst) {
+        if node.poll()? == 0 {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+    }
+    eprintln!("[heapflow_analysis] analysed {} profiles", node.analysed);
+    node.shutdown();
+    Ok(())
+}
+
 fn record(bag: Option<PathBuf>) -> Result<()> {
     let out = bag_dir(bag)?;
     heapflow::run::check_output_dir(&out)?;
@@ -376,6 +423,25 @@ fn run(cli: Cli) -> Result<()> {
         }) => launch(f.as_deref(), &node, bag_dir),
         Some(Command::SimNode { scene, node }) => sim_node(scene.as_deref(), &node),
         Some(Command::Record { bag_dir }) => record(bag_dir),
+        Some(Command::AnalysisNode { launch }) => analysis_node(launch.as_deref()),
+        Some(Command::Play {
+            bag,
+            rate,
+            wait_for_subscribers,
+        }) => {
+            let ctx = RosEnv::from_env()?.context()?;
+            let opts = heapflow::ros::player::PlayOptions {
+                rate,
+                wait_for_subscribers,
+            };
+            let stop = stop_flag()?;
+            let n = heapflow::ros::player::play(&ctx, &bag, &opts, &stop)?;
+            eprintln!(
+                "[heapflow_player] published {n} messages from {}",
+                bag.display()
+            );
+            Ok(())
+        }
         Some(Command::SceneKeys) => {
             print!("{}", heapflow::scene::markdown_table());
             Ok(())

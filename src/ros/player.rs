@@ -1,0 +1,152 @@
+//! `heapflow play`: republishes a recorded bag on the graph with its original timing
+//! (scaled by `rate`), so the analysis node (or any ROS 2 tool) can run on a recorded
+//! experiment. Bags without `/clock` get one, stamped with the messages' log times, for
+//! `use_sim_time` consumers.
+
+use super::{spawn_spinner, topic_qos};
+use crate::bag::BagReader;
+use crate::msgs::{
+    Clock, FlowEstimate, PointCloud2, ProfileScan, RosMessage, Time, VibrationState,
+};
+use anyhow::{Context as _, Result, bail};
+use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher};
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// The node's name on the graph.
+pub const NODE_NAME: &str = "heapflow_player";
+
+enum AnyPub {
+    Profile(Publisher<ProfileScan>),
+    Vibration(Publisher<VibrationState>),
+    Clock(Publisher<Clock>),
+    Grains(Publisher<PointCloud2>),
+    Flow(Publisher<FlowEstimate>),
+}
+
+fn make<T: RosMessage>(node: &mut Node, topic: &str) -> Result<Publisher<T>> {
+    let (pkg, ty) = T::TYPE_NAME
+        .split_once("/msg/")
+        .with_context(|| format!("type name {}", T::TYPE_NAME))?;
+    let name = Name::new("/", topic.trim_start_matches('/'))
+        .map_err(|e| anyhow::anyhow!("{topic}: {e:?}"))?;
+    let t = node.create_topic(&name, MessageTypeName::new(pkg, ty), &topic_qos())?;
+    Ok(node.create_publisher::<T>(&t, None)?)
+}
+
+impl AnyPub {
+    fn new(node: &mut Node, topic: &str, type_name: &str) -> Result<AnyPub> {
+        Ok(match type_name {
+            t if t == ProfileScan::TYPE_NAME => AnyPub::Profile(make(node, topic)?),
+            t if t == VibrationState::TYPE_NAME => AnyPub::Vibration(make(node, topic)?),
+            t if t == Clock::TYPE_NAME => AnyPub::Clock(make(node, topic)?),
+            t if t == PointCloud2::TYPE_NAME => AnyPub::Grains(make(node, topic)?),
+            t if t == FlowEstimate::TYPE_NAME => AnyPub::Flow(make(node, topic)?),
+            other => bail!("topic {topic} has type {other}, which heapflow play cannot republish"),
+        })
+    }
+
+    fn publish(&self, data: &[u8]) -> Result<()> {
+        fn go<T: RosMessage + std::fmt::Debug>(p: &Publisher<T>, data: &[u8]) -> Result<()> {
+            let m: T = crate::cdr::from_slice(data)?;
+            p.publish(m)
+                .map_err(|e| anyhow::anyhow!("publishing: {e:?}"))
+        }
+        match self {
+            AnyPub::Profile(p) => go(p, data),
+            AnyPub::Vibration(p) => go(p, data),
+            AnyPub::Clock(p) => go(p, data),
+            AnyPub::Grains(p) => go(p, data),
+            AnyPub::Flow(p) => go(p, data),
+        }
+    }
+
+    fn subscribers(&self, node: &Node) -> usize {
+        match self {
+            AnyPub::Profile(p) => p.get_subscription_count(node),
+            AnyPub::Vibration(p) => p.get_subscription_count(node),
+            AnyPub::Clock(p) => p.get_subscription_count(node),
+            AnyPub::Grains(p) => p.get_subscription_count(node),
+            AnyPub::Flow(p) => p.get_subscription_count(node),
+        }
+    }
+}
+
+/// Options of a replay.
+#[derive(Clone, Copy, Debug)]
+pub struct PlayOptions {
+    /// Speed factor: 2 plays twice as fast as recorded.
+    pub rate: f64,
+    /// Before playing, wait (up to 10 s) until `/profile` has this many subscribers.
+    pub wait_for_subscribers: usize,
+}
+
+/// Replays `bag` on `ctx`; returns the number of messages published.
+pub fn play(ctx: &Context, bag: &Path, opts: &PlayOptions, stop: &AtomicBool) -> Result<u64> {
+    if !(opts.rate.is_finite() && opts.rate > 0.0) {
+        bail!("--rate must be a positive number, got {}", opts.rate);
+    }
+    let reader = BagReader::open(bag)?;
+    let mut node = ctx.new_node(
+        NodeName::new("/", NODE_NAME).map_err(|e| anyhow::anyhow!("{e:?}"))?,
+        NodeOptions::new().enable_rosout(true),
+    )?;
+    let mut pubs = Vec::new();
+    for t in reader.topics() {
+        pubs.push((
+            t.name.clone(),
+            AnyPub::new(&mut node, &t.name, &t.type_name)?,
+        ));
+    }
+    let synth_clock = if reader.topics().iter().any(|t| t.name == "/clock") {
+        None
+    } else {
+        Some(make::<Clock>(&mut node, "/clock")?)
+    };
+    let spinner = spawn_spinner(&mut node)?;
+    if opts.wait_for_subscribers > 0 {
+        let t0 = Instant::now();
+        let profile = pubs.iter().find(|(n, _)| n == "/profile").map(|(_, p)| p);
+        let Some(profile) = profile else {
+            bail!("{} has no /profile to wait on", bag.display())
+        };
+        while profile.subscribers(&node) < opts.wait_for_subscribers {
+            if t0.elapsed() > Duration::from_secs(10) {
+                bail!("no subscriber for /profile within 10 s");
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+    let mut msgs: Vec<_> = reader.messages().collect::<Result<Vec<_>, _>>()?;
+    msgs.sort_by_key(|m| m.log_time_ns);
+    let t_first = msgs.first().map_or(0, |m| m.log_time_ns);
+    let wall0 = Instant::now();
+    let mut n = 0;
+    for m in &msgs {
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        let due = Duration::from_secs_f64((m.log_time_ns - t_first) as f64 * 1e-9 / opts.rate);
+        if let Some(wait) = due.checked_sub(wall0.elapsed()) {
+            std::thread::sleep(wait);
+        }
+        let p = &pubs
+            .iter()
+            .find(|(name, _)| *name == m.topic)
+            .expect("every topic has a publisher")
+            .1;
+        p.publish(&m.data)
+            .with_context(|| format!("{} at {} ns", m.topic, m.log_time_ns))?;
+        if let Some(c) = &synth_clock {
+            c.publish(Clock {
+                clock: Time::from_nanos(m.log_time_ns)?,
+            })
+            .map_err(|e| anyhow::anyhow!("publishing /clock: {e:?}"))?;
+        }
+        n += 1;
+    }
+    node.stop_spinner();
+    let _ = spinner.join();
+    Ok(n)
+}
