@@ -124,7 +124,7 @@ impl AnalysisNode {
             )
             .context("creating node heapflow_analysis")?;
         let deep = ros2_client::QosProfile {
-            history: History::KeepLast { depth: 1000 },
+            history: History::KeepLast { depth: 10_000 },
             ..topic_qos()
         };
         let t = topic(&mut node, "/profile", "heapflow_msgs", "ProfileScan")?;

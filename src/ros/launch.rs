@@ -66,25 +66,36 @@ pub fn launch(
     }
 
     let sim_done = Arc::new(AtomicBool::new(false));
-    let rec_thread = {
-        let (recorder, sim_done) = (recorder.clone(), sim_done.clone());
+    // The analysis and the recorder each poll on a thread of their own, so neither
+    // waits for the other while the simulation publishes.
+    let poller = |name: &str, poll: Box<dyn FnMut() -> Result<u64> + Send>| {
+        let sim_done = sim_done.clone();
+        let mut poll = poll;
         std::thread::Builder::new()
-            .name("recorder".into())
+            .name(name.into())
             .spawn(move || -> Result<()> {
                 while !sim_done.load(Ordering::Acquire) {
-                    let n = recorder.lock().unwrap().poll()?;
-                    if n == 0 {
+                    if poll()? == 0 {
                         std::thread::sleep(Duration::from_millis(1));
                     }
                 }
                 Ok(())
-            })?
+            })
     };
+    let a = analysis.clone();
+    let ana_thread = poller("analysis", Box::new(move || a.lock().unwrap().poll()))?;
+    let r = recorder.clone();
+    let rec_thread = poller("recorder", Box::new(move || r.lock().unwrap().poll()))?;
     let run = sim.run(scene, opts, &stop);
     sim_done.store(true, Ordering::Release);
     let rec_result = rec_thread
         .join()
-        .map_err(|_| anyhow::anyhow!("the recorder thread panicked"))?;
+        .map_err(|_| anyhow::anyhow!("the recorder thread panicked"))?
+        .and(
+            ana_thread
+                .join()
+                .map_err(|_| anyhow::anyhow!("the analysis thread panicked"))?,
+        );
     let published = match run {
         Ok(p) => p,
         Err(e) => {
