@@ -87,6 +87,20 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         wait_for_subscribers: usize,
     },
+    /// Read or change a parameter of a running node, as `ros2 param get|set` does.
+    Param {
+        /// `get` or `set`.
+        action: String,
+        /// Node name, e.g. heapflow_sim.
+        node: String,
+        /// Parameter name, e.g. vibration.amplitude_mm.
+        name: String,
+        /// The new value (for `set`).
+        value: Option<String>,
+        /// Seconds to wait for the node.
+        #[arg(long, default_value_t = 10.0)]
+        timeout: f64,
+    },
     /// Run only the recorder node `heapflow_recorder` until Ctrl-C (or SIGTERM).
     Record {
         /// Bag directory to create (default: bags/<UTC time>).
@@ -423,6 +437,35 @@ fn run(cli: Cli) -> Result<()> {
         }) => launch(f.as_deref(), &node, bag_dir),
         Some(Command::SimNode { scene, node }) => sim_node(scene.as_deref(), &node),
         Some(Command::Record { bag_dir }) => record(bag_dir),
+        Some(Command::Param {
+            action,
+            node,
+            name,
+            value,
+            timeout,
+        }) => {
+            use heapflow::ros::param_client;
+            let ctx = RosEnv::from_env()?.context()?;
+            let t = std::time::Duration::from_secs_f64(timeout);
+            match (action.as_str(), value) {
+                ("get", None) => {
+                    println!("{:?}", param_client::get(&ctx, &node, &name, t)?);
+                    Ok(())
+                }
+                ("set", Some(v)) => {
+                    match param_client::set(&ctx, &node, &name, param_client::parse_value(&v), t)? {
+                        Ok(()) => {
+                            println!("Set parameter successful");
+                            Ok(())
+                        }
+                        Err(reason) => bail!("setting {name} on {node} was refused: {reason}"),
+                    }
+                }
+                _ => bail!(
+                    "usage: heapflow param get NODE NAME | heapflow param set NODE NAME VALUE"
+                ),
+            }
+        }
         Some(Command::AnalysisNode { launch }) => analysis_node(launch.as_deref()),
         Some(Command::Play {
             bag,

@@ -183,15 +183,40 @@ pub enum Output {
 #[derive(Clone, Copy, Debug)]
 struct Schedule {
     rate_hz: f64,
+    /// Stamp of event 0 [ns]: 0, or the last event before a rate change.
+    origin_ns: u64,
     next: u64,
 }
 
 impl Schedule {
     fn new(rate_hz: f64) -> Option<Schedule> {
-        (rate_hz > 0.0).then_some(Schedule { rate_hz, next: 0 })
+        (rate_hz > 0.0).then_some(Schedule {
+            rate_hz,
+            origin_ns: 0,
+            next: 0,
+        })
     }
     fn stamp_ns(&self, k: u64) -> u64 {
-        (k as f64 * 1e9 / self.rate_hz).round() as u64
+        self.origin_ns + (k as f64 * 1e9 / self.rate_hz).round() as u64
+    }
+    /// The same stream at a new rate: the next event comes one new period after the
+    /// last one (or now, when the stream was off).
+    fn rerate(old: Option<Schedule>, rate_hz: f64, now_ns: u64) -> Option<Schedule> {
+        if rate_hz <= 0.0 {
+            return None;
+        }
+        Some(match old {
+            Some(s) if s.next > 0 => Schedule {
+                rate_hz,
+                origin_ns: s.stamp_ns(s.next - 1),
+                next: 1,
+            },
+            _ => Schedule {
+                rate_hz,
+                origin_ns: now_ns,
+                next: 0,
+            },
+        })
     }
 }
 
@@ -499,27 +524,63 @@ impl<D: Dim> Simulation<D> {
         out
     }
 
+    /// Applies a live parameter change (one the scene accepts as live): the vibration
+    /// is retargeted (ramped over `vibration.ramp_s`, phase continuous) from the next
+    /// step, the profiler's noise and the output rates change from the next output.
+    pub fn set_live(
+        &mut self,
+        key: &str,
+        value: crate::scene::ParamValue,
+    ) -> Result<(), SceneError> {
+        self.scene.set_param_live(key, value)?;
+        let (l, tau) = (self.units.length_m, self.units.time_s);
+        let v = &self.scene.vibration;
+        let now_ns = (self.bag_time_s() * 1e9).round() as u64;
+        match key {
+            "vibration.amplitude_mm" | "vibration.frequency_hz" if self.vib_started => {
+                let (a, w) = (v.amplitude_mm * 1e-3 / l, 2.0 * PI * v.frequency_hz * tau);
+                self.world.retarget_drive(a, w);
+                let v_vib =
+                    v.amplitude_mm * 2.0 * PI * v.frequency_hz * 1e-3 / self.units.velocity_m_s();
+                self.world.limits.max_speed = self.world.limits.max_speed.max(20.0 + 50.0 * v_vib);
+            }
+            "profiler.noise_um" => self.profiler.noise = self.scene.profiler.noise_um * 1e-6,
+            "profiler.dropout_prob" => self.profiler.dropout = self.scene.profiler.dropout_prob,
+            "vibration_rate_hz" => {
+                self.vibration =
+                    Schedule::rerate(self.vibration, self.scene.vibration_rate_hz, now_ns)
+            }
+            "clock_rate_hz" => {
+                self.clock = Schedule::rerate(self.clock, self.scene.clock_rate_hz, now_ns)
+            }
+            "grains_topic_rate_hz" => {
+                self.grains = Schedule::rerate(self.grains, self.scene.grains_topic_rate_hz, now_ns)
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
     /// The base's state at bag time `t_ns`, from the drive's closed form (exact at the
     /// stamp even if it falls between steps).
     fn vibration_state(&self, t_ns: u64) -> VibrationState {
-        let v = &self.scene.vibration;
         let (l, tau) = (self.units.length_m, self.units.time_s);
         let tb = t_ns as f64 * 1e-9;
         let drive = &self.world.drive;
         let tw = drive.start.unwrap_or(0.0) + tb / tau;
-        let a = v.amplitude_mm * 1e-3;
-        let w = 2.0 * PI * v.frequency_hz;
+        let a = drive.amplitude_at(tw) * l;
+        let w = drive.omega_at(tw) / tau;
         VibrationState {
             header: header(t_ns, "base"),
-            t: tb - v.ramp_s,
+            t: tb - self.scene.vibration.ramp_s,
             amplitude: a,
-            frequency: v.frequency_hz,
+            frequency: w / (2.0 * PI),
             gamma: a * w * w / self.units.gravity_m_s2,
             v_vib: a * w,
             ramp: drive.ramp_factor(tw),
             displacement: drive.displacement(tw) * l,
             velocity: drive.velocity(tw) * l / tau,
-            phase: (w * tb).rem_euclid(2.0 * PI),
+            phase: drive.phase_at(tw).rem_euclid(2.0 * PI),
             grains_on_disk: self.world.grains.n_free() as u32,
             grains_removed: (self.world.removed.len() - self.removed_at_start) as u32,
         }

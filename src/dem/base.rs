@@ -7,16 +7,31 @@ use super::dim::Dim;
 use super::grains::{GrainInit, Kind};
 
 /// Vertical drive of the base, dimensionless (lengths in d, times in sqrt(d/g)).
+///
+/// z_b(t) = ramp(s) A(t) sin(phi(t)), s the time since the start: the start-up ramp
+/// brings the amplitude in linearly over `ramp`. A live change of amplitude or frequency
+/// ([`Drive::retarget`]) moves A and the angular frequency linearly to their new values
+/// over the same ramp time, with the phase integrated so that the base never jumps.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Drive {
-    /// Amplitude A after the ramp [d].
+    /// Amplitude A the drive is heading to (after the ramps) [d].
     pub amplitude: f64,
-    /// Angular frequency 2 pi f [1/sqrt(d/g)].
+    /// Angular frequency 2 pi f it is heading to [1/sqrt(d/g)].
     pub omega: f64,
     /// Ramp duration T_a [sqrt(d/g)]; 0 = no ramp.
     pub ramp: f64,
-    /// World time at which the ramp starts; `None` while the base is at rest.
+    /// World time at which the start-up ramp starts; `None` while the base is at rest.
     pub start: Option<f64>,
+    /// The last live change: from (time, phase, amplitude, omega) at that time.
+    change: Option<Change>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Change {
+    t0: f64,
+    phase0: f64,
+    a0: f64,
+    w0: f64,
 }
 
 impl Drive {
@@ -27,6 +42,18 @@ impl Drive {
             omega: 0.0,
             ramp: 0.0,
             start: None,
+            change: None,
+        }
+    }
+
+    /// A drive that starts its ramp at world time `start`.
+    pub fn new(amplitude: f64, omega: f64, ramp: f64, start: f64) -> Self {
+        Drive {
+            amplitude,
+            omega,
+            ramp,
+            start: Some(start),
+            change: None,
         }
     }
 
@@ -35,7 +62,7 @@ impl Drive {
         self.start.map(|s| t - s)
     }
 
-    /// Ramp factor in [0, 1] at world time `t`.
+    /// Start-up ramp factor in [0, 1] at world time `t`.
     pub fn ramp_factor(&self, t: f64) -> f64 {
         match self.since_start(t) {
             None => 0.0,
@@ -46,16 +73,53 @@ impl Drive {
         }
     }
 
+    /// Progress in [0, 1] of the live change at `t`, and its rate [1/sqrt(d/g)].
+    fn change_progress(&self, c: &Change, t: f64) -> (f64, f64) {
+        let tau = t - c.t0;
+        if self.ramp <= 0.0 || tau >= self.ramp {
+            (1.0, 0.0)
+        } else if tau <= 0.0 {
+            (0.0, 0.0)
+        } else {
+            (tau / self.ramp, 1.0 / self.ramp)
+        }
+    }
+
+    /// (amplitude A(t), dA/dt, angular frequency, phase) at world time `t`.
+    fn state(&self, t: f64) -> (f64, f64, f64, f64) {
+        let s = self.since_start(t).unwrap_or(0.0).max(0.0);
+        match &self.change {
+            None => (self.amplitude, 0.0, self.omega, self.omega * s),
+            Some(c) => {
+                let (p, rate) = self.change_progress(c, t);
+                let a = c.a0 + (self.amplitude - c.a0) * p;
+                let w = c.w0 + (self.omega - c.w0) * p;
+                let tau = (t - c.t0).max(0.0);
+                // Integral of the linearly changing frequency.
+                let phase = if p < 1.0 {
+                    c.phase0 + c.w0 * tau + (self.omega - c.w0) * tau * tau * rate / 2.0
+                } else {
+                    let tr = if self.ramp > 0.0 { self.ramp } else { 0.0 };
+                    c.phase0 + 0.5 * (c.w0 + self.omega) * tr + self.omega * (tau - tr)
+                };
+                (a, (self.amplitude - c.a0) * rate, w, phase)
+            }
+        }
+    }
+
     /// Base displacement z_b [d] at world time `t`.
     pub fn displacement(&self, t: f64) -> f64 {
         match self.since_start(t) {
-            Some(s) if s > 0.0 => self.ramp_factor(t) * self.amplitude * (self.omega * s).sin(),
+            Some(s) if s > 0.0 => {
+                let (a, _, _, phase) = self.state(t);
+                self.ramp_factor(t) * a * phase.sin()
+            }
             _ => 0.0,
         }
     }
 
-    /// Base velocity dz_b/dt [sqrt(g d)] at world time `t`, including the ramp's own
-    /// contribution.
+    /// Base velocity dz_b/dt [sqrt(g d)] at world time `t`, including the ramps' own
+    /// contributions.
     pub fn velocity(&self, t: f64) -> f64 {
         match self.since_start(t) {
             Some(s) if s > 0.0 => {
@@ -64,22 +128,55 @@ impl Drive {
                 } else {
                     0.0
                 };
-                let (sn, cs) = (self.omega * s).sin_cos();
-                ramp_rate * self.amplitude * sn
-                    + self.ramp_factor(t) * self.amplitude * self.omega * cs
+                let (a, da, w, phase) = self.state(t);
+                let (sn, cs) = phase.sin_cos();
+                let r = self.ramp_factor(t);
+                ramp_rate * a * sn + r * da * sn + r * a * w * cs
             }
             _ => 0.0,
         }
     }
 
+    /// Amplitude A(t) now, without the start-up ramp [d].
+    pub fn amplitude_at(&self, t: f64) -> f64 {
+        self.state(t).0
+    }
+
+    /// Angular frequency now [1/sqrt(d/g)].
+    pub fn omega_at(&self, t: f64) -> f64 {
+        self.state(t).2
+    }
+
+    /// Phase phi(t) [rad], unwrapped.
+    pub fn phase_at(&self, t: f64) -> f64 {
+        self.state(t).3
+    }
+
+    /// Changes amplitude and angular frequency live at world time `t`: both move
+    /// linearly to the new values over the ramp time, the phase stays continuous.
+    pub fn retarget(&mut self, t: f64, amplitude: f64, omega: f64) {
+        let (a0, _, w0, phase0) = self.state(t);
+        self.change = Some(Change {
+            t0: t,
+            phase0,
+            a0,
+            w0,
+        });
+        self.amplitude = amplitude;
+        self.omega = omega;
+    }
+
     /// Largest |z_b| the drive can reach [d]; the neighbour list adds it to base cut-offs.
     pub fn reach(&self) -> f64 {
-        self.amplitude.abs()
+        let a0 = self.change.map_or(0.0, |c| c.a0.abs());
+        self.amplitude.abs().max(a0)
     }
 
     /// True while the base is being driven with a non-zero amplitude.
     pub fn active(&self, t: f64) -> bool {
-        self.amplitude != 0.0 && self.omega != 0.0 && self.since_start(t).is_some_and(|s| s > 0.0)
+        self.reach() != 0.0
+            && (self.omega != 0.0 || self.change.is_some_and(|c| c.w0 != 0.0))
+            && self.since_start(t).is_some_and(|s| s > 0.0)
     }
 }
 
@@ -148,12 +245,7 @@ mod tests {
 
     #[test]
     fn drive_ramps_linearly_then_holds() {
-        let d = Drive {
-            amplitude: 0.08,
-            omega: 2.0 * std::f64::consts::PI * 1.428_571,
-            ramp: 35.0,
-            start: Some(10.0),
-        };
+        let d = Drive::new(0.08, 2.0 * std::f64::consts::PI * 1.428_571, 35.0, 10.0);
         assert_eq!(d.displacement(5.0), 0.0);
         assert!((d.ramp_factor(27.5) - 0.5).abs() < 1e-12);
         assert_eq!(d.ramp_factor(50.0), 1.0);
@@ -164,5 +256,33 @@ mod tests {
         let (t, h) = (20.0, 1e-6);
         let fd = (d.displacement(t + h) - d.displacement(t - h)) / (2.0 * h);
         assert!((fd - d.velocity(t)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_live_change_is_continuous_and_reaches_its_target() {
+        let w = 2.0 * std::f64::consts::PI * 1.428_571;
+        let mut d = Drive::new(0.08, w, 35.0, 0.0);
+        let t0 = 100.3;
+        let (z0, v0) = (d.displacement(t0), d.velocity(t0));
+        d.retarget(t0, 0.16, 1.5 * w);
+        assert!(
+            (d.displacement(t0) - z0).abs() < 1e-12,
+            "no jump in position"
+        );
+        assert!((d.velocity(t0) - v0).abs() < 1e-9, "no jump in velocity");
+        // The velocity stays the derivative of the displacement through the change.
+        for t in [t0 + 1.0, t0 + 17.5, t0 + 34.9, t0 + 36.0, t0 + 80.0] {
+            let h = 1e-6;
+            let fd = (d.displacement(t + h) - d.displacement(t - h)) / (2.0 * h);
+            assert!(
+                (fd - d.velocity(t)).abs() < 1e-5,
+                "t = {t}: {fd} vs {}",
+                d.velocity(t)
+            );
+        }
+        assert!((d.amplitude_at(t0 + 17.5) - 0.12).abs() < 1e-12);
+        assert_eq!(d.amplitude_at(t0 + 40.0), 0.16);
+        assert_eq!(d.omega_at(t0 + 40.0), 1.5 * w);
+        assert_eq!(d.reach(), 0.16);
     }
 }

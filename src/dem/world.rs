@@ -204,17 +204,23 @@ impl<D: Dim> World<D> {
     pub fn start_drive(&mut self, amplitude: f64, omega: f64, ramp: f64) {
         self.time = 0.0;
         self.steps = 0;
-        self.drive = Drive {
-            amplitude,
-            omega,
-            ramp,
-            start: Some(0.0),
-        };
+        self.drive = Drive::new(amplitude, omega, ramp, 0.0);
         if (self.nlist.base_margin - self.drive.reach()).abs() > 0.0 {
             self.nlist.base_margin = self.drive.reach();
             self.nlist.invalidate(&self.grains);
         }
         self.energy_ref = None;
+    }
+
+    /// Changes the drive's amplitude and angular frequency live (ramped, phase
+    /// continuous, see [`Drive::retarget`]); takes effect from the next step.
+    pub fn retarget_drive(&mut self, amplitude: f64, omega: f64) {
+        self.drive.retarget(self.time, amplitude, omega);
+        if self.drive.reach() > self.nlist.base_margin {
+            // Base pairs are found with the amplitude added to the cut-off.
+            self.nlist.base_margin = self.drive.reach();
+            self.nlist.invalidate(&self.grains);
+        }
     }
 
     /// Advances one step (see [`super::step`]).

@@ -6,6 +6,7 @@
 pub mod analysis_node;
 pub mod context;
 pub mod launch;
+pub mod param_client;
 pub mod player;
 pub mod recorder;
 pub mod sim_node;

@@ -7,12 +7,15 @@ use super::{spawn_spinner, topic_qos};
 use crate::dem::dim::{Dim, Dim2, Dim3};
 use crate::msgs::{Clock, PointCloud2, ProfileScan, VibrationState};
 use crate::run::{Bar, BarProgress, topics};
+use crate::scene::ParamValue;
 use crate::scene::Scene;
 use crate::sim::{Output, Progress, Simulation, Start};
 use anyhow::{Context as _, Result, bail};
+use ros2_client::ParameterValue;
 use ros2_client::ros2::LogLevel;
 use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, rosout};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, mpsc};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -64,7 +67,32 @@ pub struct SimNode {
     node: Node,
     spinner: Option<JoinHandle<()>>,
     pubs: Pubs,
+    /// Accepted live parameter changes, for the simulation loop to apply.
+    changes: Mutex<mpsc::Receiver<(String, ParamValue)>>,
 }
+
+/// A ROS parameter value as a scene value (the scene's own checks follow).
+fn scene_value(v: &ParameterValue) -> Result<ParamValue, String> {
+    Ok(match v {
+        ParameterValue::Boolean(b) => ParamValue::Bool(*b),
+        ParameterValue::Integer(i) => ParamValue::Integer(*i),
+        ParameterValue::Double(d) => ParamValue::Double(*d),
+        ParameterValue::String(s) => ParamValue::String(s.clone()),
+        other => return Err(format!("heapflow parameters are scalars, got {other:?}")),
+    })
+}
+
+fn ros_value(v: &ParamValue) -> ParameterValue {
+    match v {
+        ParamValue::Bool(b) => ParameterValue::Boolean(*b),
+        ParamValue::Integer(i) => ParameterValue::Integer(*i),
+        ParamValue::Double(d) => ParameterValue::Double(*d),
+        ParamValue::String(s) => ParameterValue::String(s.clone()),
+    }
+}
+
+/// Parameters ROS 2 itself declares on every node, which heapflow accepts as they are.
+const ROS_OWN: [&str; 1] = ["use_sim_time"];
 
 fn publisher<T: serde::Serialize>(
     node: &mut Node,
@@ -84,10 +112,54 @@ fn publisher<T: serde::Serialize>(
 impl SimNode {
     /// Creates the node and its publishers on `ctx`.
     pub fn new(ctx: &Context, scene: &Scene) -> Result<SimNode> {
+        // The scene keys are the node's parameters, dotted as ROS 2 names them. A set
+        // is checked by the scene's own rules (live keys only, ranges) before it is
+        // accepted, then handed to the simulation loop.
+        let mut opts = NodeOptions::new()
+            .enable_rosout(true)
+            .start_parameter_services(true);
+        for (name, value) in scene.params() {
+            opts = opts.declare_parameter(&name, ros_value(&value));
+        }
+        let checked = Arc::new(Mutex::new(scene.clone()));
+        let (tx, rx) = mpsc::channel();
+        let for_validator = checked.clone();
+        let tx = Mutex::new(tx);
+        opts = opts
+            .parameter_validator(Box::new(move |name, value| {
+                if ROS_OWN.contains(&name) {
+                    return Ok(());
+                }
+                let v = scene_value(value)?;
+                let mut trial = for_validator.lock().unwrap().clone();
+                // Declaring a parameter, or setting it to what it is, changes nothing.
+                if trial.param(name).as_ref() == Some(&v) {
+                    return Ok(());
+                }
+                trial.set_param_live(name, v).map_err(|e| e.message)
+            }))
+            .parameter_set_action(Box::new(move |name, value| {
+                if ROS_OWN.contains(&name) {
+                    return Ok(());
+                }
+                let v = scene_value(value)?;
+                let mut scene = checked.lock().unwrap();
+                if scene.param(name).as_ref() == Some(&v) {
+                    return Ok(());
+                }
+                scene
+                    .set_param_live(name, v.clone())
+                    .map_err(|e| e.message)?;
+                drop(scene);
+                tx.lock()
+                    .unwrap()
+                    .send((name.to_string(), v))
+                    .map_err(|_| "the simulation has ended".to_string())
+            }));
         let mut node = ctx
             .new_node(
                 NodeName::new("/", NODE_NAME).map_err(|e| anyhow::anyhow!("{e:?}"))?,
-                NodeOptions::new().enable_rosout(true),
+                opts,
             )
             .context("creating node heapflow_sim")?;
         let pubs = Pubs {
@@ -99,22 +171,20 @@ impl SimNode {
                 "VibrationState",
             )?,
             clock: publisher(&mut node, topics::CLOCK, "rosgraph_msgs", "Clock")?,
-            grains: if scene.grains_topic_rate_hz > 0.0 {
-                Some(publisher(
-                    &mut node,
-                    topics::GRAINS,
-                    "sensor_msgs",
-                    "PointCloud2",
-                )?)
-            } else {
-                None
-            },
+            // Created even when off: `grains_topic_rate_hz` can be turned on live.
+            grains: Some(publisher(
+                &mut node,
+                topics::GRAINS,
+                "sensor_msgs",
+                "PointCloud2",
+            )?),
         };
         let spinner = Some(spawn_spinner(&mut node)?);
         Ok(SimNode {
             node,
             spinner,
             pubs,
+            changes: Mutex::new(rx),
         })
     }
 
@@ -217,6 +287,31 @@ impl SimNode {
         let mut prog = BarProgress::new(&mut bar);
         let mut last_progress = Instant::now();
         while !stop.load(Ordering::Relaxed) {
+            let changes: Vec<(String, ParamValue)> =
+                self.changes.lock().unwrap().try_iter().collect();
+            for (name, value) in changes {
+                match sim.set_live(&name, value.clone()) {
+                    Ok(()) => self.log(
+                        LogLevel::Info,
+                        opts.quiet,
+                        &format!(
+                            "parameter {name} = {value} from t = {:.3} s{}",
+                            sim.bag_time_s(),
+                            if name.starts_with("vibration.") {
+                                format!(", ramped over {} s", scene.vibration.ramp_s)
+                            } else {
+                                String::new()
+                            }
+                        ),
+                    ),
+                    // Checked already by the validator; a refusal here is a bug to report.
+                    Err(e) => self.log(
+                        LogLevel::Error,
+                        opts.quiet,
+                        &format!("parameter {name}: {e}"),
+                    ),
+                }
+            }
             let outs = sim.advance()?;
             if outs.is_empty() && sim.finished() {
                 break;

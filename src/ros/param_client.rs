@@ -1,0 +1,157 @@
+//! `heapflow param get|set NODE NAME [VALUE]`: a ROS 2 parameter client (the service
+//! request framing of rmw_fastrtps, ros2-client's mapping), so one heapflow process can
+//! read and change another's parameters as `ros2 param` would.
+
+use super::spawn_spinner;
+use anyhow::{Result, bail};
+use ros2_client::parameters::raw;
+use ros2_client::qos::History;
+use ros2_client::rcl_interfaces::{
+    GetParametersRequest, GetParametersResponse, SetParametersRequest, SetParametersResponse,
+};
+use ros2_client::service::Client;
+use ros2_client::{
+    Context, Message, Name, Node, NodeName, NodeOptions, Parameter, ParameterValue, QosProfile,
+    ServiceMapping, ServiceTypeName,
+};
+use std::time::{Duration, Instant};
+
+fn qos() -> QosProfile {
+    QosProfile::publisher_default().history(History::KeepLast { depth: 1 })
+}
+
+fn client<Req: Message + Clone + 'static, Resp: Message + 'static>(
+    node: &mut Node,
+    target: &str,
+    service: &str,
+    ty: &str,
+) -> Result<Client<Req, Resp>> {
+    let target = format!("/{}", target.trim_start_matches('/'));
+    let name =
+        Name::new(&target, service).map_err(|e| anyhow::anyhow!("{target}/{service}: {e:?}"))?;
+    Ok(node.create_client::<Req, Resp>(
+        ServiceMapping::Enhanced,
+        &name,
+        &ServiceTypeName::new("rcl_interfaces", ty),
+        qos(),
+        qos(),
+    )?)
+}
+
+/// Sends `req` once the service is there and waits for the reply, up to `timeout`.
+fn call<Req: Message + 'static, Resp: Message + 'static>(
+    node: &Node,
+    c: &Client<Req, Resp>,
+    req: Req,
+    timeout: Duration,
+) -> Result<Resp> {
+    let t0 = Instant::now();
+    futures::executor::block_on(async {
+        futures::select! {
+            _ = futures::FutureExt::fuse(c.wait_for_service(node)) => {},
+            _ = futures::FutureExt::fuse(sleep(timeout)) => {},
+        }
+    });
+    let id = c
+        .send_request(req)
+        .map_err(|e| anyhow::anyhow!("sending the request: {e:?}"))?;
+    while t0.elapsed() < timeout {
+        if let Some((rid, resp)) = c.receive_response().map_err(|e| anyhow::anyhow!("{e:?}"))? {
+            if rid == id {
+                return Ok(resp);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    bail!("no reply within {timeout:?} (is the node running on this ROS_DOMAIN_ID?)")
+}
+
+async fn sleep(d: Duration) {
+    let (tx, rx) = futures::channel::oneshot::channel::<()>();
+    std::thread::spawn(move || {
+        std::thread::sleep(d);
+        let _ = tx.send(());
+    });
+    let _ = rx.await;
+}
+
+/// Parses a command-line value as ROS 2 does for `ros2 param set`: true/false, an
+/// integer, a number, otherwise a string.
+pub fn parse_value(text: &str) -> ParameterValue {
+    match text {
+        "true" | "True" => ParameterValue::Boolean(true),
+        "false" | "False" => ParameterValue::Boolean(false),
+        t => t
+            .parse::<i64>()
+            .map(ParameterValue::Integer)
+            .or_else(|_| t.parse::<f64>().map(ParameterValue::Double))
+            .unwrap_or_else(|_| ParameterValue::String(t.to_string())),
+    }
+}
+
+fn with_node<T>(ctx: &Context, f: impl FnOnce(&mut Node) -> Result<T>) -> Result<T> {
+    let name = format!("heapflow_param_{}", std::process::id());
+    let mut node = ctx.new_node(
+        NodeName::new("/", &name).map_err(|e| anyhow::anyhow!("{e:?}"))?,
+        NodeOptions::new().start_parameter_services(false),
+    )?;
+    let spinner = spawn_spinner(&mut node)?;
+    let r = f(&mut node);
+    node.stop_spinner();
+    let _ = spinner.join();
+    r
+}
+
+/// Sets `name` on `target`; Ok(Err(reason)) when the node refused it.
+pub fn set(
+    ctx: &Context,
+    target: &str,
+    name: &str,
+    value: ParameterValue,
+    timeout: Duration,
+) -> Result<Result<(), String>> {
+    with_node(ctx, |node| {
+        let c = client::<SetParametersRequest, SetParametersResponse>(
+            node,
+            target,
+            "set_parameters",
+            "SetParameters",
+        )?;
+        let req = SetParametersRequest {
+            parameter: vec![raw::Parameter::from(Parameter {
+                name: name.to_string(),
+                value,
+            })],
+        };
+        let resp = call(node, &c, req, timeout)?;
+        match resp.results.first() {
+            Some(r) if r.successful => Ok(Ok(())),
+            Some(r) => Ok(Err(r.reason.clone())),
+            None => bail!("the node answered with no result"),
+        }
+    })
+}
+
+/// Reads `name` from `target`.
+pub fn get(ctx: &Context, target: &str, name: &str, timeout: Duration) -> Result<ParameterValue> {
+    with_node(ctx, |node| {
+        let c = client::<GetParametersRequest, GetParametersResponse>(
+            node,
+            target,
+            "get_parameters",
+            "GetParameters",
+        )?;
+        let resp = call(
+            node,
+            &c,
+            GetParametersRequest {
+                names: vec![name.to_string()],
+            },
+            timeout,
+        )?;
+        match resp.values.into_iter().next() {
+            Some(v) => Ok(ParameterValue::from(v)),
+            None => bail!("the node returned no value for {name}"),
+        }
+    })
+}
