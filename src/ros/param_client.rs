@@ -56,10 +56,11 @@ fn call<Req: Message + 'static, Resp: Message + 'static>(
         .send_request(req)
         .map_err(|e| anyhow::anyhow!("sending the request: {e:?}"))?;
     while t0.elapsed() < timeout {
-        if let Some((rid, resp)) = c.receive_response().map_err(|e| anyhow::anyhow!("{e:?}"))? {
-            if rid == id {
-                return Ok(resp);
-            }
+        let got = c.receive_response().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        if let Some((rid, resp)) = got
+            && rid == id
+        {
+            return Ok(resp);
         }
         std::thread::sleep(Duration::from_millis(5));
     }
