@@ -447,13 +447,17 @@ fn run(cli: Cli) -> Result<()> {
             use heapflow::ros::param_client;
             let ctx = RosEnv::from_env()?.context()?;
             let t = std::time::Duration::from_secs_f64(timeout);
+            let mut pc = param_client::ParamClient::new(&ctx)?;
             match (action.as_str(), value) {
                 ("get", None) => {
-                    println!("{:?}", param_client::get(&ctx, &node, &name, t)?);
+                    println!("{:?}", pc.get(&node, &name, t)?);
                     Ok(())
                 }
                 ("set", Some(v)) => {
-                    match param_client::set(&ctx, &node, &name, param_client::parse_value(&v), t)? {
+                    let current = pc.get(&node, &name, t)?;
+                    let value = param_client::parse_as(&current, &v)
+                        .with_context(|| format!("{name} is {current:?}"))?;
+                    match pc.set(&node, &name, value, t)? {
                         Ok(()) => {
                             println!("Set parameter successful");
                             Ok(())

@@ -76,6 +76,29 @@ async fn sleep(d: Duration) {
     let _ = rx.await;
 }
 
+/// Parses a command-line value as the type the parameter has now (so `100` sets a
+/// double parameter to 100.0); a parameter that is not set is parsed as
+/// [`parse_value`] does.
+pub fn parse_as(current: &ParameterValue, text: &str) -> Result<ParameterValue> {
+    Ok(match current {
+        ParameterValue::Double(_) => ParameterValue::Double(
+            text.parse()
+                .map_err(|_| anyhow::anyhow!("{text:?} is not a number"))?,
+        ),
+        ParameterValue::Integer(_) => ParameterValue::Integer(
+            text.parse()
+                .map_err(|_| anyhow::anyhow!("{text:?} is not an integer"))?,
+        ),
+        ParameterValue::Boolean(_) => match text {
+            "true" | "True" => ParameterValue::Boolean(true),
+            "false" | "False" => ParameterValue::Boolean(false),
+            _ => bail!("{text:?} is not true or false"),
+        },
+        ParameterValue::String(_) => ParameterValue::String(text.to_string()),
+        _ => parse_value(text),
+    })
+}
+
 /// Parses a command-line value as ROS 2 does for `ros2 param set`: true/false, an
 /// integer, a number, otherwise a string.
 pub fn parse_value(text: &str) -> ParameterValue {
@@ -90,30 +113,34 @@ pub fn parse_value(text: &str) -> ParameterValue {
     }
 }
 
-fn with_node<T>(ctx: &Context, f: impl FnOnce(&mut Node) -> Result<T>) -> Result<T> {
-    let name = format!("heapflow_param_{}", std::process::id());
-    let mut node = ctx.new_node(
-        NodeName::new("/", &name).map_err(|e| anyhow::anyhow!("{e:?}"))?,
-        NodeOptions::new().start_parameter_services(false),
-    )?;
-    let spinner = spawn_spinner(&mut node)?;
-    let r = f(&mut node);
-    node.stop_spinner();
-    let _ = spinner.join();
-    r
+/// A parameter client: a small node of its own that calls other nodes' services.
+pub struct ParamClient {
+    node: Node,
+    spinner: Option<std::thread::JoinHandle<()>>,
 }
 
-/// Sets `name` on `target`; Ok(Err(reason)) when the node refused it.
-pub fn set(
-    ctx: &Context,
-    target: &str,
-    name: &str,
-    value: ParameterValue,
-    timeout: Duration,
-) -> Result<Result<(), String>> {
-    with_node(ctx, |node| {
+impl ParamClient {
+    /// Creates the client's node on `ctx`.
+    pub fn new(ctx: &Context) -> Result<ParamClient> {
+        let name = format!("heapflow_param_{}", std::process::id());
+        let mut node = ctx.new_node(
+            NodeName::new("/", &name).map_err(|e| anyhow::anyhow!("{e:?}"))?,
+            NodeOptions::new().start_parameter_services(false),
+        )?;
+        let spinner = Some(spawn_spinner(&mut node)?);
+        Ok(ParamClient { node, spinner })
+    }
+
+    /// Sets `name` on `target`; Ok(Err(reason)) when the node refused it.
+    pub fn set(
+        &mut self,
+        target: &str,
+        name: &str,
+        value: ParameterValue,
+        timeout: Duration,
+    ) -> Result<Result<(), String>> {
         let c = client::<SetParametersRequest, SetParametersResponse>(
-            node,
+            &mut self.node,
             target,
             "set_parameters",
             "SetParameters",
@@ -124,26 +151,24 @@ pub fn set(
                 value,
             })],
         };
-        let resp = call(node, &c, req, timeout)?;
+        let resp = call(&self.node, &c, req, timeout)?;
         match resp.results.first() {
             Some(r) if r.successful => Ok(Ok(())),
             Some(r) => Ok(Err(r.reason.clone())),
             None => bail!("the node answered with no result"),
         }
-    })
-}
+    }
 
-/// Reads `name` from `target`.
-pub fn get(ctx: &Context, target: &str, name: &str, timeout: Duration) -> Result<ParameterValue> {
-    with_node(ctx, |node| {
+    /// Reads `name` from `target`.
+    pub fn get(&mut self, target: &str, name: &str, timeout: Duration) -> Result<ParameterValue> {
         let c = client::<GetParametersRequest, GetParametersResponse>(
-            node,
+            &mut self.node,
             target,
             "get_parameters",
             "GetParameters",
         )?;
         let resp = call(
-            node,
+            &self.node,
             &c,
             GetParametersRequest {
                 names: vec![name.to_string()],
@@ -154,5 +179,14 @@ pub fn get(ctx: &Context, target: &str, name: &str, timeout: Duration) -> Result
             Some(v) => Ok(ParameterValue::from(v)),
             None => bail!("the node returned no value for {name}"),
         }
-    })
+    }
+}
+
+impl Drop for ParamClient {
+    fn drop(&mut self) {
+        self.node.stop_spinner();
+        if let Some(h) = self.spinner.take() {
+            let _ = h.join();
+        }
+    }
 }

@@ -3,6 +3,7 @@
 //! simulated time. By default it runs as fast as it can; with `realtime` it is paced to
 //! the wall clock, like the hardware profiler, and says when it cannot keep up.
 
+use super::cyclone_params::CycloneParams;
 use super::{spawn_spinner, topic_qos};
 use crate::dem::dim::{Dim, Dim2, Dim3};
 use crate::msgs::{Clock, PointCloud2, ProfileScan, VibrationState};
@@ -69,6 +70,8 @@ pub struct SimNode {
     pubs: Pubs,
     /// Accepted live parameter changes, for the simulation loop to apply.
     changes: Mutex<mpsc::Receiver<(String, ParamValue)>>,
+    /// The parameter services for rmw_cyclonedds-framed requests.
+    cyclone: Mutex<CycloneParams>,
 }
 
 /// A ROS parameter value as a scene value (the scene's own checks follow).
@@ -185,6 +188,7 @@ impl SimNode {
             spinner,
             pubs,
             changes: Mutex::new(rx),
+            cyclone: Mutex::new(CycloneParams::new(ctx, NODE_NAME)?),
         })
     }
 
@@ -287,6 +291,7 @@ impl SimNode {
         let mut prog = BarProgress::new(&mut bar);
         let mut last_progress = Instant::now();
         while !stop.load(Ordering::Relaxed) {
+            self.cyclone.lock().unwrap().poll(&self.node)?;
             let changes: Vec<(String, ParamValue)> =
                 self.changes.lock().unwrap().try_iter().collect();
             for (name, value) in changes {

@@ -1,0 +1,183 @@
+//! Parameter services for clients on rmw_cyclonedds. ros2-client's parameter services
+//! answer requests framed the way rmw_fastrtps frames them (the request id travels as
+//! the RTPS related-sample-identity); rmw_cyclonedds instead puts a 16-byte request
+//! header (cdds_request_header_t: the client's 64-bit writer guid and a 64-bit
+//! sequence number) in front of the request body, on the same `rq/<node>/<service>
+//! Request` topics, and expects it back in front of the reply body on `rr/...Reply`.
+//! These readers decode only requests of that shape (a request of the other framing
+//! does not decode as one: its body would have to be read as a header first) and answer
+//! them through the node's own parameter store, so validation and
+//! `/parameter_events` are the same for both.
+
+use anyhow::{Context as _, Result};
+use ros2_client::parameters::raw;
+use ros2_client::{Context, Node, ParameterValue};
+use rustdds::no_key::{DataReader, DataWriter};
+use rustdds::policy::{Durability, History, Reliability};
+use rustdds::{CDRDeserializerAdapter, CDRSerializerAdapter, QosPolicyBuilder, TopicKind};
+use serde::{Deserialize, Serialize};
+
+/// rmw_cyclonedds's request header.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
+struct CddsHeader {
+    guid: u64,
+    seq: i64,
+}
+
+#[derive(Debug, Deserialize)]
+struct SetRequest {
+    header: CddsHeader,
+    parameters: Vec<raw::Parameter>,
+}
+
+#[derive(Debug, Serialize)]
+struct SetResponse {
+    header: CddsHeader,
+    results: Vec<raw::SetParametersResult>,
+}
+
+#[derive(Debug, Deserialize)]
+struct GetRequest {
+    header: CddsHeader,
+    names: Vec<String>,
+}
+
+#[derive(Debug, Serialize)]
+struct GetResponse {
+    header: CddsHeader,
+    values: Vec<raw::ParameterValue>,
+}
+
+type Reader<T> = DataReader<T, CDRDeserializerAdapter<T>>;
+type Writer<T> = DataWriter<T, CDRSerializerAdapter<T>>;
+
+/// The Cyclone-framed get/set parameter services of one node.
+pub struct CycloneParams {
+    set_req: Reader<SetRequest>,
+    set_rep: Writer<SetResponse>,
+    get_req: Reader<GetRequest>,
+    get_rep: Writer<GetResponse>,
+}
+
+impl CycloneParams {
+    /// Readers and writers on `node_name`'s parameter service topics.
+    pub fn new(ctx: &Context, node_name: &str) -> Result<CycloneParams> {
+        let dp = ctx.domain_participant();
+        let qos = QosPolicyBuilder::new()
+            .reliability(Reliability::Reliable {
+                max_blocking_time: rustdds::Duration::from_millis(100),
+            })
+            .durability(Durability::Volatile)
+            .history(History::KeepLast { depth: 10 })
+            .build();
+        let sub = dp.create_subscriber(&qos)?;
+        let publ = dp.create_publisher(&qos)?;
+        let topic = |service: &str, suffix: &str, ty: &str| {
+            let prefix = if suffix == "Request" { "rq" } else { "rr" };
+            dp.create_topic(
+                format!("{prefix}/{node_name}/{service}{suffix}"),
+                format!(
+                    "rcl_interfaces::srv::dds_::{ty}_{}_",
+                    if suffix == "Request" {
+                        "Request"
+                    } else {
+                        "Response"
+                    }
+                ),
+                &qos,
+                TopicKind::NoKey,
+            )
+            .with_context(|| format!("creating the {service} topics"))
+        };
+        Ok(CycloneParams {
+            set_req: sub.create_datareader_no_key(
+                &topic("set_parameters", "Request", "SetParameters")?,
+                None,
+            )?,
+            set_rep: publ.create_datawriter_no_key(
+                &topic("set_parameters", "Reply", "SetParameters")?,
+                None,
+            )?,
+            get_req: sub.create_datareader_no_key(
+                &topic("get_parameters", "Request", "GetParameters")?,
+                None,
+            )?,
+            get_rep: publ.create_datawriter_no_key(
+                &topic("get_parameters", "Reply", "GetParameters")?,
+                None,
+            )?,
+        })
+    }
+
+    /// Answers every pending request through `node`'s parameters; returns how many.
+    pub fn poll(&mut self, node: &Node) -> Result<u64> {
+        let mut n = 0;
+        while let Some(req) = next(&mut self.set_req)? {
+            let results = req
+                .parameters
+                .into_iter()
+                .map(|p| {
+                    let p = ros2_client::Parameter::from(p);
+                    match node.set_parameter(&p.name, p.value) {
+                        Ok(()) => raw::SetParametersResult {
+                            successful: true,
+                            reason: String::new(),
+                        },
+                        Err(reason) => raw::SetParametersResult {
+                            successful: false,
+                            reason,
+                        },
+                    }
+                })
+                .collect();
+            self.set_rep
+                .write(
+                    SetResponse {
+                        header: req.header,
+                        results,
+                    },
+                    None,
+                )
+                .map_err(|e| anyhow::anyhow!("replying to set_parameters: {e:?}"))?;
+            n += 1;
+        }
+        while let Some(req) = next(&mut self.get_req)? {
+            let values = req
+                .names
+                .iter()
+                .map(|name| {
+                    raw::ParameterValue::from(
+                        node.get_parameter(name).unwrap_or(ParameterValue::NotSet),
+                    )
+                })
+                .collect();
+            self.get_rep
+                .write(
+                    GetResponse {
+                        header: req.header,
+                        values,
+                    },
+                    None,
+                )
+                .map_err(|e| anyhow::anyhow!("replying to get_parameters: {e:?}"))?;
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
+/// The next request of the rmw_cyclonedds framing. Requests of the rmw_fastrtps framing
+/// share the topic and do not decode as one; they are ros2-client's to answer and are
+/// passed over here.
+fn next<T: 'static + serde::de::DeserializeOwned>(r: &mut Reader<T>) -> Result<Option<T>> {
+    // Bounded, in case a sample that fails to decode were not consumed.
+    for _ in 0..1000 {
+        match r.take_next_sample() {
+            Ok(Some(s)) => return Ok(Some(s.into_value())),
+            Ok(None) => return Ok(None),
+            Err(rustdds::dds::ReadError::Deserialization { .. }) => continue,
+            Err(e) => return Err(anyhow::anyhow!("reading parameter requests: {e}")),
+        }
+    }
+    Ok(None)
+}
