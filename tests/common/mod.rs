@@ -7,6 +7,8 @@
 
 #![allow(dead_code)] // each test crate uses its own subset
 
+pub mod netns;
+
 use std::ffi::OsStr;
 use std::fs;
 use std::io::ErrorKind;
@@ -16,7 +18,7 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 /// The Python modules the peers import, checked before a test relies on them.
-const PEER_MODULES: &str = "rosbags, mcap, mcap_ros2, numpy";
+const PEER_MODULES: &str = "rosbags, mcap, mcap_ros2, numpy, cyclonedds";
 
 pub fn repo_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

@@ -1,0 +1,672 @@
+//! heapflow's ROS 2 nodes judged by an independent DDS implementation: Eclipse Cyclone
+//! DDS (PyPI `cyclonedds`), driven by tests/peers/ros2_peer.py, which declares the
+//! types from `msg/` the way rmw_cyclonedds does and subscribes, publishes and calls
+//! parameter services as a ROS 2 (Jazzy) machine would.
+//!
+//! Every test that speaks DDS runs inside its own loopback-only network namespace
+//! (tests/common/netns.rs): nothing it sends can leave the machine, and the tests
+//! cannot see each other or any other ROS graph. Scenes are the default 2D pile with
+//! short durations, so the file runs in well under a minute and a half with
+//! `cargo test --release` on 2 cores.
+
+mod common;
+
+use common::ScratchDir;
+use common::netns::{describe, netns_script, netns_script_with_env};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Output;
+use std::time::Duration;
+
+/// Profiles at 50 Hz: stamps 0.02 s apart, exactly, in integer nanoseconds.
+const PROFILE_NS: u64 = 20_000_000;
+/// The default scene's ramp [ms].
+const RAMP_MS: u64 = 250;
+/// The hard limit of one namespace script; only reached when something hangs.
+const SCRIPT_LIMIT: Duration = Duration::from_secs(240);
+
+/// Shell functions every script below starts with: `peer ARGS` runs ros2_peer.py;
+/// `wait_file F` waits (up to 60 s) for a peer's ready file; `finish PID NAME [S]`
+/// waits up to S (default 15) seconds for a background job, stops it (SIGTERM: a peer
+/// still writes its summary) if it is still running, and prints `NAME=<status>`. Once
+/// the publisher has ended, a subscriber has no reason to wait out its own timeout.
+const HELPERS: &str = r#"
+peer() { "$PEER_PY" "$REPO/tests/peers/ros2_peer.py" "$@"; }
+wait_file() {
+    for _ in $(seq 1200); do [ -e "$1" ] && return 0; sleep 0.05; done
+    echo "waited 60 s for $1" >&2; return 1
+}
+finish() {
+    local pid=$1 name=$2 grace=${3:-15}
+    for _ in $(seq $((grace * 20))); do kill -0 "$pid" 2>/dev/null || break; sleep 0.05; done
+    kill -0 "$pid" 2>/dev/null && { echo "stopping $name after ${grace} s" >&2; kill "$pid"; }
+    wait "$pid"; echo "$name=$?"
+}
+"#;
+
+/// Runs `script` (after [`HELPERS`]) in a fresh namespace with `DIR` = `dir`.
+fn run_in_netns(dir: &Path, script: &str) -> Output {
+    netns_script_with_env(
+        &format!("{HELPERS}\n{script}"),
+        SCRIPT_LIMIT,
+        &[("DIR", dir.to_str().expect("a UTF-8 scratch path"))],
+    )
+}
+
+/// The value of the line `NAME=<int>` a script printed (exit statuses).
+fn rc(out: &Output, name: &str) -> i32 {
+    let text = String::from_utf8_lossy(&out.stdout);
+    let prefix = format!("{name}=");
+    text.lines()
+        .rev()
+        .find_map(|l| l.strip_prefix(&prefix))
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or_else(|| panic!("the script printed no {name}=<status>\n{}", describe(out)))
+}
+
+fn read_json(path: &Path, out: &Output) -> Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| {
+        panic!(
+            "no summary {} ({e})\n{}\n{}",
+            path.display(),
+            describe(out),
+            logs(path.parent().unwrap())
+        )
+    });
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}\n{text}", path.display()))
+}
+
+/// The heapflow logs (`*.log`) in `dir`, for failure messages.
+fn logs(dir: &Path) -> String {
+    let mut s = String::new();
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        let mut paths: Vec<PathBuf> = entries.flatten().map(|e| e.path()).collect();
+        paths.sort();
+        for p in paths {
+            if p.extension().is_some_and(|e| e == "log") {
+                let text = std::fs::read_to_string(&p).unwrap_or_default();
+                let tail: Vec<&str> = text.lines().rev().take(40).collect();
+                s += &format!("--- {} (last lines) ---\n", p.display());
+                for l in tail.iter().rev() {
+                    s += l;
+                    s += "\n";
+                }
+            }
+        }
+    }
+    s
+}
+
+fn u64s(v: &Value) -> Vec<u64> {
+    v.as_array()
+        .unwrap_or_else(|| panic!("not an array: {v}"))
+        .iter()
+        .map(|x| x.as_u64().unwrap_or_else(|| panic!("not a u64: {x}")))
+        .collect()
+}
+
+fn f64s(v: &Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap_or_else(|| panic!("not an array: {v}"))
+        .iter()
+        .map(|x| x.as_f64().unwrap_or_else(|| panic!("not a number: {x}")))
+        .collect()
+}
+
+fn node_names(summary: &Value) -> Vec<String> {
+    summary["node_names"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|n| n.as_str().map(String::from))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// The default scene with `from` replaced by `to` (which must occur), written to `dir`.
+fn variant_of_default(dir: &Path, name: &str, from: &str, to: &str) -> PathBuf {
+    let text = std::fs::read_to_string(common::repo_root().join("launch_configs/default.yaml"))
+        .expect("read launch_configs/default.yaml");
+    assert!(text.contains(from), "default.yaml has no `{from}`");
+    let path = dir.join(name);
+    std::fs::write(&path, text.replacen(from, to, 1)).unwrap();
+    path
+}
+
+// --------------------------------------------------------------------------- harness
+
+/// The namespace the DDS tests run in has `lo` and nothing else, multicast enabled on
+/// it, and 224.0.0.0/4 routed through it; failures and timeouts of a script are
+/// reported, and a timeout ends everything the script started.
+#[test]
+fn netns_has_only_loopback_with_multicast() {
+    let out = netns_script(
+        "ip -o link show | awk -F': ' '{print \"link=\" $2}'\n\
+         ip -o link show lo | grep -o MULTICAST | sed 's/^/flag=/'\n\
+         echo \"route=$(ip route get 224.0.0.1 | head -1)\"\n\
+         echo \"routes=$(ip route show | wc -l)\"\n\
+         for v in PEER_PY HEAPFLOW REPO; do [ -n \"${!v}\" ] && echo \"env=$v\"; done\n\
+         [ -z \"${ROS_DOMAIN_ID:-}\" ] && echo env=no_domain",
+        Duration::from_secs(30),
+    );
+    assert!(out.status.success(), "{}", describe(&out));
+    let text = String::from_utf8_lossy(&out.stdout);
+    let links: Vec<&str> = text
+        .lines()
+        .filter_map(|l| l.strip_prefix("link="))
+        .collect();
+    assert_eq!(links, ["lo"], "interfaces in the namespace\n{text}");
+    assert!(text.contains("flag=MULTICAST"), "lo multicast\n{text}");
+    let route = text.lines().find_map(|l| l.strip_prefix("route=")).unwrap();
+    assert!(
+        route.contains("224.0.0.1") && route.contains(" dev lo"),
+        "224.0.0.1 must route via lo: {route}"
+    );
+    // Only the multicast route exists: no default route, nothing to reach the outside.
+    assert!(text.contains("routes=1"), "routes in the namespace\n{text}");
+    for v in ["PEER_PY", "HEAPFLOW", "REPO"] {
+        assert!(text.contains(&format!("env={v}")), "{v} unset\n{text}");
+    }
+    assert!(
+        text.contains("env=no_domain"),
+        "ROS_DOMAIN_ID leaked in\n{text}"
+    );
+
+    // A failing script's status comes back as it is.
+    let out = netns_script("echo partial; exit 7", Duration::from_secs(30));
+    assert_eq!(out.status.code(), Some(7), "{}", describe(&out));
+    assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "partial");
+
+    // A hung script is killed at the timeout, background jobs included.
+    let dir = ScratchDir::new("netns_timeout");
+    let marker = dir.path().join("survivor");
+    let t0 = std::time::Instant::now();
+    let out = netns_script_with_env(
+        "(sleep 4; touch \"$MARK\") & sleep 60",
+        Duration::from_secs(1),
+        &[("MARK", marker.to_str().unwrap())],
+    );
+    assert!(!out.status.success(), "{}", describe(&out));
+    assert!(
+        t0.elapsed() < Duration::from_secs(3),
+        "took {:?}",
+        t0.elapsed()
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("timed out"));
+    std::thread::sleep(Duration::from_secs(5));
+    assert!(!marker.exists(), "a background job outlived the timeout");
+}
+
+/// The Cyclone peer against itself, as a check of the yardstick: what it publishes it
+/// receives, with the stamps, lengths and line it was asked for.
+#[test]
+fn cyclone_peer_round_trip() {
+    let dir = ScratchDir::new("peer_round_trip");
+    let out = run_in_netns(
+        dir.path(),
+        r#"
+        peer echo /profile heapflow_msgs/msg/ProfileScan --count 25 --timeout 60 \
+            --summary "$DIR/echo.json" --ready-file "$DIR/ready" & E=$!
+        wait_file "$DIR/ready"
+        peer publish-profile --count 25 --rate 200 --summary "$DIR/pub.json"; echo pub=$?
+        finish $E echo
+        "#,
+    );
+    assert_eq!(rc(&out, "pub"), 0, "{}", describe(&out));
+    assert_eq!(rc(&out, "echo"), 0, "{}", describe(&out));
+    let s = read_json(&dir.path().join("echo.json"), &out);
+    assert_eq!(s["count"], 25);
+    assert!(u64s(&s["gaps_ns"]).iter().all(|&g| g == PROFILE_NS), "{s}");
+    assert_eq!(s["array_lengths"]["heights"], serde_json::json!([800]));
+    let h: Vec<f64> = s["first"]["heights"].as_array().unwrap()[..4]
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    // h = 10 mm - 0.35 x, x = p * 50 um (float32 on the wire)
+    for (p, hp) in h.iter().enumerate() {
+        let want = 0.010 - 0.35 * (p as f64 * 50e-6);
+        assert!((hp - want).abs() < 1e-7, "pixel {p}: {hp} vs {want}");
+    }
+}
+
+// ---------------------------------------------------------------- against heapflow
+
+/// (a) `heapflow sim-node` publishes /profile through DDS: a Cyclone subscriber with
+/// `ros2 topic echo`'s QoS gets ProfileScans of 800 heights, stamps exactly 0.02 s
+/// apart, and sees the node `heapflow_sim` on ros_discovery_info.
+#[test]
+fn cyclone_echo_receives_profiles_from_sim_node() {
+    let dir = ScratchDir::new("ros_profile");
+    let out = run_in_netns(
+        dir.path(),
+        r#"
+        peer echo /profile heapflow_msgs/msg/ProfileScan --count 20 --timeout 120 \
+            --summary "$DIR/profile.json" --ready-file "$DIR/ready" & E=$!
+        wait_file "$DIR/ready"
+        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 1 --quiet \
+            > "$DIR/sim.log" 2>&1; echo sim=$?
+        finish $E echo
+        "#,
+    );
+    let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
+    assert_eq!(rc(&out, "sim"), 0, "sim-node failed\n{}", ctx());
+    assert_eq!(rc(&out, "echo"), 0, "echo got too few messages\n{}", ctx());
+    let s = read_json(&dir.path().join("profile.json"), &out);
+    assert!(s["count"].as_u64().unwrap() >= 20, "{s}");
+    assert_eq!(
+        s["array_lengths"]["heights"],
+        serde_json::json!([800]),
+        "{s}"
+    );
+    assert_eq!(
+        s["array_lengths"]["intensities"],
+        serde_json::json!([800]),
+        "{s}"
+    );
+    let stamps = u64s(&s["stamps_ns"]);
+    assert!(stamps.len() >= 20, "{s}");
+    for w in stamps.windows(2) {
+        assert_eq!(w[1] - w[0], PROFILE_NS, "consecutive stamps: {stamps:?}");
+    }
+    // Stamps are simulated time on the bag clock: multiples of 0.02 s from the ramp.
+    assert_eq!(stamps[0] % PROFILE_NS, 0, "first stamp {}", stamps[0]);
+    assert_eq!(s["first"]["header"]["frame_id"], "profiler", "{s}");
+    assert!(
+        node_names(&s).iter().any(|n| n == "heapflow_sim"),
+        "heapflow_sim not seen on ros_discovery_info: {}",
+        s["nodes"]
+    );
+    assert_eq!(
+        s["writers"][0]["type_name"], "heapflow_msgs::msg::dds_::ProfileScan_",
+        "{s}"
+    );
+}
+
+/// (b) /clock (the standard rosgraph_msgs/Clock) and /vibration reach Cyclone too.
+#[test]
+fn cyclone_echo_receives_clock_and_vibration() {
+    let dir = ScratchDir::new("ros_clock_vib");
+    let out = run_in_netns(
+        dir.path(),
+        r#"
+        peer echo /clock rosgraph_msgs/msg/Clock --count 10 --timeout 120 --qos best_effort \
+            --summary "$DIR/clock.json" --ready-file "$DIR/ready_clock" & C=$!
+        peer echo /vibration heapflow_msgs/msg/VibrationState --count 20 --timeout 120 \
+            --qos best_effort --series frequency --series amplitude \
+            --summary "$DIR/vibration.json" --ready-file "$DIR/ready_vib" & V=$!
+        wait_file "$DIR/ready_clock"; wait_file "$DIR/ready_vib"
+        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 0.5 --quiet \
+            > "$DIR/sim.log" 2>&1; echo sim=$?
+        finish $C clock
+        finish $V vibration
+        "#,
+    );
+    let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
+    assert_eq!(rc(&out, "sim"), 0, "sim-node failed\n{}", ctx());
+    assert_eq!(rc(&out, "clock"), 0, "/clock\n{}", ctx());
+    assert_eq!(rc(&out, "vibration"), 0, "/vibration\n{}", ctx());
+
+    let c = read_json(&dir.path().join("clock.json"), &out);
+    assert_eq!(
+        c["writers"][0]["type_name"], "rosgraph_msgs::msg::dds_::Clock_",
+        "{c}"
+    );
+    let stamps = u64s(&c["stamps_ns"]);
+    assert!(stamps.len() >= 10, "{c}");
+    assert!(
+        stamps.windows(2).all(|w| w[1] > w[0]),
+        "/clock not increasing: {stamps:?}"
+    );
+
+    let v = read_json(&dir.path().join("vibration.json"), &out);
+    assert!(v["count"].as_u64().unwrap() >= 20, "{v}");
+    let stamps = u64s(&v["stamps_ns"]);
+    assert!(
+        stamps.windows(2).all(|w| w[1] > w[0]),
+        "/vibration stamps: {stamps:?}"
+    );
+    // The default scene: f = 200 Hz, A = 0.04 mm (SI units on the wire).
+    assert!(
+        f64s(&v["series"]["frequency"]).iter().all(|&f| f == 200.0),
+        "{v}"
+    );
+    assert!(
+        f64s(&v["series"]["amplitude"])
+            .iter()
+            .all(|&a| (a - 4e-5).abs() < 1e-12),
+        "{v}"
+    );
+}
+
+/// (c) Two sim-nodes on different ROS_DOMAIN_IDs share the namespace but not a graph:
+/// a Cyclone subscriber on each domain gets only that domain's stream (the scenes
+/// differ in vibration frequency and seed, so the streams can be told apart), and a
+/// third domain sees no node at all.
+#[test]
+fn ros_domain_id_separates_two_sim_nodes() {
+    let dir = ScratchDir::new("ros_domains");
+    let scene17 = variant_of_default(dir.path(), "f200.yaml", "seed: 1 ", "seed: 2 ");
+    let scene23 = variant_of_default(
+        dir.path(),
+        "f150.yaml",
+        "frequency_hz: 200.0",
+        "frequency_hz: 150.0",
+    );
+    let out = netns_script_with_env(
+        &format!(
+            "{HELPERS}\n{}",
+            r#"
+        for d in 17 23; do
+            peer echo /vibration heapflow_msgs/msg/VibrationState --domain $d --count 30 \
+                --timeout 120 --qos best_effort --series frequency \
+                --summary "$DIR/vib$d.json" --ready-file "$DIR/ready$d" &
+            eval "E$d=\$!"
+        done
+        wait_file "$DIR/ready17"; wait_file "$DIR/ready23"
+        # A bystander on domain 5 for the first seconds of both runs.
+        peer nodes --domain 5 --timeout 4 --summary "$DIR/nodes5.json" & N5=$!
+        ROS_DOMAIN_ID=17 "$HEAPFLOW" sim-node "$SCENE17" --duration 0.5 --quiet \
+            > "$DIR/sim17.log" 2>&1 & S17=$!
+        ROS_DOMAIN_ID=23 "$HEAPFLOW" sim-node "$SCENE23" --duration 0.5 --quiet \
+            > "$DIR/sim23.log" 2>&1 & S23=$!
+        wait $S17; echo sim17=$?
+        wait $S23; echo sim23=$?
+        finish $E17 echo17
+        finish $E23 echo23
+        finish $N5 nodes5
+        "#
+        ),
+        SCRIPT_LIMIT,
+        &[
+            ("DIR", dir.path().to_str().unwrap()),
+            ("SCENE17", scene17.to_str().unwrap()),
+            ("SCENE23", scene23.to_str().unwrap()),
+        ],
+    );
+    let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
+    for (name, what) in [
+        ("sim17", "sim-node on domain 17"),
+        ("sim23", "sim-node on domain 23"),
+        ("echo17", "echo on domain 17"),
+        ("echo23", "echo on domain 23"),
+    ] {
+        assert_eq!(rc(&out, name), 0, "{what} failed\n{}", ctx());
+    }
+    for (d, f) in [(17, 200.0), (23, 150.0)] {
+        let s = read_json(&dir.path().join(format!("vib{d}.json")), &out);
+        let freqs = f64s(&s["series"]["frequency"]);
+        assert!(freqs.len() >= 30, "{s}");
+        assert!(
+            freqs.iter().all(|&x| x == f),
+            "domain {d} must carry only its own {f} Hz stream: {freqs:?}"
+        );
+        assert_eq!(
+            node_names(&s),
+            ["heapflow_sim"],
+            "domain {d}: {}",
+            s["nodes"]
+        );
+        assert_eq!(
+            s["participants_with_nodes"], 1,
+            "domain {d}: one participant with nodes, not two: {s}"
+        );
+        assert_eq!(s["writers"].as_array().map(|w| w.len()), Some(1), "{s}");
+    }
+    // `nodes` exits 1 when it saw no node at all, which is what domain 5 must see.
+    let n5 = read_json(&dir.path().join("nodes5.json"), &out);
+    assert_eq!(
+        n5["nodes"],
+        serde_json::json!([]),
+        "domain 5 saw nodes: {n5}"
+    );
+    assert_eq!(rc(&out, "nodes5"), 1, "{n5}");
+}
+
+/// The bag folder a launch wrote: `dir` itself (rosbag2's layout, metadata.yaml inside),
+/// or its single sub-folder holding a metadata.yaml.
+fn bag_in(dir: &Path) -> PathBuf {
+    if dir.join("metadata.yaml").is_file() {
+        return dir.to_path_buf();
+    }
+    let subs: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap_or_else(|e| panic!("no bag directory {} ({e})", dir.display()))
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.join("metadata.yaml").is_file())
+        .collect();
+    assert_eq!(
+        subs.len(),
+        1,
+        "{} holds no (single) bag: {subs:?}",
+        dir.display()
+    );
+    subs[0].clone()
+}
+
+/// (d) `heapflow launch` (simulation and recorder nodes in one process) records, over
+/// DDS, a bag that the third-party readers decode, holding every message published:
+/// 1 + floor((ramp + duration) * rate) per topic.
+#[test]
+fn launch_records_every_message_over_dds() {
+    let dir = ScratchDir::new("ros_launch");
+    let duration_ms: u64 = 500;
+    let out = run_in_netns(
+        dir.path(),
+        r#"
+        "$HEAPFLOW" launch "$REPO/launch_configs/default.yaml" --bag-dir "$DIR/bag" \
+            --duration 0.5 --quiet > "$DIR/launch.log" 2>&1; echo launch=$?
+        "#,
+    );
+    let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
+    assert_eq!(rc(&out, "launch"), 0, "launch failed\n{}", ctx());
+    let bag = bag_in(&dir.path().join("bag"));
+    let (ok, printed, v) = common::bag_readers(&bag, &dir.path().join("readers.json"));
+    assert!(ok, "the bag readers disagree or fail:\n{printed}");
+    let count = |topic: &str| {
+        let t = &v["topics"][topic];
+        assert_eq!(
+            t["rosbags"]["count"], t["mcap"]["count"],
+            "{topic}: rosbags vs mcap\n{printed}"
+        );
+        assert_eq!(
+            t["count_metadata"], t["mcap"]["count"],
+            "{topic}: metadata.yaml\n{printed}"
+        );
+        t["mcap"]["count"].as_u64().unwrap_or(0)
+    };
+    let ms = RAMP_MS + duration_ms;
+    assert_eq!(count("/profile"), 1 + ms * 50 / 1000, "/profile\n{printed}");
+    assert_eq!(count("/vibration"), 1 + ms, "/vibration (1 kHz)\n{printed}");
+    assert_eq!(
+        count("/clock"),
+        1 + ms * 100 / 1000,
+        "/clock (100 Hz)\n{printed}"
+    );
+    for reader in ["rosbags", "mcap"] {
+        let p = &v["topics"]["/profile"][reader];
+        assert_eq!(
+            p["lengths"]["heights"],
+            serde_json::json!([800]),
+            "{reader}"
+        );
+        assert_eq!(p["first_stamp"], serde_json::json!([0, 0]), "{reader}");
+        assert_eq!(
+            p["last_stamp"],
+            serde_json::json!([0, (ms * 1_000_000 / 20_000_000) * 20_000_000]),
+            "{reader}"
+        );
+    }
+    // The QoS the recorder saw offered is recorded with the channel.
+    assert!(
+        !v["topics"]["/profile"]["qos"]
+            .as_array()
+            .unwrap()
+            .is_empty(),
+        "no offered_qos_profiles for /profile\n{printed}"
+    );
+}
+
+/// (f) The reverse direction: ProfileScans published by Cyclone (a tilted line,
+/// h = 10 mm - 0.35 x) are received and analysed by `heapflow analysis-node`, whose
+/// /flow carries, for every scan, its stamp and a slope of -0.35 at each valid
+/// position.
+#[test]
+fn analysis_node_analyses_cyclone_profiles() {
+    let dir = ScratchDir::new("ros_analysis");
+    let out = run_in_netns(
+        dir.path(),
+        r#"
+        "$HEAPFLOW" analysis-node > "$DIR/analysis.log" 2>&1 & A=$!
+        peer echo /flow heapflow_msgs/msg/FlowEstimate --count 30 --timeout 120 \
+            --series r --series slope --series height --series valid \
+            --summary "$DIR/flow.json" --ready-file "$DIR/ready" & E=$!
+        wait_file "$DIR/ready"
+        peer nodes --until heapflow_analysis --timeout 30 > /dev/null; echo nodes=$?
+        peer publish-profile --count 30 --rate 50 --wait 20 --summary "$DIR/pub.json"
+        echo pub=$?
+        finish $E echo
+        kill -INT $A; finish $A analysis
+        "#,
+    );
+    let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
+    for name in ["nodes", "pub", "echo", "analysis"] {
+        assert_eq!(rc(&out, name), 0, "{name} failed\n{}", ctx());
+    }
+    let s = read_json(&dir.path().join("flow.json"), &out);
+    assert_eq!(s["count"], 30, "{s}");
+    let stamps = u64s(&s["stamps_ns"]);
+    let want: Vec<u64> = (0..30).map(|i| i * PROFILE_NS).collect();
+    assert_eq!(
+        stamps, want,
+        "/flow is stamped with the analysed scans' stamps"
+    );
+    let series = |f: &str| s["series"][f].as_array().unwrap().clone();
+    let mut valid_fits = 0;
+    for (k, ((r, slope), (height, valid))) in series("r")
+        .iter()
+        .zip(series("slope"))
+        .zip(series("height").iter().zip(series("valid")))
+        .enumerate()
+    {
+        let (r, slope, height) = (f64s(r), f64s(&slope), f64s(height));
+        let valid: Vec<bool> = valid
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v == true)
+            .collect();
+        assert!(!r.is_empty(), "message {k}: no analysis positions");
+        for i in 0..r.len() {
+            if !valid[i] {
+                continue;
+            }
+            valid_fits += 1;
+            assert!(
+                (slope[i] + 0.35).abs() < 1e-4,
+                "message {k}, r = {}: slope {}",
+                r[i],
+                slope[i]
+            );
+            let h = 0.010 - 0.35 * r[i];
+            assert!(
+                (height[i] - h).abs() < 1e-6,
+                "message {k}, r = {}: height {} vs {h}",
+                r[i],
+                height[i]
+            );
+        }
+    }
+    assert!(valid_fits >= 30, "too few valid fits: {valid_fits}\n{s}");
+}
+
+/// (e) The parameter services answer a ROS 2 client of either common middleware: a
+/// vibration amplitude set through them (rmw_cyclonedds framing, then rmw_fastrtps
+/// framing) shows on /vibration, while an invalid amplitude and a parameter that
+/// cannot change live (the dimension) are refused with a reason and change nothing.
+#[test]
+fn parameters_set_from_cyclone_change_the_vibration() {
+    let dir = ScratchDir::new("ros_params");
+    let out = run_in_netns(
+        dir.path(),
+        r#"
+        peer echo /vibration heapflow_msgs/msg/VibrationState --count 100 --idle 1.5 \
+            --timeout 120 --qos best_effort --series amplitude \
+            --summary "$DIR/vibration.json" --ready-file "$DIR/ready" & E=$!
+        wait_file "$DIR/ready"
+        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 4 --realtime \
+            --quiet > "$DIR/sim.log" 2>&1 & S=$!
+        peer nodes --until heapflow_sim --timeout 60 > /dev/null
+        # Vibrating (the pile has settled): from here on /vibration shows each change.
+        peer echo /vibration heapflow_msgs/msg/VibrationState --count 1 --timeout 60 \
+            --qos best_effort > /dev/null
+        peer param-set heapflow_sim vibration.amplitude_mm 0.06 --summary "$DIR/set_cyclone.json" > /dev/null
+        echo set_cyclone=$?
+        peer param-set heapflow_sim vibration.amplitude_mm -1.0 --summary "$DIR/set_invalid.json" > /dev/null
+        echo set_invalid=$?
+        peer param-set heapflow_sim dimension 3 --summary "$DIR/set_dimension.json" > /dev/null
+        echo set_dimension=$?
+        peer param-get heapflow_sim vibration.amplitude_mm --summary "$DIR/get.json" > /dev/null
+        echo get=$?
+        sleep 0.5
+        peer param-set heapflow_sim vibration.amplitude_mm 0.05 --framing basic \
+            --summary "$DIR/set_basic.json" > /dev/null
+        echo set_basic=$?
+        wait $S; echo sim=$?
+        finish $E echo
+        "#,
+    );
+    let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
+    for name in [
+        "set_cyclone",
+        "set_invalid",
+        "set_dimension",
+        "get",
+        "set_basic",
+        "sim",
+        "echo",
+    ] {
+        assert_eq!(rc(&out, name), 0, "{name}: no reply or failure\n{}", ctx());
+    }
+    let summary = |name: &str| read_json(&dir.path().join(format!("{name}.json")), &out);
+    let ok = summary("set_cyclone");
+    assert_eq!(ok["successful"], true, "{ok}");
+    for name in ["set_invalid", "set_dimension"] {
+        let s = summary(name);
+        assert_eq!(s["successful"], false, "{name} must be refused: {s}");
+        assert!(
+            !s["reason"].as_str().unwrap_or("").is_empty(),
+            "{name}: a refusal gives a reason: {s}"
+        );
+    }
+    let got = summary("get");
+    assert_eq!(got["type"], "double", "{got}");
+    assert_eq!(
+        got["value"], 0.06,
+        "the refused sets changed nothing: {got}"
+    );
+    assert_eq!(summary("set_basic")["successful"], true);
+
+    let v = summary("vibration");
+    let amps = f64s(&v["series"]["amplitude"]);
+    let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+    assert!(
+        close(amps[0], 4e-5),
+        "starts at the scene's 0.04 mm: {}",
+        amps[0]
+    );
+    assert!(
+        amps.iter().any(|&a| close(a, 6e-5)),
+        "0.06 mm never showed: {amps:?}"
+    );
+    assert!(
+        close(*amps.last().unwrap(), 5e-5),
+        "ends at 0.05 mm: {}",
+        amps.last().unwrap()
+    );
+    assert!(
+        amps.iter()
+            .all(|&a| (4e-5 - 1e-12..=6e-5 + 1e-12).contains(&a)),
+        "the refused -1 mm must not reach the base: {amps:?}"
+    );
+}
