@@ -444,37 +444,47 @@ fn bag_in(dir: &Path) -> PathBuf {
     subs[0].clone()
 }
 
-/// (d) `heapflow launch` (simulation and recorder nodes in one process) records, over
-/// DDS, a bag that the third-party readers decode, holding every message published:
-/// 1 + floor((ramp + duration) * rate) per topic.
-#[test]
-fn launch_records_every_message_over_dds() {
-    let dir = ScratchDir::new("ros_launch");
-    let duration_ms: u64 = 500;
-    let out = run_in_netns(
-        dir.path(),
+/// Runs `heapflow launch` on the default scene for `duration_ms` of vibration and opens
+/// the bag with the third-party readers; returns a per-topic count (asserting that both
+/// readers and metadata.yaml agree), the readers' summary and their printed output.
+fn launch_and_count(name: &str, duration_ms: u64) -> (impl Fn(&str) -> u64, Value, String) {
+    let dir = ScratchDir::new(name);
+    let script = format!(
         r#"
         "$HEAPFLOW" launch "$REPO/launch_configs/default.yaml" --bag-dir "$DIR/bag" \
-            --duration 0.5 --quiet > "$DIR/launch.log" 2>&1; echo launch=$?
+            --duration {} --quiet > "$DIR/launch.log" 2>&1; echo launch=$?
         "#,
+        duration_ms as f64 / 1000.0
     );
+    let out = run_in_netns(dir.path(), &script);
     let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
     assert_eq!(rc(&out, "launch"), 0, "launch failed\n{}", ctx());
     let bag = bag_in(&dir.path().join("bag"));
     let (ok, printed, v) = common::bag_readers(&bag, &dir.path().join("readers.json"));
     assert!(ok, "the bag readers disagree or fail:\n{printed}");
-    let count = |topic: &str| {
-        let t = &v["topics"][topic];
+    let (vv, pp) = (v.clone(), printed.clone());
+    let count = move |topic: &str| {
+        let t = &vv["topics"][topic];
         assert_eq!(
             t["rosbags"]["count"], t["mcap"]["count"],
-            "{topic}: rosbags vs mcap\n{printed}"
+            "{topic}: rosbags vs mcap\n{pp}"
         );
         assert_eq!(
             t["count_metadata"], t["mcap"]["count"],
-            "{topic}: metadata.yaml\n{printed}"
+            "{topic}: metadata.yaml\n{pp}"
         );
         t["mcap"]["count"].as_u64().unwrap_or(0)
     };
+    (count, v, printed)
+}
+
+/// (d) `heapflow launch` (simulation, analysis and recorder nodes in one process)
+/// records, over DDS, a bag that the third-party readers decode, holding every message
+/// published: 1 + floor((ramp + duration) * rate) per topic.
+#[test]
+fn launch_records_every_message_over_dds() {
+    let duration_ms: u64 = 500;
+    let (count, v, printed) = launch_and_count("ros_launch", duration_ms);
     let ms = RAMP_MS + duration_ms;
     assert_eq!(count("/profile"), 1 + ms * 50 / 1000, "/profile\n{printed}");
     assert_eq!(count("/vibration"), 1 + ms, "/vibration (1 kHz)\n{printed}");
@@ -668,5 +678,28 @@ fn parameters_set_from_cyclone_change_the_vibration() {
         amps.iter()
             .all(|&a| (4e-5 - 1e-12..=6e-5 + 1e-12).contains(&a)),
         "the refused -1 mm must not reach the base: {amps:?}"
+    );
+}
+
+/// The counting test: every message published in a 60 s (simulated) run, at full speed
+/// (about 70 000 messages in some ten seconds of wall time), is in the bag, and every
+/// profile got its /flow.
+#[test]
+fn launch_loses_nothing_in_a_60_s_run() {
+    let duration_ms: u64 = 60_000;
+    let (count, _, printed) = launch_and_count("ros_launch_60s", duration_ms);
+    let ms = RAMP_MS + duration_ms;
+    let profiles = 1 + ms * 50 / 1000;
+    assert_eq!(count("/profile"), profiles, "/profile\n{printed}");
+    assert_eq!(count("/vibration"), 1 + ms, "/vibration (1 kHz)\n{printed}");
+    assert_eq!(
+        count("/clock"),
+        1 + ms * 100 / 1000,
+        "/clock (100 Hz)\n{printed}"
+    );
+    assert_eq!(
+        count("/flow"),
+        profiles,
+        "/flow, one per profile\n{printed}"
     );
 }
