@@ -62,6 +62,11 @@ enum Command {
         /// Bag directory to create (default: bags/<UTC time>).
         #[arg(long)]
         bag_dir: Option<PathBuf>,
+        /// Run inside a private network namespace that has only the loopback interface
+        /// (needs `unshare` and `ip`): nothing of the run can reach, or be reached from,
+        /// the network. What `heapflow` with no arguments does.
+        #[arg(long)]
+        isolated: bool,
     },
     /// Run only the simulation node `heapflow_sim`, publishing on the ROS 2 graph.
     SimNode {
@@ -287,6 +292,56 @@ fn sim_node(file: Option<&Path>, a: &NodeArgs) -> Result<()> {
     r.map(|_| ())
 }
 
+/// Set in the environment of a heapflow that runs inside its own loopback-only
+/// namespace, so it does not try to make another.
+const IN_NETNS: &str = "HEAPFLOW_IN_NETNS";
+
+/// Runs `heapflow launch --isolated ARGS` (or the default launch when `args` is empty)
+/// again inside a fresh network namespace with only the loopback interface, multicast
+/// routed through it. Fails, and says why, when no such namespace can be made: it never
+/// falls back to the real network.
+fn isolated_launch(args: &[String]) -> Result<()> {
+    let exe = std::env::current_exe().context("finding the heapflow executable")?;
+    let mut unshare = std::process::Command::new("unshare");
+    // A user namespace as well when not root: unprivileged users may make those.
+    unshare.arg(if nix_is_root() { "-n" } else { "-rn" });
+    let setup = "ip link set lo up && ip link set lo multicast on && \
+                 ip route add 224.0.0.0/4 dev lo && exec \"$0\" \"$@\"";
+    unshare.args(["bash", "-c", setup]).arg(&exe);
+    if args.is_empty() {
+        unshare.args(["launch", "--isolated"]);
+    } else {
+        unshare.args(args);
+    }
+    unshare.env(IN_NETNS, "1");
+    eprintln!(
+        "heapflow: running in a loopback-only network namespace (see `heapflow launch --help`)"
+    );
+    let status = unshare.status().context(
+        "starting `unshare` to make a loopback-only network namespace (install util-linux and \
+         iproute2, or run `heapflow launch` on the network you mean)",
+    )?;
+    if !status.success() {
+        bail!(
+            "the isolated run failed ({status}); if the namespace could not be made, run \
+             `heapflow launch` on the network you mean instead"
+        );
+    }
+    Ok(())
+}
+
+fn nix_is_root() -> bool {
+    // The real uid, from /proc: no libc binding needed for one number.
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("Uid:"))
+                .and_then(|l| l.split_whitespace().nth(1).map(|u| u == "0"))
+        })
+        .unwrap_or(false)
+}
+
 fn launch_text(file: Option<&Path>) -> Result<(String, String)> {
     Ok(match file {
         Some(p) => (
@@ -404,7 +459,9 @@ fn main() {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        None => sim(SimArgs::default()),
+        // The whole twin on the embedded default scene, kept off the network: a first
+        // run must not start multicasting DDS discovery on a lab's network unasked.
+        None => isolated_launch(&[]),
         Some(Command::Sim(a)) => sim(a),
         Some(Command::Pile {
             scene,
@@ -434,7 +491,15 @@ fn run(cli: Cli) -> Result<()> {
             launch: f,
             node,
             bag_dir,
-        }) => launch(f.as_deref(), &node, bag_dir),
+            isolated,
+        }) => {
+            if isolated && std::env::var_os(IN_NETNS).is_none() {
+                let args: Vec<String> = std::env::args().skip(1).collect();
+                isolated_launch(&args)
+            } else {
+                launch(f.as_deref(), &node, bag_dir)
+            }
+        }
         Some(Command::SimNode { scene, node }) => sim_node(scene.as_deref(), &node),
         Some(Command::Record { bag_dir }) => record(bag_dir),
         Some(Command::Param {
