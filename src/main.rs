@@ -257,16 +257,7 @@ fn launch(file: Option<&Path>, a: &NodeArgs, bag: Option<PathBuf>) -> Result<()>
     let mut scene = load_scene(file)?;
     apply_overrides(&mut scene, a.duration, a.seed)?;
     let out = bag_dir(bag)?;
-    let (text, origin) = match file {
-        Some(p) => (
-            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
-            p.display().to_string(),
-        ),
-        None => (
-            DEFAULT_SCENE.to_string(),
-            "embedded default.yaml".to_string(),
-        ),
-    };
+    let (text, origin) = launch_text(file)?;
     let analysis = AnalysisConfig::from_launch_yaml(&text, &origin)?;
     let r = heapflow::ros::launch::launch(&scene, &analysis, &out, &node_options(a), stop_flag()?)?;
     eprintln!(

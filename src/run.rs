@@ -222,10 +222,7 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
     check_output_dir(out)?;
     let mut bar = Bar::new(opts.quiet);
     let t_settle = Instant::now();
-    let start = match &opts.load_pile {
-        Some(p) => Start::Load(p),
-        None => Start::Build,
-    };
+    let start = Start::from_pile(opts.load_pile.as_deref());
     let mut sim = {
         let mut prog = BarProgress::new(&mut bar);
         Simulation::<D>::prepare(scene, start, &mut prog)?

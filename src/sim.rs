@@ -229,6 +229,13 @@ pub enum Start<'a> {
     Load(&'a Path),
 }
 
+impl<'a> Start<'a> {
+    /// Load `pile` when there is one, else build.
+    pub fn from_pile(pile: Option<&'a Path>) -> Start<'a> {
+        pile.map_or(Start::Build, Start::Load)
+    }
+}
+
 /// Progress reports while preparing and running.
 pub trait Progress {
     /// Settling: time settled [s], kinetic energy per grain [m g d], max settling [s].

@@ -259,10 +259,7 @@ impl SimNode {
         stop: &AtomicBool,
     ) -> Result<Published> {
         let mut bar = Bar::new(opts.quiet);
-        let start = match &opts.load_pile {
-            Some(p) => Start::Load(p),
-            None => Start::Build,
-        };
+        let start = Start::from_pile(opts.load_pile.as_deref());
         let mut sim = {
             let mut prog = BarProgress::new(&mut bar);
             Simulation::<D>::prepare(scene, start, &mut prog)?
