@@ -604,7 +604,9 @@ fn parameters_set_from_cyclone_change_the_vibration() {
             --timeout 120 --qos best_effort --series amplitude \
             --summary "$DIR/vibration.json" --ready-file "$DIR/ready" & E=$!
         wait_file "$DIR/ready"
-        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 4 --realtime \
+        # 8 s of paced vibration: on a loaded machine each peer call takes a second or
+        # more, and the last change still needs its 0.25 s ramp before the run ends.
+        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 8 --realtime \
             --quiet > "$DIR/sim.log" 2>&1 & S=$!
         peer nodes --until heapflow_sim --timeout 60 > /dev/null
         # Vibrating (the pile has settled): from here on /vibration shows each change.
@@ -671,7 +673,7 @@ fn parameters_set_from_cyclone_change_the_vibration() {
     );
     assert!(
         close(*amps.last().unwrap(), 5e-5),
-        "ends at 0.05 mm: {}",
+        "ends at 0.05 mm (a change ramps in over vibration.ramp_s = 0.25 s): {}",
         amps.last().unwrap()
     );
     assert!(
