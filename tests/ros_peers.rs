@@ -705,3 +705,45 @@ fn launch_loses_nothing_in_a_60_s_run() {
         "/flow, one per profile\n{printed}"
     );
 }
+
+/// `list_parameters` answers clients of both request framings with every scene key
+/// under its dotted name.
+#[test]
+fn parameters_are_listed_for_both_framings() {
+    let dir = ScratchDir::new("ros_param_list");
+    let out = run_in_netns(
+        dir.path(),
+        r#"
+        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 6 --realtime \
+            --quiet > "$DIR/sim.log" 2>&1 & S=$!
+        peer nodes --until heapflow_sim --timeout 60 > /dev/null
+        # Vibrating: the node's loop (which answers rmw_cyclonedds framing) is running.
+        peer echo /vibration heapflow_msgs/msg/VibrationState --count 1 --timeout 60 \
+            --qos best_effort > /dev/null
+        peer param-list heapflow_sim --summary "$DIR/cyclone.json" > /dev/null; echo cyclone=$?
+        peer param-list heapflow_sim --framing basic --summary "$DIR/basic.json" > /dev/null
+        echo basic=$?
+        kill -INT $S; wait $S; echo sim=$?
+        "#,
+    );
+    let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
+    for name in ["cyclone", "basic", "sim"] {
+        assert_eq!(rc(&out, name), 0, "{name}: no reply or failure\n{}", ctx());
+    }
+    let keys: Vec<String> = heapflow::scene::descriptors()
+        .iter()
+        .map(|d| d.name.to_string())
+        .collect();
+    for framing in ["cyclone", "basic"] {
+        let s = read_json(&dir.path().join(format!("{framing}.json")), &out);
+        let names: Vec<String> = s["names"]
+            .as_array()
+            .unwrap_or_else(|| panic!("{framing}: no names: {s}"))
+            .iter()
+            .map(|n| n.as_str().unwrap().to_string())
+            .collect();
+        for k in &keys {
+            assert!(names.contains(k), "{framing}: {k} not listed: {names:?}");
+        }
+    }
+}

@@ -1,4 +1,4 @@
-//! Parameter services for clients on rmw_cyclonedds. ros2-client's parameter services
+//! Parameter services (get, set, list) for clients on rmw_cyclonedds. ros2-client's parameter services
 //! answer requests framed the way rmw_fastrtps frames them (the request id travels as
 //! the RTPS related-sample-identity); rmw_cyclonedds instead puts a 16-byte request
 //! header (cdds_request_header_t: the client's 64-bit writer guid and a 64-bit
@@ -48,6 +48,26 @@ struct GetResponse {
     values: Vec<raw::ParameterValue>,
 }
 
+#[derive(Debug, Deserialize)]
+struct ListRequest {
+    header: CddsHeader,
+    prefixes: Vec<String>,
+    depth: u64,
+}
+
+/// rcl_interfaces/msg/ListParametersResult.
+#[derive(Debug, Serialize)]
+struct ListResult {
+    names: Vec<String>,
+    prefixes: Vec<String>,
+}
+
+#[derive(Debug, Serialize)]
+struct ListResponse {
+    header: CddsHeader,
+    result: ListResult,
+}
+
 type Reader<T> = DataReader<T, CDRDeserializerAdapter<T>>;
 type Writer<T> = DataWriter<T, CDRSerializerAdapter<T>>;
 
@@ -57,6 +77,8 @@ pub struct CycloneParams {
     set_rep: Writer<SetResponse>,
     get_req: Reader<GetRequest>,
     get_rep: Writer<GetResponse>,
+    list_req: Reader<ListRequest>,
+    list_rep: Writer<ListResponse>,
 }
 
 impl CycloneParams {
@@ -104,6 +126,14 @@ impl CycloneParams {
             )?,
             get_rep: publ.create_datawriter_no_key(
                 &topic("get_parameters", "Reply", "GetParameters")?,
+                None,
+            )?,
+            list_req: sub.create_datareader_no_key(
+                &topic("list_parameters", "Request", "ListParameters")?,
+                None,
+            )?,
+            list_rep: publ.create_datawriter_no_key(
+                &topic("list_parameters", "Reply", "ListParameters")?,
                 None,
             )?,
         })
@@ -160,6 +190,32 @@ impl CycloneParams {
                     None,
                 )
                 .map_err(|e| anyhow::anyhow!("replying to get_parameters: {e:?}"))?;
+            n += 1;
+        }
+        while let Some(req) = next(&mut self.list_req)? {
+            // Names under any of the prefixes (all when none is given). The depth is
+            // not applied: heapflow's names are at most two levels deep.
+            let _ = req.depth;
+            let names: Vec<String> = node
+                .list_parameters()
+                .into_iter()
+                .filter(|n| {
+                    req.prefixes.is_empty()
+                        || req.prefixes.iter().any(|p| n.starts_with(&format!("{p}.")))
+                })
+                .collect();
+            self.list_rep
+                .write(
+                    ListResponse {
+                        header: req.header,
+                        result: ListResult {
+                            names,
+                            prefixes: Vec::new(),
+                        },
+                    },
+                    None,
+                )
+                .map_err(|e| anyhow::anyhow!("replying to list_parameters: {e:?}"))?;
             n += 1;
         }
         Ok(n)
