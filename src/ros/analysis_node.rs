@@ -3,14 +3,11 @@
 //! republishing as ProfileScan) and publishes `/flow` (`heapflow_msgs/msg/FlowEstimate`)
 //! for every profile: the local slope and height at the analysis positions.
 
-use super::{spawn_spinner, topic_qos};
+use super::{publisher, spawn_spinner, subscription};
 use crate::analysis::{DEM_POSITIONS_M, HALF_WINDOW_M, flow_estimate};
 use crate::msgs::{FlowEstimate, ProfileScan, VibrationState};
 use anyhow::{Context as _, Result, bail};
-use ros2_client::qos::History;
-use ros2_client::{
-    Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, Subscription,
-};
+use ros2_client::{Context, Node, NodeName, NodeOptions, Publisher, Subscription};
 use std::thread::JoinHandle;
 
 /// The node's name on the graph.
@@ -108,12 +105,6 @@ pub struct AnalysisNode {
     pub analysed: u64,
 }
 
-fn topic(node: &mut Node, name: &str, pkg: &str, ty: &str) -> Result<rustdds::Topic> {
-    let n = Name::new("/", name.trim_start_matches('/')).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    node.create_topic(&n, MessageTypeName::new(pkg, ty), &topic_qos())
-        .with_context(|| format!("creating topic {name}"))
-}
-
 impl AnalysisNode {
     /// Creates the node on `ctx`.
     pub fn new(ctx: &Context, cfg: AnalysisConfig) -> Result<AnalysisNode> {
@@ -123,16 +114,9 @@ impl AnalysisNode {
                 NodeOptions::new().enable_rosout(true),
             )
             .context("creating node heapflow_analysis")?;
-        let deep = ros2_client::QosProfile {
-            history: History::KeepLast { depth: 10_000 },
-            ..topic_qos()
-        };
-        let t = topic(&mut node, "/profile", "heapflow_msgs", "ProfileScan")?;
-        let profiles = node.create_subscription(&t, Some(deep.clone()))?;
-        let t = topic(&mut node, "/vibration", "heapflow_msgs", "VibrationState")?;
-        let vibration = node.create_subscription(&t, Some(deep))?;
-        let t = topic(&mut node, FLOW_TOPIC, "heapflow_msgs", "FlowEstimate")?;
-        let flow = node.create_publisher(&t, None)?;
+        let profiles = subscription(&mut node, crate::run::topics::PROFILE)?;
+        let vibration = subscription(&mut node, crate::run::topics::VIBRATION)?;
+        let flow = publisher(&mut node, FLOW_TOPIC)?;
         let spinner = Some(spawn_spinner(&mut node)?);
         Ok(AnalysisNode {
             node,

@@ -12,9 +12,10 @@ pub mod player;
 pub mod recorder;
 pub mod sim_node;
 
-use crate::bag::Qos;
-use ros2_client::QosProfile;
+use crate::msgs::RosMessage;
+use anyhow::Context as _;
 use ros2_client::qos::{Durability, History, Reliability, WhenFull};
+use ros2_client::{MessageTypeName, Name, Node, Publisher, QosProfile, Subscription};
 use std::time::Duration;
 
 /// The QoS every heapflow topic is published with, in ros2-client's terms: reliable,
@@ -31,9 +32,43 @@ pub fn topic_qos() -> QosProfile {
     }
 }
 
-/// The bag-side description of [`topic_qos`].
-pub fn topic_qos_for_bag() -> Qos {
-    crate::run::TOPIC_QOS
+/// Reader history of heapflow's own subscribers: deep, so a simulation running faster
+/// than real time waits in the reader instead of being overwritten before it is taken.
+pub const READER_DEPTH: usize = 10_000;
+
+/// The topic `name` (e.g. `/profile`) carrying `T`, with heapflow's QoS; the ROS type
+/// name comes from the message's own [`RosMessage::TYPE_NAME`].
+fn topic<T: RosMessage>(node: &mut Node, name: &str) -> anyhow::Result<rustdds::Topic> {
+    let (pkg, ty) = T::TYPE_NAME
+        .split_once("/msg/")
+        .with_context(|| format!("type name {}", T::TYPE_NAME))?;
+    let n = Name::new("/", name.trim_start_matches('/'))
+        .map_err(|e| anyhow::anyhow!("topic {name}: {e:?}"))?;
+    node.create_topic(&n, MessageTypeName::new(pkg, ty), &topic_qos())
+        .with_context(|| format!("creating topic {name}"))
+}
+
+/// A publisher of `T` on `name`, with heapflow's QoS.
+pub fn publisher<T: RosMessage>(node: &mut Node, name: &str) -> anyhow::Result<Publisher<T>> {
+    let t = topic::<T>(node, name)?;
+    node.create_publisher::<T>(&t, None)
+        .with_context(|| format!("creating publisher {name}"))
+}
+
+/// A subscription to `T` on `name`, with heapflow's QoS and a [`READER_DEPTH`] history.
+pub fn subscription<T: RosMessage + 'static>(
+    node: &mut Node,
+    name: &str,
+) -> anyhow::Result<Subscription<T>> {
+    let t = topic::<T>(node, name)?;
+    let qos = QosProfile {
+        history: History::KeepLast {
+            depth: READER_DEPTH,
+        },
+        ..topic_qos()
+    };
+    node.create_subscription::<T>(&t, Some(qos))
+        .with_context(|| format!("subscribing to {name}"))
 }
 
 /// Runs a node's spinner (parameter services, graph information, rosout) on its own

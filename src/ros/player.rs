@@ -3,13 +3,13 @@
 //! experiment. Bags without `/clock` get one, stamped with the messages' log times, for
 //! `use_sim_time` consumers.
 
-use super::{spawn_spinner, topic_qos};
+use super::{publisher, spawn_spinner};
 use crate::bag::BagReader;
 use crate::msgs::{
     Clock, FlowEstimate, PointCloud2, ProfileScan, RosMessage, Time, VibrationState,
 };
 use anyhow::{Context as _, Result, bail};
-use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher};
+use ros2_client::{Context, Node, NodeName, NodeOptions, Publisher};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -25,24 +25,14 @@ enum AnyPub {
     Flow(Publisher<FlowEstimate>),
 }
 
-fn make<T: RosMessage>(node: &mut Node, topic: &str) -> Result<Publisher<T>> {
-    let (pkg, ty) = T::TYPE_NAME
-        .split_once("/msg/")
-        .with_context(|| format!("type name {}", T::TYPE_NAME))?;
-    let name = Name::new("/", topic.trim_start_matches('/'))
-        .map_err(|e| anyhow::anyhow!("{topic}: {e:?}"))?;
-    let t = node.create_topic(&name, MessageTypeName::new(pkg, ty), &topic_qos())?;
-    Ok(node.create_publisher::<T>(&t, None)?)
-}
-
 impl AnyPub {
     fn new(node: &mut Node, topic: &str, type_name: &str) -> Result<AnyPub> {
         Ok(match type_name {
-            t if t == ProfileScan::TYPE_NAME => AnyPub::Profile(make(node, topic)?),
-            t if t == VibrationState::TYPE_NAME => AnyPub::Vibration(make(node, topic)?),
-            t if t == Clock::TYPE_NAME => AnyPub::Clock(make(node, topic)?),
-            t if t == PointCloud2::TYPE_NAME => AnyPub::Grains(make(node, topic)?),
-            t if t == FlowEstimate::TYPE_NAME => AnyPub::Flow(make(node, topic)?),
+            t if t == ProfileScan::TYPE_NAME => AnyPub::Profile(publisher(node, topic)?),
+            t if t == VibrationState::TYPE_NAME => AnyPub::Vibration(publisher(node, topic)?),
+            t if t == Clock::TYPE_NAME => AnyPub::Clock(publisher(node, topic)?),
+            t if t == PointCloud2::TYPE_NAME => AnyPub::Grains(publisher(node, topic)?),
+            t if t == FlowEstimate::TYPE_NAME => AnyPub::Flow(publisher(node, topic)?),
             other => bail!("topic {topic} has type {other}, which heapflow play cannot republish"),
         })
     }
@@ -102,7 +92,7 @@ pub fn play(ctx: &Context, bag: &Path, opts: &PlayOptions, stop: &AtomicBool) ->
     let synth_clock = if reader.topics().iter().any(|t| t.name == "/clock") {
         None
     } else {
-        Some(make::<Clock>(&mut node, "/clock")?)
+        Some(publisher::<Clock>(&mut node, "/clock")?)
     };
     let spinner = spawn_spinner(&mut node)?;
     if opts.wait_for_subscribers > 0 {

@@ -4,23 +4,18 @@
 //! channel metadata and `metadata.yaml`. Messages are logged at their header stamp
 //! (simulated time), so a recorded bag lines up with a directly written one.
 
-use super::{spawn_spinner, topic_qos, topic_qos_for_bag};
+use super::{spawn_spinner, subscription};
 use crate::bag::{BagSummary, BagWriter, TopicHandle};
 use crate::msgs::{Clock, FlowEstimate, PointCloud2, ProfileScan, RosMessage, VibrationState};
 use crate::ros::sim_node::Published;
 use crate::run::topics;
 use anyhow::{Context as _, Result};
-use ros2_client::qos::History;
-use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Subscription};
+use ros2_client::{Context, Node, NodeName, NodeOptions, Subscription};
 use std::path::Path;
 use std::thread::JoinHandle;
 
 /// The node's name on the graph.
 pub const NODE_NAME: &str = "heapflow_recorder";
-
-/// Reader history: deep, so a burst from a simulation running faster than real time
-/// waits in the reader instead of being overwritten before the recorder takes it.
-const READER_DEPTH: usize = 10_000;
 
 struct Channel<T: RosMessage> {
     topic: &'static str,
@@ -29,29 +24,10 @@ struct Channel<T: RosMessage> {
     count: u64,
 }
 
-fn channel<T: RosMessage + 'static>(
-    node: &mut Node,
-    topic: &'static str,
-    pkg: &str,
-    ty: &str,
-) -> Result<Channel<T>> {
-    let name =
-        Name::new("/", topic.trim_start_matches('/')).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let t = node
-        .create_topic(&name, MessageTypeName::new(pkg, ty), &topic_qos())
-        .with_context(|| format!("creating topic {topic}"))?;
-    let qos = ros2_client::QosProfile {
-        history: History::KeepLast {
-            depth: READER_DEPTH,
-        },
-        ..topic_qos()
-    };
-    let sub = node
-        .create_subscription::<T>(&t, Some(qos))
-        .with_context(|| format!("subscribing to {topic}"))?;
+fn channel<T: RosMessage + 'static>(node: &mut Node, topic: &'static str) -> Result<Channel<T>> {
     Ok(Channel {
         topic,
-        sub,
+        sub: subscription::<T>(node, topic)?,
         handle: None,
         count: 0,
     })
@@ -70,7 +46,7 @@ impl<T: RosMessage + 'static> Channel<T> {
             let h = match self.handle {
                 Some(h) => h,
                 None => {
-                    let h = bag.add_topic::<T>(self.topic, topic_qos_for_bag())?;
+                    let h = bag.add_topic::<T>(self.topic, crate::run::TOPIC_QOS)?;
                     self.handle = Some(h);
                     h
                 }
@@ -109,16 +85,11 @@ impl Recorder {
                 NodeOptions::new().enable_rosout(true),
             )
             .context("creating node heapflow_recorder")?;
-        let profile = channel(&mut node, topics::PROFILE, "heapflow_msgs", "ProfileScan")?;
-        let vibration = channel(
-            &mut node,
-            topics::VIBRATION,
-            "heapflow_msgs",
-            "VibrationState",
-        )?;
-        let clock = channel(&mut node, topics::CLOCK, "rosgraph_msgs", "Clock")?;
-        let grains = channel(&mut node, topics::GRAINS, "sensor_msgs", "PointCloud2")?;
-        let flow = channel(&mut node, topics::FLOW, "heapflow_msgs", "FlowEstimate")?;
+        let profile = channel(&mut node, topics::PROFILE)?;
+        let vibration = channel(&mut node, topics::VIBRATION)?;
+        let clock = channel(&mut node, topics::CLOCK)?;
+        let grains = channel(&mut node, topics::GRAINS)?;
+        let flow = channel(&mut node, topics::FLOW)?;
         let spinner = Some(spawn_spinner(&mut node)?);
         Ok(Recorder {
             node,

@@ -4,7 +4,7 @@
 //! the wall clock, like the hardware profiler, and says when it cannot keep up.
 
 use super::cyclone_params::CycloneParams;
-use super::{spawn_spinner, topic_qos};
+use super::{publisher, spawn_spinner};
 use crate::dem::dim::{Dim, Dim2, Dim3};
 use crate::msgs::{Clock, PointCloud2, ProfileScan, VibrationState};
 use crate::run::{Bar, BarProgress, topics};
@@ -14,7 +14,7 @@ use crate::sim::{Output, Progress, Simulation, Start};
 use anyhow::{Context as _, Result, bail};
 use ros2_client::ParameterValue;
 use ros2_client::ros2::LogLevel;
-use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, rosout};
+use ros2_client::{Context, Node, NodeName, NodeOptions, Publisher, rosout};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
 use std::thread::JoinHandle;
@@ -97,21 +97,6 @@ fn ros_value(v: &ParamValue) -> ParameterValue {
 /// Parameters ROS 2 itself declares on every node, which heapflow accepts as they are.
 const ROS_OWN: [&str; 1] = ["use_sim_time"];
 
-fn publisher<T: serde::Serialize>(
-    node: &mut Node,
-    topic: &str,
-    pkg: &str,
-    ty: &str,
-) -> Result<Publisher<T>> {
-    let name =
-        Name::new("/", topic.trim_start_matches('/')).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let t = node
-        .create_topic(&name, MessageTypeName::new(pkg, ty), &topic_qos())
-        .with_context(|| format!("creating topic {topic}"))?;
-    node.create_publisher::<T>(&t, None)
-        .with_context(|| format!("creating publisher {topic}"))
-}
-
 impl SimNode {
     /// Creates the node and its publishers on `ctx`.
     pub fn new(ctx: &Context, scene: &Scene) -> Result<SimNode> {
@@ -166,21 +151,11 @@ impl SimNode {
             )
             .context("creating node heapflow_sim")?;
         let pubs = Pubs {
-            profile: publisher(&mut node, topics::PROFILE, "heapflow_msgs", "ProfileScan")?,
-            vibration: publisher(
-                &mut node,
-                topics::VIBRATION,
-                "heapflow_msgs",
-                "VibrationState",
-            )?,
-            clock: publisher(&mut node, topics::CLOCK, "rosgraph_msgs", "Clock")?,
+            profile: publisher(&mut node, topics::PROFILE)?,
+            vibration: publisher(&mut node, topics::VIBRATION)?,
+            clock: publisher(&mut node, topics::CLOCK)?,
             // Created even when off: `grains_topic_rate_hz` can be turned on live.
-            grains: Some(publisher(
-                &mut node,
-                topics::GRAINS,
-                "sensor_msgs",
-                "PointCloud2",
-            )?),
+            grains: Some(publisher(&mut node, topics::GRAINS)?),
         };
         let spinner = Some(spawn_spinner(&mut node)?);
         Ok(SimNode {
