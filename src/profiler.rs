@@ -175,18 +175,23 @@ mod tests {
         }
     }
 
-    #[test]
-    fn ray_cast_sees_the_top_of_a_grain_and_nothing_beside_it() {
-        let scene = Scene::default();
-        let p = Profiler::new(&scene);
-        let g = Grains::<Dim2>::new(&[GrainInit {
+    /// One grain of diameter d at x = 10 d, centre 3 d above the disk.
+    fn grain_at_10d() -> Grains<Dim2> {
+        Grains::new(&[GrainInit {
             id: 0,
             pos: Dim2::vec(10.0, 0.0, 3.0),
             vel: Dim2::vec(0.0, 0.0, 0.0),
             omega: 0.0,
             diameter: 1.0,
             kind: Kind::Free,
-        }]);
+        }])
+    }
+
+    #[test]
+    fn ray_cast_sees_the_top_of_a_grain_and_nothing_beside_it() {
+        let scene = Scene::default();
+        let p = Profiler::new(&scene);
+        let g = grain_at_10d();
         let h = p.heights(&g, &units());
         // Pixel at x = 10 d = 5 mm = pixel 100: top of the grain, 3.5 d = 1.75 mm.
         assert!((h[100] - 1.75e-3).abs() < 1e-12, "{}", h[100]);
@@ -271,14 +276,7 @@ mod tests {
         let mut scene = Scene::default();
         scene.profiler.z_max_mm = 1.0;
         let mut p = Profiler::new(&scene);
-        let g = Grains::<Dim2>::new(&[GrainInit {
-            id: 0,
-            pos: Dim2::vec(10.0, 0.0, 3.0),
-            vel: Dim2::vec(0.0, 0.0, 0.0),
-            omega: 0.0,
-            diameter: 1.0,
-            kind: Kind::Free,
-        }]);
+        let g = grain_at_10d();
         let scan = p.scan(&g, &units(), Header::default());
         assert!(scan.heights[100].is_nan(), "1.75 mm is above z_max = 1 mm");
         assert_eq!(scan.heights.len(), 800);
