@@ -10,6 +10,9 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ProfileScan.msg"
   "msg/VibrationState.msg"
   "msg/FlowEstimate.msg"
+  "msg/NdtFit.msg"
+  "msg/VelocityProfile.msg"
+  "msg/ShearBand.msg"
   DEPENDENCIES std_msgs builtin_interfaces
 )
 

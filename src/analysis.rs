@@ -91,6 +91,7 @@ pub fn flow_estimate(scan: &ProfileScan, positions: &[f64], half_window: f64) ->
         n_points: fits.iter().map(|f| f.n_points as u32).collect(),
         valid: fits.iter().map(|f| f.valid).collect(),
         half_window: half_window as f32,
+        ..Default::default()
     }
 }
 

@@ -172,7 +172,7 @@ pub struct VibrationState {
 }
 
 /// `heapflow_msgs/msg/FlowEstimate`: flow estimates from one profile at the analysis
-/// positions. See `msg/msg/FlowEstimate.msg`.
+/// positions. See `msg/msg/FlowEstimate.msg` for units and meaning of every field.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct FlowEstimate {
     /// Stamp: that of the profile analysed; frame `profiler`.
@@ -183,12 +183,137 @@ pub struct FlowEstimate {
     pub slope: Vec<f32>,
     /// [m] height at r from the same line.
     pub height: Vec<f32>,
-    /// [1] pixels used in each fit.
+    /// [m^2/s] volume flux q, Eq. (15).
+    pub flux: Vec<f32>,
+    /// [m/s] depth-averaged velocity q / h.
+    pub v_mean: Vec<f32>,
+    /// [m/s] surface velocity v_t0, Eq. (A4).
+    pub v_surface: Vec<f32>,
+    /// [1] highest cross-correlation peak among the lags.
+    pub fcc: Vec<f32>,
+    /// [1] lags that entered Eq. (A4).
+    pub lags_used: Vec<u8>,
+    /// [1] pixels used in each slope fit.
     pub n_points: Vec<u32>,
-    /// Whether each fit had enough pixels.
+    /// Whether each slope fit had enough pixels.
     pub valid: Vec<bool>,
+    /// Whether flux and v_mean could be computed.
+    pub flux_valid: Vec<bool>,
+    /// Whether v_surface could be computed.
+    pub surface_valid: Vec<bool>,
     /// [m] half width of the fitting window.
     pub half_window: f32,
+    /// [s] time between the two profiles of the flux.
+    pub flux_lag: f32,
+    /// [`FlowEstimate::GEOMETRY_PLANAR`] or [`FlowEstimate::GEOMETRY_AXISYMMETRIC`].
+    pub geometry: u8,
+}
+
+impl FlowEstimate {
+    /// 2D pile: planar flux.
+    pub const GEOMETRY_PLANAR: u8 = 0;
+    /// 3D pile or laboratory: axisymmetric flux.
+    pub const GEOMETRY_AXISYMMETRIC: u8 = 1;
+}
+
+/// `heapflow_msgs/msg/NdtFit`: the NDT model fitted to the flow estimates so far. See
+/// `msg/msg/NdtFit.msg`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct NdtFit {
+    /// Stamp: that of the latest estimate included.
+    pub header: Header,
+    /// [1] bulk conversion efficiency c.
+    pub c: f64,
+    /// [1] standard error of c.
+    pub c_err: f64,
+    /// [1] friction coefficient of Eq. (1).
+    pub mu: f64,
+    /// [1] its standard error (0 when fixed).
+    pub mu_err: f64,
+    /// [1] surface conversion efficiency c0.
+    pub c0: f64,
+    /// [1] standard error of c0.
+    pub c0_err: f64,
+    /// [1] friction coefficient of Eq. (16).
+    pub mu0: f64,
+    /// [1] its standard error (0 when fixed).
+    pub mu0_err: f64,
+    /// Whether mu (and mu0) were held fixed.
+    pub mu_fixed: bool,
+    /// [1] points in the bulk fit.
+    pub n_points: u32,
+    /// [1] points in the surface fit.
+    pub n_points_surface: u32,
+    /// Bulk fit converged with enough points.
+    pub valid: bool,
+    /// Surface fit converged with enough points.
+    pub surface_valid: bool,
+    /// [m/s] v_vib used.
+    pub v_vib: f64,
+    /// [s] paper time of the first estimate included.
+    pub t_start: f64,
+    /// [s] paper time of the last estimate included.
+    pub t_end: f64,
+    /// [1] smallest |grad h| included.
+    pub slope_min: f64,
+    /// [1] largest |grad h| included.
+    pub slope_max: f64,
+}
+
+/// `heapflow_msgs/msg/VelocityProfile`: time-averaged internal velocity profiles of a DEM
+/// pile at the analysis positions. See `msg/msg/VelocityProfile.msg`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct VelocityProfile {
+    /// Stamp: simulated time at the end of the averaging interval.
+    pub header: Header,
+    /// [m] analysis positions.
+    pub r: Vec<f32>,
+    /// [m] surface height at each position.
+    pub height: Vec<f32>,
+    /// [m] half width in r of the sampled column.
+    pub half_width: f32,
+    /// [m] depth bin size.
+    pub bin_size: f32,
+    /// [1] bins per position.
+    pub n_bins: u32,
+    /// [m] depth z' of each bin centre (positions x bins).
+    pub depth: Vec<f32>,
+    /// [m/s] mean down-slope velocity per bin; NaN where empty.
+    pub v_t: Vec<f32>,
+    /// [1] mean grain centres per bin per step.
+    pub occupancy: Vec<f32>,
+    /// [s] simulated time averaged over.
+    pub interval: f32,
+    /// [1] steps averaged over.
+    pub steps: u32,
+}
+
+/// `heapflow_msgs/msg/ShearBand`: Eq. (18) and Eq. (19) fits. See
+/// `msg/msg/ShearBand.msg`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ShearBand {
+    /// Stamp: that of the velocity profile fitted.
+    pub header: Header,
+    /// [m] analysis positions.
+    pub r: Vec<f32>,
+    /// [1] |grad h|.
+    pub slope: Vec<f32>,
+    /// [m] h.
+    pub height: Vec<f32>,
+    /// [m/s] v_t0 of Eq. (18).
+    pub v_t0: Vec<f32>,
+    /// [m] h_s of Eq. (18).
+    pub h_s: Vec<f32>,
+    /// [1] h_s / h.
+    pub h_s_over_h: Vec<f32>,
+    /// Whether each profile was fitted.
+    pub valid: Vec<bool>,
+    /// [1] a of Eq. (19).
+    pub a: f64,
+    /// [1] standard error of a.
+    pub a_err: f64,
+    /// [1] profiles in the Eq. (19) fit.
+    pub n_points: u32,
 }
 
 /// `sensor_msgs/msg/PointField`: one named field of the points in a [`PointCloud2`].
@@ -443,8 +568,24 @@ pub mod defs {
         deps: &[&HEADER],
     };
 
+    pub static NDT_FIT: MsgDef = MsgDef {
+        type_name: "heapflow_msgs/msg/NdtFit",
+        text: include_str!("../msg/msg/NdtFit.msg"),
+        deps: &[&HEADER],
+    };
+    pub static VELOCITY_PROFILE: MsgDef = MsgDef {
+        type_name: "heapflow_msgs/msg/VelocityProfile",
+        text: include_str!("../msg/msg/VelocityProfile.msg"),
+        deps: &[&HEADER],
+    };
+    pub static SHEAR_BAND: MsgDef = MsgDef {
+        type_name: "heapflow_msgs/msg/ShearBand",
+        text: include_str!("../msg/msg/ShearBand.msg"),
+        deps: &[&HEADER],
+    };
+
     /// All of the above, for checks that must cover every type.
-    pub static ALL: [&MsgDef; 8] = [
+    pub static ALL: [&MsgDef; 11] = [
         &TIME,
         &HEADER,
         &CLOCK,
@@ -453,6 +594,9 @@ pub mod defs {
         &PROFILE_SCAN,
         &VIBRATION_STATE,
         &FLOW_ESTIMATE,
+        &NDT_FIT,
+        &VELOCITY_PROFILE,
+        &SHEAR_BAND,
     ];
 }
 
@@ -479,6 +623,15 @@ impl RosMessage for VibrationState {
 }
 impl RosMessage for FlowEstimate {
     const DEF: &'static MsgDef = &defs::FLOW_ESTIMATE;
+}
+impl RosMessage for NdtFit {
+    const DEF: &'static MsgDef = &defs::NDT_FIT;
+}
+impl RosMessage for VelocityProfile {
+    const DEF: &'static MsgDef = &defs::VELOCITY_PROFILE;
+}
+impl RosMessage for ShearBand {
+    const DEF: &'static MsgDef = &defs::SHEAR_BAND;
 }
 
 #[cfg(test)]
