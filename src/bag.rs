@@ -339,6 +339,11 @@ struct FileInfo {
     message_count: u64,
 }
 
+/// The type parameter of a [`TopicHandle`] for a topic whose type is known only at run
+/// time ([`BagWriter::add_topic_dynamic`]).
+#[derive(Debug, Clone, Copy)]
+pub enum Untyped {}
+
 /// A topic added to a [`BagWriter`], typed so that only `T` can be written to it.
 #[derive(Debug)]
 pub struct TopicHandle<T> {
@@ -357,7 +362,7 @@ impl<T> Copy for TopicHandle<T> {}
 #[derive(Debug)]
 struct WriterTopic {
     name: String,
-    type_name: &'static str,
+    type_name: String,
     qos: Qos,
     channel_id: u16,
     count: u64,
@@ -399,7 +404,7 @@ pub struct BagWriter {
     mcap_name: String,
     mcap_path: PathBuf,
     mcap: Option<mcap::Writer<BufWriter<File>>>,
-    schemas: HashMap<&'static str, u16>,
+    schemas: HashMap<String, u16>,
     topics: Vec<WriterTopic>,
     /// (earliest, latest) log time written.
     bounds: Option<(u64, u64)>,
@@ -482,6 +487,30 @@ impl BagWriter {
         topic: &str,
         qos: Qos,
     ) -> Result<TopicHandle<T>, BagError> {
+        self.add_topic_with(topic, T::TYPE_NAME, &T::definition(), qos)
+    }
+
+    /// Adds a topic of a type heapflow does not know at compile time (a foreign topic
+    /// the recorder was asked for): `type_name` is `pkg/msg/Type`, `definition` its full
+    /// `ros2msg` text (the type's own fields, then each nested type after a delimiter).
+    /// Only [`BagWriter::write_raw`] can write to it.
+    pub fn add_topic_dynamic(
+        &mut self,
+        topic: &str,
+        type_name: &str,
+        definition: &str,
+        qos: Qos,
+    ) -> Result<TopicHandle<Untyped>, BagError> {
+        self.add_topic_with(topic, type_name, definition, qos)
+    }
+
+    fn add_topic_with<T>(
+        &mut self,
+        topic: &str,
+        type_name: &str,
+        definition: &str,
+        qos: Qos,
+    ) -> Result<TopicHandle<T>, BagError> {
         if !topic.starts_with('/') || topic.len() < 2 {
             return Err(BagError::BadTopicName(topic.to_string()));
         }
@@ -489,13 +518,13 @@ impl BagWriter {
             return Err(BagError::DuplicateTopic(topic.to_string()));
         }
         let mcap = self.mcap.as_mut().ok_or(BagError::Finished)?;
-        let schema_id = match self.schemas.get(T::TYPE_NAME) {
+        let schema_id = match self.schemas.get(type_name) {
             Some(&id) => id,
             None => {
                 let id = mcap
-                    .add_schema(T::TYPE_NAME, "ros2msg", T::definition().as_bytes())
+                    .add_schema(type_name, "ros2msg", definition.as_bytes())
                     .map_err(mcap_err(&self.mcap_path))?;
-                self.schemas.insert(T::TYPE_NAME, id);
+                self.schemas.insert(type_name.to_string(), id);
                 id
             }
         };
@@ -505,7 +534,7 @@ impl BagWriter {
             .map_err(mcap_err(&self.mcap_path))?;
         self.topics.push(WriterTopic {
             name: topic.to_string(),
-            type_name: T::TYPE_NAME,
+            type_name: type_name.to_string(),
             qos,
             channel_id,
             count: 0,

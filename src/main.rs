@@ -106,11 +106,20 @@ enum Command {
         #[arg(long, default_value_t = 10.0)]
         timeout: f64,
     },
-    /// Run only the recorder node `heapflow_recorder` until Ctrl-C (or SIGTERM).
+    /// Run only the recorder node `heapflow_recorder` until Ctrl-C (or SIGTERM). It
+    /// records heapflow's topics, and any other topic named with --topic.
     Record {
         /// Bag directory to create (default: bags/<UTC time>).
         #[arg(long)]
         bag_dir: Option<PathBuf>,
+        /// Also record this topic: `/name` (its type taken from its publishers) or
+        /// `/name:pkg/msg/Type`. Repeatable.
+        #[arg(long = "topic", value_name = "TOPIC")]
+        topics: Vec<heapflow::ros::foreign::TopicRequest>,
+        /// A directory holding `<pkg>/msg/<Type>.msg` files, for the definitions of the
+        /// --topic types (searched before `$AMENT_PREFIX_PATH`). Repeatable.
+        #[arg(long = "msg-path", value_name = "DIR")]
+        msg_path: Vec<PathBuf>,
     },
 }
 
@@ -254,21 +263,57 @@ fn node_options(a: &NodeArgs) -> SimNodeOptions {
 }
 
 fn launch(file: Option<&Path>, a: &NodeArgs, bag: Option<PathBuf>) -> Result<()> {
-    let mut scene = load_scene(file)?;
-    apply_overrides(&mut scene, a.duration, a.seed)?;
-    let out = bag_dir(bag)?;
+    use heapflow::ros::launch::LaunchPlan;
     let (text, origin) = launch_text(file)?;
+    let dir = file
+        .and_then(|f| f.parent())
+        .map(Path::to_path_buf)
+        .unwrap_or_default();
+    let plan = LaunchPlan::from_launch_yaml(&text, &origin, &dir)?;
+    let scene = match plan.sim {
+        true => {
+            let mut scene = load_scene(file)?;
+            apply_overrides(&mut scene, a.duration, a.seed)?;
+            Some(scene)
+        }
+        false => None,
+    };
     let analysis = AnalysisConfig::from_launch_yaml(&text, &origin)?;
-    let r = heapflow::ros::launch::launch(&scene, &analysis, &out, &node_options(a), stop_flag()?)?;
-    eprintln!(
-        "bag: {} ({} messages: heapflow_sim published {}, heapflow_analysis {} /flow; \
-         every one recorded)",
-        r.bag.dir.display(),
-        r.bag.message_count,
-        r.published.total(),
-        r.flows
-    );
-    debug_assert_eq!(r.recorded, r.published);
+    let out = match plan.recorder {
+        true => bag_dir(bag)?,
+        false if bag.is_some() => bail!("--bag-dir given, but the launch file starts no recorder"),
+        false => PathBuf::new(),
+    };
+    if !plan.sim {
+        eprintln!("[heapflow] no simulation node in this launch: running until Ctrl-C");
+    }
+    let r = heapflow::ros::launch::launch(
+        &plan,
+        scene.as_ref(),
+        &analysis,
+        &out,
+        &node_options(a),
+        stop_flag()?,
+    )?;
+    if let Some(p) = &r.published {
+        eprintln!("heapflow_sim published {} messages", p.total());
+    }
+    if let Some(f) = r.flows {
+        eprintln!("heapflow_analysis published {f} /flow");
+    }
+    if let Some(b) = &r.bag {
+        eprintln!(
+            "bag: {} ({} messages{})",
+            b.dir.display(),
+            b.message_count,
+            if r.published.is_some() {
+                "; every message published is in it"
+            } else {
+                ""
+            }
+        );
+    }
+    debug_assert_eq!(r.recorded, r.recorded.and(r.published));
     Ok(())
 }
 
@@ -363,12 +408,14 @@ fn analysis_node(file: Option<&Path>) -> Result<()> {
     Ok(())
 }
 
-fn record(bag: Option<PathBuf>) -> Result<()> {
+fn record(bag: Option<PathBuf>, cfg: &heapflow::ros::launch::RecorderConfig) -> Result<()> {
+    let resolver = cfg.resolver()?;
     let out = bag_dir(bag)?;
     heapflow::run::check_output_dir(&out)?;
     let stop = stop_flag()?;
     let ctx = RosEnv::from_env()?.context()?;
-    let mut rec = heapflow::ros::recorder::Recorder::new(&ctx, &out)?;
+    let mut rec =
+        heapflow::ros::recorder::Recorder::with_extra_topics(&ctx, &out, &cfg.topics, resolver)?;
     eprintln!(
         "[heapflow_recorder] recording into {}; Ctrl-C to stop",
         out.display()
@@ -379,6 +426,14 @@ fn record(bag: Option<PathBuf>) -> Result<()> {
         }
     }
     rec.poll()?;
+    for (t, n) in rec.extra_topics() {
+        match n {
+            Some(n) => eprintln!("[heapflow_recorder] {t}: {n} messages"),
+            None => {
+                eprintln!("[heapflow_recorder] warning: {t} was never published; not in the bag")
+            }
+        }
+    }
     let s = rec.finish()?;
     eprintln!("bag: {} ({} messages)", s.dir.display(), s.message_count);
     Ok(())
@@ -492,7 +547,14 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Some(Command::SimNode { scene, node }) => sim_node(scene.as_deref(), &node),
-        Some(Command::Record { bag_dir }) => record(bag_dir),
+        Some(Command::Record {
+            bag_dir,
+            topics,
+            msg_path,
+        }) => record(
+            bag_dir,
+            &heapflow::ros::launch::RecorderConfig { topics, msg_path },
+        ),
         Some(Command::Param {
             action,
             node,

@@ -723,11 +723,15 @@ fn parameters_are_listed_for_both_framings() {
         peer param-list heapflow_sim --summary "$DIR/cyclone.json" > /dev/null; echo cyclone=$?
         peer param-list heapflow_sim --framing basic --summary "$DIR/basic.json" > /dev/null
         echo basic=$?
+        peer param-describe heapflow_sim vibration.amplitude_mm dimension contact.restitution \
+            no.such_key --summary "$DIR/describe.json" > /dev/null; echo describe=$?
+        peer param-types heapflow_sim vibration.amplitude_mm seed base.enabled no.such_key \
+            --summary "$DIR/types.json" > /dev/null; echo types=$?
         kill -INT $S; wait $S; echo sim=$?
         "#,
     );
     let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
-    for name in ["cyclone", "basic", "sim"] {
+    for name in ["cyclone", "basic", "describe", "types", "sim"] {
         assert_eq!(rc(&out, name), 0, "{name}: no reply or failure\n{}", ctx());
     }
     let keys: Vec<String> = heapflow::scene::descriptors()
@@ -746,4 +750,152 @@ fn parameters_are_listed_for_both_framings() {
             assert!(names.contains(k), "{framing}: {k} not listed: {names:?}");
         }
     }
+    // describe_parameters and get_parameter_types, rmw_cyclonedds framing: the scene
+    // table's unit, default, range and liveness reach a ROS 2 tool.
+    let d = read_json(&dir.path().join("describe.json"), &out);
+    let ds = d["descriptors"].as_array().expect("descriptors");
+    assert_eq!(ds.len(), 4, "{d}");
+    let amp = &ds[0];
+    assert_eq!(amp["name"], "vibration.amplitude_mm", "{d}");
+    assert_eq!(amp["type"], "double", "{d}");
+    assert_eq!(amp["read_only"], false, "amplitude changes live: {d}");
+    assert!(amp["description"].as_str().unwrap().contains("[mm]"), "{d}");
+    assert_eq!(ds[1]["read_only"], true, "dimension is fixed at start: {d}");
+    assert_eq!(ds[1]["type"], "integer", "{d}");
+    assert_eq!(
+        ds[2]["floating_point_range"].as_array().map(Vec::len),
+        Some(1),
+        "restitution has a closed range: {d}"
+    );
+    assert_eq!(ds[3]["type"], "not_set", "{d}");
+    let t = read_json(&dir.path().join("types.json"), &out);
+    assert_eq!(
+        t["types"],
+        serde_json::json!(["double", "integer", "bool", "not_set"]),
+        "{t}"
+    );
+}
+
+/// `heapflow record --topic` records topics of types heapflow does not know, whose
+/// definitions it finds in `--msg-path`: a reliable one whose type it takes from the
+/// publisher, and a best-effort one named with its type (a reliable reader would not
+/// match it). Both third-party readers decode every message from the assembled schema,
+/// with the values the Cyclone publisher sent.
+#[test]
+fn recorder_records_foreign_topics_named_on_its_command_line() {
+    let dir = ScratchDir::new("ros_record_foreign");
+    let out = run_in_netns(
+        dir.path(),
+        r#"
+        "$HEAPFLOW" record --bag-dir "$DIR/bag" --topic /lab/reading \
+            --topic /lab/fast:lab_msgs/msg/Reading --msg-path "$REPO/tests/peers" \
+            > "$DIR/record.log" 2>&1 & R=$!
+        M="--msg-dir $REPO/tests/peers/lab_msgs --msg-dir $REPO/msg"
+        peer publish-reading /lab/reading --count 25 $M --summary "$DIR/pub1.json" > /dev/null
+        echo pub1=$?
+        peer publish-reading /lab/fast --count 15 --rate 10 --reliability best_effort $M \
+            --summary "$DIR/pub2.json" > /dev/null
+        echo pub2=$?
+        sleep 1
+        kill -INT $R; wait $R; echo record=$?
+        "$HEAPFLOW" record --bag-dir "$DIR/bad" --topic /x:lab_msgs/msg/Missing \
+            --msg-path "$REPO/tests/peers" > "$DIR/bad.log" 2>&1; echo bad=$?
+        "#,
+    );
+    let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
+    for name in ["pub1", "pub2", "record"] {
+        assert_eq!(rc(&out, name), 0, "{name}\n{}", ctx());
+    }
+    let bad = std::fs::read_to_string(dir.path().join("bad.log")).unwrap();
+    assert_eq!(rc(&out, "bad"), 1, "{}", ctx());
+    assert!(
+        bad.contains("lab_msgs/msg/Missing.msg"),
+        "the error names the file looked for: {bad}"
+    );
+    assert!(
+        !dir.path().join("bad").exists(),
+        "no bag left behind: {bad}"
+    );
+    let (ok, printed, v) = common::bag_readers(&dir.path().join("bag"), &dir.path().join("r.json"));
+    assert!(ok, "{printed}\n{}", ctx());
+    for (topic, n, best_effort) in [("/lab/reading", 25u64, false), ("/lab/fast", 15, true)] {
+        let t = &v["topics"][topic];
+        assert_eq!(t["type"], "lab_msgs/msg/Reading", "{printed}");
+        for reader in ["rosbags", "mcap"] {
+            let r = &t[reader];
+            // Best effort on loopback loses nothing in practice; still, allow it.
+            let count = r["count"].as_u64().unwrap();
+            if best_effort {
+                assert!(count >= n - 2 && count <= n, "{topic} {reader}: {count}");
+            } else {
+                assert_eq!(count, n, "{topic} {reader}\n{printed}");
+            }
+            let idx = u64s(&r["scalars"]["index"]);
+            let temp = f64s(&r["scalars"]["temperature_k"]);
+            for (k, &i) in idx.iter().enumerate() {
+                assert!(
+                    (temp[k] - (290.0 + 0.5 * i as f64)).abs() < 1e-12,
+                    "{topic}: {r}"
+                );
+            }
+            if !best_effort {
+                assert_eq!(idx, (0..n).collect::<Vec<_>>(), "{topic} {reader}");
+            }
+            assert_eq!(
+                r["lengths"]["channels"],
+                serde_json::json!([2]),
+                "{topic} {reader}"
+            );
+        }
+        let q = &t["qos"][0];
+        assert_eq!(
+            q["reliability"],
+            if best_effort {
+                "best_effort"
+            } else {
+                "reliable"
+            },
+            "{topic}: the publisher's reliability is recorded: {t}"
+        );
+    }
+}
+
+/// A launch file's `heapflow_launch.nodes` chooses the nodes: here the simulation and
+/// the recorder, no analysis, so the bag has every simulation topic and no /flow.
+#[test]
+fn launch_file_chooses_the_nodes() {
+    let dir = ScratchDir::new("ros_launch_nodes");
+    let launch = variant_of_default(
+        dir.path(),
+        "nodes.yaml",
+        "heapflow_analysis:\n",
+        "heapflow_launch:\n  ros__parameters:\n    nodes: [heapflow_sim, heapflow_recorder]\n\
+         heapflow_analysis:\n",
+    );
+    let out = run_in_netns(
+        dir.path(),
+        &format!(
+            r#"
+        "$HEAPFLOW" launch "{}" --bag-dir "$DIR/bag" --duration 0.3 --quiet \
+            > "$DIR/launch.log" 2>&1; echo launch=$?
+        "#,
+            launch.display()
+        ),
+    );
+    let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
+    assert_eq!(rc(&out, "launch"), 0, "{}", ctx());
+    let (ok, printed, v) = common::bag_readers(&dir.path().join("bag"), &dir.path().join("r.json"));
+    assert!(ok, "{printed}");
+    let ms = RAMP_MS + 300;
+    assert_eq!(
+        v["topics"]["/profile"]["mcap"]["count"].as_u64(),
+        Some(1 + ms * 50 / 1000),
+        "{printed}"
+    );
+    assert!(
+        v["topics"].get("/flow").is_none(),
+        "no analysis node, no /flow: {printed}"
+    );
+    let log = std::fs::read_to_string(dir.path().join("launch.log")).unwrap();
+    assert!(!log.contains("heapflow_analysis published"), "{log}");
 }

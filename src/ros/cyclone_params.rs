@@ -1,4 +1,5 @@
-//! Parameter services (get, set, list) for clients on rmw_cyclonedds. ros2-client's parameter services
+//! Parameter services (get, set, list, describe, get types) for clients on
+//! rmw_cyclonedds. ros2-client's parameter services
 //! answer requests framed the way rmw_fastrtps frames them (the request id travels as
 //! the RTPS related-sample-identity); rmw_cyclonedds instead puts a 16-byte request
 //! header (cdds_request_header_t: the client's 64-bit writer guid and a 64-bit
@@ -55,6 +56,30 @@ struct ListRequest {
     depth: u64,
 }
 
+#[derive(Debug, Deserialize)]
+struct DescribeRequest {
+    header: CddsHeader,
+    names: Vec<String>,
+}
+
+#[derive(Debug, Serialize)]
+struct DescribeResponse {
+    header: CddsHeader,
+    descriptors: Vec<raw::ParameterDescriptor>,
+}
+
+#[derive(Debug, Deserialize)]
+struct TypesRequest {
+    header: CddsHeader,
+    names: Vec<String>,
+}
+
+#[derive(Debug, Serialize)]
+struct TypesResponse {
+    header: CddsHeader,
+    types: Vec<u8>,
+}
+
 /// rcl_interfaces/msg/ListParametersResult.
 #[derive(Debug, Serialize)]
 struct ListResult {
@@ -79,6 +104,73 @@ pub struct CycloneParams {
     get_rep: Writer<GetResponse>,
     list_req: Reader<ListRequest>,
     list_rep: Writer<ListResponse>,
+    describe_req: Reader<DescribeRequest>,
+    describe_rep: Writer<DescribeResponse>,
+    types_req: Reader<TypesRequest>,
+    types_rep: Writer<TypesResponse>,
+}
+
+/// The ROS 2 parameter type (rcl_interfaces/msg/ParameterType) of a value.
+fn type_of(v: &ParameterValue) -> u8 {
+    v.to_parameter_type() as u8
+}
+
+/// The descriptor of parameter `name` (value `v`): from heapflow's scene table (unit,
+/// default, range, whether it may change live) where the name is a scene key.
+pub fn descriptor(name: &str, v: Option<&ParameterValue>) -> raw::ParameterDescriptor {
+    use crate::scene::ParamDescriptor;
+    use std::ops::Bound;
+    let ty = v.map_or(0, type_of);
+    let mut d = raw::ParameterDescriptor {
+        name: name.to_string(),
+        r#type: ty,
+        description: String::new(),
+        additional_constraints: String::new(),
+        read_only: false,
+        dynamic_typing: false,
+        floating_point_range: Vec::new(),
+        integer_range: Vec::new(),
+    };
+    let Some(p): Option<&ParamDescriptor> = crate::scene::descriptor(name) else {
+        if v.is_none() {
+            d.description = "no such parameter".into();
+        }
+        return d;
+    };
+    let unit = if p.unit.is_empty() {
+        String::new()
+    } else {
+        format!(" [{}]", p.unit)
+    };
+    d.description = format!("{}{unit}; default {}", p.description, p.default);
+    d.read_only = !p.live;
+    let mut constraints = Vec::new();
+    if !p.range.is_unbounded() {
+        constraints.push(format!("range {}", p.range));
+    }
+    if !p.live {
+        constraints.push("fixed while the simulation runs".to_string());
+    }
+    d.additional_constraints = constraints.join("; ");
+    // ROS 2 ranges are closed at both ends; open or half-open ones stay in the text.
+    if let (Bound::Included(lo), Bound::Included(hi)) = (p.range.min, p.range.max) {
+        match p.kind {
+            crate::scene::ParamKind::Integer => d.integer_range.push(raw::IntegerRange {
+                from_value: lo as i64,
+                to_value: hi as i64,
+                step: 0,
+            }),
+            crate::scene::ParamKind::Double => {
+                d.floating_point_range.push(raw::FloatingPointRange {
+                    from_value: lo,
+                    to_value: hi,
+                    step: 0.0,
+                })
+            }
+            _ => {}
+        }
+    }
+    d
 }
 
 impl CycloneParams {
@@ -134,6 +226,22 @@ impl CycloneParams {
             )?,
             list_rep: publ.create_datawriter_no_key(
                 &topic("list_parameters", "Reply", "ListParameters")?,
+                None,
+            )?,
+            describe_req: sub.create_datareader_no_key(
+                &topic("describe_parameters", "Request", "DescribeParameters")?,
+                None,
+            )?,
+            describe_rep: publ.create_datawriter_no_key(
+                &topic("describe_parameters", "Reply", "DescribeParameters")?,
+                None,
+            )?,
+            types_req: sub.create_datareader_no_key(
+                &topic("get_parameter_types", "Request", "GetParameterTypes")?,
+                None,
+            )?,
+            types_rep: publ.create_datawriter_no_key(
+                &topic("get_parameter_types", "Reply", "GetParameterTypes")?,
                 None,
             )?,
         })
@@ -216,6 +324,40 @@ impl CycloneParams {
                     None,
                 )
                 .map_err(|e| anyhow::anyhow!("replying to list_parameters: {e:?}"))?;
+            n += 1;
+        }
+        while let Some(req) = next(&mut self.describe_req)? {
+            let descriptors = req
+                .names
+                .iter()
+                .map(|name| descriptor(name, node.get_parameter(name).as_ref()))
+                .collect();
+            self.describe_rep
+                .write(
+                    DescribeResponse {
+                        header: req.header,
+                        descriptors,
+                    },
+                    None,
+                )
+                .map_err(|e| anyhow::anyhow!("replying to describe_parameters: {e:?}"))?;
+            n += 1;
+        }
+        while let Some(req) = next(&mut self.types_req)? {
+            let types = req
+                .names
+                .iter()
+                .map(|name| node.get_parameter(name).as_ref().map_or(0, type_of))
+                .collect();
+            self.types_rep
+                .write(
+                    TypesResponse {
+                        header: req.header,
+                        types,
+                    },
+                    None,
+                )
+                .map_err(|e| anyhow::anyhow!("replying to get_parameter_types: {e:?}"))?;
             n += 1;
         }
         Ok(n)

@@ -7,62 +7,246 @@
 
 use super::analysis_node::{AnalysisConfig, AnalysisNode};
 use super::context::RosEnv;
+use super::foreign::{MsgResolver, TopicRequest};
 use super::recorder::Recorder;
 use super::sim_node::{Published, SimNode, SimNodeOptions};
 use crate::bag::BagSummary;
 use crate::scene::Scene;
-use anyhow::{Result, bail};
-use std::path::Path;
+use anyhow::{Context as _, Result, bail};
+use serde_yaml_ng::{Mapping, Value};
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+/// The section of a launch file that says which nodes to start.
+pub const LAUNCH_SECTION: &str = "heapflow_launch";
+/// The nodes a launch can start.
+pub const NODES: [&str; 3] = [
+    crate::scene::DEFAULT_NODE_NAME,
+    super::analysis_node::NODE_NAME,
+    super::recorder::NODE_NAME,
+];
+
+/// The `ros__parameters` map of node section `node` in a launch file, if there is one.
+pub fn node_params<'a>(doc: &'a Value, node: &str, origin: &str) -> Result<Option<&'a Mapping>> {
+    let Some(section) = doc.get(node).or_else(|| doc.get(format!("/{node}"))) else {
+        return Ok(None);
+    };
+    let Some(params) = section.get("ros__parameters") else {
+        bail!("{origin}: section `{node}` has no `ros__parameters`");
+    };
+    params
+        .as_mapping()
+        .map(Some)
+        .with_context(|| format!("{origin}: `{node}.ros__parameters` is not a map"))
+}
+
+fn string_list(v: &Value, key: &str, origin: &str) -> Result<Vec<String>> {
+    let list = v
+        .as_sequence()
+        .with_context(|| format!("{origin}: `{key}` must be a list of strings"))?;
+    list.iter()
+        .map(|x| {
+            x.as_str()
+                .map(str::to_string)
+                .with_context(|| format!("{origin}: `{key}`: {x:?} is not a string"))
+        })
+        .collect()
+}
+
+/// What the recorder records besides heapflow's own topics (section
+/// `heapflow_recorder` of a launch file, or `heapflow record --topic/--msg-path`).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RecorderConfig {
+    /// Extra topics, `/name` or `/name:pkg/msg/Type` (key `topics`).
+    pub topics: Vec<TopicRequest>,
+    /// Directories holding `<pkg>/msg/<Type>.msg` for their definitions (key
+    /// `msg_path`; relative paths are relative to the launch file).
+    pub msg_path: Vec<PathBuf>,
+}
+
+impl RecorderConfig {
+    /// The resolver for the extra topics' definitions (`msg_path`, then
+    /// `$AMENT_PREFIX_PATH`).
+    pub fn resolver(&self) -> Result<MsgResolver> {
+        for d in &self.msg_path {
+            super::foreign::check_msg_dir(d)?;
+        }
+        Ok(MsgResolver::new(&self.msg_path))
+    }
+}
+
+/// Which nodes a launch starts, and the recorder's configuration.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LaunchPlan {
+    /// Start `heapflow_sim`.
+    pub sim: bool,
+    /// Start `heapflow_analysis`.
+    pub analysis: bool,
+    /// Start `heapflow_recorder`.
+    pub recorder: bool,
+    /// The recorder's extra topics.
+    pub record: RecorderConfig,
+}
+
+impl Default for LaunchPlan {
+    fn default() -> Self {
+        LaunchPlan {
+            sim: true,
+            analysis: true,
+            recorder: true,
+            record: RecorderConfig::default(),
+        }
+    }
+}
+
+impl LaunchPlan {
+    /// Reads sections `heapflow_launch` (key `nodes`: the nodes to start, default all
+    /// three) and `heapflow_recorder` (keys `topics`, `msg_path`) of a launch file.
+    /// `dir` is the file's directory, for relative `msg_path` entries.
+    pub fn from_launch_yaml(text: &str, origin: &str, dir: &Path) -> Result<LaunchPlan> {
+        let doc: Value =
+            serde_yaml_ng::from_str(text).with_context(|| format!("{origin}: not YAML"))?;
+        let mut plan = LaunchPlan::default();
+        if let Some(m) = node_params(&doc, LAUNCH_SECTION, origin)? {
+            for (k, v) in m {
+                match k.as_str().unwrap_or("?") {
+                    "nodes" => {
+                        let key = format!("{LAUNCH_SECTION}.nodes");
+                        let names = string_list(v, &key, origin)?;
+                        if names.is_empty() {
+                            bail!("{origin}: `{key}` is empty: name at least one of {NODES:?}");
+                        }
+                        for n in &names {
+                            if !NODES.contains(&n.as_str()) {
+                                bail!("{origin}: `{key}`: unknown node {n:?} (known: {NODES:?})");
+                            }
+                        }
+                        let has = |n: &str| names.iter().any(|x| x == n);
+                        plan.sim = has(NODES[0]);
+                        plan.analysis = has(NODES[1]);
+                        plan.recorder = has(NODES[2]);
+                    }
+                    other => bail!(
+                        "{origin}: key `{LAUNCH_SECTION}.{other}`: unknown key (known: nodes)"
+                    ),
+                }
+            }
+        }
+        let rec = super::recorder::NODE_NAME;
+        if let Some(m) = node_params(&doc, rec, origin)? {
+            for (k, v) in m {
+                match k.as_str().unwrap_or("?") {
+                    "topics" => {
+                        let key = format!("{rec}.topics");
+                        for t in string_list(v, &key, origin)? {
+                            plan.record
+                                .topics
+                                .push(t.parse().with_context(|| format!("{origin}: `{key}`"))?);
+                        }
+                    }
+                    "msg_path" => {
+                        let key = format!("{rec}.msg_path");
+                        plan.record.msg_path = string_list(v, &key, origin)?
+                            .into_iter()
+                            .map(|p| dir.join(p))
+                            .collect();
+                    }
+                    other => bail!(
+                        "{origin}: key `{rec}.{other}`: unknown key (known: topics, msg_path)"
+                    ),
+                }
+            }
+        }
+        Ok(plan)
+    }
+}
+
 /// What a launch did.
 #[derive(Debug)]
 pub struct LaunchReport {
-    /// Published by the simulation node.
-    pub published: Published,
-    /// Recorded by the recorder.
-    pub recorded: Published,
-    /// `/flow` messages published by the analysis node (one per profile).
-    pub flows: u64,
-    /// The bag.
-    pub bag: BagSummary,
+    /// Published by the simulation node (if it ran).
+    pub published: Option<Published>,
+    /// Recorded by the recorder from the simulation's topics (if it ran).
+    pub recorded: Option<Published>,
+    /// `/flow` messages published by the analysis node (if it ran).
+    pub flows: Option<u64>,
+    /// The bag (if the recorder ran).
+    pub bag: Option<BagSummary>,
 }
 
 /// How long the recorder may take, after the simulation ends, to receive what is still
 /// in flight.
 const DRAIN_TIMEOUT: Duration = Duration::from_secs(10);
 
-/// Runs `scene` as a simulation node and records it into `bag_dir`. `stop` (Ctrl-C)
-/// ends the run early with a complete bag.
+/// Runs the nodes of `plan`: `scene` as the simulation node, the analysis node with
+/// `analysis`, the recorder into `bag_dir`. With the simulation, the run ends when the
+/// scene is over and every message published is recorded (a loss is an error naming
+/// what is missing); without it, on `stop`. `stop` (Ctrl-C) ends the run early with a
+/// complete bag.
 pub fn launch(
-    scene: &Scene,
+    plan: &LaunchPlan,
+    scene: Option<&Scene>,
     analysis: &AnalysisConfig,
     bag_dir: &Path,
     opts: &SimNodeOptions,
     stop: Arc<AtomicBool>,
 ) -> Result<LaunchReport> {
-    crate::run::check_output_dir(bag_dir)?;
+    if !(plan.sim || plan.analysis || plan.recorder) {
+        bail!("the launch starts no node");
+    }
+    if plan.recorder {
+        crate::run::check_output_dir(bag_dir)?;
+    }
+    let scene = match (plan.sim, scene) {
+        (true, Some(s)) => Some(s),
+        (true, None) => bail!("the launch starts heapflow_sim but has no scene"),
+        (false, _) => None,
+    };
     // Refuse an unusable scene before anything appears on the graph.
-    crate::sim::time_step(scene)?;
+    if let Some(scene) = scene {
+        crate::sim::time_step(scene)?;
+    }
     let env = RosEnv::from_env()?;
     // One DDS participant per node, as if they ran in separate processes: they find
     // each other by ordinary discovery, which is also what makes the match observable.
-    let rec_ctx = env.context()?;
-    let ana_ctx = env.context()?;
-    let sim_ctx = env.context()?;
-    let recorder = Arc::new(Mutex::new(Recorder::new(&rec_ctx, bag_dir)?));
-    let analysis = Arc::new(Mutex::new(AnalysisNode::new(&ana_ctx, analysis.clone())?));
-    let sim = SimNode::new(&sim_ctx, scene)?;
-    // Every publisher needs both readers (recorder and analysis) before it starts.
-    sim.wait_for_subscribers(2, Duration::from_secs(10))?;
-    let t0 = Instant::now();
-    while recorder.lock().unwrap().flow_publishers() < 1 {
-        if t0.elapsed() > Duration::from_secs(10) {
-            bail!("the recorder did not discover the analysis node's /flow within 10 s");
+    let recorder = match plan.recorder {
+        true => Some(Arc::new(Mutex::new(Recorder::with_extra_topics(
+            &env.context()?,
+            bag_dir,
+            &plan.record.topics,
+            plan.record.resolver()?,
+        )?))),
+        false => None,
+    };
+    let analysis = match plan.analysis {
+        true => Some(Arc::new(Mutex::new(AnalysisNode::new(
+            &env.context()?,
+            analysis.clone(),
+        )?))),
+        false => None,
+    };
+    let sim = match scene {
+        Some(scene) => Some((SimNode::new(&env.context()?, scene)?, scene)),
+        None => None,
+    };
+    let nodes = Nodes { recorder, analysis };
+    // Nothing published may be lost to discovery: every reader matched first.
+    if let Some((sim, _)) = &sim {
+        let profile_readers = plan.recorder as usize + plan.analysis as usize;
+        if profile_readers > 0 {
+            sim.wait_for_subscribers(profile_readers, plan.recorder, Duration::from_secs(10))?;
         }
-        std::thread::sleep(Duration::from_millis(10));
+    }
+    if let (Some(r), true) = (&nodes.recorder, plan.analysis) {
+        let t0 = Instant::now();
+        while r.lock().unwrap().flow_publishers() < 1 {
+            if t0.elapsed() > Duration::from_secs(10) {
+                bail!("the recorder did not discover the analysis node's /flow within 10 s");
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
     }
 
     let sim_done = Arc::new(AtomicBool::new(false));
@@ -82,64 +266,66 @@ pub fn launch(
                 Ok(())
             })
     };
-    let a = analysis.clone();
-    let ana_thread = poller("analysis", Box::new(move || a.lock().unwrap().poll()))?;
-    let r = recorder.clone();
-    let rec_thread = poller("recorder", Box::new(move || r.lock().unwrap().poll()))?;
-    let run = sim.run(scene, opts, &stop);
+    let mut threads = Vec::new();
+    if let Some(a) = nodes.analysis.clone() {
+        threads.push((
+            "analysis",
+            poller("analysis", Box::new(move || a.lock().unwrap().poll()))?,
+        ));
+    }
+    if let Some(r) = nodes.recorder.clone() {
+        threads.push((
+            "recorder",
+            poller("recorder", Box::new(move || r.lock().unwrap().poll()))?,
+        ));
+    }
+    let run = match &sim {
+        Some((sim, scene)) => sim.run(scene, opts, &stop).map(Some),
+        None => {
+            while !stop.load(Ordering::SeqCst) {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            Ok(None)
+        }
+    };
     sim_done.store(true, Ordering::Release);
-    let rec_result = rec_thread
-        .join()
-        .map_err(|_| anyhow::anyhow!("the recorder thread panicked"))?
-        .and(
-            ana_thread
-                .join()
-                .map_err(|_| anyhow::anyhow!("the analysis thread panicked"))?,
-        );
+    let mut thread_result = Ok(());
+    for (name, t) in threads {
+        let r = t
+            .join()
+            .map_err(|_| anyhow::anyhow!("the {name} thread panicked"))
+            .and_then(|r| r);
+        if thread_result.is_ok() {
+            thread_result = r;
+        }
+    }
     let published = match run {
         Ok(p) => p,
         Err(e) => {
             // Keep what was recorded: finalize the bag before reporting.
-            let _ = analysis.lock().unwrap().poll();
-            let _ = recorder.lock().unwrap().poll();
-            let summary = finish(recorder, analysis, sim)?;
-            bail!(
-                "{e:#}\nthe bag {} was finalized with the {} messages received",
-                summary.dir.display(),
-                summary.message_count
-            );
+            nodes.poll_all()?;
+            let (bag, _) = nodes.finish(sim.map(|s| s.0))?;
+            match bag {
+                Some(b) => bail!(
+                    "{e:#}\nthe bag {} was finalized with the {} messages received",
+                    b.dir.display(),
+                    b.message_count
+                ),
+                None => return Err(e),
+            }
         }
     };
-    rec_result?;
-    // Drain what is still in flight, until every published message is in the bag.
-    let t0 = Instant::now();
-    loop {
-        let flows = {
-            let mut a = analysis.lock().unwrap();
-            a.poll()?;
-            a.analysed
-        };
-        let mut r = recorder.lock().unwrap();
-        r.poll()?;
-        if r.received() == published && flows == published.profile && r.received_flow() == flows {
-            break;
-        }
-        if t0.elapsed() > DRAIN_TIMEOUT {
-            let (got, got_flow) = (r.received(), r.received_flow());
-            drop(r);
-            let summary = finish(recorder, analysis, sim)?;
-            bail!(
-                "messages were lost: published {published:?} and {flows} /flow, recorded {got:?} and \
-                 {got_flow} /flow; the bag {} holds what arrived",
-                summary.dir.display()
-            );
-        }
-        drop(r);
-        std::thread::sleep(Duration::from_millis(2));
+    thread_result?;
+    if let Some(published) = published {
+        nodes.drain(&published)?;
+    } else {
+        nodes.poll_all()?;
     }
-    let recorded = recorder.lock().unwrap().received();
-    let flows = analysis.lock().unwrap().analysed;
-    let bag = finish(recorder, analysis, sim)?;
+    let recorded = match (&nodes.recorder, &published) {
+        (Some(r), Some(_)) => Some(r.lock().unwrap().received()),
+        _ => None,
+    };
+    let (bag, flows) = nodes.finish(sim.map(|s| s.0))?;
     Ok(LaunchReport {
         published,
         recorded,
@@ -148,19 +334,141 @@ pub fn launch(
     })
 }
 
-fn finish(
-    recorder: Arc<Mutex<Recorder>>,
-    analysis: Arc<Mutex<AnalysisNode>>,
-    sim: SimNode,
-) -> Result<BagSummary> {
-    let rec = Arc::try_unwrap(recorder)
-        .map_err(|_| anyhow::anyhow!("recorder still in use"))?
-        .into_inner()
-        .unwrap();
-    let summary = rec.finish()?;
-    if let Ok(a) = Arc::try_unwrap(analysis) {
-        a.into_inner().unwrap().shutdown();
+/// The analysis and recorder nodes of a launch, shared with their polling threads.
+struct Nodes {
+    recorder: Option<Arc<Mutex<Recorder>>>,
+    analysis: Option<Arc<Mutex<AnalysisNode>>>,
+}
+
+impl Nodes {
+    fn poll_all(&self) -> Result<()> {
+        if let Some(a) = &self.analysis {
+            a.lock().unwrap().poll()?;
+        }
+        if let Some(r) = &self.recorder {
+            r.lock().unwrap().poll()?;
+        }
+        Ok(())
     }
-    sim.shutdown();
-    Ok(summary)
+
+    /// Waits until the analysis has analysed every profile published and the recorder
+    /// holds every message published, /flow included.
+    fn drain(&self, published: &Published) -> Result<()> {
+        let t0 = Instant::now();
+        loop {
+            self.poll_all()?;
+            let flows = self.analysis.as_ref().map(|a| a.lock().unwrap().analysed);
+            let analysed = flows.is_none_or(|f| f == published.profile);
+            let (recorded, missing) = match &self.recorder {
+                Some(r) => {
+                    let r = r.lock().unwrap();
+                    let got = r.received();
+                    let got_flow = r.received_flow();
+                    let done = got == *published && flows.is_none_or(|f| got_flow == f);
+                    (done, format!("recorded {got:?} and {got_flow} /flow"))
+                }
+                None => (true, String::new()),
+            };
+            if analysed && recorded {
+                return Ok(());
+            }
+            if t0.elapsed() > DRAIN_TIMEOUT {
+                let held = match &self.recorder {
+                    Some(r) => format!(
+                        "; the bag {} holds what arrived",
+                        r.lock().unwrap().bag_dir().display()
+                    ),
+                    None => String::new(),
+                };
+                bail!(
+                    "messages were lost: published {published:?} and {} /flow, {missing}{held}",
+                    flows.map_or("no".to_string(), |f| f.to_string())
+                );
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
+    /// Finalizes the bag and leaves the graph: (the bag, /flow messages published).
+    fn finish(self, sim: Option<SimNode>) -> Result<(Option<BagSummary>, Option<u64>)> {
+        let bag = match self.recorder {
+            Some(r) => Some(
+                Arc::try_unwrap(r)
+                    .map_err(|_| anyhow::anyhow!("recorder still in use"))?
+                    .into_inner()
+                    .unwrap()
+                    .finish()?,
+            ),
+            None => None,
+        };
+        let mut flows = None;
+        if let Some(a) = self.analysis
+            && let Ok(a) = Arc::try_unwrap(a)
+        {
+            let a = a.into_inner().unwrap();
+            flows = Some(a.analysed);
+            a.shutdown();
+        }
+        if let Some(sim) = sim {
+            sim.shutdown();
+        }
+        Ok((bag, flows))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plan(text: &str) -> Result<LaunchPlan> {
+        LaunchPlan::from_launch_yaml(text, "t.yaml", Path::new("/cfg"))
+    }
+
+    #[test]
+    fn without_a_launch_section_all_three_nodes_start() {
+        let p = plan("heapflow_sim:\n  ros__parameters: {dimension: 2}\n").unwrap();
+        assert_eq!(p, LaunchPlan::default());
+    }
+
+    #[test]
+    fn the_launch_section_names_the_nodes_and_the_recorder_its_topics() {
+        let p = plan(
+            "heapflow_launch:\n  ros__parameters:\n    nodes: [heapflow_analysis, heapflow_recorder]\n\
+             heapflow_recorder:\n  ros__parameters:\n    topics: [/lab/t, '/x:a/msg/B']\n    msg_path: [msgs]\n",
+        )
+        .unwrap();
+        assert!(!p.sim && p.analysis && p.recorder);
+        assert_eq!(p.record.topics.len(), 2);
+        assert_eq!(p.record.topics[1].type_name.as_deref(), Some("a/msg/B"));
+        assert_eq!(p.record.msg_path, vec![PathBuf::from("/cfg/msgs")]);
+    }
+
+    #[test]
+    fn bad_launch_sections_are_errors_naming_the_key() {
+        for (text, want) in [
+            (
+                "heapflow_launch:\n  ros__parameters: {nodes: [heapflow_sim, talker]}\n",
+                "unknown node \"talker\"",
+            ),
+            (
+                "heapflow_launch:\n  ros__parameters: {nodes: []}\n",
+                "`heapflow_launch.nodes` is empty",
+            ),
+            (
+                "heapflow_launch:\n  ros__parameters: {node: [heapflow_sim]}\n",
+                "`heapflow_launch.node`: unknown key",
+            ),
+            (
+                "heapflow_recorder:\n  ros__parameters: {topics: [chatter]}\n",
+                "heapflow_recorder.topics",
+            ),
+            (
+                "heapflow_launch: {nodes: [heapflow_sim]}\n",
+                "has no `ros__parameters`",
+            ),
+        ] {
+            let e = format!("{:#}", plan(text).unwrap_err());
+            assert!(e.contains(want), "{text}: {e}");
+        }
+    }
 }

@@ -6,6 +6,7 @@
 pub mod analysis_node;
 pub mod context;
 pub mod cyclone_params;
+pub mod foreign;
 pub mod launch;
 pub mod param_client;
 pub mod player;

@@ -3,16 +3,28 @@
 //! `heapflow sim` writes (same readers open it), with the topics' QoS recorded in the
 //! channel metadata and `metadata.yaml`. Messages are logged at their header stamp
 //! (simulated time), so a recorded bag lines up with a directly written one.
+//!
+//! Topics named on the command line (`--topic /name[:pkg/msg/Type]`) of any type are
+//! recorded too, as the raw CDR bytes that arrive, with the schema assembled from `.msg`
+//! files ([`super::foreign`]); the type of a topic given without one is taken from its
+//! publishers once discovery finds them, and the reader takes their reliability.
 
-use super::{spawn_spinner, subscription};
-use crate::bag::{BagSummary, BagWriter, TopicHandle};
+use super::foreign::{
+    MsgResolver, RawAdapter, RawCdr, TopicRequest, dds_type_from_ros, ros_type_from_dds,
+};
+use super::{READER_DEPTH, spawn_spinner, subscription};
+use crate::bag::{self, BagSummary, BagWriter, TopicHandle, Untyped};
 use crate::msgs::{Clock, FlowEstimate, PointCloud2, ProfileScan, RosMessage, VibrationState};
 use crate::ros::sim_node::Published;
 use crate::run::topics;
-use anyhow::{Context as _, Result};
+use anyhow::{Context as _, Result, bail};
 use ros2_client::{Context, Node, NodeName, NodeOptions, Subscription};
+use rustdds::no_key::DataReader;
+use rustdds::policy::{Durability, History, Reliability};
+use rustdds::{QosPolicyBuilder, TopicKind};
 use std::path::Path;
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 /// The node's name on the graph.
 pub const NODE_NAME: &str = "heapflow_recorder";
@@ -22,6 +34,8 @@ struct Channel<T: RosMessage> {
     sub: Subscription<T>,
     handle: Option<TopicHandle<T>>,
     count: u64,
+    /// Log time of the latest message [ns].
+    last_ns: u64,
 }
 
 fn channel<T: RosMessage + 'static>(node: &mut Node, topic: &'static str) -> Result<Channel<T>> {
@@ -30,6 +44,7 @@ fn channel<T: RosMessage + 'static>(node: &mut Node, topic: &'static str) -> Res
         sub: subscription::<T>(node, topic)?,
         handle: None,
         count: 0,
+        last_ns: 0,
     })
 }
 
@@ -51,12 +66,40 @@ impl<T: RosMessage + 'static> Channel<T> {
                     h
                 }
             };
-            bag.write(&h, stamp(&msg), &msg)?;
+            let t = stamp(&msg);
+            bag.write(&h, t, &msg)?;
+            self.last_ns = t;
             n += 1;
         }
         self.count += n;
         Ok(n)
     }
+}
+
+/// A topic named on the command line, waiting for its type or being recorded.
+enum Extra {
+    /// Not yet seen on the graph (no type given, no publisher discovered).
+    Waiting(TopicRequest),
+    Recording {
+        topic: String,
+        reader: Box<DataReader<RawCdr, RawAdapter>>,
+        handle: TopicHandle<Untyped>,
+        count: u64,
+        /// Log time of the previous message [ns], so log times never go backwards.
+        last_ns: u64,
+    },
+}
+
+/// An RTPS timestamp (seconds and 2^-32 fractions since 1970) in ns.
+fn rtps_ns(t: rustdds::Timestamp) -> u64 {
+    let ticks = t.to_ticks();
+    (ticks >> 32) * 1_000_000_000 + (((ticks & 0xffff_ffff) * 1_000_000_000) >> 32)
+}
+
+fn wall_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
 }
 
 fn ns(t: &crate::msgs::Time) -> u64 {
@@ -73,11 +116,50 @@ pub struct Recorder {
     clock: Channel<Clock>,
     grains: Channel<PointCloud2>,
     flow: Channel<FlowEstimate>,
+    ctx: Context,
+    extra: Vec<Extra>,
+    resolver: MsgResolver,
+    last_discovery: Option<Instant>,
 }
 
 impl Recorder {
-    /// Creates the bag (refusing an existing non-empty directory) and the node.
+    /// Creates the bag (refusing an existing non-empty directory) and the node, which
+    /// records heapflow's topics.
     pub fn new(ctx: &Context, bag_dir: &Path) -> Result<Recorder> {
+        Self::with_extra_topics(ctx, bag_dir, &[], MsgResolver::default())
+    }
+
+    /// As [`Recorder::new`], and also records `extra` topics of any type, their
+    /// definitions found by `resolver`. A topic whose type is given is checked against
+    /// the resolver at once, so a missing definition is an error before recording
+    /// starts.
+    pub fn with_extra_topics(
+        ctx: &Context,
+        bag_dir: &Path,
+        extra: &[TopicRequest],
+        resolver: MsgResolver,
+    ) -> Result<Recorder> {
+        let own = [
+            topics::PROFILE,
+            topics::VIBRATION,
+            topics::CLOCK,
+            topics::GRAINS,
+            topics::FLOW,
+        ];
+        for (i, e) in extra.iter().enumerate() {
+            if own.contains(&e.topic.as_str()) {
+                bail!(
+                    "{} is recorded anyway; do not name it with --topic",
+                    e.topic
+                );
+            }
+            if extra[..i].iter().any(|o| o.topic == e.topic) {
+                bail!("topic {} is named twice", e.topic);
+            }
+            if let Some(t) = &e.type_name {
+                resolver.full_definition(t)?;
+            }
+        }
         let bag = BagWriter::create(bag_dir)?;
         let mut node = ctx
             .new_node(
@@ -91,7 +173,7 @@ impl Recorder {
         let grains = channel(&mut node, topics::GRAINS)?;
         let flow = channel(&mut node, topics::FLOW)?;
         let spinner = Some(spawn_spinner(&mut node)?);
-        Ok(Recorder {
+        let mut rec = Recorder {
             node,
             spinner,
             bag,
@@ -100,17 +182,169 @@ impl Recorder {
             clock,
             grains,
             flow,
-        })
+            ctx: ctx.clone(),
+            extra: extra.iter().cloned().map(Extra::Waiting).collect(),
+            resolver,
+            last_discovery: None,
+        };
+        rec.discover()?;
+        Ok(rec)
     }
 
     /// Writes every message waiting; returns how many.
     pub fn poll(&mut self) -> Result<u64> {
+        if self
+            .last_discovery
+            .is_none_or(|t| t.elapsed() > Duration::from_millis(100))
+        {
+            self.discover()?;
+        }
         let b = &mut self.bag;
-        Ok(self.profile.drain(b, |m| ns(&m.header.stamp))?
+        let mut n = self.profile.drain(b, |m| ns(&m.header.stamp))?
             + self.vibration.drain(b, |m| ns(&m.header.stamp))?
             + self.clock.drain(b, |m| ns(&m.clock))?
             + self.grains.drain(b, |m| ns(&m.header.stamp))?
-            + self.flow.drain(b, |m| ns(&m.header.stamp))?)
+            + self.flow.drain(b, |m| ns(&m.header.stamp))?;
+        // Raw messages have no stamp we can read. As `ros2 bag record --use-sim-time`
+        // does, they are logged at the latest /clock when there is one, so they line up
+        // with the simulation's topics; else at their source (wall-clock) timestamp.
+        let sim_clock = (self.clock.count > 0).then_some(self.clock.last_ns);
+        for e in &mut self.extra {
+            if let Extra::Recording {
+                topic,
+                reader,
+                handle,
+                count,
+                last_ns,
+            } = e
+            {
+                while let Some(s) = reader
+                    .take_next_sample()
+                    .map_err(|err| anyhow::anyhow!("reading {topic}: {err:?}"))?
+                {
+                    let t = sim_clock
+                        .or_else(|| s.sample_info().source_timestamp().map(rtps_ns))
+                        .unwrap_or_else(wall_ns)
+                        .max(*last_ns);
+                    b.write_raw(handle, t, &s.value().bytes)?;
+                    *last_ns = t;
+                    *count += 1;
+                    n += 1;
+                }
+            }
+        }
+        Ok(n)
+    }
+
+    /// Starts recording the extra topics whose publishers discovery has found.
+    fn discover(&mut self) -> Result<()> {
+        self.last_discovery = Some(Instant::now());
+        if !self.extra.iter().any(|e| matches!(e, Extra::Waiting(_))) {
+            return Ok(());
+        }
+        let dp = self.ctx.domain_participant();
+        let writers = dp.discovered_writers();
+        for e in &mut self.extra {
+            let Extra::Waiting(req) = e else { continue };
+            let dds_topic = format!("rt{}", req.topic);
+            let found: Vec<_> = writers
+                .iter()
+                .map(|w| &w.publication_topic_data)
+                .filter(|p| p.topic_name == dds_topic)
+                .collect();
+            let Some(first) = found.first() else {
+                continue;
+            };
+            let ros_type = ros_type_from_dds(&first.type_name).with_context(|| {
+                format!(
+                    "{} is published with DDS type {:?}, which is not a ROS 2 message type",
+                    req.topic, first.type_name
+                )
+            })?;
+            if let Some(t) = &req.type_name
+                && *t != ros_type
+            {
+                bail!(
+                    "{} is published as {ros_type}, not {t} as asked on the command line",
+                    req.topic
+                );
+            }
+            let definition = self.resolver.full_definition(&ros_type)?;
+            // A reliable reader would not match a best-effort publisher.
+            let best_effort = found
+                .iter()
+                .any(|p| matches!(p.reliability, Some(Reliability::BestEffort)));
+            let transient = found
+                .iter()
+                .all(|p| matches!(p.durability, Some(Durability::TransientLocal)));
+            let reliability = if best_effort {
+                Reliability::BestEffort
+            } else {
+                Reliability::Reliable {
+                    max_blocking_time: rustdds::Duration::from_millis(100),
+                }
+            };
+            let qos = QosPolicyBuilder::new()
+                .reliability(reliability)
+                .durability(if transient {
+                    Durability::TransientLocal
+                } else {
+                    Durability::Volatile
+                })
+                .history(History::KeepLast {
+                    depth: READER_DEPTH as i32,
+                })
+                .build();
+            let topic = dp
+                .create_topic(
+                    dds_topic.clone(),
+                    dds_type_from_ros(&ros_type)?,
+                    &qos,
+                    TopicKind::NoKey,
+                )
+                .with_context(|| format!("creating topic {}", req.topic))?;
+            let reader = dp
+                .create_subscriber(&qos)?
+                .create_datareader_no_key::<RawCdr, RawAdapter>(&topic, Some(qos.clone()))
+                .with_context(|| format!("subscribing to {}", req.topic))?;
+            let offered = bag::Qos {
+                reliability: if best_effort {
+                    bag::Reliability::BestEffort
+                } else {
+                    bag::Reliability::Reliable
+                },
+                durability: if transient {
+                    bag::Durability::TransientLocal
+                } else {
+                    bag::Durability::Volatile
+                },
+                // SEDP does not carry the publisher's history depth: ROS 2's default.
+                history_depth: 10,
+            };
+            let handle = self
+                .bag
+                .add_topic_dynamic(&req.topic, &ros_type, &definition, offered)?;
+            eprintln!("[heapflow_recorder] recording {} ({ros_type})", req.topic);
+            *e = Extra::Recording {
+                topic: req.topic.clone(),
+                reader: Box::new(reader),
+                handle,
+                count: 0,
+                last_ns: 0,
+            };
+        }
+        Ok(())
+    }
+
+    /// Extra topics: (name, messages recorded, or None while no publisher is known).
+    pub fn extra_topics(&self) -> Vec<(String, Option<u64>)> {
+        self.extra
+            .iter()
+            .map(|e| match e {
+                Extra::Waiting(r) => (r.topic.clone(), None),
+                Extra::Recording { topic, count, .. } => (topic.clone(), Some(*count)),
+            })
+            .collect()
     }
 
     /// Messages recorded so far from the simulation's topics.
@@ -121,6 +355,11 @@ impl Recorder {
             clock: self.clock.count,
             grains: self.grains.count,
         }
+    }
+
+    /// The bag directory.
+    pub fn bag_dir(&self) -> &Path {
+        self.bag.dir()
     }
 
     /// Publishers matched on `/flow`.

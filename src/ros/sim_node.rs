@@ -167,9 +167,15 @@ impl SimNode {
         })
     }
 
-    /// Waits until `/profile` has `min` matched subscriptions and the other topics at
-    /// least one, so that nothing published is lost to discovery.
-    pub fn wait_for_subscribers(&self, min: usize, timeout: Duration) -> Result<()> {
+    /// Waits until `/profile` has `min` matched subscriptions and, with `all_topics`
+    /// (a recorder), the other topics at least one, so that nothing published is lost
+    /// to discovery.
+    pub fn wait_for_subscribers(
+        &self,
+        min: usize,
+        all_topics: bool,
+        timeout: Duration,
+    ) -> Result<()> {
         let t0 = Instant::now();
         loop {
             let p = self.pubs.profile.get_subscription_count(&self.node);
@@ -183,7 +189,7 @@ impl SimNode {
                 .grains
                 .as_ref()
                 .map_or(1, |p| p.get_subscription_count(&self.node));
-            if p >= min && n.min(g) >= 1 {
+            if p >= min && (!all_topics || n.min(g) >= 1) {
                 return Ok(());
             }
             if t0.elapsed() > timeout {

@@ -24,6 +24,7 @@ per-topic counts; with --summary writes strict JSON:
             ProfileScan:    "first_heights_bits": [uint32 bit patterns of heights],
                             "first_intensities": [float|null]
             VibrationState: "t": [float per message], "t_bits": [uint64 bit patterns]
+            other packages: "scalars": {field: [value per message]} (top-level scalars)
             PointCloud2:    "cloud": {height, width, point_step, row_step, is_dense,
                             is_bigendian, fields: [{name, offset, datatype, count}],
                             n_points, first_points: [{field: value}]}}
@@ -125,6 +126,16 @@ def summarise(rs, msgtype, msg):
         rs.setdefault("t_bits", []).append(struct.unpack("<Q", struct.pack("<d", msg.t))[0])
     elif short == "PointCloud2" and first:
         rs["cloud"] = cloud_summary(msg)
+    elif not msgtype.startswith(("heapflow_msgs/", "rosgraph_msgs/", "sensor_msgs/")):
+        # A foreign type (recorded raw): its top-level scalar fields, per message, so a
+        # test can compare them with what the publisher sent.
+        for name in fields:
+            v = getattr(msg, name, None)
+            if name.startswith("_"):
+                continue  # reader bookkeeping (rosbags' __msgtype__), not a field
+            if isinstance(v, str) or (not hasattr(v, "__len__") and
+                                      (isinstance(v, (bool, int, float)) or hasattr(v, "item"))):
+                rs.setdefault("scalars", {}).setdefault(name, []).append(plain_scalar(v))
 
 
 def topic_entry(out, topic, msgtype):

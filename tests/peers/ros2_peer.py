@@ -376,6 +376,37 @@ def cmd_publish_profile(a, reg):
     return 0
 
 
+def cmd_publish_reading(a, reg):
+    """Publishes lab_msgs/msg/Reading (a type heapflow does not know): reading i has
+    index i, temperature 290 + 0.5 i K, two channels and a note, stamped i * 0.1 s."""
+    reading_t = reg.msg("lab_msgs/msg/Reading")
+    channel_t = reg.msg("lab_msgs/msg/Channel")
+    header_t = reg.msg("std_msgs/Header")
+    time_t = reg.msg("builtin_interfaces/Time")
+    dp = participant(a)
+    writer = DataWriter(dp, Topic(dp, rosidl.dds_topic(a.topic), reading_t),
+                        qos=qos(a.reliability, "volatile", 10))
+    t0 = time.time()
+    while len(writer.get_matched_subscriptions()) < 1 and time.time() - t0 < a.wait:
+        time.sleep(0.02)
+    matched = len(writer.get_matched_subscriptions())
+    if matched < 1:
+        log(f"no reader of {a.topic} matched within {a.wait} s")
+        return 1
+    time.sleep(0.3)
+    for i in range(a.count):
+        st = i * NS // 10
+        writer.write(reading_t(
+            header=header_t(stamp=time_t(sec=st // NS, nanosec=st % NS), frame_id="lab"),
+            temperature_k=290.0 + 0.5 * i, index=i,
+            channels=[channel_t(name="a", value=float(i)), channel_t(name="b", value=-1.0)],
+            note=f"reading {i}"))
+        time.sleep(1.0 / a.rate)
+    writer.wait_for_acks(duration(seconds=3))
+    print(write_json(a.summary, {"topic": a.topic, "published": a.count, "matched": matched}))
+    return 0
+
+
 # ------------------------------------------------------------------ param services
 
 PTYPE = {"not_set": 0, "bool": 1, "integer": 2, "double": 3, "string": 4, "byte_array": 5,
@@ -564,6 +595,38 @@ def cmd_param_list(a, reg):
     return 0 if reply is not None else 1
 
 
+def cmd_param_describe(a, reg):
+    req_t, _ = reg.srv("rcl_interfaces/srv/DescribeParameters", header=a.framing == "cyclone")
+    reply, facts = call_service(a, reg, a.node, "describe_parameters",
+                                "rcl_interfaces/srv/DescribeParameters",
+                                lambda h: req_t(**with_header(h, names=list(a.names))))
+    out = {"node": a.node, "names": list(a.names), "replied": reply is not None}
+    out.update(facts)
+    if reply is not None:
+        out["descriptors"] = [{
+            "name": d.name, "type": PTYPE_NAME.get(d.type, d.type),
+            "description": d.description, "additional_constraints": d.additional_constraints,
+            "read_only": bool(d.read_only),
+            "floating_point_range": [[r.from_value, r.to_value] for r in d.floating_point_range],
+            "integer_range": [[r.from_value, r.to_value] for r in d.integer_range],
+        } for d in reply.descriptors]
+    print(write_json(a.summary, out))
+    return 0 if reply is not None else 1
+
+
+def cmd_param_types(a, reg):
+    req_t, _ = reg.srv("rcl_interfaces/srv/GetParameterTypes", header=a.framing == "cyclone")
+    reply, facts = call_service(a, reg, a.node, "get_parameter_types",
+                                "rcl_interfaces/srv/GetParameterTypes",
+                                lambda h: req_t(**with_header(h, names=list(a.names))))
+    out = {"node": a.node, "names": list(a.names), "replied": reply is not None}
+    out.update(facts)
+    if reply is not None:
+        out["types"] = [PTYPE_NAME.get(t, t) for t in reply.types]
+    print(write_json(a.summary, out))
+    return 0 if reply is not None else 1
+
+
 # ------------------------------------------------------------------------------ main
 
 def main(argv=None):
@@ -631,9 +694,21 @@ def main(argv=None):
     pp.add_argument("--domain", type=int, default=argparse.SUPPRESS)
     pp.add_argument("--msg-dir", action="append", default=argparse.SUPPRESS)
 
+    pr = sub.add_parser("publish-reading", help="publish lab_msgs/msg/Reading messages")
+    pr.add_argument("topic")
+    pr.add_argument("--count", type=int, default=10)
+    pr.add_argument("--rate", type=float, default=20.0, help="Hz")
+    pr.add_argument("--wait", type=float, default=20.0, help="seconds to wait for a reader")
+    pr.add_argument("--reliability", choices=["reliable", "best_effort"], default="reliable")
+    common(pr, 10.0)
+
     for verb, helptext in (("param-set", "set one parameter (rcl_interfaces/srv/SetParameters)"),
                            ("param-get", "get parameters (rcl_interfaces/srv/GetParameters)"),
-                           ("param-list", "list parameters (rcl_interfaces/srv/ListParameters)")):
+                           ("param-list", "list parameters (rcl_interfaces/srv/ListParameters)"),
+                           ("param-describe",
+                            "describe parameters (rcl_interfaces/srv/DescribeParameters)"),
+                           ("param-types",
+                            "parameter types (rcl_interfaces/srv/GetParameterTypes)")):
         sp = sub.add_parser(verb, help=helptext)
         sp.add_argument("node", help="node name, e.g. heapflow_sim or /ns/node")
         if verb == "param-set":
@@ -641,7 +716,7 @@ def main(argv=None):
             sp.add_argument("value")
             sp.add_argument("--type", choices=["auto"] + [k for k in PTYPE if k != "not_set"],
                             default="auto", help="parameter type (auto: as `ros2 param set` reads it)")
-        elif verb == "param-get":
+        elif verb in ("param-get", "param-describe", "param-types"):
             sp.add_argument("names", nargs="+")
         else:
             sp.add_argument("--prefix", action="append", default=[])
@@ -655,7 +730,9 @@ def main(argv=None):
     reg = rosidl.Registry(a.msg_dir or [DEFAULT_MSG_DIR])
     cmd = {"echo": cmd_echo, "nodes": cmd_nodes, "publish-profile": cmd_publish_profile,
            "param-set": cmd_param_set, "param-get": cmd_param_get,
-           "param-list": cmd_param_list}[a.cmd]
+           "publish-reading": cmd_publish_reading,
+           "param-list": cmd_param_list, "param-describe": cmd_param_describe,
+           "param-types": cmd_param_types}[a.cmd]
     return cmd(a, reg)
 
 

@@ -70,7 +70,17 @@ STANDARD_SRVS = {
         "uint64 DEPTH_RECURSIVE=0\nstring[] prefixes\nuint64 depth\n---\n"
         "ListParametersResult result\n",
 }
+STANDARD_SRVS["rcl_interfaces/DescribeParameters"] = (
+    "string[] names\n---\nParameterDescriptor[] descriptors\n")
+STANDARD_SRVS["rcl_interfaces/GetParameterTypes"] = "string[] names\n---\nuint8[] types\n"
 STANDARD_MSGS["rcl_interfaces/ListParametersResult"] = "string[] names\nstring[] prefixes\n"
+STANDARD_MSGS["rcl_interfaces/FloatingPointRange"] = (
+    "float64 from_value\nfloat64 to_value\nfloat64 step\n")
+STANDARD_MSGS["rcl_interfaces/IntegerRange"] = "int64 from_value\nint64 to_value\nuint64 step\n"
+STANDARD_MSGS["rcl_interfaces/ParameterDescriptor"] = (
+    "string name\nuint8 type\nstring description\nstring additional_constraints\n"
+    "bool read_only\nbool dynamic_typing\nFloatingPointRange[<=1] floating_point_range\n"
+    "IntegerRange[<=1] integer_range\n")
 
 PRIMITIVES = {
     "bool": bool, "byte": t.uint8, "char": t.uint8,
