@@ -1,6 +1,6 @@
-//! The paper's analysis of surface profiles (Sec. III), first part: the local slope and
-//! height at the analysis positions, by linear least squares over r +- 5 mm. A library
-//! module: the analysis node and (later) the offline `heapflow analyze` call it.
+//! Local slope and height of a profile at the analysis positions (paper Sec. III A), by
+//! linear least squares over r +- 5 mm. The slope-only [`flow_estimate`] predates the
+//! streaming [`super::FlowAnalyzer`], which fills the flux and surface velocity as well.
 
 use crate::msgs::{FlowEstimate, ProfileScan};
 

@@ -1,0 +1,498 @@
+//! The streaming driver of the analysis: [`FlowAnalyzer`] takes profile scans in time
+//! order and gives back complete `FlowEstimate`s (slope, height, flux, depth-averaged and
+//! surface velocity at every analysis position), and [`NdtAccumulator`] gathers them and
+//! fits the NDT model. The live analysis node and the offline `heapflow analyze` both use
+//! these, so a bag replayed gives the same numbers as the live run.
+//!
+//! Time of a scan is its header stamp. Scans are nominally 0.02 s apart but may have gaps
+//! or jitter: the later (or earlier) profile wanted at t + lag is the buffered scan of
+//! nearest stamp, taken only when within `stamp_tolerance` (5 ms by default) of the
+//! wanted time; otherwise that lag is missing (a surface lag is skipped, the flux is not
+//! valid). An estimate is complete once a scan has arrived past its latest wanted time
+//! plus the tolerance, as no later scan could then be nearer. The buffer holds only the
+//! scans spanning the earliest and latest wanted times (about 0.3 s of scans by default).
+
+use super::flux::{self, FluxForm, FluxStencil, Geometry};
+use super::ndt::{MuMode, NdtFitError, fit_ndt};
+use super::slope::{DEM_POSITIONS_M, HALF_WINDOW_M, LocalFit, local_fit};
+use super::surface::{self, TABLE_II};
+use super::{AnalysisError, Grid};
+use crate::msgs::{FlowEstimate, Header, NdtFit, ProfileScan};
+use std::collections::VecDeque;
+
+/// Settings of the analysis; [`Default`] gives the paper's values for DEM piles.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FlowConfig {
+    /// [m] analysis positions (default 10, 20, 30 mm; laboratory: 5, 15, 25, 35 mm).
+    pub positions: Vec<f64>,
+    /// [m] half width of the slope fit (5 mm).
+    pub half_window: f64,
+    /// Planar (2D) or axisymmetric (3D, laboratory) flux.
+    pub geometry: Geometry,
+    /// Integrand of the flux (default: the paper's |dh|).
+    pub flux_form: FluxForm,
+    /// Which two profiles give the flux (default: centred on the analysed scan).
+    pub flux_stencil: FluxStencil,
+    /// [s] time between the two profiles of the flux (0.1 s).
+    pub flux_lag: f64,
+    /// [m] full width of the boxcar smoothing applied before differencing (1 mm).
+    pub flux_smooth: f64,
+    /// [m] longest dropout run bridged by interpolation (1 mm).
+    pub max_gap: f64,
+    /// [m] half width of the pattern-matching window, (r_e - r_s) / 2 (5 mm).
+    pub surface_half_window: f64,
+    /// (r [m], Δt_0 [s]) sorted by r: Table II.
+    pub lag_table: Vec<(f64, f64)>,
+    /// [s] step between the lags Δt_k (0.02 s, one scan).
+    pub lag_step: f64,
+    /// [1] number of lags k = 1..n (6).
+    pub n_lags: u8,
+    /// [1] lags with peak f_cc above this enter Eq. (A4) (0.4).
+    pub fcc_threshold: f64,
+    /// [m/s] the pattern search covers |Δr| <= this times Δt_k (0.1 m/s).
+    pub max_surface_speed: f64,
+    /// [s] how far a scan's stamp may lie from a wanted time (5 ms).
+    pub stamp_tolerance: f64,
+}
+
+impl Default for FlowConfig {
+    fn default() -> Self {
+        FlowConfig {
+            positions: DEM_POSITIONS_M.to_vec(),
+            half_window: HALF_WINDOW_M,
+            geometry: Geometry::Axisymmetric,
+            flux_form: FluxForm::Absolute,
+            flux_stencil: FluxStencil::Centred,
+            flux_lag: 0.1,
+            flux_smooth: 1e-3,
+            max_gap: 1e-3,
+            surface_half_window: 0.005,
+            lag_table: TABLE_II.to_vec(),
+            lag_step: 0.02,
+            n_lags: 6,
+            fcc_threshold: 0.4,
+            max_surface_speed: 0.1,
+            stamp_tolerance: 0.005,
+        }
+    }
+}
+
+impl FlowConfig {
+    /// Checks every setting; the error names the first bad one.
+    pub fn validate(&self) -> Result<(), AnalysisError> {
+        let bad = |name: &'static str, why: String| Err(AnalysisError::Config { name, why });
+        let pos = |x: f64| x.is_finite() && x > 0.0;
+        if self.positions.is_empty() {
+            return bad("positions", "empty".into());
+        }
+        if self.positions.len() > 255 {
+            return bad("positions", format!("{} positions, at most 255", self.positions.len()));
+        }
+        if let Some(r) = self.positions.iter().find(|r| !pos(**r)) {
+            return bad("positions", format!("{r} m is not a positive position"));
+        }
+        for (name, v) in [
+            ("half_window", self.half_window),
+            ("flux_lag", self.flux_lag),
+            ("surface_half_window", self.surface_half_window),
+            ("lag_step", self.lag_step),
+            ("max_surface_speed", self.max_surface_speed),
+            ("stamp_tolerance", self.stamp_tolerance),
+        ] {
+            if !pos(v) {
+                return bad(name, format!("{v} is not positive"));
+            }
+        }
+        for (name, v) in [("flux_smooth", self.flux_smooth), ("max_gap", self.max_gap)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(name, format!("{v} m is not a length >= 0"));
+            }
+        }
+        if !(self.fcc_threshold.is_finite() && self.fcc_threshold < 1.0) {
+            return bad("fcc_threshold", format!("{} is not below 1", self.fcc_threshold));
+        }
+        if self.n_lags == 0 {
+            return bad("n_lags", "0 lags".into());
+        }
+        if self.lag_table.iter().any(|(r, t)| !r.is_finite() || !t.is_finite())
+            || self.lag_table.windows(2).any(|w| w[1].0 <= w[0].0)
+        {
+            return bad(
+                "lag_table",
+                format!("{:?} is not finite and sorted by strictly increasing r", self.lag_table),
+            );
+        }
+        // Two lags must not land on the same scan.
+        if self.stamp_tolerance >= 0.5 * self.lag_step {
+            return bad(
+                "stamp_tolerance",
+                format!("{} s is not below half the lag step {} s", self.stamp_tolerance, self.lag_step),
+            );
+        }
+        Ok(())
+    }
+}
+
+/// One buffered scan, prepared once.
+struct Frame {
+    t: f64,
+    header: Header,
+    raw: Vec<f32>,
+    /// Gaps bridged and smoothed, for the flux.
+    prepared: Vec<f64>,
+    fits: Vec<LocalFit>,
+}
+
+/// Streams scans into complete `FlowEstimate`s.
+pub struct FlowAnalyzer {
+    cfg: FlowConfig,
+    /// [s] Δt_0 per position.
+    base_lags: Vec<f64>,
+    /// [s] the latest and earliest wanted times relative to a scan.
+    ahead: f64,
+    behind: f64,
+    grid: Option<Grid>,
+    frames: VecDeque<Frame>,
+    /// Index in `frames` of the oldest scan not yet given out.
+    next: usize,
+}
+
+impl FlowAnalyzer {
+    /// An analyzer with `cfg`, checked by [`FlowConfig::validate`].
+    pub fn new(cfg: FlowConfig) -> Result<FlowAnalyzer, AnalysisError> {
+        cfg.validate()?;
+        let base_lags: Vec<f64> = cfg
+            .positions
+            .iter()
+            .map(|&r| surface::base_lag(&cfg.lag_table, r))
+            .collect();
+        let surf = base_lags.iter().fold(0.0, |a: f64, &b| a.max(b))
+            + cfg.n_lags as f64 * cfg.lag_step;
+        let (fa, fb) = match cfg.flux_stencil {
+            FluxStencil::Centred => (0.5 * cfg.flux_lag, 0.5 * cfg.flux_lag),
+            FluxStencil::Forward => (cfg.flux_lag, 0.0),
+        };
+        Ok(FlowAnalyzer {
+            ahead: surf.max(fa),
+            behind: fb,
+            base_lags,
+            cfg,
+            grid: None,
+            frames: VecDeque::new(),
+            next: 0,
+        })
+    }
+
+    /// The settings in use.
+    pub fn config(&self) -> &FlowConfig {
+        &self.cfg
+    }
+
+    /// Scans held now (bounded by the lags, whatever the length of the stream).
+    pub fn buffered(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// Feeds one scan (in time order). Returns the estimates that became complete (their
+    /// later profiles have arrived), oldest first. A stamp not after the previous one, or
+    /// a pixel grid unlike the first scan's, is an error and the scan is not taken.
+    pub fn push(&mut self, scan: &ProfileScan) -> Result<Vec<FlowEstimate>, AnalysisError> {
+        let t = scan.header.stamp.as_secs_f64();
+        let grid = Grid::of(scan)?;
+        if let Some(last) = self.frames.back()
+            && t <= last.t
+        {
+            return Err(AnalysisError::OutOfOrder { t, last: last.t });
+        }
+        match self.grid {
+            None => self.grid = Some(grid),
+            Some(g) if g == grid => {}
+            Some(g) => {
+                return Err(AnalysisError::Scan {
+                    t,
+                    why: format!(
+                        "pixel grid (x_min {} m, pitch {} m, {} pixels) differs from the first scan's ({} m, {} m, {})",
+                        grid.x0, grid.dx, grid.n, g.x0, g.dx, g.n
+                    ),
+                });
+            }
+        }
+        let fits = self
+            .cfg
+            .positions
+            .iter()
+            .map(|&r| local_fit(scan, r, self.cfg.half_window))
+            .collect();
+        self.frames.push_back(Frame {
+            t,
+            header: scan.header.clone(),
+            prepared: flux::prepare(&scan.heights, grid, self.cfg.max_gap, self.cfg.flux_smooth),
+            raw: scan.heights.clone(),
+            fits,
+        });
+        let mut out = Vec::new();
+        let tol = self.cfg.stamp_tolerance;
+        while self.next < self.frames.len() && t >= self.frames[self.next].t + self.ahead + tol {
+            out.push(self.estimate(self.next));
+            self.next += 1;
+        }
+        self.prune();
+        Ok(out)
+    }
+
+    /// End of data: the remaining estimates, with flux and surface velocity invalid where
+    /// their later profiles never came. The analyzer is then empty and may start anew.
+    pub fn finish(&mut self) -> Vec<FlowEstimate> {
+        let out = (self.next..self.frames.len())
+            .map(|i| self.estimate(i))
+            .collect();
+        self.frames.clear();
+        self.next = 0;
+        self.grid = None;
+        out
+    }
+
+    /// Drops the scans no pending estimate can want.
+    fn prune(&mut self) {
+        let Some(oldest) = self.frames.get(self.next).or(self.frames.back()).map(|f| f.t) else {
+            return;
+        };
+        let keep_from = oldest - self.behind - self.cfg.stamp_tolerance;
+        while self.frames.front().is_some_and(|f| f.t < keep_from) {
+            self.frames.pop_front();
+            self.next -= 1;
+        }
+    }
+
+    /// The buffered scan nearest to `t`, if within the tolerance.
+    fn nearest(&self, t: f64) -> Option<&Frame> {
+        let f = self
+            .frames
+            .iter()
+            .min_by(|a, b| (a.t - t).abs().total_cmp(&(b.t - t).abs()))?;
+        ((f.t - t).abs() <= self.cfg.stamp_tolerance).then_some(f)
+    }
+
+    fn estimate(&self, i: usize) -> FlowEstimate {
+        let cfg = &self.cfg;
+        let grid = self.grid.expect("a frame implies a grid");
+        let f = &self.frames[i];
+        let np = cfg.positions.len();
+        let (ta, tb) = match cfg.flux_stencil {
+            FluxStencil::Centred => (f.t - 0.5 * cfg.flux_lag, f.t + 0.5 * cfg.flux_lag),
+            FluxStencil::Forward => (f.t, f.t + cfg.flux_lag),
+        };
+        let pair = self.nearest(ta).zip(self.nearest(tb)).filter(|(a, b)| b.t > a.t);
+        let mut e = FlowEstimate {
+            header: f.header.clone(),
+            r: cfg.positions.iter().map(|&r| r as f32).collect(),
+            slope: f.fits.iter().map(|x| x.slope as f32).collect(),
+            height: f.fits.iter().map(|x| x.height as f32).collect(),
+            flux: vec![f32::NAN; np],
+            v_mean: vec![f32::NAN; np],
+            v_surface: vec![f32::NAN; np],
+            fcc: vec![f32::NAN; np],
+            lags_used: vec![0; np],
+            n_points: f.fits.iter().map(|x| x.n_points as u32).collect(),
+            valid: f.fits.iter().map(|x| x.valid).collect(),
+            flux_valid: vec![false; np],
+            surface_valid: vec![false; np],
+            half_window: cfg.half_window as f32,
+            flux_lag: pair.map_or(cfg.flux_lag, |(a, b)| b.t - a.t) as f32,
+            geometry: cfg.geometry.code(),
+        };
+        for (k, &r) in cfg.positions.iter().enumerate() {
+            if let Some((a, b)) = pair {
+                let fit = f.fits[k];
+                let q = flux::flux(
+                    grid,
+                    &a.prepared,
+                    &b.prepared,
+                    b.t - a.t,
+                    r,
+                    cfg.max_gap,
+                    cfg.geometry,
+                    cfg.flux_form,
+                );
+                if let Some(q) = q
+                    && fit.valid
+                    && fit.height > 0.0
+                {
+                    e.flux[k] = q as f32;
+                    e.v_mean[k] = (q / fit.height) as f32;
+                    e.flux_valid[k] = true;
+                }
+            }
+            let matches: Vec<(f64, Option<surface::Match>)> = (1..=cfg.n_lags)
+                .filter_map(|j| {
+                    let later = self.nearest(f.t + self.base_lags[k] + j as f64 * cfg.lag_step)?;
+                    let dt = later.t - f.t;
+                    (dt > 0.0).then(|| {
+                        let m = surface::match_window(
+                            grid,
+                            &f.raw,
+                            &later.raw,
+                            r,
+                            cfg.surface_half_window,
+                            cfg.max_surface_speed * dt,
+                        );
+                        (dt, m)
+                    })
+                })
+                .collect();
+            let s = surface::surface_velocity(&matches, cfg.fcc_threshold);
+            e.fcc[k] = s.fcc_max as f32;
+            e.lags_used[k] = s.lags_used;
+            if s.lags_used > 0 {
+                e.v_surface[k] = s.v as f32;
+                e.surface_valid[k] = true;
+            }
+        }
+        e
+    }
+}
+
+/// One (slope, velocity) sample gathered by [`NdtAccumulator`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NdtPoint {
+    /// [s] paper time (since the vibration reached its amplitude).
+    pub t: f64,
+    /// [m] analysis position.
+    pub r: f64,
+    /// [1] |grad h|.
+    pub slope: f64,
+    /// [m/s] depth-averaged velocity; NaN where the flux was not valid.
+    pub v_mean: f64,
+    /// [m/s] surface velocity; NaN where no lag passed.
+    pub v_surface: f64,
+}
+
+/// Gathers flow estimates and fits Eq. (1) and Eq. (16) to them.
+///
+/// A point enters the bulk fit where the slope fit and the flux were valid, |slope| > 0
+/// and v_mean is finite; the surface fit likewise with the surface velocity. Velocities
+/// of either sign are kept (dropping v < 0 would bias noisy data upward). With a fixed
+/// mu, points with |slope| >= mu are left out (the model diverges there); with a free
+/// mu, all enter and mu stays above the largest slope. An optional paper-time window
+/// restricts the points fitted; all points stay available for plotting.
+#[derive(Clone, Debug, Default)]
+pub struct NdtAccumulator {
+    points: Vec<NdtPoint>,
+    /// The header of each point's estimate is not kept; only the latest stamp.
+    latest: Option<(f64, Header)>,
+    window: Option<(f64, f64)>,
+}
+
+impl NdtAccumulator {
+    /// An empty accumulator fitting every point.
+    pub fn new() -> NdtAccumulator {
+        NdtAccumulator::default()
+    }
+
+    /// Fits only points with paper time in [t_start, t_end] [s].
+    pub fn with_time_window(mut self, t_start: f64, t_end: f64) -> NdtAccumulator {
+        self.window = Some((t_start, t_end));
+        self
+    }
+
+    /// Adds the points of `est` taken at paper time `t_paper` [s].
+    pub fn add(&mut self, est: &FlowEstimate, t_paper: f64) {
+        for k in 0..est.r.len() {
+            let ok = |v: &[bool]| v.get(k).copied().unwrap_or(false);
+            let slope = est.slope.get(k).map_or(f64::NAN, |&s| (s as f64).abs());
+            if !ok(&est.valid) || !(slope.is_finite() && slope > 0.0) {
+                continue;
+            }
+            let val = |flag: &[bool], v: &[f32]| {
+                if ok(flag) {
+                    v.get(k).map_or(f64::NAN, |&x| x as f64)
+                } else {
+                    f64::NAN
+                }
+            };
+            let p = NdtPoint {
+                t: t_paper,
+                r: est.r[k] as f64,
+                slope,
+                v_mean: val(&est.flux_valid, &est.v_mean),
+                v_surface: val(&est.surface_valid, &est.v_surface),
+            };
+            if p.v_mean.is_finite() || p.v_surface.is_finite() {
+                self.points.push(p);
+            }
+        }
+        let stamp = est.header.stamp.as_secs_f64();
+        if self.latest.as_ref().is_none_or(|(t, _)| stamp >= *t) {
+            self.latest = Some((stamp, est.header.clone()));
+        }
+    }
+
+    /// Every point gathered (also those outside the time window).
+    pub fn points(&self) -> &[NdtPoint] {
+        &self.points
+    }
+
+    /// Forgets all points.
+    pub fn clear(&mut self) {
+        self.points.clear();
+        self.latest = None;
+    }
+
+    /// Fits both models with `v_vib` [m/s]; a fit with too few points (or that does not
+    /// converge) has `valid = false` (`surface_valid = false`) and NaN parameters.
+    pub fn fit(&self, v_vib: f64, mode: MuMode) -> NdtFit {
+        let in_window = |p: &&NdtPoint| self.window.is_none_or(|(a, b)| p.t >= a && p.t <= b);
+        let below_mu = |s: f64| match mode {
+            MuMode::Fixed(mu) => s < mu,
+            MuMode::Free => true,
+        };
+        let pick = |v: fn(&NdtPoint) -> f64| -> Vec<&NdtPoint> {
+            self.points
+                .iter()
+                .filter(in_window)
+                .filter(|p| v(p).is_finite() && below_mu(p.slope))
+                .collect()
+        };
+        let bulk = pick(|p| p.v_mean);
+        let surf = pick(|p| p.v_surface);
+        let run = |pts: &[&NdtPoint], v: fn(&NdtPoint) -> f64| -> Result<super::NdtParams, NdtFitError> {
+            let xy: Vec<(f64, f64)> = pts.iter().map(|p| (p.slope, v(p))).collect();
+            fit_ndt(&xy, v_vib, mode)
+        };
+        let b = run(&bulk, |p| p.v_mean);
+        let s = run(&surf, |p| p.v_surface);
+        let used = bulk.iter().chain(surf.iter());
+        let (mut t0, mut t1, mut s0, mut s1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+        for p in used {
+            t0 = t0.min(p.t);
+            t1 = t1.max(p.t);
+            s0 = s0.min(p.slope);
+            s1 = s1.max(p.slope);
+        }
+        let nan_if_none = |x: f64| if x.is_finite() { x } else { f64::NAN };
+        let nan = f64::NAN;
+        let (c, c_err, mu, mu_err) = b.as_ref().map_or((nan, nan, nan, nan), |f| (f.c, f.c_err, f.mu, f.mu_err));
+        let (c0, c0_err, mu0, mu0_err) = s.as_ref().map_or((nan, nan, nan, nan), |f| (f.c, f.c_err, f.mu, f.mu_err));
+        NdtFit {
+            header: self.latest.as_ref().map(|(_, h)| h.clone()).unwrap_or_default(),
+            c,
+            c_err,
+            mu,
+            mu_err,
+            c0,
+            c0_err,
+            mu0,
+            mu0_err,
+            mu_fixed: matches!(mode, MuMode::Fixed(_)),
+            n_points: bulk.len() as u32,
+            n_points_surface: surf.len() as u32,
+            valid: b.is_ok(),
+            surface_valid: s.is_ok(),
+            v_vib,
+            t_start: nan_if_none(t0),
+            t_end: nan_if_none(t1),
+            slope_min: nan_if_none(s0),
+            slope_max: nan_if_none(s1),
+        }
+    }
+}
