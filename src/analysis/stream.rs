@@ -33,7 +33,9 @@ pub struct FlowConfig {
     pub flux_form: FluxForm,
     /// Which two profiles give the flux (default: centred on the analysed scan).
     pub flux_stencil: FluxStencil,
-    /// [s] time between the two profiles of the flux (0.1 s).
+    /// [s] time between the two profiles of the flux (0.08 s: four scans; with the
+    /// centred stencil, lag / 2 must be a whole number of scan periods, or no scan lies
+    /// at the wanted times and every flux is invalid, as [`FlowAnalyzer::stats`] shows).
     pub flux_lag: f64,
     /// [m] full width of the boxcar smoothing applied before differencing (1 mm).
     pub flux_smooth: f64,
@@ -63,7 +65,7 @@ impl Default for FlowConfig {
             geometry: Geometry::Axisymmetric,
             flux_form: FluxForm::Absolute,
             flux_stencil: FluxStencil::Centred,
-            flux_lag: 0.1,
+            flux_lag: 0.08,
             flux_smooth: 1e-3,
             max_gap: 1e-3,
             surface_half_window: 0.005,
@@ -155,6 +157,18 @@ pub struct FlowAnalyzer {
     frames: VecDeque<Frame>,
     /// Index in `frames` of the oldest scan not yet given out.
     next: usize,
+    stats: StreamStats,
+}
+
+/// Counts of what the stream lacked, so that invalid output is never unexplained.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct StreamStats {
+    /// Estimates given out.
+    pub estimates: u64,
+    /// Estimates whose flux found no scan within the tolerance at one of its two times.
+    pub flux_missing: u64,
+    /// Surface lags (over all positions) for which no scan lay within the tolerance.
+    pub lags_missing: u64,
 }
 
 impl FlowAnalyzer {
@@ -180,12 +194,18 @@ impl FlowAnalyzer {
             grid: None,
             frames: VecDeque::new(),
             next: 0,
+            stats: StreamStats::default(),
         })
     }
 
     /// The settings in use.
     pub fn config(&self) -> &FlowConfig {
         &self.cfg
+    }
+
+    /// What the stream lacked so far.
+    pub fn stats(&self) -> StreamStats {
+        self.stats
     }
 
     /// Scans held now (bounded by the lags, whatever the length of the stream).
@@ -246,6 +266,7 @@ impl FlowAnalyzer {
         let out = (self.next..self.frames.len())
             .map(|i| self.estimate(i))
             .collect();
+        self.stats = StreamStats::default();
         self.frames.clear();
         self.next = 0;
         self.grid = None;
@@ -273,7 +294,17 @@ impl FlowAnalyzer {
         ((f.t - t).abs() <= self.cfg.stamp_tolerance).then_some(f)
     }
 
-    fn estimate(&self, i: usize) -> FlowEstimate {
+    fn estimate(&mut self, i: usize) -> FlowEstimate {
+        let (e, flux_missing, lags_missing) = self.estimate_at(i);
+        self.stats.estimates += 1;
+        self.stats.flux_missing += u64::from(flux_missing);
+        self.stats.lags_missing += lags_missing;
+        e
+    }
+
+    /// The estimate of scan `i`, whether its flux pair was missing, and how many surface
+    /// lags were.
+    fn estimate_at(&self, i: usize) -> (FlowEstimate, bool, u64) {
         let cfg = &self.cfg;
         let grid = self.grid.expect("a frame implies a grid");
         let f = &self.frames[i];
@@ -301,6 +332,7 @@ impl FlowAnalyzer {
             flux_lag: pair.map_or(cfg.flux_lag, |(a, b)| b.t - a.t) as f32,
             geometry: cfg.geometry.code(),
         };
+        let mut lags_missing = 0;
         for (k, &r) in cfg.positions.iter().enumerate() {
             if let Some((a, b)) = pair {
                 let fit = f.fits[k];
@@ -325,7 +357,11 @@ impl FlowAnalyzer {
             }
             let matches: Vec<(f64, Option<surface::Match>)> = (1..=cfg.n_lags)
                 .filter_map(|j| {
-                    let later = self.nearest(f.t + self.base_lags[k] + j as f64 * cfg.lag_step)?;
+                    let later = self.nearest(f.t + self.base_lags[k] + j as f64 * cfg.lag_step);
+                    if later.is_none() {
+                        lags_missing += 1;
+                    }
+                    let later = later?;
                     let dt = later.t - f.t;
                     (dt > 0.0).then(|| {
                         let m = surface::match_window(
@@ -348,7 +384,7 @@ impl FlowAnalyzer {
                 e.surface_valid[k] = true;
             }
         }
-        e
+        (e, pair.is_none(), lags_missing)
     }
 }
 
@@ -494,5 +530,151 @@ impl NdtAccumulator {
             slope_min: nan_if_none(s0),
             slope_max: nan_if_none(s1),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::analysis::synthetic::{Profiler, RoughSurface};
+
+    /// A plane falling uniformly by `rate` [m/s] under a texture moving at 5 mm/s.
+    fn scans(times: &[f64], rate: f64) -> Vec<ProfileScan> {
+        let mut p = Profiler::new(1);
+        let s = RoughSurface::new(0.012, 0.3, 0.005, 1e-3, 2e-4, 2.0, 7);
+        times.iter().map(|&t| p.scan(t, |x| s.height(x, t) - rate * t)).collect()
+    }
+
+    fn run(a: &mut FlowAnalyzer, scans: &[ProfileScan]) -> Vec<FlowEstimate> {
+        let mut out = Vec::new();
+        for s in scans {
+            out.extend(a.push(s).unwrap());
+            assert!(a.buffered() <= 20, "{}", a.buffered());
+        }
+        out.extend(a.finish());
+        out
+    }
+
+    #[test]
+    fn a_regular_stream_gives_every_field_with_a_bounded_buffer() {
+        let times: Vec<f64> = (0..100).map(|k| k as f64 * 0.02).collect();
+        let mut a = FlowAnalyzer::new(FlowConfig {
+            geometry: Geometry::Planar,
+            flux_form: FluxForm::Signed,
+            ..FlowConfig::default()
+        })
+        .unwrap();
+        let out = run(&mut a, &scans(&times, 1e-3));
+        assert_eq!(out.len(), 100);
+        // Stamps in order, one per scan.
+        for (e, t) in out.iter().zip(&times) {
+            assert!((e.header.stamp.as_secs_f64() - t).abs() < 1e-9);
+        }
+        let mid = &out[50];
+        assert_eq!(mid.geometry, FlowEstimate::GEOMETRY_PLANAR);
+        assert!((mid.flux_lag - 0.08).abs() < 1e-6);
+        for k in 0..3 {
+            // Uniform fall: planar q = rate x (texture moves, but its volume change is
+            // zero on average over the line: allow its grain-scale share).
+            let r = mid.r[k] as f64;
+            assert!(mid.flux_valid[k] && mid.surface_valid[k], "{mid:?}");
+            assert!((mid.flux[k] as f64 / (1e-3 * r) - 1.0).abs() < 0.1, "{k}: {mid:?}");
+            assert!((mid.v_mean[k] / mid.flux[k] * mid.height[k] - 1.0).abs() < 1e-5);
+            assert!((mid.v_surface[k] as f64 / 0.005 - 1.0).abs() < 0.05, "{k}: {mid:?}");
+            assert_eq!(mid.lags_used[k], 6);
+            assert!(mid.fcc[k] > 0.9);
+        }
+        // The first two scans have no scan 0.04 s before: flux invalid, surface fine.
+        assert!(!out[0].flux_valid[0] && !out[1].flux_valid[0] && out[2].flux_valid[0]);
+        assert!(out[0].surface_valid[0]);
+        // The last ones lack their later scans: surface at 10 mm needs up to 0.22 s ahead.
+        let last = &out[99];
+        assert!(!last.flux_valid[0] && !last.surface_valid[0] && last.v_surface[0].is_nan());
+        // Scan 91 (t = 1.82 s): lags to 1.94..2.04 s, three of them within the data.
+        assert!(out[91].surface_valid[0] && out[91].lags_used[0] == 3, "{:?}", out[91]);
+        let st = a.stats();
+        assert_eq!(st, StreamStats::default(), "finish resets the counts");
+    }
+
+    #[test]
+    fn jitter_is_tolerated_and_gaps_skip_lags() {
+        // ±2 ms jitter, and scans 40..=45 lost.
+        let times: Vec<f64> = (0..80)
+            .filter(|k| !(40..=45).contains(k))
+            .map(|k| k as f64 * 0.02 + if k % 2 == 0 { 0.002 } else { -0.002 } + 0.01)
+            .collect();
+        let mut a = FlowAnalyzer::new(FlowConfig::default()).unwrap();
+        let mut out = Vec::new();
+        for s in scans(&times, 0.0) {
+            out.extend(a.push(&s).unwrap());
+        }
+        let st = a.stats();
+        assert!(st.flux_missing > 0 && st.lags_missing > 0, "{st:?}");
+        // Scan 30 (t = 0.61): its lags at 10 mm reach 0.83 s = scan 41, lost.
+        let e = out.iter().find(|e| (e.header.stamp.as_secs_f64() - 0.61).abs() < 0.003).unwrap();
+        assert!(e.surface_valid[0] && e.lags_used[0] < 6, "{e:?}");
+        assert!((e.v_surface[0] as f64 / 0.005 - 1.0).abs() < 0.05, "{e:?}");
+        // Jitter in the lags is taken from the real stamps.
+        let e = &out[10];
+        assert!((e.v_surface[1] as f64 / 0.005 - 1.0).abs() < 0.05, "{e:?}");
+    }
+
+    #[test]
+    fn bad_streams_and_settings_are_errors() {
+        let s = scans(&[0.0, 0.02], 0.0);
+        let mut a = FlowAnalyzer::new(FlowConfig::default()).unwrap();
+        a.push(&s[1]).unwrap();
+        assert!(matches!(a.push(&s[0]), Err(AnalysisError::OutOfOrder { .. })));
+        let mut other = s[1].clone();
+        other.header.stamp = crate::msgs::Time::from_secs_f64(1.0).unwrap();
+        other.x_increment = 1e-4;
+        let e = a.push(&other).unwrap_err();
+        assert!(e.to_string().contains("pixel grid"), "{e}");
+        for bad in [
+            FlowConfig { positions: vec![], ..FlowConfig::default() },
+            FlowConfig { flux_lag: -1.0, ..FlowConfig::default() },
+            FlowConfig { stamp_tolerance: 0.015, ..FlowConfig::default() },
+            FlowConfig { lag_table: vec![(0.02, 0.1), (0.01, 0.0)], ..FlowConfig::default() },
+        ] {
+            assert!(FlowAnalyzer::new(bad).is_err());
+        }
+    }
+
+    #[test]
+    fn the_accumulator_fits_what_it_gathered() {
+        let mut acc = NdtAccumulator::new();
+        let fit = acc.fit(0.05, MuMode::Free);
+        assert!(!fit.valid && fit.c.is_nan() && fit.n_points == 0);
+        for (i, s) in [0.05, 0.1, 0.15, 0.2, 0.25, 0.3].iter().enumerate() {
+            let v = crate::analysis::ndt_velocity(*s, 0.068, 0.35, 0.05) as f32;
+            let e = FlowEstimate {
+                r: vec![0.01],
+                slope: vec![-*s as f32],
+                height: vec![0.005],
+                v_mean: vec![v],
+                v_surface: vec![2.0 * v],
+                valid: vec![true],
+                flux_valid: vec![true],
+                surface_valid: vec![i % 2 == 0 || i == 5],
+                ..Default::default()
+            };
+            acc.add(&e, i as f64);
+        }
+        let fit = acc.fit(0.05, MuMode::Free);
+        assert!(fit.valid && fit.surface_valid, "{fit:?}");
+        assert!((fit.c / 0.068 - 1.0).abs() < 1e-4 && (fit.mu / 0.35 - 1.0).abs() < 1e-4, "{fit:?}");
+        assert!((fit.c0 / 0.136 - 1.0).abs() < 1e-4 && fit.n_points_surface == 4, "{fit:?}");
+        assert_eq!((fit.n_points, fit.t_start, fit.t_end), (6, 0.0, 5.0));
+        assert!((fit.slope_max - 0.3).abs() < 1e-6 && !fit.mu_fixed);
+        // A fixed mu below some slopes leaves them out.
+        let fit = acc.fit(0.05, MuMode::Fixed(0.28));
+        assert_eq!(fit.n_points, 5);
+        assert!(fit.mu_fixed && fit.mu == 0.28 && fit.mu_err == 0.0);
+        // A time window.
+        let mut w = acc.clone().with_time_window(2.0, 4.0);
+        assert_eq!(w.fit(0.05, MuMode::Free).n_points, 3);
+        assert_eq!(w.points().len(), 6);
+        w.clear();
+        assert!(w.points().is_empty());
     }
 }

@@ -4,8 +4,13 @@
 //! 10 mm, the ±5 mm of Sec. III B) of the profile at t is detrended by its least-squares
 //! line (A1). For each lag Δt_k = Δt_0(r) + 0.02 k s, k = 1..6, the profile at t + Δt_k
 //! is shifted by δr, detrended over the shifted window by its own line, and correlated
-//! with the first (A2), normalised by the first's energy H'(t) (A3), so a pure
-//! translation gives f_cc = 1 at δr = Δr_k. The peak is located to sub-pixel precision by
+//! with the first (A2). The paper normalises by the first window's energy H'(t) alone
+//! (A3); that f_cc is 1 at a pure translation but is not bounded by 1, and where the
+//! shifted window happens to hold more relief it peaks off the true shift (by a pixel
+//! or more on grain textures, measured). Here f_cc is normalised by
+//! sqrt(H'(t) H'(t + Δt)) over the same pixels (zero-normalised cross-correlation): the
+//! same value 1 at a pure translation, at most 1 otherwise, and its peak is the best
+//! match. The 0.4 threshold applies to it. The peak is located to sub-pixel precision by
 //! a parabola through the best shift and its neighbours. δr > 0 is outward (the line
 //! runs from the centre outward), so v_t0 > 0 for down-slope flow. Lags whose peak
 //! f_cc > 0.4 enter the f_cc²-weighted mean of Δr_k / Δt_k (A4).
@@ -16,12 +21,19 @@
 //!   that range is no peak and its lag is dropped;
 //! - pixels without a return (NaN) are left out of the sums pairwise; H' is summed over
 //!   the same pairs, and a shift with fewer than half the window's pixels paired is
-//!   skipped, as is a window of t with fewer than half its pixels returned.
+//!   skipped, as is a window of t with fewer than half its pixels returned;
+//! - a window of t whose detrended RMS is below [`MIN_TEXTURE_RMS`] has no pattern to
+//!   follow (a smooth surface: what would match is f32 rounding) and gives no match.
 
 use super::Grid;
 
 /// Table II: (analysis position r [m], Δt_0 [s]).
 pub const TABLE_II: [(f64, f64); 4] = [(0.005, 0.12), (0.015, 0.08), (0.025, 0.04), (0.035, 0.0)];
+
+/// [m] detrended RMS below which a window counts as flat: 100 nm, far above the f32
+/// rounding of heights of centimetres (~1 nm) and far below grain texture or sensor
+/// noise (tens of µm).
+pub const MIN_TEXTURE_RMS: f64 = 1e-7;
 
 /// [s] Δt_0 at `r` [m] from a table of (r, Δt_0) sorted by r: linear between entries,
 /// clamped outside, never negative. An empty table gives 0.
@@ -88,9 +100,16 @@ pub fn match_window(
             if v.is_finite() { v - a - b * (p - lo) as f64 } else { f64::NAN }
         })
         .collect();
+    let (m, ss) = e
+        .iter()
+        .filter(|v| v.is_finite())
+        .fold((0usize, 0.0), |(m, ss), v| (m + 1, ss + v * v));
+    if (ss / m as f64).sqrt() < MIN_TEXTURE_RMS {
+        return None;
+    }
     let smax = (max_shift / grid.dx).ceil() as i64 + 1;
     let fcc: Vec<f64> = (-smax..=smax)
-        .map(|s| correlate(&e, after, lo as i64 + s, need))
+        .map(|s| correlate(&e, after, lo as i64 + s, need, (a, b)))
         .collect();
     let (k, &f0) = fcc
         .iter()
@@ -118,26 +137,29 @@ pub fn match_window(
     })
 }
 
-/// f_cc of the detrended window `e` (starting at pixel `start` of `after` once shifted)
-/// against `after` detrended over the paired pixels; NaN with fewer than `need` pairs.
-fn correlate(e: &[f64], after: &[f32], start: i64, need: usize) -> f64 {
-    let (mut n, mut sx, mut sxx, mut sy, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+/// f_cc of the detrended window `e` against `after` (from pixel `start`) detrended over
+/// the paired pixels; NaN with fewer than `need` pairs. `line` (intercept, slope per
+/// pixel) of the first window is subtracted from `after` first: detrending ignores it,
+/// and the sums then hold small numbers.
+fn correlate(e: &[f64], after: &[f32], start: i64, need: usize, line: (f64, f64)) -> f64 {
+    let (mut n, mut sx, mut sxx, mut sy, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     let (mut se, mut sex, mut sey, mut see) = (0.0, 0.0, 0.0, 0.0);
     for (j, &ej) in e.iter().enumerate() {
         let p = start + j as i64;
         if p < 0 || p as usize >= after.len() || !ej.is_finite() {
             continue;
         }
-        let y = after[p as usize] as f64;
+        let x = j as f64;
+        let y = after[p as usize] as f64 - line.0 - line.1 * x;
         if !y.is_finite() {
             continue;
         }
-        let x = j as f64;
         n += 1.0;
         sx += x;
         sxx += x * x;
         sy += y;
         sxy += x * y;
+        syy += y * y;
         se += ej;
         sex += ej * x;
         sey += ej * y;
@@ -154,7 +176,11 @@ fn correlate(e: &[f64], after: &[f32], start: i64, need: usize) -> f64 {
     }
     let b = (sxy - sx * sy / n) / vxx;
     let a = (sy - b * sx) / n;
-    (sey - a * se - b * sex) / see
+    let yy = syy - sy * sy / n - b * b * vxx;
+    if yy <= 0.0 {
+        return f64::NAN;
+    }
+    (sey - a * se - b * sex) / (see * yy).sqrt()
 }
 
 /// The surface velocity from the matches of one position.
