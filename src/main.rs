@@ -397,13 +397,20 @@ fn analysis_node(file: Option<&Path>) -> Result<()> {
     let stop = stop_flag()?;
     let ctx = RosEnv::from_env()?.context()?;
     let mut node = heapflow::ros::analysis_node::AnalysisNode::new(&ctx, cfg)?;
-    eprintln!("[heapflow_analysis] analysing /profile into /flow; Ctrl-C to stop");
+    eprintln!("[heapflow_analysis] analysing /profile into /flow and /ndt_fit; Ctrl-C to stop");
     while !stop.load(Ordering::SeqCst) {
         if node.poll()? == 0 {
             std::thread::sleep(std::time::Duration::from_millis(1));
         }
     }
-    eprintln!("[heapflow_analysis] analysed {} profiles", node.analysed);
+    node.poll()?;
+    node.flush()?;
+    // Let the last messages reach their readers before leaving the graph.
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    eprintln!(
+        "[heapflow_analysis] analysed {} profiles ({} refused), published {} /ndt_fit",
+        node.analysed, node.rejected, node.fits_published
+    );
     node.shutdown();
     Ok(())
 }

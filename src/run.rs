@@ -23,6 +23,8 @@ pub mod topics {
     pub const GRAINS: &str = "/grains";
     /// Flow estimates of the analysis node.
     pub const FLOW: &str = "/flow";
+    /// NDT model fits (heapflow_analysis).
+    pub const NDT_FIT: &str = "/ndt_fit";
 }
 
 /// QoS every heapflow topic is offered with: reliable, volatile, keep-last 10, which

@@ -14,7 +14,11 @@ const V_VIB: f64 = 0.05;
 const FRAME: f64 = 0.02;
 
 /// Scans of a relaxing NDT pile, every 20 ms over `duration` [s].
-fn pile_scans(geometry: Geometry, duration: f64, mut profiler: Profiler) -> Vec<heapflow::msgs::ProfileScan> {
+fn pile_scans(
+    geometry: Geometry,
+    duration: f64,
+    mut profiler: Profiler,
+) -> Vec<heapflow::msgs::ProfileScan> {
     let mut pile = NdtPile::cone(geometry, C, MU, V_VIB, 0.04, 0.012, 0.30, 1600).unwrap();
     let frames = (duration / FRAME).round() as usize;
     let mut out = Vec::with_capacity(frames + 1);
@@ -39,7 +43,11 @@ fn analyse(cfg: FlowConfig, scans: &[heapflow::msgs::ProfileScan]) -> Vec<FlowEs
 }
 
 fn cfg(geometry: Geometry, form: FluxForm) -> FlowConfig {
-    FlowConfig { geometry, flux_form: form, ..FlowConfig::default() }
+    FlowConfig {
+        geometry,
+        flux_form: form,
+        ..FlowConfig::default()
+    }
 }
 
 fn fit(est: &[FlowEstimate], t0: f64, mode: MuMode) -> heapflow::msgs::NdtFit {
@@ -61,13 +69,28 @@ fn explore() {
             let est = analyse(cfg(g, form), &scans);
             eprintln!("  analyse {:?}", t.elapsed());
             for (i, e) in est.iter().enumerate().step_by(15) {
-                let s: Vec<String> = (0..e.r.len()).map(|k| format!("s={:.3} v={:.4} want={:.4}", -e.slope[k], e.v_mean[k], heapflow::analysis::ndt_velocity(-e.slope[k] as f64, C, MU, V_VIB))).collect();
+                let s: Vec<String> = (0..e.r.len())
+                    .map(|k| {
+                        format!(
+                            "s={:.3} v={:.4} want={:.4}",
+                            -e.slope[k],
+                            e.v_mean[k],
+                            heapflow::analysis::ndt_velocity(-e.slope[k] as f64, C, MU, V_VIB)
+                        )
+                    })
+                    .collect();
                 eprintln!("  {i} {:?}", s);
             }
             let f = fit(&est, 0.1, MuMode::Free);
-            eprintln!("{g:?} {form:?} free: c={:.4}±{:.4} mu={:.4}±{:.4} n={} s {:.3}..{:.3}", f.c, f.c_err, f.mu, f.mu_err, f.n_points, f.slope_min, f.slope_max);
+            eprintln!(
+                "{g:?} {form:?} free: c={:.4}±{:.4} mu={:.4}±{:.4} n={} s {:.3}..{:.3}",
+                f.c, f.c_err, f.mu, f.mu_err, f.n_points, f.slope_min, f.slope_max
+            );
             let f = fit(&est, 0.1, MuMode::Fixed(MU));
-            eprintln!("{g:?} {form:?} fixed: c={:.4}±{:.4} n={}", f.c, f.c_err, f.n_points);
+            eprintln!(
+                "{g:?} {form:?} fixed: c={:.4}±{:.4} n={}",
+                f.c, f.c_err, f.n_points
+            );
         }
     }
     let _ = fit_ndt;

@@ -529,14 +529,16 @@ fn analysis_node_analyses_cyclone_profiles() {
         r#"
         "$HEAPFLOW" analysis-node > "$DIR/analysis.log" 2>&1 & A=$!
         peer echo /flow heapflow_msgs/msg/FlowEstimate --count 30 --timeout 120 \
-            --series r --series slope --series height --series valid \
-            --summary "$DIR/flow.json" --ready-file "$DIR/ready" & E=$!
+            --series r --series slope --series height --series valid --series flux \
+            --series flux_valid --summary "$DIR/flow.json" --ready-file "$DIR/ready" & E=$!
         wait_file "$DIR/ready"
         peer nodes --until heapflow_analysis --timeout 30 > /dev/null; echo nodes=$?
         peer publish-profile --count 30 --rate 50 --wait 20 --summary "$DIR/pub.json"
         echo pub=$?
+        # The last estimates wait for later profiles; at the end of the stream (Ctrl-C)
+        # the node publishes them too.
+        sleep 1; kill -INT $A; finish $A analysis
         finish $E echo
-        kill -INT $A; finish $A analysis
         "#,
     );
     let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
@@ -588,6 +590,24 @@ fn analysis_node_analyses_cyclone_profiles() {
         }
     }
     assert!(valid_fits >= 30, "too few valid fits: {valid_fits}\n{s}");
+    // The profile does not move: where the flux could be computed it is zero.
+    let mut fluxes = 0;
+    for (q, ok) in series("flux").iter().zip(series("flux_valid")) {
+        // NaN (JSON "NaN") where not valid.
+        let q: Vec<f64> = q
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap_or(f64::NAN))
+            .collect();
+        for (q, ok) in q.iter().zip(ok.as_array().unwrap()) {
+            if ok == true {
+                fluxes += 1;
+                assert!(q.abs() < 1e-12, "a still profile has flux {q}\n{s}");
+            }
+        }
+    }
+    assert!(fluxes > 0, "no valid flux at all\n{s}");
 }
 
 /// (e) The parameter services answer a ROS 2 client of either common middleware: a

@@ -1,92 +1,146 @@
 //! The analysis node `heapflow_analysis`: subscribes to `/profile` and `/vibration` from
 //! whatever publishes them (the simulation, a replayed bag, a real profiler driver
-//! republishing as ProfileScan) and publishes `/flow` (`heapflow_msgs/msg/FlowEstimate`)
-//! for every profile: the local slope and height at the analysis positions.
+//! republishing as ProfileScan) and runs the paper's analysis on them with the same
+//! streaming estimators as `heapflow analyze` ([`crate::analysis::FlowAnalyzer`]):
+//! `/flow` (`heapflow_msgs/msg/FlowEstimate`: slope, height, flux, depth-averaged and
+//! surface velocity per analysis position) once per profile, published as soon as the
+//! later profiles it needs have arrived, and `/ndt_fit` (`heapflow_msgs/msg/NdtFit`), the
+//! NDT model refitted to everything gathered so far every `fit_interval_s` of profile
+//! time and once more at the end.
 
 use super::{publisher, spawn_spinner, subscription};
-use crate::analysis::{DEM_POSITIONS_M, HALF_WINDOW_M, flow_estimate};
-use crate::msgs::{FlowEstimate, ProfileScan, VibrationState};
+use crate::analysis::{FlowAnalyzer, FlowConfig, Geometry, MuMode, NdtAccumulator};
+use crate::msgs::{FlowEstimate, NdtFit, ProfileScan, VibrationState};
 use anyhow::{Context as _, Result, bail};
+use ros2_client::ros2::LogLevel;
 use ros2_client::{Context, Node, NodeName, NodeOptions, Publisher, Subscription};
 use std::thread::JoinHandle;
 
 /// The node's name on the graph.
 pub const NODE_NAME: &str = "heapflow_analysis";
-/// Its output topic.
+/// Its output topics.
 pub const FLOW_TOPIC: &str = crate::run::topics::FLOW;
+/// The NDT fit topic.
+pub const NDT_FIT_TOPIC: &str = crate::run::topics::NDT_FIT;
 
 /// The node's parameters (section `heapflow_analysis` of a launch file).
 #[derive(Clone, Debug, PartialEq)]
 pub struct AnalysisConfig {
-    /// Analysis positions [m] (key `positions_mm`, default 10, 20, 30 mm).
-    pub positions: Vec<f64>,
-    /// Half width of the slope fit [m] (key `half_window_mm`, default 5 mm).
-    pub half_window: f64,
+    /// The estimators' settings: positions (key `positions_mm`, default 10, 20, 30 mm),
+    /// slope half window (`half_window_mm`, 5 mm), geometry (`geometry`: `planar` or
+    /// `axisymmetric`; default from the launch file's `heapflow_sim.dimension`, else
+    /// axisymmetric as for laboratory data).
+    pub flow: FlowConfig,
+    /// mu in the NDT fits (key `mu`: `free`, the DEM convention and the default, or a
+    /// number, e.g. tan theta_c as the laboratory convention).
+    pub mu: MuMode,
+    /// [m/s] v_vib for the fits (key `v_vib_mm_s`); default: the latest `/vibration`.
+    pub v_vib: Option<f64>,
+    /// [s] profile time between two `/ndt_fit` (key `fit_interval_s`, default 0.5).
+    pub fit_interval: f64,
+    /// [s] paper time from which estimates enter the fits (key `fit_start_s`, default
+    /// 0: the end of the vibration ramp).
+    pub fit_start: f64,
 }
 
 impl Default for AnalysisConfig {
     fn default() -> Self {
         AnalysisConfig {
-            positions: DEM_POSITIONS_M.to_vec(),
-            half_window: HALF_WINDOW_M,
+            flow: FlowConfig::default(),
+            mu: MuMode::Free,
+            v_vib: None,
+            fit_interval: 0.5,
+            fit_start: 0.0,
         }
     }
 }
 
 impl AnalysisConfig {
     /// Reads the `heapflow_analysis` section of a launch file; no section gives the
-    /// defaults. Unknown keys and bad values are errors naming the key.
+    /// defaults (with the geometry following `heapflow_sim.dimension` when the file has
+    /// a scene). Unknown keys and bad values are errors naming the key.
     pub fn from_launch_yaml(text: &str, origin: &str) -> Result<AnalysisConfig> {
         let doc: serde_yaml_ng::Value =
             serde_yaml_ng::from_str(text).with_context(|| format!("{origin}: not YAML"))?;
         let mut cfg = AnalysisConfig::default();
-        let Some(section) = doc
-            .get(NODE_NAME)
-            .or_else(|| doc.get(format!("/{NODE_NAME}")))
-        else {
+        let sim = super::launch::node_params(&doc, crate::scene::DEFAULT_NODE_NAME, origin)
+            .ok()
+            .flatten();
+        if let Some(d) = sim
+            .and_then(|m| m.get("dimension"))
+            .and_then(|v| v.as_i64())
+        {
+            cfg.flow.geometry = if d == 2 {
+                Geometry::Planar
+            } else {
+                Geometry::Axisymmetric
+            };
+        }
+        let Some(map) = super::launch::node_params(&doc, NODE_NAME, origin)? else {
             return Ok(cfg);
         };
-        let Some(params) = section.get("ros__parameters") else {
-            bail!("{origin}: section `{NODE_NAME}` has no `ros__parameters`");
+        let key = |k: &str| format!("{origin}: `{NODE_NAME}.{k}`");
+        let num = |v: &serde_yaml_ng::Value| v.as_f64().filter(|x| x.is_finite());
+        let length_mm = |k: &str, v: &serde_yaml_ng::Value| -> Result<f64> {
+            match num(v).filter(|x| *x > 0.0 && *x < 1e4) {
+                Some(mm) => Ok(mm * 1e-3),
+                None => bail!("{}: {v:?} is not a length in (0, 1e4) mm", key(k)),
+            }
         };
-        let map = params
-            .as_mapping()
-            .with_context(|| format!("{origin}: `{NODE_NAME}.ros__parameters` is not a map"))?;
         for (k, v) in map {
-            let key = k.as_str().unwrap_or("?");
-            let num = |v: &serde_yaml_ng::Value| {
-                v.as_f64().filter(|x| x.is_finite() && *x > 0.0 && *x < 1e4)
-            };
-            match key {
+            let name = k.as_str().unwrap_or("?");
+            match name {
                 "positions_mm" => {
-                    let list = v.as_sequence().with_context(|| {
-                        format!("{origin}: `{NODE_NAME}.positions_mm` must be a list of mm values")
-                    })?;
-                    let mut p = Vec::new();
-                    for x in list {
-                        match num(x) {
-                            Some(mm) => p.push(mm * 1e-3),
-                            None => bail!(
-                                "{origin}: `{NODE_NAME}.positions_mm`: {x:?} is not a position in (0, 1e4) mm"
-                            ),
-                        }
-                    }
+                    let list = v
+                        .as_sequence()
+                        .with_context(|| format!("{} must be a list of mm values", key(name)))?;
+                    let p = list
+                        .iter()
+                        .map(|x| length_mm(name, x))
+                        .collect::<Result<Vec<f64>>>()?;
                     if p.is_empty() {
-                        bail!("{origin}: `{NODE_NAME}.positions_mm` is empty");
+                        bail!("{} is empty", key(name));
                     }
-                    cfg.positions = p;
+                    cfg.flow.positions = p;
                 }
-                "half_window_mm" => match num(v) {
-                    Some(mm) => cfg.half_window = mm * 1e-3,
-                    None => bail!(
-                        "{origin}: `{NODE_NAME}.half_window_mm`: {v:?} is not a length in (0, 1e4) mm"
-                    ),
+                "half_window_mm" => cfg.flow.half_window = length_mm(name, v)?,
+                "geometry" => {
+                    let g = v.as_str().unwrap_or("");
+                    cfg.flow.geometry = g.parse().map_err(|_| {
+                        anyhow::anyhow!("{}: {v:?} is not `planar` or `axisymmetric`", key(name))
+                    })?;
+                }
+                "mu" => {
+                    cfg.mu = match (v.as_str(), num(v)) {
+                        (Some("free"), _) => MuMode::Free,
+                        (_, Some(mu)) if mu > 0.0 && mu < 10.0 => MuMode::Fixed(mu),
+                        _ => bail!(
+                            "{}: {v:?} is neither `free` nor a value in (0, 10)",
+                            key(name)
+                        ),
+                    }
+                }
+                "v_vib_mm_s" => match num(v).filter(|x| *x > 0.0 && *x < 1e5) {
+                    Some(x) => cfg.v_vib = Some(x * 1e-3),
+                    None => bail!("{}: {v:?} is not a speed in (0, 1e5) mm/s", key(name)),
+                },
+                "fit_interval_s" => match num(v).filter(|x| *x > 0.0) {
+                    Some(x) => cfg.fit_interval = x,
+                    None => bail!("{}: {v:?} is not a positive time in s", key(name)),
+                },
+                "fit_start_s" => match num(v) {
+                    Some(x) => cfg.fit_start = x,
+                    None => bail!("{}: {v:?} is not a time in s", key(name)),
                 },
                 other => bail!(
-                    "{origin}: scene key `{NODE_NAME}.{other}`: unknown key (known: positions_mm, half_window_mm)"
+                    "{origin}: key `{NODE_NAME}.{other}`: unknown key (known: positions_mm, \
+                     half_window_mm, geometry, mu, v_vib_mm_s, fit_interval_s, fit_start_s)"
                 ),
             }
         }
+        cfg.flow
+            .validate()
+            .map_err(|e| anyhow::anyhow!("{origin}: `{NODE_NAME}`: {e}"))?;
         Ok(cfg)
     }
 }
@@ -98,16 +152,30 @@ pub struct AnalysisNode {
     profiles: Subscription<ProfileScan>,
     vibration: Subscription<VibrationState>,
     flow: Publisher<FlowEstimate>,
+    ndt_fit: Publisher<NdtFit>,
     cfg: AnalysisConfig,
-    /// The latest vibration state seen (v_vib for the flux analysis to come).
+    analyzer: FlowAnalyzer,
+    fits: NdtAccumulator,
+    /// The latest vibration state seen (v_vib, and the paper time of a stamp).
     pub last_vibration: Option<VibrationState>,
-    /// Profiles analysed so far.
+    /// Profiles received.
+    pub received: u64,
+    /// Profiles refused by the estimators (a malformed scan), each logged.
+    pub rejected: u64,
+    /// `/flow` messages published (one per profile received and not refused).
     pub analysed: u64,
+    /// `/ndt_fit` messages published.
+    pub fits_published: u64,
+    /// Profile stamp [s] of the last fit.
+    last_fit_stamp: Option<f64>,
+    warned_no_vvib: bool,
 }
 
 impl AnalysisNode {
     /// Creates the node on `ctx`.
     pub fn new(ctx: &Context, cfg: AnalysisConfig) -> Result<AnalysisNode> {
+        let analyzer = FlowAnalyzer::new(cfg.flow.clone())
+            .map_err(|e| anyhow::anyhow!("heapflow_analysis: {e}"))?;
         let mut node = ctx
             .new_node(
                 NodeName::new("/", NODE_NAME).map_err(|e| anyhow::anyhow!("{e:?}"))?,
@@ -117,20 +185,101 @@ impl AnalysisNode {
         let profiles = subscription(&mut node, crate::run::topics::PROFILE)?;
         let vibration = subscription(&mut node, crate::run::topics::VIBRATION)?;
         let flow = publisher(&mut node, FLOW_TOPIC)?;
+        let ndt_fit = publisher(&mut node, NDT_FIT_TOPIC)?;
         let spinner = Some(spawn_spinner(&mut node)?);
+        let fits = NdtAccumulator::new().with_time_window(cfg.fit_start, f64::INFINITY);
         Ok(AnalysisNode {
             node,
             spinner,
             profiles,
             vibration,
             flow,
+            ndt_fit,
             cfg,
+            analyzer,
+            fits,
             last_vibration: None,
+            received: 0,
+            rejected: 0,
             analysed: 0,
+            fits_published: 0,
+            last_fit_stamp: None,
+            warned_no_vvib: false,
         })
     }
 
-    /// Analyses every profile waiting and publishes its `/flow`; returns how many.
+    fn log(&self, level: LogLevel, msg: &str) {
+        eprintln!("[{NODE_NAME}] {msg}");
+        ros2_client::rosout::RosoutRaw::rosout_raw(
+            &self.node,
+            ros2_client::builtin_interfaces::Time::now(),
+            level,
+            NODE_NAME,
+            msg,
+            file!(),
+            "heapflow_analysis",
+            line!(),
+        );
+    }
+
+    /// v_vib for the fits: the configured one, else the latest `/vibration`'s.
+    fn v_vib(&self) -> Option<f64> {
+        self.cfg
+            .v_vib
+            .or_else(|| self.last_vibration.as_ref().map(|v| v.v_vib))
+            .filter(|v| *v > 0.0)
+    }
+
+    /// The paper time of a profile stamp: its offset from the stamp is taken from
+    /// `/vibration` (0 at the end of the ramp); without `/vibration`, the stamp itself.
+    fn paper_time(&self, stamp: f64) -> f64 {
+        match &self.last_vibration {
+            Some(v) => stamp - (v.header.stamp.as_secs_f64() - v.t),
+            None => stamp,
+        }
+    }
+
+    fn publish_flows(&mut self, flows: Vec<FlowEstimate>) -> Result<()> {
+        for f in flows {
+            let t = self.paper_time(f.header.stamp.as_secs_f64());
+            self.fits.add(&f, t);
+            let stamp = f.header.stamp.as_secs_f64();
+            self.flow
+                .publish(f)
+                .map_err(|e| anyhow::anyhow!("publishing /flow: {e:?}"))?;
+            self.analysed += 1;
+            if self
+                .last_fit_stamp
+                .is_none_or(|s| stamp - s >= self.cfg.fit_interval - 1e-9)
+            {
+                self.publish_fit(stamp)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn publish_fit(&mut self, stamp: f64) -> Result<()> {
+        self.last_fit_stamp = Some(stamp);
+        let Some(v_vib) = self.v_vib() else {
+            if !self.warned_no_vvib {
+                self.warned_no_vvib = true;
+                self.log(
+                    LogLevel::Warn,
+                    "no /vibration and no v_vib_mm_s parameter: /ndt_fit waits for v_vib",
+                );
+            }
+            return Ok(());
+        };
+        let fit = self.fits.fit(v_vib, self.cfg.mu);
+        self.ndt_fit
+            .publish(fit)
+            .map_err(|e| anyhow::anyhow!("publishing /ndt_fit: {e:?}"))?;
+        self.fits_published += 1;
+        Ok(())
+    }
+
+    /// Takes every profile waiting and publishes the `/flow` that became complete;
+    /// returns how many profiles were taken.
     pub fn poll(&mut self) -> Result<u64> {
         while let Some((v, _)) = self
             .vibration
@@ -145,14 +294,40 @@ impl AnalysisNode {
             .take()
             .map_err(|e| anyhow::anyhow!("reading /profile: {e:?}"))?
         {
-            let f = flow_estimate(&scan, &self.cfg.positions, self.cfg.half_window);
-            self.flow
-                .publish(f)
-                .map_err(|e| anyhow::anyhow!("publishing /flow: {e:?}"))?;
             n += 1;
+            self.received += 1;
+            match self.analyzer.push(&scan) {
+                Ok(flows) => self.publish_flows(flows)?,
+                Err(e) => {
+                    self.rejected += 1;
+                    let stamp = scan.header.stamp.as_secs_f64();
+                    self.log(
+                        LogLevel::Warn,
+                        &format!("profile stamped {stamp} s refused: {e}"),
+                    );
+                }
+            }
         }
-        self.analysed += n;
         Ok(n)
+    }
+
+    /// End of the stream: publishes the estimates still waiting for later profiles
+    /// (their flux or surface velocity invalid where those never came) and a last fit.
+    pub fn flush(&mut self) -> Result<()> {
+        let rest = self.analyzer.finish();
+        // A burst of a dozen messages could overrun a shallow reader (`ros2 topic echo`
+        // keeps 5); spaced out, a consumer that keeps up with 50 Hz keeps up with them.
+        for f in rest {
+            self.publish_flows(vec![f])?;
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        let stamp = self.last_fit_stamp.unwrap_or(0.0);
+        self.publish_fit(stamp)
+    }
+
+    /// The points gathered for the fits, as (t, r, slope, v_mean, v_surface).
+    pub fn fit_points(&self) -> &[crate::analysis::NdtPoint] {
+        self.fits.points()
     }
 
     /// Stops the spinner and leaves the graph.

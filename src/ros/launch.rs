@@ -319,7 +319,7 @@ pub fn launch(
     if let Some(published) = published {
         nodes.drain(&published)?;
     } else {
-        nodes.poll_all()?;
+        nodes.flush()?;
     }
     let recorded = match (&nodes.recorder, &published) {
         (Some(r), Some(_)) => Some(r.lock().unwrap().received()),
@@ -341,6 +341,18 @@ struct Nodes {
 }
 
 impl Nodes {
+    /// End without a simulation (Ctrl-C): the analysis flushes, the recorder takes
+    /// what is in flight.
+    fn flush(&self) -> Result<()> {
+        if let Some(a) = &self.analysis {
+            let mut a = a.lock().unwrap();
+            a.poll()?;
+            a.flush()?;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        self.poll_all()
+    }
+
     fn poll_all(&self) -> Result<()> {
         if let Some(a) = &self.analysis {
             a.lock().unwrap().poll()?;
@@ -351,21 +363,35 @@ impl Nodes {
         Ok(())
     }
 
-    /// Waits until the analysis has analysed every profile published and the recorder
-    /// holds every message published, /flow included.
+    /// Waits until the analysis has received every profile published (then flushes the
+    /// estimates still waiting for later profiles) and the recorder holds every message
+    /// published, /flow and /ndt_fit included.
     fn drain(&self, published: &Published) -> Result<()> {
         let t0 = Instant::now();
+        let mut flushed = false;
         loop {
             self.poll_all()?;
-            let flows = self.analysis.as_ref().map(|a| a.lock().unwrap().analysed);
-            let analysed = flows.is_none_or(|f| f == published.profile);
+            let mut analysis = None;
+            if let Some(a) = &self.analysis {
+                let mut a = a.lock().unwrap();
+                if !flushed && a.received == published.profile {
+                    a.flush()?;
+                    flushed = true;
+                }
+                analysis = Some((a.analysed + a.rejected, a.analysed, a.fits_published));
+            }
+            let analysed = analysis.is_none_or(|(n, _, _)| flushed && n == published.profile);
             let (recorded, missing) = match &self.recorder {
                 Some(r) => {
                     let r = r.lock().unwrap();
                     let got = r.received();
-                    let got_flow = r.received_flow();
-                    let done = got == *published && flows.is_none_or(|f| got_flow == f);
-                    (done, format!("recorded {got:?} and {got_flow} /flow"))
+                    let (flow, fit) = (r.received_flow(), r.received_ndt_fit());
+                    let done = got == *published
+                        && analysis.is_none_or(|(_, f, n)| flushed && flow == f && fit == n);
+                    (
+                        done,
+                        format!("recorded {got:?}, {flow} /flow and {fit} /ndt_fit"),
+                    )
                 }
                 None => (true, String::new()),
             };
@@ -380,10 +406,11 @@ impl Nodes {
                     ),
                     None => String::new(),
                 };
-                bail!(
-                    "messages were lost: published {published:?} and {} /flow, {missing}{held}",
-                    flows.map_or("no".to_string(), |f| f.to_string())
-                );
+                let sent = match analysis {
+                    Some((_, f, n)) => format!("{f} /flow and {n} /ndt_fit"),
+                    None => "no analysis".to_string(),
+                };
+                bail!("messages were lost: published {published:?}, {sent}; {missing}{held}");
             }
             std::thread::sleep(Duration::from_millis(2));
         }

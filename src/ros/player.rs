@@ -6,7 +6,7 @@
 use super::{publisher, spawn_spinner};
 use crate::bag::BagReader;
 use crate::msgs::{
-    Clock, FlowEstimate, PointCloud2, ProfileScan, RosMessage, Time, VibrationState,
+    Clock, FlowEstimate, NdtFit, PointCloud2, ProfileScan, RosMessage, Time, VibrationState,
 };
 use anyhow::{Context as _, Result, bail};
 use ros2_client::{Context, Node, NodeName, NodeOptions, Publisher};
@@ -23,6 +23,7 @@ enum AnyPub {
     Clock(Publisher<Clock>),
     Grains(Publisher<PointCloud2>),
     Flow(Publisher<FlowEstimate>),
+    NdtFit(Publisher<NdtFit>),
 }
 
 impl AnyPub {
@@ -33,6 +34,7 @@ impl AnyPub {
             t if t == Clock::TYPE_NAME => AnyPub::Clock(publisher(node, topic)?),
             t if t == PointCloud2::TYPE_NAME => AnyPub::Grains(publisher(node, topic)?),
             t if t == FlowEstimate::TYPE_NAME => AnyPub::Flow(publisher(node, topic)?),
+            t if t == NdtFit::TYPE_NAME => AnyPub::NdtFit(publisher(node, topic)?),
             other => bail!("topic {topic} has type {other}, which heapflow play cannot republish"),
         })
     }
@@ -49,6 +51,7 @@ impl AnyPub {
             AnyPub::Clock(p) => go(p, data),
             AnyPub::Grains(p) => go(p, data),
             AnyPub::Flow(p) => go(p, data),
+            AnyPub::NdtFit(p) => go(p, data),
         }
     }
 
@@ -59,6 +62,7 @@ impl AnyPub {
             AnyPub::Clock(p) => p.get_subscription_count(node),
             AnyPub::Grains(p) => p.get_subscription_count(node),
             AnyPub::Flow(p) => p.get_subscription_count(node),
+            AnyPub::NdtFit(p) => p.get_subscription_count(node),
         }
     }
 }

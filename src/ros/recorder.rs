@@ -14,7 +14,9 @@ use super::foreign::{
 };
 use super::{READER_DEPTH, spawn_spinner, subscription};
 use crate::bag::{self, BagSummary, BagWriter, TopicHandle, Untyped};
-use crate::msgs::{Clock, FlowEstimate, PointCloud2, ProfileScan, RosMessage, VibrationState};
+use crate::msgs::{
+    Clock, FlowEstimate, NdtFit, PointCloud2, ProfileScan, RosMessage, VibrationState,
+};
 use crate::ros::sim_node::Published;
 use crate::run::topics;
 use anyhow::{Context as _, Result, bail};
@@ -116,6 +118,7 @@ pub struct Recorder {
     clock: Channel<Clock>,
     grains: Channel<PointCloud2>,
     flow: Channel<FlowEstimate>,
+    ndt_fit: Channel<NdtFit>,
     ctx: Context,
     extra: Vec<Extra>,
     resolver: MsgResolver,
@@ -145,6 +148,7 @@ impl Recorder {
             topics::CLOCK,
             topics::GRAINS,
             topics::FLOW,
+            topics::NDT_FIT,
         ];
         for (i, e) in extra.iter().enumerate() {
             if own.contains(&e.topic.as_str()) {
@@ -172,6 +176,7 @@ impl Recorder {
         let clock = channel(&mut node, topics::CLOCK)?;
         let grains = channel(&mut node, topics::GRAINS)?;
         let flow = channel(&mut node, topics::FLOW)?;
+        let ndt_fit = channel(&mut node, topics::NDT_FIT)?;
         let spinner = Some(spawn_spinner(&mut node)?);
         let mut rec = Recorder {
             node,
@@ -182,6 +187,7 @@ impl Recorder {
             clock,
             grains,
             flow,
+            ndt_fit,
             ctx: ctx.clone(),
             extra: extra.iter().cloned().map(Extra::Waiting).collect(),
             resolver,
@@ -204,7 +210,8 @@ impl Recorder {
             + self.vibration.drain(b, |m| ns(&m.header.stamp))?
             + self.clock.drain(b, |m| ns(&m.clock))?
             + self.grains.drain(b, |m| ns(&m.header.stamp))?
-            + self.flow.drain(b, |m| ns(&m.header.stamp))?;
+            + self.flow.drain(b, |m| ns(&m.header.stamp))?
+            + self.ndt_fit.drain(b, |m| ns(&m.header.stamp))?;
         // Raw messages have no stamp we can read. As `ros2 bag record --use-sim-time`
         // does, they are logged at the latest /clock when there is one, so they line up
         // with the simulation's topics; else at their source (wall-clock) timestamp.
@@ -362,9 +369,17 @@ impl Recorder {
         self.bag.dir()
     }
 
-    /// Publishers matched on `/flow`.
+    /// Publishers matched on `/flow` and on `/ndt_fit` (the fewer of the two).
     pub fn flow_publishers(&self) -> usize {
-        self.flow.sub.get_publisher_count(&self.node)
+        self.flow
+            .sub
+            .get_publisher_count(&self.node)
+            .min(self.ndt_fit.sub.get_publisher_count(&self.node))
+    }
+
+    /// `/ndt_fit` messages recorded so far.
+    pub fn received_ndt_fit(&self) -> u64 {
+        self.ndt_fit.count
     }
 
     /// `/flow` messages recorded so far.
