@@ -222,7 +222,9 @@ pub fn flux(
                 return None;
             }
             let v = f(0);
-            return v.is_finite().then(|| v * integrate_w(0.0, r, geometry) / norm(r, dt, geometry));
+            return v
+                .is_finite()
+                .then(|| v * integrate_w(0.0, r, geometry) / norm(r, dt, geometry));
         }
         let (a, b) = (first - 1, first.min(grid.n - 1));
         let (fa, fb) = (f(a), f(b));
@@ -308,15 +310,43 @@ mod tests {
         let before = vec![0.01; 800];
         let after = vec![0.01 - 1e-4; 800];
         for form in [FluxForm::Absolute, FluxForm::Signed] {
-            let q = flux(GRID, &before, &after, 0.1, 0.02, 1e-3, Geometry::Planar, form).unwrap();
+            let q = flux(
+                GRID,
+                &before,
+                &after,
+                0.1,
+                0.02,
+                1e-3,
+                Geometry::Planar,
+                form,
+            )
+            .unwrap();
             assert!((q - 1e-4 * 0.02 / 0.1).abs() < 1e-12, "{q}");
-            let q = flux(GRID, &before, &after, 0.1, 0.02, 1e-3, Geometry::Axisymmetric, form)
-                .unwrap();
+            let q = flux(
+                GRID,
+                &before,
+                &after,
+                0.1,
+                0.02,
+                1e-3,
+                Geometry::Axisymmetric,
+                form,
+            )
+            .unwrap();
             assert!((q - 1e-4 * 0.01 / 0.1).abs() < 1e-10, "{q}");
         }
         // Between pixels too.
-        let q = flux(GRID, &before, &after, 0.1, 0.020025, 1e-3, Geometry::Planar, FluxForm::Signed)
-            .unwrap();
+        let q = flux(
+            GRID,
+            &before,
+            &after,
+            0.1,
+            0.020025,
+            1e-3,
+            Geometry::Planar,
+            FluxForm::Signed,
+        )
+        .unwrap();
         assert!((q - 1e-4 * 0.020025 / 0.1).abs() < 1e-12, "{q}");
     }
 
@@ -326,12 +356,36 @@ mod tests {
         // 0 (what left the core is in the foot), the absolute one 2 d 10 mm / dt.
         let before = vec![0.01; 800];
         let after: Vec<f64> = (0..800)
-            .map(|p| if GRID.x(p) < 0.01 { 0.01 - 1e-4 } else { 0.01 + 1e-4 })
+            .map(|p| {
+                if GRID.x(p) < 0.01 {
+                    0.01 - 1e-4
+                } else {
+                    0.01 + 1e-4
+                }
+            })
             .collect();
-        let s = flux(GRID, &before, &after, 0.1, 0.02, 1e-3, Geometry::Planar, FluxForm::Signed)
-            .unwrap();
-        let a = flux(GRID, &before, &after, 0.1, 0.02, 1e-3, Geometry::Planar, FluxForm::Absolute)
-            .unwrap();
+        let s = flux(
+            GRID,
+            &before,
+            &after,
+            0.1,
+            0.02,
+            1e-3,
+            Geometry::Planar,
+            FluxForm::Signed,
+        )
+        .unwrap();
+        let a = flux(
+            GRID,
+            &before,
+            &after,
+            0.1,
+            0.02,
+            1e-3,
+            Geometry::Planar,
+            FluxForm::Absolute,
+        )
+        .unwrap();
         // The trapezoid across the jump costs half a pixel either way.
         assert!(s.abs() < 1e-4 * 50e-6 / 0.1 * 1.01, "{s}");
         assert!((a - 1e-4 * 0.02 / 0.1).abs() < 1e-12, "{a}");
@@ -343,8 +397,17 @@ mod tests {
         let k = 1e-3;
         let before = vec![0.0; 800];
         let after: Vec<f64> = (0..800).map(|p| -k * GRID.x(p)).collect();
-        let q = flux(GRID, &before, &after, 0.05, 0.03, 1e-3, Geometry::Axisymmetric, FluxForm::Signed)
-            .unwrap();
+        let q = flux(
+            GRID,
+            &before,
+            &after,
+            0.05,
+            0.03,
+            1e-3,
+            Geometry::Axisymmetric,
+            FluxForm::Signed,
+        )
+        .unwrap();
         let want = k * 0.03 * 0.03 / (3.0 * 0.05);
         assert!((q / want - 1.0).abs() < 1e-5, "{q} vs {want}");
     }
@@ -356,7 +419,10 @@ mod tests {
         h[4] = f32::NAN;
         h[5] = 4.0;
         let f = fill_gaps(&h, 2);
-        assert!((f[3] - 2.0).abs() < 1e-12 && (f[4] - 3.0).abs() < 1e-12, "{f:?}");
+        assert!(
+            (f[3] - 2.0).abs() < 1e-12 && (f[4] - 3.0).abs() < 1e-12,
+            "{f:?}"
+        );
         h[10..14].fill(f32::NAN);
         let f = fill_gaps(&h, 2);
         assert!(f[10..14].iter().all(|v| v.is_nan()));
@@ -364,11 +430,59 @@ mod tests {
         let mut after = vec![-1e-4; 800];
         after[100] = f64::NAN;
         // NaN at 5 mm: the flux inside is fine, beyond it is invalid.
-        assert!(flux(GRID, &before, &after, 0.1, 0.004, 1e-3, Geometry::Planar, FluxForm::Signed).is_some());
-        assert!(flux(GRID, &before, &after, 0.1, 0.006, 1e-3, Geometry::Planar, FluxForm::Signed).is_none());
+        assert!(
+            flux(
+                GRID,
+                &before,
+                &after,
+                0.1,
+                0.004,
+                1e-3,
+                Geometry::Planar,
+                FluxForm::Signed
+            )
+            .is_some()
+        );
+        assert!(
+            flux(
+                GRID,
+                &before,
+                &after,
+                0.1,
+                0.006,
+                1e-3,
+                Geometry::Planar,
+                FluxForm::Signed
+            )
+            .is_none()
+        );
         // Beyond the line, or r = 0.
-        assert!(flux(GRID, &before, &before, 0.1, 0.05, 1e-3, Geometry::Planar, FluxForm::Signed).is_none());
-        assert!(flux(GRID, &before, &before, 0.1, 0.0, 1e-3, Geometry::Planar, FluxForm::Signed).is_none());
+        assert!(
+            flux(
+                GRID,
+                &before,
+                &before,
+                0.1,
+                0.05,
+                1e-3,
+                Geometry::Planar,
+                FluxForm::Signed
+            )
+            .is_none()
+        );
+        assert!(
+            flux(
+                GRID,
+                &before,
+                &before,
+                0.1,
+                0.0,
+                1e-3,
+                Geometry::Planar,
+                FluxForm::Signed
+            )
+            .is_none()
+        );
     }
 
     #[test]
@@ -387,8 +501,16 @@ mod tests {
     #[test]
     fn geometry_and_form_parse() {
         assert_eq!("planar".parse::<Geometry>(), Ok(Geometry::Planar));
-        assert_eq!("axisymmetric".parse::<Geometry>(), Ok(Geometry::Axisymmetric));
-        assert!("3d".parse::<Geometry>().unwrap_err().to_string().contains("planar"));
+        assert_eq!(
+            "axisymmetric".parse::<Geometry>(),
+            Ok(Geometry::Axisymmetric)
+        );
+        assert!(
+            "3d".parse::<Geometry>()
+                .unwrap_err()
+                .to_string()
+                .contains("planar")
+        );
         assert_eq!("signed".parse::<FluxForm>(), Ok(FluxForm::Signed));
         assert!("abs".parse::<FluxForm>().is_err());
         assert_eq!(Geometry::Axisymmetric.code(), 1);

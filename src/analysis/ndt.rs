@@ -84,7 +84,9 @@ pub fn fit_ndt(points: &[(f64, f64)], v_vib: f64, mode: MuMode) -> Result<NdtPar
     match mode {
         MuMode::Fixed(mu) => {
             if !(mu.is_finite() && mu > 0.0) {
-                return Err(NdtFitError::Degenerate(format!("fixed mu = {mu} is not positive")));
+                return Err(NdtFitError::Degenerate(format!(
+                    "fixed mu = {mu} is not positive"
+                )));
             }
             if n < 2 {
                 return Err(NdtFitError::TooFewPoints { n, need: 2 });
@@ -92,7 +94,10 @@ pub fn fit_ndt(points: &[(f64, f64)], v_vib: f64, mode: MuMode) -> Result<NdtPar
             if let Some(index) = points.iter().position(|p| p.0 >= mu) {
                 return Err(NdtFitError::BadPoint {
                     index,
-                    why: format!("slope {} >= fixed mu {mu}: the model diverges", points[index].0),
+                    why: format!(
+                        "slope {} >= fixed mu {mu}: the model diverges",
+                        points[index].0
+                    ),
                 });
             }
             let p = project(points, v_vib, mu);
@@ -131,7 +136,11 @@ pub fn fit_ndt(points: &[(f64, f64)], v_vib: f64, mode: MuMode) -> Result<NdtPar
             if k == 0 || k == STEPS {
                 return Err(NdtFitError::Degenerate(format!(
                     "least squares want mu {} the slopes used ({:.4}..{:.4}): no divergence to fit",
-                    if k == 0 { "at the largest of" } else { "far above" },
+                    if k == 0 {
+                        "at the largest of"
+                    } else {
+                        "far above"
+                    },
                     s_min,
                     s_max
                 )));
@@ -235,7 +244,10 @@ mod tests {
         assert!((f.mu / 0.35 - 1.0).abs() < 1e-7, "{f:?}");
         assert!(f.c_err < 1e-8 && f.mu_err < 1e-8 && f.n == 60, "{f:?}");
         let f = fit_ndt(&pts, 0.05, MuMode::Fixed(0.35)).unwrap();
-        assert!((f.c / 0.068 - 1.0).abs() < 1e-12 && f.mu_err == 0.0, "{f:?}");
+        assert!(
+            (f.c / 0.068 - 1.0).abs() < 1e-12 && f.mu_err == 0.0,
+            "{f:?}"
+        );
     }
 
     #[test]
@@ -247,8 +259,14 @@ mod tests {
             .map(|(k, (s, v))| (s, v * if k % 2 == 0 { 1.05 } else { 0.95 }))
             .collect();
         let f = fit_ndt(&pts, 0.05, MuMode::Free).unwrap();
-        assert!((f.c / 0.068 - 1.0).abs() < 0.1 && (f.mu / 0.35 - 1.0).abs() < 0.02, "{f:?}");
-        assert!(f.c_err > 1e-4 && f.c_err < 0.02 && f.mu_err > 1e-4 && f.mu_err < 0.02, "{f:?}");
+        assert!(
+            (f.c / 0.068 - 1.0).abs() < 0.1 && (f.mu / 0.35 - 1.0).abs() < 0.02,
+            "{f:?}"
+        );
+        assert!(
+            f.c_err > 1e-4 && f.c_err < 0.02 && f.mu_err > 1e-4 && f.mu_err < 0.02,
+            "{f:?}"
+        );
     }
 
     #[test]
@@ -263,8 +281,13 @@ mod tests {
             Err(NdtFitError::TooFewPoints { n: 2, need: 3 })
         ));
         // A straight line: no divergence, mu runs to the top of its range.
-        let line: Vec<(f64, f64)> = (1..20).map(|k| (k as f64 * 0.01, k as f64 * 1e-3)).collect();
-        assert!(matches!(fit_ndt(&line, 0.05, MuMode::Free), Err(NdtFitError::Degenerate(_))));
+        let line: Vec<(f64, f64)> = (1..20)
+            .map(|k| (k as f64 * 0.01, k as f64 * 1e-3))
+            .collect();
+        assert!(matches!(
+            fit_ndt(&line, 0.05, MuMode::Free),
+            Err(NdtFitError::Degenerate(_))
+        ));
         assert!(matches!(
             fit_ndt(&[(0.0, 1.0), (0.1, 1.0)], 0.05, MuMode::Fixed(0.3)),
             Err(NdtFitError::BadPoint { index: 0, .. })
@@ -276,7 +299,11 @@ mod tests {
         let pts: Vec<(f64, f64)> = (0..5000)
             .map(|k| {
                 let s = 0.05 + 0.27 * (k as f64 / 5000.0);
-                (s, ndt_velocity(s, 0.068, 0.35, 0.05) * (1.0 + 0.02 * ((k * 7919 % 13) as f64 - 6.0) / 6.0))
+                (
+                    s,
+                    ndt_velocity(s, 0.068, 0.35, 0.05)
+                        * (1.0 + 0.02 * ((k * 7919 % 13) as f64 - 6.0) / 6.0),
+                )
             })
             .collect();
         let t = std::time::Instant::now();

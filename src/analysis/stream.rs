@@ -88,7 +88,10 @@ impl FlowConfig {
             return bad("positions", "empty".into());
         }
         if self.positions.len() > 255 {
-            return bad("positions", format!("{} positions, at most 255", self.positions.len()));
+            return bad(
+                "positions",
+                format!("{} positions, at most 255", self.positions.len()),
+            );
         }
         if let Some(r) = self.positions.iter().find(|r| !pos(**r)) {
             return bad("positions", format!("{r} m is not a positive position"));
@@ -111,24 +114,36 @@ impl FlowConfig {
             }
         }
         if !(self.fcc_threshold.is_finite() && self.fcc_threshold < 1.0) {
-            return bad("fcc_threshold", format!("{} is not below 1", self.fcc_threshold));
+            return bad(
+                "fcc_threshold",
+                format!("{} is not below 1", self.fcc_threshold),
+            );
         }
         if self.n_lags == 0 {
             return bad("n_lags", "0 lags".into());
         }
-        if self.lag_table.iter().any(|(r, t)| !r.is_finite() || !t.is_finite())
+        if self
+            .lag_table
+            .iter()
+            .any(|(r, t)| !r.is_finite() || !t.is_finite())
             || self.lag_table.windows(2).any(|w| w[1].0 <= w[0].0)
         {
             return bad(
                 "lag_table",
-                format!("{:?} is not finite and sorted by strictly increasing r", self.lag_table),
+                format!(
+                    "{:?} is not finite and sorted by strictly increasing r",
+                    self.lag_table
+                ),
             );
         }
         // Two lags must not land on the same scan.
         if self.stamp_tolerance >= 0.5 * self.lag_step {
             return bad(
                 "stamp_tolerance",
-                format!("{} s is not below half the lag step {} s", self.stamp_tolerance, self.lag_step),
+                format!(
+                    "{} s is not below half the lag step {} s",
+                    self.stamp_tolerance, self.lag_step
+                ),
             );
         }
         Ok(())
@@ -180,8 +195,8 @@ impl FlowAnalyzer {
             .iter()
             .map(|&r| surface::base_lag(&cfg.lag_table, r))
             .collect();
-        let surf = base_lags.iter().fold(0.0, |a: f64, &b| a.max(b))
-            + cfg.n_lags as f64 * cfg.lag_step;
+        let surf =
+            base_lags.iter().fold(0.0, |a: f64, &b| a.max(b)) + cfg.n_lags as f64 * cfg.lag_step;
         let (fa, fb) = match cfg.flux_stencil {
             FluxStencil::Centred => (0.5 * cfg.flux_lag, 0.5 * cfg.flux_lag),
             FluxStencil::Forward => (cfg.flux_lag, 0.0),
@@ -275,7 +290,12 @@ impl FlowAnalyzer {
 
     /// Drops the scans no pending estimate can want.
     fn prune(&mut self) {
-        let Some(oldest) = self.frames.get(self.next).or(self.frames.back()).map(|f| f.t) else {
+        let Some(oldest) = self
+            .frames
+            .get(self.next)
+            .or(self.frames.back())
+            .map(|f| f.t)
+        else {
             return;
         };
         let keep_from = oldest - self.behind - self.cfg.stamp_tolerance;
@@ -313,7 +333,10 @@ impl FlowAnalyzer {
             FluxStencil::Centred => (f.t - 0.5 * cfg.flux_lag, f.t + 0.5 * cfg.flux_lag),
             FluxStencil::Forward => (f.t, f.t + cfg.flux_lag),
         };
-        let pair = self.nearest(ta).zip(self.nearest(tb)).filter(|(a, b)| b.t > a.t);
+        let pair = self
+            .nearest(ta)
+            .zip(self.nearest(tb))
+            .filter(|(a, b)| b.t > a.t);
         let mut e = FlowEstimate {
             header: f.header.clone(),
             r: cfg.positions.iter().map(|&r| r as f32).collect(),
@@ -436,7 +459,7 @@ impl NdtAccumulator {
         for k in 0..est.r.len() {
             let ok = |v: &[bool]| v.get(k).copied().unwrap_or(false);
             let slope = est.slope.get(k).map_or(f64::NAN, |&s| (s as f64).abs());
-            if !ok(&est.valid) || !(slope.is_finite() && slope > 0.0) {
+            if !(ok(&est.valid) && slope.is_finite() && slope > 0.0) {
                 continue;
             }
             let val = |flag: &[bool], v: &[f32]| {
@@ -491,14 +514,20 @@ impl NdtAccumulator {
         };
         let bulk = pick(|p| p.v_mean);
         let surf = pick(|p| p.v_surface);
-        let run = |pts: &[&NdtPoint], v: fn(&NdtPoint) -> f64| -> Result<super::NdtParams, NdtFitError> {
-            let xy: Vec<(f64, f64)> = pts.iter().map(|p| (p.slope, v(p))).collect();
-            fit_ndt(&xy, v_vib, mode)
-        };
+        let run =
+            |pts: &[&NdtPoint], v: fn(&NdtPoint) -> f64| -> Result<super::NdtParams, NdtFitError> {
+                let xy: Vec<(f64, f64)> = pts.iter().map(|p| (p.slope, v(p))).collect();
+                fit_ndt(&xy, v_vib, mode)
+            };
         let b = run(&bulk, |p| p.v_mean);
         let s = run(&surf, |p| p.v_surface);
         let used = bulk.iter().chain(surf.iter());
-        let (mut t0, mut t1, mut s0, mut s1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+        let (mut t0, mut t1, mut s0, mut s1) = (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        );
         for p in used {
             t0 = t0.min(p.t);
             t1 = t1.max(p.t);
@@ -507,10 +536,18 @@ impl NdtAccumulator {
         }
         let nan_if_none = |x: f64| if x.is_finite() { x } else { f64::NAN };
         let nan = f64::NAN;
-        let (c, c_err, mu, mu_err) = b.as_ref().map_or((nan, nan, nan, nan), |f| (f.c, f.c_err, f.mu, f.mu_err));
-        let (c0, c0_err, mu0, mu0_err) = s.as_ref().map_or((nan, nan, nan, nan), |f| (f.c, f.c_err, f.mu, f.mu_err));
+        let (c, c_err, mu, mu_err) = b
+            .as_ref()
+            .map_or((nan, nan, nan, nan), |f| (f.c, f.c_err, f.mu, f.mu_err));
+        let (c0, c0_err, mu0, mu0_err) = s
+            .as_ref()
+            .map_or((nan, nan, nan, nan), |f| (f.c, f.c_err, f.mu, f.mu_err));
         NdtFit {
-            header: self.latest.as_ref().map(|(_, h)| h.clone()).unwrap_or_default(),
+            header: self
+                .latest
+                .as_ref()
+                .map(|(_, h)| h.clone())
+                .unwrap_or_default(),
             c,
             c_err,
             mu,
@@ -542,7 +579,10 @@ mod tests {
     fn scans(times: &[f64], rate: f64) -> Vec<ProfileScan> {
         let mut p = Profiler::new(1);
         let s = RoughSurface::new(0.012, 0.3, 0.005, 1e-3, 2e-4, 2.0, 7);
-        times.iter().map(|&t| p.scan(t, |x| s.height(x, t) - rate * t)).collect()
+        times
+            .iter()
+            .map(|&t| p.scan(t, |x| s.height(x, t) - rate * t))
+            .collect()
     }
 
     fn run(a: &mut FlowAnalyzer, scans: &[ProfileScan]) -> Vec<FlowEstimate> {
@@ -578,9 +618,15 @@ mod tests {
             // zero on average over the line: allow its grain-scale share).
             let r = mid.r[k] as f64;
             assert!(mid.flux_valid[k] && mid.surface_valid[k], "{mid:?}");
-            assert!((mid.flux[k] as f64 / (1e-3 * r) - 1.0).abs() < 0.1, "{k}: {mid:?}");
+            assert!(
+                (mid.flux[k] as f64 / (1e-3 * r) - 1.0).abs() < 0.1,
+                "{k}: {mid:?}"
+            );
             assert!((mid.v_mean[k] / mid.flux[k] * mid.height[k] - 1.0).abs() < 1e-5);
-            assert!((mid.v_surface[k] as f64 / 0.005 - 1.0).abs() < 0.05, "{k}: {mid:?}");
+            assert!(
+                (mid.v_surface[k] as f64 / 0.005 - 1.0).abs() < 0.05,
+                "{k}: {mid:?}"
+            );
             assert_eq!(mid.lags_used[k], 6);
             assert!(mid.fcc[k] > 0.9);
         }
@@ -591,7 +637,11 @@ mod tests {
         let last = &out[99];
         assert!(!last.flux_valid[0] && !last.surface_valid[0] && last.v_surface[0].is_nan());
         // Scan 91 (t = 1.82 s): lags to 1.94..2.04 s, three of them within the data.
-        assert!(out[91].surface_valid[0] && out[91].lags_used[0] == 3, "{:?}", out[91]);
+        assert!(
+            out[91].surface_valid[0] && out[91].lags_used[0] == 3,
+            "{:?}",
+            out[91]
+        );
         let st = a.stats();
         assert_eq!(st, StreamStats::default(), "finish resets the counts");
     }
@@ -611,7 +661,10 @@ mod tests {
         let st = a.stats();
         assert!(st.flux_missing > 0 && st.lags_missing > 0, "{st:?}");
         // Scan 30 (t = 0.61): its lags at 10 mm reach 0.83 s = scan 41, lost.
-        let e = out.iter().find(|e| (e.header.stamp.as_secs_f64() - 0.61).abs() < 0.003).unwrap();
+        let e = out
+            .iter()
+            .find(|e| (e.header.stamp.as_secs_f64() - 0.61).abs() < 0.003)
+            .unwrap();
         assert!(e.surface_valid[0] && e.lags_used[0] < 6, "{e:?}");
         assert!((e.v_surface[0] as f64 / 0.005 - 1.0).abs() < 0.05, "{e:?}");
         // Jitter in the lags is taken from the real stamps.
@@ -624,17 +677,32 @@ mod tests {
         let s = scans(&[0.0, 0.02], 0.0);
         let mut a = FlowAnalyzer::new(FlowConfig::default()).unwrap();
         a.push(&s[1]).unwrap();
-        assert!(matches!(a.push(&s[0]), Err(AnalysisError::OutOfOrder { .. })));
+        assert!(matches!(
+            a.push(&s[0]),
+            Err(AnalysisError::OutOfOrder { .. })
+        ));
         let mut other = s[1].clone();
         other.header.stamp = crate::msgs::Time::from_secs_f64(1.0).unwrap();
         other.x_increment = 1e-4;
         let e = a.push(&other).unwrap_err();
         assert!(e.to_string().contains("pixel grid"), "{e}");
         for bad in [
-            FlowConfig { positions: vec![], ..FlowConfig::default() },
-            FlowConfig { flux_lag: -1.0, ..FlowConfig::default() },
-            FlowConfig { stamp_tolerance: 0.015, ..FlowConfig::default() },
-            FlowConfig { lag_table: vec![(0.02, 0.1), (0.01, 0.0)], ..FlowConfig::default() },
+            FlowConfig {
+                positions: vec![],
+                ..FlowConfig::default()
+            },
+            FlowConfig {
+                flux_lag: -1.0,
+                ..FlowConfig::default()
+            },
+            FlowConfig {
+                stamp_tolerance: 0.015,
+                ..FlowConfig::default()
+            },
+            FlowConfig {
+                lag_table: vec![(0.02, 0.1), (0.01, 0.0)],
+                ..FlowConfig::default()
+            },
         ] {
             assert!(FlowAnalyzer::new(bad).is_err());
         }
@@ -662,8 +730,14 @@ mod tests {
         }
         let fit = acc.fit(0.05, MuMode::Free);
         assert!(fit.valid && fit.surface_valid, "{fit:?}");
-        assert!((fit.c / 0.068 - 1.0).abs() < 1e-4 && (fit.mu / 0.35 - 1.0).abs() < 1e-4, "{fit:?}");
-        assert!((fit.c0 / 0.136 - 1.0).abs() < 1e-4 && fit.n_points_surface == 4, "{fit:?}");
+        assert!(
+            (fit.c / 0.068 - 1.0).abs() < 1e-4 && (fit.mu / 0.35 - 1.0).abs() < 1e-4,
+            "{fit:?}"
+        );
+        assert!(
+            (fit.c0 / 0.136 - 1.0).abs() < 1e-4 && fit.n_points_surface == 4,
+            "{fit:?}"
+        );
         assert_eq!((fit.n_points, fit.t_start, fit.t_end), (6, 0.0, 5.0));
         assert!((fit.slope_max - 0.3).abs() < 1e-6 && !fit.mu_fixed);
         // A fixed mu below some slopes leaves them out.

@@ -97,7 +97,11 @@ pub fn match_window(
         .clone()
         .map(|p| {
             let v = before[p] as f64;
-            if v.is_finite() { v - a - b * (p - lo) as f64 } else { f64::NAN }
+            if v.is_finite() {
+                v - a - b * (p - lo) as f64
+            } else {
+                f64::NAN
+            }
         })
         .collect();
     let (m, ss) = e
@@ -200,7 +204,7 @@ pub fn surface_velocity(matches: &[(f64, Option<Match>)], threshold: f64) -> Sur
     let (mut num, mut den, mut used, mut best) = (0.0, 0.0, 0u8, f64::NAN);
     for (dt, m) in matches {
         let Some(m) = m else { continue };
-        if !(best >= m.fcc) {
+        if best.is_nan() || m.fcc > best {
             best = m.fcc;
         }
         if m.fcc > threshold && *dt > 0.0 {
@@ -232,7 +236,8 @@ mod tests {
         (0..800)
             .map(|p| {
                 let x = GRID.x(p) - d;
-                let tex = 2e-4 * (x * 6283.0).sin() + 1e-4 * (x * 2900.0 + 1.0).sin()
+                let tex = 2e-4 * (x * 6283.0).sin()
+                    + 1e-4 * (x * 2900.0 + 1.0).sin()
                     + 8e-5 * (x * 11000.0 + 2.0).cos();
                 (0.012 - 0.3 * GRID.x(p) + tex) as f32
             })
@@ -276,7 +281,15 @@ mod tests {
     #[test]
     fn eq_a4_weights_by_fcc_squared_and_drops_weak_lags() {
         let m = |shift, fcc| Some(Match { shift, fcc });
-        let e = surface_velocity(&[(0.1, m(1e-3, 1.0)), (0.2, m(1e-3, 0.5)), (0.3, m(9e-3, 0.3)), (0.4, None)], 0.4);
+        let e = surface_velocity(
+            &[
+                (0.1, m(1e-3, 1.0)),
+                (0.2, m(1e-3, 0.5)),
+                (0.3, m(9e-3, 0.3)),
+                (0.4, None),
+            ],
+            0.4,
+        );
         let want = (1.0 * 1e-2 + 0.25 * 5e-3) / 1.25;
         assert!((e.v - want).abs() < 1e-12, "{e:?}");
         assert_eq!(e.lags_used, 2);

@@ -13,8 +13,8 @@
 //! interior face, grains leaving over the rim. A step whose Newton iteration fails, or
 //! would push a slope to mu or a height below 0, is retried with half the step.
 
-use crate::msgs::{Header, ProfileScan, Time};
 use super::Geometry;
+use crate::msgs::{Header, ProfileScan, Time};
 use rand::{RngExt, SeedableRng};
 use rand_distr::{Distribution, Normal};
 use rand_pcg::Pcg64;
@@ -61,13 +61,22 @@ impl NdtPile {
         slope: f64,
         cells: usize,
     ) -> Result<NdtPile, SynthError> {
-        for (name, v) in [("c", c), ("mu", mu), ("v_vib", v_vib), ("radius", radius), ("h_centre", h_centre), ("slope", slope)] {
+        for (name, v) in [
+            ("c", c),
+            ("mu", mu),
+            ("v_vib", v_vib),
+            ("radius", radius),
+            ("h_centre", h_centre),
+            ("slope", slope),
+        ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(SynthError::Bad(format!("{name} = {v} must be positive")));
             }
         }
         if slope >= mu {
-            return Err(SynthError::Bad(format!("slope {slope} >= mu {mu}: the model diverges")));
+            return Err(SynthError::Bad(format!(
+                "slope {slope} >= mu {mu}: the model diverges"
+            )));
         }
         if cells < 4 {
             return Err(SynthError::Bad(format!("{cells} cells, need at least 4")));
@@ -82,7 +91,17 @@ impl NdtPile {
                 (f(a) + 4.0 * f(0.5 * (a + b)) + f(b)) / 6.0
             })
             .collect();
-        Ok(NdtPile { geometry, c, mu, v_vib, radius, h, t: 0.0, max_step: 1e-3, dr })
+        Ok(NdtPile {
+            geometry,
+            c,
+            mu,
+            v_vib,
+            radius,
+            h,
+            t: 0.0,
+            max_step: 1e-3,
+            dr,
+        })
     }
 
     /// [m/s] V(s), odd in s.
@@ -100,7 +119,9 @@ impl NdtPile {
             Geometry::Planar => (vec![1.0; n + 1], vec![self.dr; n]),
             Geometry::Axisymmetric => (
                 (0..=n).map(|j| j as f64 * self.dr).collect(),
-                (0..n).map(|i| (i as f64 + 0.5) * self.dr * self.dr).collect(),
+                (0..n)
+                    .map(|i| (i as f64 + 0.5) * self.dr * self.dr)
+                    .collect(),
             ),
         }
     }
@@ -190,7 +211,10 @@ impl NdtPile {
                 return None;
             }
             if big < 1e-13 {
-                return h.iter().all(|&x| x >= -1e-12).then(|| h.iter().map(|x| x.max(0.0)).collect());
+                return h
+                    .iter()
+                    .all(|&x| x >= -1e-12)
+                    .then(|| h.iter().map(|x| x.max(0.0)).collect());
             }
         }
         None
@@ -259,17 +283,36 @@ pub struct RoughSurface {
 impl RoughSurface {
     /// Bumps about one `grain` [m] apart (jittered) of amplitudes up to `amplitude` [m]
     /// (random sign), width grain / 3, covering the line for `duration` [s].
-    pub fn new(h_centre: f64, slope: f64, speed: f64, grain: f64, amplitude: f64, duration: f64, seed: u64) -> RoughSurface {
+    pub fn new(
+        h_centre: f64,
+        slope: f64,
+        speed: f64,
+        grain: f64,
+        amplitude: f64,
+        duration: f64,
+        seed: u64,
+    ) -> RoughSurface {
         let mut rng = Pcg64::seed_from_u64(seed);
-        let (lo, hi) = (-0.01 - speed.abs() * duration, 0.06 + speed.abs() * duration);
+        let (lo, hi) = (
+            -0.01 - speed.abs() * duration,
+            0.06 + speed.abs() * duration,
+        );
         let mut bumps = Vec::new();
         let mut x = lo;
         while x < hi {
             x += grain * (0.5 + rng.random::<f64>());
-            let a = amplitude * (0.3 + 0.7 * rng.random::<f64>()) * if rng.random::<bool>() { 1.0 } else { -1.0 };
+            let a = amplitude
+                * (0.3 + 0.7 * rng.random::<f64>())
+                * if rng.random::<bool>() { 1.0 } else { -1.0 };
             bumps.push((x, a));
         }
-        RoughSurface { h_centre, slope, speed, width: grain / 3.0, bumps }
+        RoughSurface {
+            h_centre,
+            slope,
+            speed,
+            width: grain / 3.0,
+            bumps,
+        }
     }
 
     /// [m] the height at `x` [m] and time `t` [s].
@@ -305,7 +348,14 @@ pub struct Profiler {
 impl Profiler {
     /// The paper's profiler, noiseless.
     pub fn new(seed: u64) -> Profiler {
-        Profiler { pixels: 800, pitch: 50e-6, sigma: 0.0, dropout: 0.0, dropout_run: 50e-6, rng: Pcg64::seed_from_u64(seed) }
+        Profiler {
+            pixels: 800,
+            pitch: 50e-6,
+            sigma: 0.0,
+            dropout: 0.0,
+            dropout_run: 50e-6,
+            rng: Pcg64::seed_from_u64(seed),
+        }
     }
 
     /// With Gaussian noise of `sigma` [m].
@@ -326,7 +376,11 @@ impl Profiler {
         let normal = Normal::new(0.0, self.sigma.max(0.0)).expect("sigma >= 0");
         let mut heights: Vec<f32> = (0..self.pixels)
             .map(|p| {
-                let noise = if self.sigma > 0.0 { normal.sample(&mut self.rng) } else { 0.0 };
+                let noise = if self.sigma > 0.0 {
+                    normal.sample(&mut self.rng)
+                } else {
+                    0.0
+                };
                 (h(p as f64 * self.pitch) + noise) as f32
             })
             .collect();
@@ -356,7 +410,10 @@ impl Profiler {
             time_increment: 0.0,
             z_min: -0.01,
             z_max: 0.05,
-            intensities: heights.iter().map(|h| if h.is_finite() { 1.0 } else { 0.0 }).collect(),
+            intensities: heights
+                .iter()
+                .map(|h| if h.is_finite() { 1.0 } else { 0.0 })
+                .collect(),
             heights,
         }
     }
@@ -379,14 +436,21 @@ mod tests {
             let mut p = NdtPile::cone(g, 0.068, 0.35, 0.05, 0.04, 0.003, 0.3, 800).unwrap();
             let v0 = p.volume();
             p.advance(0.2).unwrap();
-            assert!((p.volume() / v0 - 1.0).abs() < 1e-9, "{g:?}: {} vs {v0}", p.volume());
+            assert!(
+                (p.volume() / v0 - 1.0).abs() < 1e-9,
+                "{g:?}: {} vs {v0}",
+                p.volume()
+            );
         }
     }
 
     #[test]
     fn the_surface_texture_moves_at_its_speed() {
         let s = RoughSurface::new(0.01, 0.2, 0.005, 1e-3, 2e-4, 1.0, 1);
-        let (a, b) = (s.height(0.02, 0.0) + 0.2 * 0.02, s.height(0.02 + 0.005 * 0.4, 0.4) + 0.2 * (0.02 + 0.002));
+        let (a, b) = (
+            s.height(0.02, 0.0) + 0.2 * 0.02,
+            s.height(0.02 + 0.005 * 0.4, 0.4) + 0.2 * (0.02 + 0.002),
+        );
         assert!((a - b).abs() < 1e-15, "{a} {b}");
     }
 
