@@ -8,6 +8,8 @@
 //!   validation.
 //! - [`profiler`]: the simulated KEYENCE laser line profiler and the paper's Eq. (13)
 //!   smoothed profile.
+//! - [`analysis`]: the paper's profile estimators (slope, flux, surface velocity, NDT
+//!   fits) and their streaming driver, shared by the analysis node and offline tools.
 //! - [`msgs`], [`cdr`], [`bag`]: the ROS 2 messages, their CDR encoding and rosbag2 MCAP
 //!   bags.
 //! - [`run`]: drives a scene from pile to bag; the CLI in `main.rs` is a thin adapter.

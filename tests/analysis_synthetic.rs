@@ -3,7 +3,7 @@
 //! with known c and mu, and rough surfaces translating at known speeds, clean and with
 //! the profiler's noise (sigma = 20 and 50 µm) and dropouts. The noise tests print the
 //! measured biases and assert on bounds set from those measurements with margin, so
-//! that a regression fails. About 30 s in release on 2 cores.
+//! that a regression fails. About 40 s in release on 2 cores.
 
 use heapflow::analysis::synthetic::{NdtPile, Profiler, RoughSurface};
 use heapflow::analysis::{FlowAnalyzer, FlowConfig, FluxForm, Geometry, MuMode, NdtAccumulator};

@@ -18,10 +18,15 @@
 //!    integral [0, r] meets a NaN is not valid (never a silently shortened integral);
 //! 2. each profile is smoothed by a centred boxcar of full width `smooth` [m] (1 mm by
 //!    default, a grain diameter: the grain texture carries no flux information);
-//! 3. the two profiles are `flux_lag` apart (0.1 s by default, five scans: real |dh|
+//! 3. the two profiles are `flux_lag` apart (0.08 s by default, four scans: real |dh|
 //!    then dominates the noise of the smoothed difference), centred on the analysed
-//!    scan by default ([`FluxStencil::Centred`]) so that q is taken at the same time as
-//!    the slope and height it is paired with.
+//!    scan by default ([`FluxStencil::Centred`], t +- 0.04 s) so that q is taken at the
+//!    same time as the slope and height it is paired with. `FlowEstimate.flux_lag`
+//!    carries the stamp difference of the two scans actually used.
+//!
+//! Measured on synthetic NDT piles (tests/analysis_synthetic.rs): with these settings the
+//! |noise| excess of the absolute form is +0.1 % of q at 20 µm and +0.2 % (3D) to +0.7 %
+//! (2D) at 50 µm; the signed form shows none.
 //!
 //! The integral starts at r = 0; a line whose first pixel lies beyond the centre holds
 //! the first pixel's difference over [0, x_min], allowed under the same `max_gap` rule.

@@ -420,9 +420,10 @@ pub struct NdtPoint {
     pub r: f64,
     /// [1] |grad h|.
     pub slope: f64,
-    /// [m/s] depth-averaged velocity; NaN where the flux was not valid.
+    /// [m/s] depth-averaged velocity down the slope (the outward v_mean where h falls
+    /// outward, its opposite where h rises); NaN where the flux was not valid.
     pub v_mean: f64,
-    /// [m/s] surface velocity; NaN where no lag passed.
+    /// [m/s] surface velocity down the slope, likewise; NaN where no lag passed.
     pub v_surface: f64,
 }
 
@@ -469,12 +470,15 @@ impl NdtAccumulator {
                     f64::NAN
                 }
             };
+            // Eq. (1) gives the speed down the slope: project the outward-positive
+            // velocities on the down-slope direction (a no-op where h falls outward).
+            let down = if est.slope[k] > 0.0 { -1.0 } else { 1.0 };
             let p = NdtPoint {
                 t: t_paper,
                 r: est.r[k] as f64,
                 slope,
-                v_mean: val(&est.flux_valid, &est.v_mean),
-                v_surface: val(&est.surface_valid, &est.v_surface),
+                v_mean: down * val(&est.flux_valid, &est.v_mean),
+                v_surface: down * val(&est.surface_valid, &est.v_surface),
             };
             if p.v_mean.is_finite() || p.v_surface.is_finite() {
                 self.points.push(p);
@@ -500,6 +504,15 @@ impl NdtAccumulator {
     /// Fits both models with `v_vib` [m/s]; a fit with too few points (or that does not
     /// converge) has `valid = false` (`surface_valid = false`) and NaN parameters.
     pub fn fit(&self, v_vib: f64, mode: MuMode) -> NdtFit {
+        self.fit_explained(v_vib, mode).0
+    }
+
+    /// [`NdtAccumulator::fit`], with the reason each invalid fit (bulk, surface) failed.
+    pub fn fit_explained(
+        &self,
+        v_vib: f64,
+        mode: MuMode,
+    ) -> (NdtFit, Option<NdtFitError>, Option<NdtFitError>) {
         let in_window = |p: &&NdtPoint| self.window.is_none_or(|(a, b)| p.t >= a && p.t <= b);
         let below_mu = |s: f64| match mode {
             MuMode::Fixed(mu) => s < mu,
@@ -542,7 +555,7 @@ impl NdtAccumulator {
         let (c0, c0_err, mu0, mu0_err) = s
             .as_ref()
             .map_or((nan, nan, nan, nan), |f| (f.c, f.c_err, f.mu, f.mu_err));
-        NdtFit {
+        let fit = NdtFit {
             header: self
                 .latest
                 .as_ref()
@@ -566,7 +579,8 @@ impl NdtAccumulator {
             t_end: nan_if_none(t1),
             slope_min: nan_if_none(s0),
             slope_max: nan_if_none(s1),
-        }
+        };
+        (fit, b.err(), s.err())
     }
 }
 
@@ -711,8 +725,10 @@ mod tests {
     #[test]
     fn the_accumulator_fits_what_it_gathered() {
         let mut acc = NdtAccumulator::new();
-        let fit = acc.fit(0.05, MuMode::Free);
+        let (fit, why, why_s) = acc.fit_explained(0.05, MuMode::Free);
         assert!(!fit.valid && fit.c.is_nan() && fit.n_points == 0);
+        assert_eq!(why, Some(NdtFitError::TooFewPoints { n: 0, need: 3 }));
+        assert!(why_s.is_some());
         for (i, s) in [0.05, 0.1, 0.15, 0.2, 0.25, 0.3].iter().enumerate() {
             let v = crate::analysis::ndt_velocity(*s, 0.068, 0.35, 0.05) as f32;
             let e = FlowEstimate {
@@ -744,6 +760,27 @@ mod tests {
         let fit = acc.fit(0.05, MuMode::Fixed(0.28));
         assert_eq!(fit.n_points, 5);
         assert!(fit.mu_fixed && fit.mu == 0.28 && fit.mu_err == 0.0);
+        // A point where h rises outward, flowing inward: counted down the slope.
+        let mut up = acc.clone();
+        let v = crate::analysis::ndt_velocity(0.12, 0.068, 0.35, 0.05) as f32;
+        up.add(
+            &FlowEstimate {
+                r: vec![0.01],
+                slope: vec![0.12],
+                v_mean: vec![-v],
+                valid: vec![true],
+                flux_valid: vec![true],
+                surface_valid: vec![false],
+                ..Default::default()
+            },
+            6.0,
+        );
+        assert!((up.points()[6].v_mean - v as f64).abs() < 1e-9);
+        let fit = up.fit(0.05, MuMode::Free);
+        assert!(
+            fit.n_points == 7 && (fit.c / 0.068 - 1.0).abs() < 1e-4,
+            "{fit:?}"
+        );
         // A time window.
         let mut w = acc.clone().with_time_window(2.0, 4.0);
         assert_eq!(w.fit(0.05, MuMode::Free).n_points, 3);
