@@ -20,11 +20,11 @@ pub mod surface;
 pub mod synthetic;
 
 pub use flux::{FluxForm, FluxStencil, Geometry};
-pub use ndt::{MuMode, NdtParams, fit_ndt, ndt_velocity};
+pub use ndt::{MuMode, NdtFitError, NdtParams, fit_ndt, ndt_velocity};
 pub use slope::{
     DEM_POSITIONS_M, HALF_WINDOW_M, LAB_POSITIONS_M, LocalFit, flow_estimate, linear_fit, local_fit,
 };
-pub use stream::{FlowAnalyzer, FlowConfig, NdtAccumulator, NdtPoint};
+pub use stream::{FlowAnalyzer, FlowConfig, NdtAccumulator, NdtPoint, StreamStats};
 pub use surface::TABLE_II;
 
 use crate::msgs::ProfileScan;
