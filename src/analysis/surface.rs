@@ -204,7 +204,7 @@ pub fn surface_velocity(matches: &[(f64, Option<Match>)], threshold: f64) -> Sur
     let (mut num, mut den, mut used, mut best) = (0.0, 0.0, 0u8, f64::NAN);
     for (dt, m) in matches {
         let Some(m) = m else { continue };
-        if !(best >= m.fcc) {
+        if best.is_nan() || m.fcc > best {
             best = m.fcc;
         }
         if m.fcc > threshold && *dt > 0.0 {
