@@ -9,7 +9,7 @@
 //! time and once more at the end.
 
 use super::{publisher, spawn_spinner, subscription};
-use crate::analysis::{FlowAnalyzer, FlowConfig, Geometry, MuMode, NdtAccumulator};
+use crate::analysis::{FlowAnalyzer, FlowConfig, FluxForm, Geometry, MuMode, NdtAccumulator};
 use crate::msgs::{FlowEstimate, NdtFit, ProfileScan, VibrationState};
 use anyhow::{Context as _, Result, bail};
 use ros2_client::ros2::LogLevel;
@@ -29,7 +29,9 @@ pub struct AnalysisConfig {
     /// The estimators' settings: positions (key `positions_mm`, default 10, 20, 30 mm),
     /// slope half window (`half_window_mm`, 5 mm), geometry (`geometry`: `planar` or
     /// `axisymmetric`; default from the launch file's `heapflow_sim.dimension`, else
-    /// axisymmetric as for laboratory data).
+    /// axisymmetric as for laboratory data), flux integrand (`flux_form`: `signed`, mass
+    /// conservation, the default; or `absolute`, Eq. (15)'s |dh| literally, which
+    /// overestimates where the surface rises inside r: see docs/analysis.md).
     pub flow: FlowConfig,
     /// mu in the NDT fits (key `mu`: `free`, the DEM convention and the default, or a
     /// number, e.g. tan theta_c as the laboratory convention).
@@ -46,7 +48,10 @@ pub struct AnalysisConfig {
 impl Default for AnalysisConfig {
     fn default() -> Self {
         AnalysisConfig {
-            flow: FlowConfig::default(),
+            flow: FlowConfig {
+                flux_form: FluxForm::Signed,
+                ..FlowConfig::default()
+            },
             mu: MuMode::Free,
             v_vib: None,
             fit_interval: 0.5,
@@ -110,6 +115,12 @@ impl AnalysisConfig {
                         anyhow::anyhow!("{}: {v:?} is not `planar` or `axisymmetric`", key(name))
                     })?;
                 }
+                "flux_form" => {
+                    let f = v.as_str().unwrap_or("");
+                    cfg.flow.flux_form = f.parse().map_err(|_| {
+                        anyhow::anyhow!("{}: {v:?} is not `absolute` or `signed`", key(name))
+                    })?;
+                }
                 "mu" => {
                     cfg.mu = match (v.as_str(), num(v)) {
                         (Some("free"), _) => MuMode::Free,
@@ -134,7 +145,8 @@ impl AnalysisConfig {
                 },
                 other => bail!(
                     "{origin}: key `{NODE_NAME}.{other}`: unknown key (known: positions_mm, \
-                     half_window_mm, geometry, mu, v_vib_mm_s, fit_interval_s, fit_start_s)"
+                     half_window_mm, geometry, flux_form, mu, v_vib_mm_s, fit_interval_s, \
+                     fit_start_s)"
                 ),
             }
         }

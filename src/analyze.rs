@@ -1,0 +1,474 @@
+//! `heapflow analyze`: the paper's analysis run offline on a recorded experiment (a
+//! rosbag2 bag, from heapflow or from a real profiler republished as ProfileScan) or on
+//! a profile CSV exported by lab software. The same streaming estimators as the live
+//! analysis node ([`crate::analysis::FlowAnalyzer`]), then the NDT fits, the shear-band
+//! fits where the input has DEM velocity profiles, and the paper's figures.
+//!
+//! Output goes to a new directory: everything is written into a hidden sibling first
+//! and renamed into place at the end, so a failed analysis leaves nothing half-written.
+
+use crate::analysis::{
+    DEM_POSITIONS_M, FlowAnalyzer, FlowConfig, Geometry, HALF_WINDOW_M, LAB_POSITIONS_M, MuMode,
+    NdtAccumulator, local_fit,
+};
+use crate::analysis_io::Input;
+use crate::msgs::{FlowEstimate, NdtFit, ProfileScan};
+use crate::plots::{self, NdtCurve, PointSet, VelocitySlopeFigure};
+use crate::shear_band::ShearBandAnalysis;
+use anyhow::{Context as _, Result, bail};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// The paper's system size [m]: its analysis positions and windows are for R = 40 mm.
+const PAPER_RADIUS_M: f64 = 0.040;
+/// Fewest scans worth analysing: one surface-velocity estimate needs the scan and
+/// 0.24 s of later ones (Table II's largest Δt_0 plus six lags).
+pub const MIN_SCANS: usize = 15;
+
+/// Options of `heapflow analyze`.
+#[derive(Clone, Debug, Default)]
+pub struct AnalyzeOptions {
+    /// Flux geometry; default: from the bag's scene (2D planar, 3D axisymmetric).
+    pub geometry: Option<Geometry>,
+    /// [m/s] v_vib; default: the bag's `/vibration`.
+    pub v_vib: Option<f64>,
+    /// mu fixed at a value, or fitted with c.
+    pub mu: Option<MuMode>,
+    /// [m] analysis positions; default: the paper's DEM positions (scaled to the disk
+    /// for a heapflow bag), or its laboratory positions for a CSV.
+    pub positions: Option<Vec<f64>>,
+    /// Flux integrand (default: signed, mass conservation; `Absolute` is Eq. (15)'s
+    /// |dh| taken literally).
+    pub flux_form: Option<crate::analysis::FluxForm>,
+    /// [s] paper time from which estimates enter the fits (default 0: the end of the
+    /// vibration ramp; a CSV's times count as paper time).
+    pub fit_start: Option<f64>,
+}
+
+/// What an analysis found.
+#[derive(Debug)]
+pub struct AnalyzeReport {
+    /// Scans analysed.
+    pub scans: usize,
+    /// Flow estimates (one per scan).
+    pub estimates: usize,
+    /// The NDT fits.
+    pub fit: NdtFit,
+    /// Eq. (19): (a, standard error, profiles), when the input had velocity profiles.
+    pub a: Option<(f64, f64, usize)>,
+    /// The settings used.
+    pub geometry: Geometry,
+    /// [m] analysis positions used.
+    pub positions: Vec<f64>,
+    /// The files written, inside the output directory.
+    pub files: Vec<PathBuf>,
+}
+
+/// Runs the analysis of `input` into the new directory `out`.
+pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<AnalyzeReport> {
+    if out.exists() && std::fs::read_dir(out).map_or(true, |mut d| d.next().is_some()) {
+        bail!(
+            "output directory {} already exists and is not empty; choose a new one",
+            out.display()
+        );
+    }
+    let input_data = Input::read(input, MIN_SCANS)?;
+    let scene = match &input_data {
+        Input::Bag(b) => b.scene.clone(),
+        Input::Csv { .. } => None,
+    };
+    let geometry = match (opts.geometry, input_data.geometry()) {
+        (Some(g), _) => g,
+        (None, Some(g)) => g,
+        (None, None) => bail!(
+            "{}: the input does not say whether the pile is planar (2D) or axisymmetric (3D, \
+             laboratory); give --geometry planar|axisymmetric",
+            input.display()
+        ),
+    };
+    let v_vib = match (opts.v_vib, &input_data) {
+        (Some(v), _) => v,
+        (None, Input::Bag(b)) => match &b.vibration {
+            Some(vib) => match vib.constant() {
+                Some(seg) => seg.v_vib,
+                None => bail!(
+                    "{}: the drive changed during the bag ({} segments of /vibration); one fit \
+                     needs one v_vib: give --v-vib",
+                    input.display(),
+                    vib.segments.len()
+                ),
+            },
+            None => bail!("{}: the bag has no /vibration; give --v-vib", input.display()),
+        },
+        (None, Input::Csv { .. }) => bail!(
+            "{}: a profile CSV does not carry the vibration; give --v-vib (m/s, A 2 pi f)",
+            input.display()
+        ),
+    };
+    // The paper's positions and windows are for R = 40 mm; a heapflow pile of another
+    // size gets them scaled with its disk (a lab CSV keeps the paper's).
+    let scale = scene
+        .as_ref()
+        .map_or(1.0, |s| (s.base.radius_mm * 1e-3 / PAPER_RADIUS_M).min(1.0));
+    let mut cfg = FlowConfig {
+        geometry,
+        flux_form: opts.flux_form.unwrap_or(crate::analysis::FluxForm::Signed),
+        ..FlowConfig::default()
+    };
+    cfg.positions = match (&opts.positions, &input_data) {
+        (Some(p), _) => p.clone(),
+        (None, Input::Bag(b)) if b.scene.is_some() => {
+            DEM_POSITIONS_M.iter().map(|r| r * scale).collect()
+        }
+        (None, Input::Bag(_)) => DEM_POSITIONS_M.to_vec(),
+        (None, Input::Csv { .. }) => LAB_POSITIONS_M.to_vec(),
+    };
+    cfg.half_window = HALF_WINDOW_M * scale;
+    cfg.surface_half_window *= scale;
+    cfg.validate().map_err(|e| anyhow::anyhow!("analysis settings: {e}"))?;
+    let mu = opts.mu.unwrap_or(MuMode::Free);
+    let t0 = input_data.t0_s().unwrap_or(0.0);
+    let fit_start = opts.fit_start.unwrap_or(0.0);
+
+    // The estimates, scan by scan, as the live node makes them.
+    let mut analyzer = FlowAnalyzer::new(cfg.clone()).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut estimates: Vec<FlowEstimate> = Vec::with_capacity(input_data.scans().len());
+    for (i, scan) in input_data.scans().iter().enumerate() {
+        let done = analyzer.push(scan).map_err(|e| {
+            anyhow::anyhow!(
+                "{}: scan {} (t = {} s): {e}",
+                input.display(),
+                i + 1,
+                scan.header.stamp.as_secs_f64()
+            )
+        })?;
+        estimates.extend(done);
+    }
+    estimates.extend(analyzer.finish());
+    let mut acc = NdtAccumulator::new().with_time_window(fit_start, f64::INFINITY);
+    for e in &estimates {
+        acc.add(e, e.header.stamp.as_secs_f64() - t0);
+    }
+    let fit = acc.fit(v_vib, mu);
+    if !fit.valid {
+        bail!(
+            "{}: too few valid (slope, depth-averaged velocity) points to fit Eq. (1): {} from \
+             {} scans at t >= {fit_start} s (positions {:?} mm)",
+            input.display(),
+            fit.n_points,
+            input_data.scans().len(),
+            cfg.positions.iter().map(|r| r * 1e3).collect::<Vec<_>>()
+        );
+    }
+
+    // Shear band, for DEM input with velocity profiles.
+    let mut shear = None;
+    if let Input::Bag(b) = &input_data
+        && let Some(vps) = &b.velocity_profiles
+        && !vps.is_empty()
+    {
+        let d = scene
+            .as_ref()
+            .map(|s| s.grain.diameter_mm * 1e-3)
+            .context("velocity profiles without the scene's grain diameter")?;
+        let mut sb = ShearBandAnalysis::new(d).map_err(anyhow::Error::msg)?;
+        let scans = input_data.scans();
+        for vp in vps {
+            let t = vp.header.stamp.as_secs_f64();
+            if t - t0 < fit_start {
+                continue;
+            }
+            let Some(scan) = nearest_scan(scans, t, 0.005) else {
+                continue;
+            };
+            let slopes: Vec<f64> = vp
+                .r
+                .iter()
+                .map(|&r| {
+                    let f = local_fit(scan, r as f64, cfg.half_window);
+                    if f.valid { f.slope } else { f64::NAN }
+                })
+                .collect();
+            sb.add(vp, &slopes).map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        shear = Some(sb);
+    }
+
+    // Write everything beside the target, then move it into place.
+    let tmp = hidden_sibling(out)?;
+    let result = write_outputs(
+        &tmp,
+        &estimates,
+        t0,
+        &fit,
+        mu,
+        geometry,
+        &cfg,
+        &acc,
+        shear.as_ref(),
+        input_data.scans(),
+    );
+    let files = match result {
+        Ok(f) => f,
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            return Err(e);
+        }
+    };
+    if out.exists() {
+        std::fs::remove_dir(out).with_context(|| format!("replacing empty {}", out.display()))?;
+    }
+    std::fs::rename(&tmp, out)
+        .with_context(|| format!("moving {} to {}", tmp.display(), out.display()))?;
+    Ok(AnalyzeReport {
+        scans: input_data.scans().len(),
+        estimates: estimates.len(),
+        fit,
+        a: shear
+            .as_ref()
+            .and_then(|s| s.eq19())
+            .map(|f| (f.a, f.a_err, f.n)),
+        geometry,
+        positions: cfg.positions.clone(),
+        files: files.into_iter().map(|f| out.join(f)).collect(),
+    })
+}
+
+fn nearest_scan(scans: &[ProfileScan], t: f64, tol: f64) -> Option<&ProfileScan> {
+    let i = scans.partition_point(|s| s.header.stamp.as_secs_f64() < t);
+    [i.checked_sub(1), Some(i)]
+        .into_iter()
+        .flatten()
+        .filter_map(|j| scans.get(j))
+        .min_by(|a, b| {
+            let da = (a.header.stamp.as_secs_f64() - t).abs();
+            let db = (b.header.stamp.as_secs_f64() - t).abs();
+            da.total_cmp(&db)
+        })
+        .filter(|s| (s.header.stamp.as_secs_f64() - t).abs() <= tol)
+}
+
+fn hidden_sibling(out: &Path) -> Result<PathBuf> {
+    let name = out
+        .file_name()
+        .with_context(|| format!("{} has no directory name", out.display()))?;
+    let parent = out.parent().filter(|p| !p.as_os_str().is_empty());
+    let parent = parent.unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+    let tmp = parent.join(format!(
+        ".{}.partial-{}",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).with_context(|| format!("clearing {}", tmp.display()))?;
+    }
+    std::fs::create_dir(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    Ok(tmp)
+}
+
+fn num(x: f64) -> String {
+    if x.is_finite() {
+        format!("{x:e}")
+    } else {
+        String::new()
+    }
+}
+
+fn json_num(x: f64) -> serde_json::Value {
+    serde_json::Number::from_f64(x).map_or(serde_json::Value::Null, serde_json::Value::Number)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn write_outputs(
+    dir: &Path,
+    estimates: &[FlowEstimate],
+    t0: f64,
+    fit: &NdtFit,
+    mu: MuMode,
+    geometry: Geometry,
+    cfg: &FlowConfig,
+    acc: &NdtAccumulator,
+    shear: Option<&ShearBandAnalysis>,
+    scans: &[ProfileScan],
+) -> Result<Vec<PathBuf>> {
+    let mut files = Vec::new();
+    // flow.csv: one row per position and time, SI units named in the header; empty
+    // fields where a value could not be computed.
+    let mut csv = String::from(
+        "t_s,r_m,slope,h_m,q_m2_s,v_mean_m_s,v_surface_m_s,fcc,lags_used,slope_valid,flux_valid,surface_valid\n",
+    );
+    for e in estimates {
+        let t = e.header.stamp.as_secs_f64() - t0;
+        for k in 0..e.r.len() {
+            let f = |v: &[f32]| num(v[k] as f64);
+            writeln!(
+                csv,
+                "{},{},{},{},{},{},{},{},{},{},{},{}",
+                num(t),
+                f(&e.r),
+                f(&e.slope),
+                f(&e.height),
+                f(&e.flux),
+                f(&e.v_mean),
+                f(&e.v_surface),
+                f(&e.fcc),
+                e.lags_used[k],
+                e.valid[k] as u8,
+                e.flux_valid[k] as u8,
+                e.surface_valid[k] as u8
+            )
+            .expect("writing to a String");
+        }
+    }
+    write(dir, "flow.csv", csv.as_bytes(), &mut files)?;
+
+    // fit.json
+    let mut j = serde_json::json!({
+        "c": json_num(fit.c), "c_err": json_num(fit.c_err),
+        "c0": json_num(fit.c0), "c0_err": json_num(fit.c0_err),
+        "mu": json_num(fit.mu), "mu_err": json_num(fit.mu_err),
+        "mu0": json_num(fit.mu0), "mu0_err": json_num(fit.mu0_err),
+        "mu_fixed": matches!(mu, MuMode::Fixed(_)),
+        "n_points": fit.n_points, "n_points_surface": fit.n_points_surface,
+        "surface_valid": fit.surface_valid,
+        "v_vib": json_num(fit.v_vib),
+        "geometry": match geometry { Geometry::Planar => "planar", Geometry::Axisymmetric => "axisymmetric" },
+        "t_start": json_num(fit.t_start), "t_end": json_num(fit.t_end),
+        "slope_min": json_num(fit.slope_min), "slope_max": json_num(fit.slope_max),
+        "positions_m": cfg.positions, "half_window_m": cfg.half_window,
+        "flux_lag_s": cfg.flux_lag,
+        "flux_form": match cfg.flux_form { crate::analysis::FluxForm::Absolute => "absolute", crate::analysis::FluxForm::Signed => "signed" },
+        "scans": scans.len(),
+    });
+    if let Some(eq19) = shear.and_then(|s| s.eq19()) {
+        j["a"] = json_num(eq19.a);
+        j["a_err"] = json_num(eq19.a_err);
+        j["n_profiles"] = eq19.n.into();
+    }
+    let text = serde_json::to_string_pretty(&j).expect("plain JSON");
+    write(dir, "fit.json", text.as_bytes(), &mut files)?;
+
+    // Figures.
+    let mm = |r: f64| format!("r = {:.0} mm", r * 1e3);
+    let by_position = |v: fn(&crate::analysis::NdtPoint) -> f64| -> Vec<PointSet> {
+        cfg.positions
+            .iter()
+            .map(|&r| {
+                let pts = acc
+                    .points()
+                    .iter()
+                    .filter(|p| (p.r - r).abs() < 1e-9 && p.t >= fit.t_start - 1e-9)
+                    .map(|p| (p.slope, v(p)))
+                    .filter(|(_, y)| y.is_finite())
+                    .collect();
+                PointSet::new(mm(r), pts)
+            })
+            .collect()
+    };
+    let fixed = matches!(mu, MuMode::Fixed(_));
+    let curve = |c: f64, c_err: f64, mu: f64, mu_err: f64, ok: bool| {
+        ok.then_some(NdtCurve {
+            c,
+            c_err,
+            mu,
+            mu_err: (!fixed).then_some(mu_err),
+            v_vib: fit.v_vib,
+        })
+    };
+    let bulk = by_position(|p| p.v_mean);
+    let f = plots::velocity_vs_slope(
+        &dir.join("velocity_mean_vs_slope"),
+        &VelocitySlopeFigure {
+            title: "Depth-averaged velocity (paper Fig. 3a)",
+            velocity: "v̄ₜ",
+            efficiency: "c",
+            sets: &bulk,
+            fit: curve(fit.c, fit.c_err, fit.mu, fit.mu_err, fit.valid),
+        },
+    )?;
+    files.extend([f.png, f.svg]);
+    let surf = by_position(|p| p.v_surface);
+    let f = plots::velocity_vs_slope(
+        &dir.join("velocity_surface_vs_slope"),
+        &VelocitySlopeFigure {
+            title: "Surface velocity (paper Fig. 3c)",
+            velocity: "vₜ₀",
+            efficiency: "c₀",
+            sets: &surf,
+            fit: curve(fit.c0, fit.c0_err, fit.mu0, fit.mu0_err, fit.surface_valid),
+        },
+    )?;
+    files.extend([f.png, f.svg]);
+    // h(r) at the paper's times t = 0.1 sqrt(2)^n s that the input covers, and t = 0.
+    let mut profiles = Vec::new();
+    let mut times = vec![0.0];
+    times.extend((0..20).map(|n| 0.1 * 2f64.sqrt().powi(n)));
+    for t in times {
+        if let Some(s) = nearest_scan(scans, t + t0, 0.011) {
+            let x0 = s.x_min as f64;
+            let dx = s.x_increment as f64;
+            let pts = s
+                .heights
+                .iter()
+                .enumerate()
+                .filter(|(_, h)| h.is_finite())
+                .map(|(p, &h)| (x0 + p as f64 * dx, h as f64))
+                .collect();
+            profiles.push(PointSet::new(format!("t = {t:.2} s"), pts));
+        }
+    }
+    let f = plots::height_profiles(
+        &dir.join("height_profiles"),
+        "Surface profiles (paper Fig. 1c)",
+        &profiles,
+    )?;
+    files.extend([f.png, f.svg]);
+    if let Some(sb) = shear {
+        let collapsed: Vec<(f64, f64)> = sb
+            .collapsed()
+            .iter()
+            .filter(|p| p.fitted)
+            .map(|p| (p.depth, p.velocity))
+            .collect();
+        let f = plots::collapsed_velocity_profiles(
+            &dir.join("velocity_profiles_collapsed"),
+            "Scaled velocity profiles (paper Fig. 4e)",
+            &[PointSet::new("upper half of each profile", collapsed)],
+        )?;
+        files.extend([f.png, f.svg]);
+        let sets: Vec<PointSet> = cfg
+            .positions
+            .iter()
+            .map(|&r| {
+                PointSet::new(
+                    mm(r),
+                    sb.scaling_points()
+                        .iter()
+                        .filter(|p| (p.r - r).abs() < 1e-6)
+                        .map(|p| (p.slope, p.h_s_over_h))
+                        .collect(),
+                )
+            })
+            .collect();
+        let f = plots::shear_band_thickness(
+            &dir.join("shear_band_vs_slope"),
+            "Shear band thickness (paper Fig. 4h)",
+            &sets,
+            sb.eq19().map(|e| (e.a, e.a_err)),
+        )?;
+        files.extend([f.png, f.svg]);
+    }
+    // Paths relative to the output directory.
+    Ok(files
+        .into_iter()
+        .map(|p| p.strip_prefix(dir).map(Path::to_path_buf).unwrap_or(p))
+        .collect())
+}
+
+fn write(dir: &Path, name: &str, data: &[u8], files: &mut Vec<PathBuf>) -> Result<()> {
+    let p = dir.join(name);
+    std::fs::write(&p, data).with_context(|| format!("writing {}", p.display()))?;
+    files.push(PathBuf::from(name));
+    Ok(())
+}
