@@ -17,6 +17,7 @@ heapflow_sim:
     contact: {k_n: 1.0e4, kt_over_kn: 0.2857, friction: 0.8, restitution: 0.8}  # k_n in m g / d
     integrator: {dt_over_tcol: 0.01}   # fine steps: t_col / 100
     vibration: {amplitude_mm: 0.0, ramp_s: 0.0}
+    velocity_profile: {enabled: false}   # no pile to profile
     grains:
       - {x_mm: -0.5, y_mm: 0.0, z_mm: 10.0, vx_mm_s: 10.0, diameter_mm: 0.5}
       - {x_mm: 0.5, y_mm: 0.0, z_mm: 10.0, vx_mm_s: -10.0, diameter_mm: 0.5}

@@ -10,6 +10,8 @@
 //!   smoothed profile.
 //! - [`msgs`], [`cdr`], [`bag`]: the ROS 2 messages, their CDR encoding and rosbag2 MCAP
 //!   bags.
+//! - [`velprofile`], [`shear_band`]: the DEM's time-averaged internal velocity profiles
+//!   (paper Sec. IV B) and their Eq. (18)/(19) fits.
 //! - [`run`]: drives a scene from pile to bag; the CLI in `main.rs` is a thin adapter.
 
 pub mod analysis;
@@ -21,4 +23,6 @@ pub mod profiler;
 pub mod ros;
 pub mod run;
 pub mod scene;
+pub mod shear_band;
 pub mod sim;
+pub mod velprofile;

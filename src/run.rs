@@ -4,7 +4,7 @@
 
 use crate::bag::{BagSummary, BagWriter, Qos, TopicHandle};
 use crate::dem::dim::{Dim, Dim2, Dim3};
-use crate::msgs::{Clock, PointCloud2, ProfileScan, VibrationState};
+use crate::msgs::{Clock, PointCloud2, ProfileScan, VelocityProfile, VibrationState};
 use crate::scene::Scene;
 use crate::sim::{Output, Progress, SimError, Simulation, Start};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -23,6 +23,10 @@ pub mod topics {
     pub const GRAINS: &str = "/grains";
     /// Flow estimates of the analysis node.
     pub const FLOW: &str = "/flow";
+    /// Time-averaged internal velocity profiles of the DEM pile.
+    pub const VELOCITY_PROFILE: &str = "/velocity_profile";
+    /// Shear band fits (Eq. 18, 19) of the analysis node.
+    pub const SHEAR_BAND: &str = "/shear_band";
 }
 
 /// QoS every heapflow topic is offered with: reliable, volatile, keep-last 10, which
@@ -192,6 +196,7 @@ struct Topics {
     vibration: TopicHandle<VibrationState>,
     clock: TopicHandle<Clock>,
     grains: Option<TopicHandle<PointCloud2>>,
+    velocity_profile: Option<TopicHandle<VelocityProfile>>,
 }
 
 /// Refuses an output directory that exists and is not empty, before any work is done.
@@ -241,6 +246,11 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
         } else {
             None
         },
+        velocity_profile: if scene.velocity_profile.enabled {
+            Some(bag.add_topic(topics::VELOCITY_PROFILE, TOPIC_QOS)?)
+        } else {
+            None
+        },
     };
     let grains_at_start = sim.world.grains.n_free();
     let total_s = scene.vibration.ramp_s + scene.duration_s;
@@ -267,6 +277,11 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
                     Output::Clock(m) => bag.write(&topics.clock, m.clock.to_nanos() as u64, m)?,
                     Output::Grains(m) => {
                         if let Some(t) = &topics.grains {
+                            bag.write(t, m.header.stamp.to_nanos() as u64, m)?
+                        }
+                    }
+                    Output::VelocityProfile(m) => {
+                        if let Some(t) = &topics.velocity_profile {
                             bag.write(t, m.header.stamp.to_nanos() as u64, m)?
                         }
                     }

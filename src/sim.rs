@@ -12,10 +12,12 @@ use crate::dem::grains::{GrainInit, Grains, Kind};
 use crate::dem::pile::{FillSpec, PileError, SettleReport, SettleSpec, random_fill, settle};
 use crate::dem::{BlowUp, BlowUpKind, World, base, snapshot};
 use crate::msgs::{
-    Clock, GrainPoint, Header, PointCloud2, ProfileScan, Time, VibrationState, grains_cloud,
+    Clock, GrainPoint, Header, PointCloud2, ProfileScan, Time, VelocityProfile, VibrationState,
+    grains_cloud,
 };
 use crate::profiler::{self, Profiler};
 use crate::scene::{Scene, SceneError};
+use crate::velprofile::{VelocityProfileSpec, VelocityProfiler};
 use std::f64::consts::PI;
 use std::path::Path;
 
@@ -177,6 +179,23 @@ pub enum Output {
     Clock(Clock),
     /// `/grains`.
     Grains(PointCloud2),
+    /// `/velocity_profile`.
+    VelocityProfile(VelocityProfile),
+}
+
+/// Disk radius the paper's analysis positions refer to [m]: positions scale with the
+/// scene's R (at R = 80 mm the paper measures at r = 20, 40, 60 mm, Sec. IV C).
+pub const PAPER_RADIUS_M: f64 = 0.040;
+
+/// The positions of `/velocity_profile` for a scene [m]:
+/// [`crate::analysis::DEM_POSITIONS_M`] x R / 40 mm (r = 10, 20, 30 mm on the paper's
+/// R = 40 mm disk).
+pub fn velocity_profile_positions(scene: &Scene) -> Vec<f64> {
+    let scale = scene.base.radius_mm * 1e-3 / PAPER_RADIUS_M;
+    crate::analysis::DEM_POSITIONS_M
+        .iter()
+        .map(|r| r * scale)
+        .collect()
 }
 
 /// A periodic output: event k is due at k * period_ns on the bag's clock.
@@ -270,6 +289,8 @@ pub struct Simulation<D: Dim> {
     vibration: Option<Schedule>,
     clock: Option<Schedule>,
     grains: Option<Schedule>,
+    /// The velocity profiles being accumulated (none when the scene turns them off).
+    velocity: Option<VelocityProfiler>,
 }
 
 /// Error text of a blow-up in physical units.
@@ -424,6 +445,7 @@ impl<D: Dim> Simulation<D> {
             vibration: Schedule::new(scene.vibration_rate_hz),
             clock: Schedule::new(scene.clock_rate_hz),
             grains: Schedule::new(scene.grains_topic_rate_hz),
+            velocity: velocity_profiler(scene, &units)?,
         })
     }
 
@@ -487,6 +509,11 @@ impl<D: Dim> Simulation<D> {
                 let t0 = self.world.drive.start.unwrap_or(0.0);
                 SimError::BlowUp(describe_blowup::<D>(&b, &self.units, t0))
             })?;
+            if let Some(v) = &mut self.velocity {
+                let t0 = std::time::Instant::now();
+                v.accumulate(&self.world.grains);
+                self.world.timers.output += t0.elapsed();
+            }
             let out = self.outputs_due();
             if !out.is_empty() {
                 return Ok(out);
@@ -523,6 +550,14 @@ impl<D: Dim> Simulation<D> {
                 .profiler
                 .scan(&self.world.grains, &self.units, header(t, "profiler"));
             out.push(Output::Profile(scan));
+            // Averaged over the steps since the previous frame; at the first frame no
+            // step has been taken and there is nothing to publish.
+            let dt_s = self.world.dt * self.units.time_s;
+            if let Some(v) = &mut self.velocity
+                && let Some(m) = v.take(header(t, "disk"), &self.units, dt_s)
+            {
+                out.push(Output::VelocityProfile(m));
+            }
         }
         if let Some(t) = due(&mut self.grains) {
             out.push(Output::Grains(self.grains_cloud(t)));
@@ -628,6 +663,29 @@ impl<D: Dim> Simulation<D> {
             .map(|(k, h)| ((k as f64 + 0.5) * l, h * l))
             .collect()
     }
+}
+
+/// The scene's velocity profiler, dimensionless, or `None` when turned off.
+fn velocity_profiler(scene: &Scene, units: &Units) -> Result<Option<VelocityProfiler>, SimError> {
+    let v = &scene.velocity_profile;
+    if !v.enabled {
+        return Ok(None);
+    }
+    let spec = VelocityProfileSpec {
+        positions: velocity_profile_positions(scene)
+            .iter()
+            .map(|r| r / units.length_m)
+            .collect(),
+        half_width: v.half_width_d,
+        bin: v.bin_d,
+    };
+    VelocityProfiler::new(spec).map(Some).map_err(|e| {
+        SimError::Scene(SceneError {
+            key: Some("velocity_profile".into()),
+            message: e.to_string(),
+            origin: "scene".into(),
+        })
+    })
 }
 
 /// Stamp from integer nanoseconds on the bag clock (never negative by construction).

@@ -8,8 +8,8 @@ mod common;
 
 use heapflow::bag::{BagWriter, Qos};
 use heapflow::msgs::{
-    Clock, GrainPoint, Header, PointCloud2, PointField, ProfileScan, Time, VibrationState,
-    grains_cloud,
+    Clock, GrainPoint, Header, PointCloud2, PointField, ProfileScan, ShearBand, Time,
+    VelocityProfile, VibrationState, grains_cloud,
 };
 use serde_json::Value;
 use std::path::Path;
@@ -105,8 +105,58 @@ fn cloud(i: u64) -> PointCloud2 {
     )
 }
 
+/// A velocity profile with empty (NaN) bins, negative depths and velocities.
+fn velocity_profile(i: u64) -> VelocityProfile {
+    let (positions, n_bins) = (3usize, 7usize);
+    let flat = positions * n_bins;
+    VelocityProfile {
+        header: Header {
+            stamp: stamp(i),
+            frame_id: "disk".into(),
+        },
+        r: vec![0.01, 0.02, 0.03],
+        height: vec![0.012, 0.008, 0.0041],
+        half_width: 1.25e-3,
+        bin_size: 2.5e-4,
+        n_bins: n_bins as u32,
+        depth: (0..flat)
+            .map(|k| ((k % n_bins) as f32 - 1.5) * 2.5e-4)
+            .collect(),
+        v_t: (0..flat)
+            .map(|k| match k % n_bins {
+                6 => f32::NAN,
+                5 => -1.5e-5,
+                j => 4e-3 * (-(j as f32) / 3.0).exp() + i as f32 * 1e-6,
+            })
+            .collect(),
+        occupancy: (0..flat).map(|k| (k % n_bins) as f32 * 0.75).collect(),
+        interval: 0.02,
+        steps: 3548,
+    }
+}
+
+fn shear_band(i: u64) -> ShearBand {
+    ShearBand {
+        header: Header {
+            stamp: stamp(i),
+            frame_id: "disk".into(),
+        },
+        r: vec![0.01, 0.02, 0.03],
+        slope: vec![0.31, 0.22, 0.12],
+        height: vec![0.012, 0.008, 0.0041],
+        v_t0: vec![4.1e-3, 2.2e-3, f32::NAN],
+        h_s: vec![1.9e-3, 1.1e-3, f32::NAN],
+        h_s_over_h: vec![0.158, 0.1375, f32::NAN],
+        valid: vec![true, true, false],
+        a: 2.41 + i as f64 * 1e-9,
+        a_err: 0.07,
+        n_points: 2 * (i as u32 + 1),
+    }
+}
+
 /// Scans every 20 ms from 0, /clock with each, /vibration every 5th and /grains
-/// every 25th scan. Returns the written (vibration, grains) counts.
+/// every 25th scan, /velocity_profile and /shear_band with every scan but the first.
+/// Returns the written (vibration, grains) counts.
 fn write_bag(dir: &Path) -> (u64, u64) {
     let mut w = BagWriter::create(dir).unwrap();
     let profile = w
@@ -120,6 +170,12 @@ fn write_bag(dir: &Path) -> (u64, u64) {
         .unwrap();
     let grains = w
         .add_topic::<PointCloud2>("/grains", Qos::reliable_transient_local(1))
+        .unwrap();
+    let vp = w
+        .add_topic::<VelocityProfile>("/velocity_profile", Qos::reliable_volatile(10))
+        .unwrap();
+    let sb = w
+        .add_topic::<ShearBand>("/shear_band", Qos::reliable_volatile(10))
         .unwrap();
     let (mut n_vib, mut n_grains) = (0, 0);
     for i in 0..SCANS {
@@ -135,9 +191,16 @@ fn write_bag(dir: &Path) -> (u64, u64) {
             w.write(&grains, t, &cloud(i)).unwrap();
             n_grains += 1;
         }
+        if i > 0 {
+            w.write(&vp, t, &velocity_profile(i)).unwrap();
+            w.write(&sb, t, &shear_band(i)).unwrap();
+        }
     }
     let summary = w.finish().unwrap();
-    assert_eq!(summary.message_count, 2 * SCANS + n_vib + n_grains);
+    assert_eq!(
+        summary.message_count,
+        2 * SCANS + n_vib + n_grains + 2 * (SCANS - 1)
+    );
     assert_eq!(summary.duration_ns, (SCANS - 1) * SCAN_NS);
     (n_vib, n_grains)
 }
@@ -161,6 +224,8 @@ fn check_reader(reader: &str, topics: &Value, n_vib: u64, n_grains: u64) {
         ("/clock", SCANS, stamp(0), last),
         ("/vibration", n_vib, stamp(0), stamp((n_vib - 1) * 5)),
         ("/grains", n_grains, stamp(0), stamp((n_grains - 1) * 25)),
+        ("/velocity_profile", SCANS - 1, stamp(1), last),
+        ("/shear_band", SCANS - 1, stamp(1), last),
     ] {
         assert_eq!(r(topic)["count"], count, "{reader} {topic} count");
         assert_eq!(
@@ -262,6 +327,58 @@ fn check_reader(reader: &str, topics: &Value, n_vib: u64, n_grains: u64) {
         assert_eq!(pt["id"], g.id, "{reader} point {k} id");
     }
     assert_eq!(c["first_points"].as_array().unwrap().len(), 2, "{reader}");
+
+    // Every float of the first VelocityProfile and ShearBand, bit for bit (NaN bins
+    // included).
+    let f32_bits = |v: &Value| -> Vec<u32> {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|b| b.as_u64().unwrap() as u32)
+            .collect()
+    };
+    let bits = |v: &[f32]| -> Vec<u32> { v.iter().map(|x| x.to_bits()).collect() };
+    let vp = &r("/velocity_profile")["first"];
+    let want = velocity_profile(1);
+    assert_eq!(vp["n_bins"], want.n_bins, "{reader}");
+    assert_eq!(vp["steps"], want.steps, "{reader}");
+    assert_eq!(vp["interval_bits"], want.interval.to_bits(), "{reader}");
+    assert_eq!(vp["bin_size_bits"], want.bin_size.to_bits(), "{reader}");
+    assert_eq!(vp["half_width_bits"], want.half_width.to_bits(), "{reader}");
+    for (name, v) in [
+        ("r", &want.r),
+        ("height", &want.height),
+        ("depth", &want.depth),
+        ("v_t", &want.v_t),
+        ("occupancy", &want.occupancy),
+    ] {
+        assert_eq!(
+            f32_bits(&vp[format!("{name}_bits")]),
+            bits(v),
+            "{reader} VelocityProfile.{name}"
+        );
+    }
+    assert!(f32::from_bits(f32_bits(&vp["v_t_bits"])[6]).is_nan());
+    let sb = &r("/shear_band")["first"];
+    let want = shear_band(1);
+    assert_eq!(sb["a_bits"], want.a.to_bits(), "{reader}");
+    assert_eq!(sb["a_err_bits"], want.a_err.to_bits(), "{reader}");
+    assert_eq!(sb["n_points"], want.n_points, "{reader}");
+    assert_eq!(sb["valid"], serde_json::json!(want.valid), "{reader}");
+    for (name, v) in [
+        ("r", &want.r),
+        ("slope", &want.slope),
+        ("height", &want.height),
+        ("v_t0", &want.v_t0),
+        ("h_s", &want.h_s),
+        ("h_s_over_h", &want.h_s_over_h),
+    ] {
+        assert_eq!(
+            f32_bits(&sb[format!("{name}_bits")]),
+            bits(v),
+            "{reader} ShearBand.{name}"
+        );
+    }
 }
 
 #[test]
@@ -277,12 +394,18 @@ fn third_party_readers_decode_every_message_of_a_heapflow_bag() {
         "bag_readers.py rejected the bag:\n{printed}"
     );
     let topics = &v["topics"];
-    assert_eq!(topics.as_object().unwrap().len(), 4, "{printed}");
+    assert_eq!(topics.as_object().unwrap().len(), 6, "{printed}");
     for (topic, ty, count) in [
         ("/profile", "heapflow_msgs/msg/ProfileScan", SCANS),
         ("/clock", "rosgraph_msgs/msg/Clock", SCANS),
         ("/vibration", "heapflow_msgs/msg/VibrationState", n_vib),
         ("/grains", "sensor_msgs/msg/PointCloud2", n_grains),
+        (
+            "/velocity_profile",
+            "heapflow_msgs/msg/VelocityProfile",
+            SCANS - 1,
+        ),
+        ("/shear_band", "heapflow_msgs/msg/ShearBand", SCANS - 1),
     ] {
         assert_eq!(topics[topic]["type"], ty, "{topic}");
         assert_eq!(topics[topic]["count_metadata"], count, "{topic}");

@@ -487,6 +487,11 @@ fn launch_records_every_message_over_dds() {
     let (count, v, printed) = launch_and_count("ros_launch", duration_ms);
     let ms = RAMP_MS + duration_ms;
     assert_eq!(count("/profile"), 1 + ms * 50 / 1000, "/profile\n{printed}");
+    assert_eq!(
+        count("/velocity_profile"),
+        ms * 50 / 1000,
+        "/velocity_profile, with every profile but the first\n{printed}"
+    );
     assert_eq!(count("/vibration"), 1 + ms, "/vibration (1 kHz)\n{printed}");
     assert_eq!(
         count("/clock"),
@@ -693,6 +698,11 @@ fn launch_loses_nothing_in_a_60_s_run() {
     let ms = RAMP_MS + duration_ms;
     let profiles = 1 + ms * 50 / 1000;
     assert_eq!(count("/profile"), profiles, "/profile\n{printed}");
+    assert_eq!(
+        count("/velocity_profile"),
+        profiles - 1,
+        "/velocity_profile\n{printed}"
+    );
     assert_eq!(count("/vibration"), 1 + ms, "/vibration (1 kHz)\n{printed}");
     assert_eq!(
         count("/clock"),

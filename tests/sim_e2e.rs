@@ -171,7 +171,12 @@ fn default_scene_bag_decodes_and_keeps_the_paper_clock() {
     mcap_of(&bag);
 
     let v = peer_check(&bag, work.path());
-    assert_eq!(peer_topics(&v), ["/clock", "/profile", "/vibration"]);
+    assert_eq!(
+        peer_topics(&v),
+        ["/clock", "/profile", "/velocity_profile", "/vibration"]
+    );
+    // With every profile but the first (tests/velocity_profile.rs looks inside).
+    assert_eq!(peer_count(&v, "/velocity_profile"), 27);
     // 1 + floor((ramp + duration) * rate): stamps k / rate for k = 0.. up to the end.
     let n_profiles = 1 + (RAMP_MS + duration_ms) * 50 / 1000;
     let n_clock = 1 + (RAMP_MS + duration_ms) * 100 / 1000;
@@ -718,7 +723,13 @@ fn grains_topic_carries_every_grain_in_si_units() {
     let v = peer_check(&bag, w);
     assert_eq!(
         peer_topics(&v),
-        ["/clock", "/grains", "/profile", "/vibration"]
+        [
+            "/clock",
+            "/grains",
+            "/profile",
+            "/velocity_profile",
+            "/vibration"
+        ]
     );
     assert_eq!(peer_count(&v, "/grains"), 1 + (RAMP_MS + 50) * 10 / 1000);
     let names: Vec<&str> = v["topics"]["/grains"]["mcap"]["cloud"]["fields"]

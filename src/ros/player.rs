@@ -6,7 +6,8 @@
 use super::{publisher, spawn_spinner};
 use crate::bag::BagReader;
 use crate::msgs::{
-    Clock, FlowEstimate, PointCloud2, ProfileScan, RosMessage, Time, VibrationState,
+    Clock, FlowEstimate, PointCloud2, ProfileScan, RosMessage, ShearBand, Time, VelocityProfile,
+    VibrationState,
 };
 use anyhow::{Context as _, Result, bail};
 use ros2_client::{Context, Node, NodeName, NodeOptions, Publisher};
@@ -23,6 +24,8 @@ enum AnyPub {
     Clock(Publisher<Clock>),
     Grains(Publisher<PointCloud2>),
     Flow(Publisher<FlowEstimate>),
+    VelocityProfile(Publisher<VelocityProfile>),
+    ShearBand(Publisher<ShearBand>),
 }
 
 impl AnyPub {
@@ -33,6 +36,10 @@ impl AnyPub {
             t if t == Clock::TYPE_NAME => AnyPub::Clock(publisher(node, topic)?),
             t if t == PointCloud2::TYPE_NAME => AnyPub::Grains(publisher(node, topic)?),
             t if t == FlowEstimate::TYPE_NAME => AnyPub::Flow(publisher(node, topic)?),
+            t if t == VelocityProfile::TYPE_NAME => {
+                AnyPub::VelocityProfile(publisher(node, topic)?)
+            }
+            t if t == ShearBand::TYPE_NAME => AnyPub::ShearBand(publisher(node, topic)?),
             other => bail!("topic {topic} has type {other}, which heapflow play cannot republish"),
         })
     }
@@ -49,6 +56,8 @@ impl AnyPub {
             AnyPub::Clock(p) => go(p, data),
             AnyPub::Grains(p) => go(p, data),
             AnyPub::Flow(p) => go(p, data),
+            AnyPub::VelocityProfile(p) => go(p, data),
+            AnyPub::ShearBand(p) => go(p, data),
         }
     }
 
@@ -59,6 +68,8 @@ impl AnyPub {
             AnyPub::Clock(p) => p.get_subscription_count(node),
             AnyPub::Grains(p) => p.get_subscription_count(node),
             AnyPub::Flow(p) => p.get_subscription_count(node),
+            AnyPub::VelocityProfile(p) => p.get_subscription_count(node),
+            AnyPub::ShearBand(p) => p.get_subscription_count(node),
         }
     }
 }

@@ -6,7 +6,10 @@
 
 use super::{spawn_spinner, subscription};
 use crate::bag::{BagSummary, BagWriter, TopicHandle};
-use crate::msgs::{Clock, FlowEstimate, PointCloud2, ProfileScan, RosMessage, VibrationState};
+use crate::msgs::{
+    Clock, FlowEstimate, PointCloud2, ProfileScan, RosMessage, ShearBand, VelocityProfile,
+    VibrationState,
+};
 use crate::ros::sim_node::Published;
 use crate::run::topics;
 use anyhow::{Context as _, Result};
@@ -73,6 +76,8 @@ pub struct Recorder {
     clock: Channel<Clock>,
     grains: Channel<PointCloud2>,
     flow: Channel<FlowEstimate>,
+    velocity_profile: Channel<VelocityProfile>,
+    shear_band: Channel<ShearBand>,
 }
 
 impl Recorder {
@@ -90,6 +95,8 @@ impl Recorder {
         let clock = channel(&mut node, topics::CLOCK)?;
         let grains = channel(&mut node, topics::GRAINS)?;
         let flow = channel(&mut node, topics::FLOW)?;
+        let velocity_profile = channel(&mut node, topics::VELOCITY_PROFILE)?;
+        let shear_band = channel(&mut node, topics::SHEAR_BAND)?;
         let spinner = Some(spawn_spinner(&mut node)?);
         Ok(Recorder {
             node,
@@ -100,6 +107,8 @@ impl Recorder {
             clock,
             grains,
             flow,
+            velocity_profile,
+            shear_band,
         })
     }
 
@@ -110,7 +119,9 @@ impl Recorder {
             + self.vibration.drain(b, |m| ns(&m.header.stamp))?
             + self.clock.drain(b, |m| ns(&m.clock))?
             + self.grains.drain(b, |m| ns(&m.header.stamp))?
-            + self.flow.drain(b, |m| ns(&m.header.stamp))?)
+            + self.flow.drain(b, |m| ns(&m.header.stamp))?
+            + self.velocity_profile.drain(b, |m| ns(&m.header.stamp))?
+            + self.shear_band.drain(b, |m| ns(&m.header.stamp))?)
     }
 
     /// Messages recorded so far from the simulation's topics.
@@ -120,6 +131,7 @@ impl Recorder {
             vibration: self.vibration.count,
             clock: self.clock.count,
             grains: self.grains.count,
+            velocity_profile: self.velocity_profile.count,
         }
     }
 
@@ -131,6 +143,11 @@ impl Recorder {
     /// `/flow` messages recorded so far.
     pub fn received_flow(&self) -> u64 {
         self.flow.count
+    }
+
+    /// `/shear_band` messages recorded so far.
+    pub fn received_shear_band(&self) -> u64 {
+        self.shear_band.count
     }
 
     /// Finalizes the bag and leaves the graph.

@@ -1,12 +1,13 @@
 //! The simulation node `heapflow_sim`: runs a scene and publishes its outputs live on
-//! `/profile`, `/vibration`, `/clock` (and `/grains` when enabled), stamped with
+//! `/profile`, `/vibration`, `/clock` (and `/grains`, `/velocity_profile` when enabled),
+//! stamped with
 //! simulated time. By default it runs as fast as it can; with `realtime` it is paced to
 //! the wall clock, like the hardware profiler, and says when it cannot keep up.
 
 use super::cyclone_params::CycloneParams;
 use super::{publisher, spawn_spinner};
 use crate::dem::dim::{Dim, Dim2, Dim3};
-use crate::msgs::{Clock, PointCloud2, ProfileScan, VibrationState};
+use crate::msgs::{Clock, PointCloud2, ProfileScan, VelocityProfile, VibrationState};
 use crate::run::{Bar, BarProgress, topics};
 use crate::scene::ParamValue;
 use crate::scene::Scene;
@@ -47,12 +48,14 @@ pub struct Published {
     pub clock: u64,
     /// `/grains`.
     pub grains: u64,
+    /// `/velocity_profile`.
+    pub velocity_profile: u64,
 }
 
 impl Published {
     /// All topics.
     pub fn total(&self) -> u64 {
-        self.profile + self.vibration + self.clock + self.grains
+        self.profile + self.vibration + self.clock + self.grains + self.velocity_profile
     }
 }
 
@@ -61,6 +64,7 @@ struct Pubs {
     vibration: Publisher<VibrationState>,
     clock: Publisher<Clock>,
     grains: Option<Publisher<PointCloud2>>,
+    velocity_profile: Option<Publisher<VelocityProfile>>,
 }
 
 /// The simulation node.
@@ -156,6 +160,12 @@ impl SimNode {
             clock: publisher(&mut node, topics::CLOCK)?,
             // Created even when off: `grains_topic_rate_hz` can be turned on live.
             grains: Some(publisher(&mut node, topics::GRAINS)?),
+            // `velocity_profile.enabled` is fixed at start: no publisher when off.
+            velocity_profile: if scene.velocity_profile.enabled {
+                Some(publisher(&mut node, topics::VELOCITY_PROFILE)?)
+            } else {
+                None
+            },
         };
         let spinner = Some(spawn_spinner(&mut node)?);
         Ok(SimNode {
@@ -183,7 +193,12 @@ impl SimNode {
                 .grains
                 .as_ref()
                 .map_or(1, |p| p.get_subscription_count(&self.node));
-            if p >= min && n.min(g) >= 1 {
+            let v = self
+                .pubs
+                .velocity_profile
+                .as_ref()
+                .map_or(1, |p| p.get_subscription_count(&self.node));
+            if p >= min && n.min(g).min(v) >= 1 {
                 return Ok(());
             }
             if t0.elapsed() > timeout {
@@ -331,12 +346,13 @@ impl SimNode {
             LogLevel::Info,
             opts.quiet,
             &format!(
-                "{how} at t = {:.3} s: published {} profiles, {} vibration states, {} clocks, {} grain clouds",
+                "{how} at t = {:.3} s: published {} profiles, {} vibration states, {} clocks, {} grain clouds, {} velocity profiles",
                 sim.bag_time_s(),
                 published.profile,
                 published.vibration,
                 published.clock,
-                published.grains
+                published.grains,
+                published.velocity_profile
             ),
         );
         Ok(published)
@@ -370,6 +386,14 @@ impl SimNode {
                     p.publish(m)
                         .map_err(|e| anyhow::anyhow!("publishing {}: {e:?}", topics::GRAINS))?;
                     n.grains += 1;
+                }
+            }
+            Output::VelocityProfile(m) => {
+                if let Some(p) = &self.pubs.velocity_profile {
+                    p.publish(m).map_err(|e| {
+                        anyhow::anyhow!("publishing {}: {e:?}", topics::VELOCITY_PROFILE)
+                    })?;
+                    n.velocity_profile += 1;
                 }
             }
         }

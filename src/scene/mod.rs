@@ -133,6 +133,18 @@ pub struct ProfilerCfg {
     pub z_max_mm: f64,
 }
 
+/// The time-averaged internal velocity profiles (`/velocity_profile`, paper Sec. IV B).
+#[derive(Debug, Clone, PartialEq)]
+pub struct VelocityProfileCfg {
+    /// Whether the simulation accumulates and publishes them.
+    pub enabled: bool,
+    /// Half width of the sampled column in r (and, in 3D, of the slab about the laser
+    /// plane), in units of d.
+    pub half_width_d: f64,
+    /// Depth bin size, in units of d.
+    pub bin_d: f64,
+}
+
 /// A validated scene, physical units.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Scene {
@@ -152,6 +164,7 @@ pub struct Scene {
     pub pile: PileCfg,
     pub vibration: VibrationCfg,
     pub profiler: ProfilerCfg,
+    pub velocity_profile: VelocityProfileCfg,
     /// /grains rate, Hz; 0 = off.
     pub grains_topic_rate_hz: f64,
     /// /vibration rate, Hz.
@@ -233,7 +246,8 @@ default_from_scene!(
     BaseCfg.base,
     PileCfg.pile,
     VibrationCfg.vibration,
-    ProfilerCfg.profiler
+    ProfilerCfg.profiler,
+    VelocityProfileCfg.velocity_profile
 );
 
 impl Scene {
@@ -286,6 +300,11 @@ impl Scene {
                 dropout_prob: 0.0,
                 z_min_mm: 0.0,
                 z_max_mm: 0.0,
+            },
+            velocity_profile: VelocityProfileCfg {
+                enabled: false,
+                half_width_d: 0.0,
+                bin_d: 0.0,
             },
             grains_topic_rate_hz: 0.0,
             vibration_rate_hz: 0.0,

@@ -763,6 +763,35 @@ static DESCRIPTORS: &[ParamDescriptor] = &[
         |s| s.profiler.z_max_mm
     ),
     param!(
+        "velocity_profile.enabled",
+        Bool(true),
+        "",
+        ParamRange::ANY,
+        FIXED,
+        "publish /velocity_profile: down-slope grain velocity against depth at r = (10, 20, \
+         30 mm) x R / 40 mm, averaged over every step between profile frames (paper Sec. IV B)",
+        |s| s.velocity_profile.enabled
+    ),
+    param!(
+        "velocity_profile.half_width_d",
+        Double(2.5),
+        "d",
+        ParamRange::open_closed(0.0, 20.0),
+        FIXED,
+        "half width in r of the column sampled at each position (2.5 d: the 5 d window of \
+         Eq. 13); in 3D also the half width of the slab about the laser plane y = 0",
+        |s| s.velocity_profile.half_width_d
+    ),
+    param!(
+        "velocity_profile.bin_d",
+        Double(0.5),
+        "d",
+        ParamRange::open_closed(0.0, 10.0),
+        FIXED,
+        "depth bin size of /velocity_profile",
+        |s| s.velocity_profile.bin_d
+    ),
+    param!(
         "grains_topic_rate_hz",
         Double(0.0),
         "Hz",

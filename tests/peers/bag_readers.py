@@ -26,7 +26,13 @@ per-topic counts; with --summary writes strict JSON:
             VibrationState: "t": [float per message], "t_bits": [uint64 bit patterns]
             PointCloud2:    "cloud": {height, width, point_step, row_step, is_dense,
                             is_bigendian, fields: [{name, offset, datatype, count}],
-                            n_points, first_points: [{field: value}]}}
+                            n_points, first_points: [{field: value}]}
+            VelocityProfile: "first": {n_bins, steps, interval_bits, bin_size_bits,
+                            half_width_bits, r_bits, height_bits, depth_bits, v_t_bits,
+                            occupancy_bits} (float32 bit patterns)
+            ShearBand:      "first": {a_bits, a_err_bits (uint64), n_points, valid,
+                            r_bits, slope_bits, height_bits, v_t0_bits, h_s_bits,
+                            h_s_over_h_bits}}
 
 Exit status 0 only when both readers decode every message, agree on the counts and
 on every summarised value, and (for a folder) match the counts in metadata.yaml."""
@@ -125,6 +131,20 @@ def summarise(rs, msgtype, msg):
         rs.setdefault("t_bits", []).append(struct.unpack("<Q", struct.pack("<d", msg.t))[0])
     elif short == "PointCloud2" and first:
         rs["cloud"] = cloud_summary(msg)
+    elif short == "VelocityProfile" and first:
+        rs["first"] = {"n_bins": int(msg.n_bins), "steps": int(msg.steps),
+                       "interval_bits": f32_bits([msg.interval])[0],
+                       "bin_size_bits": f32_bits([msg.bin_size])[0],
+                       "half_width_bits": f32_bits([msg.half_width])[0]}
+        for name in ("r", "height", "depth", "v_t", "occupancy"):
+            rs["first"][name + "_bits"] = f32_bits(getattr(msg, name))
+    elif short == "ShearBand" and first:
+        rs["first"] = {"a_bits": struct.unpack("<Q", struct.pack("<d", msg.a))[0],
+                       "a_err_bits": struct.unpack("<Q", struct.pack("<d", msg.a_err))[0],
+                       "n_points": int(msg.n_points),
+                       "valid": [bool(v) for v in msg.valid]}
+        for name in ("r", "slope", "height", "v_t0", "h_s", "h_s_over_h"):
+            rs["first"][name + "_bits"] = f32_bits(getattr(msg, name))
 
 
 def topic_entry(out, topic, msgtype):
