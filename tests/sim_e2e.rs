@@ -579,10 +579,11 @@ fn a_blow_up_names_time_step_and_grain_and_the_bag_stays_readable() {
     }
     // Every scan due before the failure is there.
     assert_eq!(n, 1 + (t_fail * 50.0).floor() as u64);
-    let total: u64 = ["/profile", "/vibration", "/clock"]
+    let total: u64 = ["/profile", "/vibration", "/clock", "/velocity_profile"]
         .iter()
         .map(|t| peer_count(&v, t))
         .sum();
+    assert_eq!(peer_count(&v, "/velocity_profile"), n - 1);
     assert!(
         err.contains(&format!("finalized with the {total} messages")),
         "{err}"
