@@ -171,7 +171,12 @@ fn default_scene_bag_decodes_and_keeps_the_paper_clock() {
     mcap_of(&bag);
 
     let v = peer_check(&bag, work.path());
-    assert_eq!(peer_topics(&v), ["/clock", "/profile", "/vibration"]);
+    assert_eq!(
+        peer_topics(&v),
+        ["/clock", "/profile", "/velocity_profile", "/vibration"]
+    );
+    // With every profile but the first (tests/velocity_profile.rs looks inside).
+    assert_eq!(peer_count(&v, "/velocity_profile"), 27);
     // 1 + floor((ramp + duration) * rate): stamps k / rate for k = 0.. up to the end.
     let n_profiles = 1 + (RAMP_MS + duration_ms) * 50 / 1000;
     let n_clock = 1 + (RAMP_MS + duration_ms) * 100 / 1000;
@@ -574,10 +579,11 @@ fn a_blow_up_names_time_step_and_grain_and_the_bag_stays_readable() {
     }
     // Every scan due before the failure is there.
     assert_eq!(n, 1 + (t_fail * 50.0).floor() as u64);
-    let total: u64 = ["/profile", "/vibration", "/clock"]
+    let total: u64 = ["/profile", "/vibration", "/clock", "/velocity_profile"]
         .iter()
         .map(|t| peer_count(&v, t))
         .sum();
+    assert_eq!(peer_count(&v, "/velocity_profile"), n - 1);
     assert!(
         err.contains(&format!("finalized with the {total} messages")),
         "{err}"
@@ -718,7 +724,13 @@ fn grains_topic_carries_every_grain_in_si_units() {
     let v = peer_check(&bag, w);
     assert_eq!(
         peer_topics(&v),
-        ["/clock", "/grains", "/profile", "/vibration"]
+        [
+            "/clock",
+            "/grains",
+            "/profile",
+            "/velocity_profile",
+            "/vibration"
+        ]
     );
     assert_eq!(peer_count(&v, "/grains"), 1 + (RAMP_MS + 50) * 10 / 1000);
     let names: Vec<&str> = v["topics"]["/grains"]["mcap"]["cloud"]["fields"]

@@ -6,7 +6,8 @@
 use super::{publisher, spawn_spinner};
 use crate::bag::BagReader;
 use crate::msgs::{
-    Clock, FlowEstimate, NdtFit, PointCloud2, ProfileScan, RosMessage, Time, VibrationState,
+    Clock, FlowEstimate, NdtFit, PointCloud2, ProfileScan, RosMessage, ShearBand, Time,
+    VelocityProfile, VibrationState,
 };
 use anyhow::{Context as _, Result, bail};
 use ros2_client::{Context, Node, NodeName, NodeOptions, Publisher};
@@ -24,6 +25,8 @@ enum AnyPub {
     Grains(Publisher<PointCloud2>),
     Flow(Publisher<FlowEstimate>),
     NdtFit(Publisher<NdtFit>),
+    VelocityProfile(Publisher<VelocityProfile>),
+    ShearBand(Publisher<ShearBand>),
 }
 
 impl AnyPub {
@@ -35,6 +38,10 @@ impl AnyPub {
             t if t == PointCloud2::TYPE_NAME => AnyPub::Grains(publisher(node, topic)?),
             t if t == FlowEstimate::TYPE_NAME => AnyPub::Flow(publisher(node, topic)?),
             t if t == NdtFit::TYPE_NAME => AnyPub::NdtFit(publisher(node, topic)?),
+            t if t == VelocityProfile::TYPE_NAME => {
+                AnyPub::VelocityProfile(publisher(node, topic)?)
+            }
+            t if t == ShearBand::TYPE_NAME => AnyPub::ShearBand(publisher(node, topic)?),
             other => bail!("topic {topic} has type {other}, which heapflow play cannot republish"),
         })
     }
@@ -52,6 +59,8 @@ impl AnyPub {
             AnyPub::Grains(p) => go(p, data),
             AnyPub::Flow(p) => go(p, data),
             AnyPub::NdtFit(p) => go(p, data),
+            AnyPub::VelocityProfile(p) => go(p, data),
+            AnyPub::ShearBand(p) => go(p, data),
         }
     }
 
@@ -63,6 +72,8 @@ impl AnyPub {
             AnyPub::Grains(p) => p.get_subscription_count(node),
             AnyPub::Flow(p) => p.get_subscription_count(node),
             AnyPub::NdtFit(p) => p.get_subscription_count(node),
+            AnyPub::VelocityProfile(p) => p.get_subscription_count(node),
+            AnyPub::ShearBand(p) => p.get_subscription_count(node),
         }
     }
 }

@@ -15,7 +15,8 @@ use super::foreign::{
 use super::{READER_DEPTH, spawn_spinner, subscription};
 use crate::bag::{self, BagSummary, BagWriter, TopicHandle, Untyped};
 use crate::msgs::{
-    Clock, FlowEstimate, NdtFit, PointCloud2, ProfileScan, RosMessage, VibrationState,
+    Clock, FlowEstimate, NdtFit, PointCloud2, ProfileScan, RosMessage, ShearBand,
+    VelocityProfile, VibrationState,
 };
 use crate::ros::sim_node::Published;
 use crate::run::topics;
@@ -119,6 +120,8 @@ pub struct Recorder {
     grains: Channel<PointCloud2>,
     flow: Channel<FlowEstimate>,
     ndt_fit: Channel<NdtFit>,
+    velocity_profile: Channel<VelocityProfile>,
+    shear_band: Channel<ShearBand>,
     ctx: Context,
     extra: Vec<Extra>,
     resolver: MsgResolver,
@@ -149,6 +152,8 @@ impl Recorder {
             topics::GRAINS,
             topics::FLOW,
             topics::NDT_FIT,
+            topics::VELOCITY_PROFILE,
+            topics::SHEAR_BAND,
         ];
         for (i, e) in extra.iter().enumerate() {
             if own.contains(&e.topic.as_str()) {
@@ -177,6 +182,8 @@ impl Recorder {
         let grains = channel(&mut node, topics::GRAINS)?;
         let flow = channel(&mut node, topics::FLOW)?;
         let ndt_fit = channel(&mut node, topics::NDT_FIT)?;
+        let velocity_profile = channel(&mut node, topics::VELOCITY_PROFILE)?;
+        let shear_band = channel(&mut node, topics::SHEAR_BAND)?;
         let spinner = Some(spawn_spinner(&mut node)?);
         let mut rec = Recorder {
             node,
@@ -188,6 +195,8 @@ impl Recorder {
             grains,
             flow,
             ndt_fit,
+            velocity_profile,
+            shear_band,
             ctx: ctx.clone(),
             extra: extra.iter().cloned().map(Extra::Waiting).collect(),
             resolver,
@@ -211,7 +220,9 @@ impl Recorder {
             + self.clock.drain(b, |m| ns(&m.clock))?
             + self.grains.drain(b, |m| ns(&m.header.stamp))?
             + self.flow.drain(b, |m| ns(&m.header.stamp))?
-            + self.ndt_fit.drain(b, |m| ns(&m.header.stamp))?;
+            + self.ndt_fit.drain(b, |m| ns(&m.header.stamp))?
+            + self.velocity_profile.drain(b, |m| ns(&m.header.stamp))?
+            + self.shear_band.drain(b, |m| ns(&m.header.stamp))?;
         // Raw messages have no stamp we can read. As `ros2 bag record --use-sim-time`
         // does, they are logged at the latest /clock when there is one, so they line up
         // with the simulation's topics; else at their source (wall-clock) timestamp.
@@ -361,6 +372,7 @@ impl Recorder {
             vibration: self.vibration.count,
             clock: self.clock.count,
             grains: self.grains.count,
+            velocity_profile: self.velocity_profile.count,
         }
     }
 
@@ -385,6 +397,11 @@ impl Recorder {
     /// `/flow` messages recorded so far.
     pub fn received_flow(&self) -> u64 {
         self.flow.count
+    }
+
+    /// `/shear_band` messages recorded so far.
+    pub fn received_shear_band(&self) -> u64 {
+        self.shear_band.count
     }
 
     /// Finalizes the bag and leaves the graph.
