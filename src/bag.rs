@@ -406,6 +406,8 @@ pub struct BagWriter {
     message_count: u64,
     /// Reused for every message's CDR payload.
     buf: Vec<u8>,
+    /// Entries for metadata.yaml's `custom_data`, besides `heapflow_version`.
+    custom_data: BTreeMap<String, String>,
 }
 
 impl std::fmt::Debug for BagWriter {
@@ -468,12 +470,21 @@ impl BagWriter {
             bounds: None,
             message_count: 0,
             buf: Vec::with_capacity(4096),
+            custom_data: BTreeMap::new(),
         })
     }
 
     /// The bag directory.
     pub fn dir(&self) -> &Path {
         &self.dir
+    }
+
+    /// Sets an entry of the bag's `custom_data` (metadata.yaml and the MCAP's rosbag2
+    /// metadata record), e.g. the scene that made the bag, so that readers can know
+    /// what no topic says. Set before [`BagWriter::finish`]; a later value for the same
+    /// key replaces the earlier one. `heapflow_version` is always written.
+    pub fn set_custom_data(&mut self, key: &str, value: &str) {
+        self.custom_data.insert(key.to_string(), value.to_string());
     }
 
     /// Adds topic `topic` (e.g. `/profile`) carrying `T`, offered with `qos`.
@@ -666,10 +677,14 @@ impl BagWriter {
                 },
                 message_count: self.message_count,
             }],
-            custom_data: Some(BTreeMap::from([(
-                "heapflow_version".to_string(),
-                env!("CARGO_PKG_VERSION").to_string(),
-            )])),
+            custom_data: Some({
+                let mut m = self.custom_data.clone();
+                m.insert(
+                    "heapflow_version".to_string(),
+                    env!("CARGO_PKG_VERSION").to_string(),
+                );
+                m
+            }),
             ros_distro: ROS_DISTRO.into(),
         }
     }
@@ -723,6 +738,7 @@ pub struct BagReader {
     path: PathBuf,
     files: Vec<(PathBuf, Vec<u8>)>,
     topics: Vec<TopicInfo>,
+    custom_data: BTreeMap<String, String>,
 }
 
 impl BagReader {
@@ -735,10 +751,12 @@ impl BagReader {
         } else {
             let data = fs::read(path).map_err(io_err(path))?;
             let topics = mcap_topics(path, &data)?;
+            let custom_data = mcap_custom_data(path, &data)?;
             Ok(BagReader {
                 path: path.to_path_buf(),
                 files: vec![(path.to_path_buf(), data)],
                 topics,
+                custom_data,
             })
         }
     }
@@ -767,6 +785,7 @@ impl BagReader {
         if info.relative_file_paths.is_empty() {
             return Err(BagError::NoMcap(meta_path));
         }
+        let custom_data = info.custom_data.unwrap_or_default();
         let mut files = Vec::new();
         for rel in &info.relative_file_paths {
             let p = dir.join(rel);
@@ -791,12 +810,24 @@ impl BagReader {
             path: dir.to_path_buf(),
             files,
             topics,
+            custom_data,
         })
     }
 
     /// The bag's topics.
     pub fn topics(&self) -> &[TopicInfo] {
         &self.topics
+    }
+
+    /// The bag's `custom_data` (from metadata.yaml, or for a lone MCAP file from its
+    /// rosbag2 metadata record); empty when it has none.
+    pub fn custom_data(&self) -> &BTreeMap<String, String> {
+        &self.custom_data
+    }
+
+    /// The path the bag was opened from.
+    pub fn path(&self) -> &Path {
+        &self.path
     }
 
     /// One topic, or an error listing those the bag has.
@@ -887,6 +918,39 @@ fn yaml_text(v: &serde_yaml_ng::Value) -> String {
         serde_yaml_ng::Value::Null => String::new(),
         v => serde_yaml_ng::to_string(v).unwrap_or_default(),
     }
+}
+
+/// `custom_data` of a lone MCAP file, from the `serialized_metadata` of its `rosbag2`
+/// metadata record (rosbag2 writes the bag's metadata there, with or without the
+/// `rosbag2_bagfile_information` key); empty when it has no such record.
+fn mcap_custom_data(path: &Path, data: &[u8]) -> Result<BTreeMap<String, String>, BagError> {
+    let Some(summary) = mcap::Summary::read(data).map_err(mcap_err(path))? else {
+        return Ok(BTreeMap::new());
+    };
+    for index in summary
+        .metadata_indexes
+        .iter()
+        .filter(|i| i.name == "rosbag2")
+    {
+        let record = mcap::read::metadata(data, index).map_err(mcap_err(path))?;
+        let Some(text) = record.metadata.get("serialized_metadata") else {
+            continue;
+        };
+        let v: serde_yaml_ng::Value =
+            serde_yaml_ng::from_str(text).map_err(|e| BagError::BadMetadata {
+                path: path.to_path_buf(),
+                detail: format!("rosbag2 metadata record: {e}"),
+            })?;
+        let info = v.get("rosbag2_bagfile_information").unwrap_or(&v);
+        let Some(custom) = info.get("custom_data").filter(|c| !c.is_null()) else {
+            return Ok(BTreeMap::new());
+        };
+        return serde_yaml_ng::from_value(custom.clone()).map_err(|e| BagError::BadMetadata {
+            path: path.to_path_buf(),
+            detail: format!("rosbag2 metadata record: custom_data: {e}"),
+        });
+    }
+    Ok(BTreeMap::new())
 }
 
 /// Topics of a lone MCAP file: channels and counts from its summary, or from a scan of
@@ -1069,6 +1133,36 @@ mod tests {
             assert_eq!(x.qos, y.qos);
         }
         assert_eq!(m.messages().count(), 11);
+    }
+
+    #[test]
+    fn custom_data_reaches_metadata_yaml_and_the_lone_mcap() {
+        let tmp = TempDir::new("custom");
+        let dir = tmp.path().join("c");
+        let mut w = BagWriter::create(&dir).unwrap();
+        let scene = "heapflow_sim:\n  ros__parameters:\n    dimension: 3\n";
+        w.set_custom_data("heapflow_scene", "first");
+        w.set_custom_data("heapflow_scene", scene);
+        let s = w.finish().unwrap();
+        for path in [&dir, &s.mcap_path] {
+            let r = BagReader::open(path).unwrap();
+            let c = r.custom_data();
+            assert_eq!(c.get("heapflow_scene").map(String::as_str), Some(scene));
+            assert_eq!(
+                c.get("heapflow_version").map(String::as_str),
+                Some(env!("CARGO_PKG_VERSION")),
+                "{}",
+                path.display()
+            );
+        }
+        // A bag written without extra entries still has heapflow_version only.
+        let plain = tmp.path().join("p");
+        write_small_bag(&plain);
+        let r = BagReader::open(&plain).unwrap();
+        assert_eq!(
+            r.custom_data().keys().collect::<Vec<_>>(),
+            ["heapflow_version"]
+        );
     }
 
     #[test]

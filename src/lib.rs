@@ -10,13 +10,17 @@
 //!   smoothed profile.
 //! - [`msgs`], [`cdr`], [`bag`]: the ROS 2 messages, their CDR encoding and rosbag2 MCAP
 //!   bags.
+//! - [`analysis_io`], [`plots`]: the input of the offline analysis (profile CSV files,
+//!   bags) and its figures (PNG, SVG).
 //! - [`run`]: drives a scene from pile to bag; the CLI in `main.rs` is a thin adapter.
 
 pub mod analysis;
+pub mod analysis_io;
 pub mod bag;
 pub mod cdr;
 pub mod dem;
 pub mod msgs;
+pub mod plots;
 pub mod profiler;
 pub mod ros;
 pub mod run;

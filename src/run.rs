@@ -25,6 +25,11 @@ pub mod topics {
     pub const FLOW: &str = "/flow";
 }
 
+/// The bag `custom_data` key under which `heapflow sim` stores the scene it ran, in
+/// [`Scene::to_yaml`] form, so that offline analysis knows the geometry (2D planar or
+/// 3D axisymmetric), the disk radius and the grain size without the scene file.
+pub const SCENE_CUSTOM_DATA_KEY: &str = "heapflow_scene";
+
 /// QoS every heapflow topic is offered with: reliable, volatile, keep-last 10, which
 /// `ros2 topic echo` and `ros2 bag record` match with their defaults.
 pub const TOPIC_QOS: Qos = Qos::reliable_volatile(10);
@@ -232,6 +237,7 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
         sim.save_pile(p)?;
     }
     let mut bag = BagWriter::create(out)?;
+    bag.set_custom_data(SCENE_CUSTOM_DATA_KEY, &scene.to_yaml());
     let topics = Topics {
         profile: bag.add_topic(topics::PROFILE, TOPIC_QOS)?,
         vibration: bag.add_topic(topics::VIBRATION, TOPIC_QOS)?,
