@@ -11,16 +11,23 @@
 //! a missing panel says so instead of failing.
 //!
 //! Text is drawn with DejaVu Sans embedded in the binary (`assets/fonts/`, Bitstream
-//! Vera license) through plotters' `ab_glyph` backend: rendering never looks for
-//! system fonts or fontconfig, so it works the same on a bare CI machine. The SVG
-//! files carry their text as `<text>` elements in the `sans-serif` family.
+//! Vera license) and rasterised by `ab_glyph`: rendering never looks for system fonts
+//! or fontconfig, so it works the same on a bare CI machine. The PNG's text goes
+//! through [`GlyphBackend`] rather than plotters' own `ab_glyph` text path, which
+//! drops each glyph's side bearing (uneven letter spacing, combining marks such as the
+//! bar of v̄ landing on the next letter). The SVG files carry their text as `<text>`
+//! elements in the `sans-serif` family.
 
+use ab_glyph::{Font, FontRef, PxScale, ScaleFont, point};
 use anyhow::{Context, Result, anyhow};
+// BackendStyle and BackendTextStyle are named by path: imported, their methods would
+// clash with plotters' Color methods of the same names.
 use plotters::coord::Shift;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use plotters::style::{FontStyle, register_font};
+use plotters_backend::{BackendColor, BackendCoord, DrawingErrorKind, FontTransform};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
@@ -190,6 +197,170 @@ fn ensure_font() -> Result<()> {
         .map_err(|e| anyhow!(e))
 }
 
+/// The embedded font, parsed once.
+fn font() -> Result<&'static FontRef<'static>, ab_glyph::InvalidFont> {
+    static PARSED: OnceLock<Result<FontRef<'static>, ab_glyph::InvalidFont>> = OnceLock::new();
+    PARSED
+        .get_or_init(|| FontRef::try_from_slice(FONT))
+        .as_ref()
+        .map_err(|e| *e)
+}
+
+/// Glyphs of `text` laid out on one line at `size` px (plotters' font size, used as
+/// ab_glyph's pixel scale as plotters does), origin at the top left of the line box:
+/// (glyphs, width, height) [px].
+fn layout(font: &FontRef<'static>, size: f64, text: &str) -> (Vec<ab_glyph::Glyph>, f32, f32) {
+    let sf = font.as_scaled(PxScale::from(size as f32));
+    let (mut caret, mut prev) = (0.0f32, None);
+    let mut glyphs = Vec::with_capacity(text.len());
+    for c in text.chars() {
+        let id = sf.glyph_id(c);
+        if let Some(p) = prev {
+            caret += sf.kern(p, id);
+        }
+        glyphs.push(id.with_scale_and_position(sf.scale(), point(caret, sf.ascent())));
+        caret += sf.h_advance(id);
+        prev = Some(id);
+    }
+    (glyphs, caret, sf.ascent() - sf.descent())
+}
+
+/// plotters' bitmap backend with its text drawn from the embedded font, each glyph at
+/// its own bounds (side bearings, kerning and combining marks as the font means them).
+/// Everything else is the bitmap backend's.
+pub struct GlyphBackend<'a>(BitMapBackend<'a>);
+
+type BitmapError<'a> = <BitMapBackend<'a> as DrawingBackend>::ErrorType;
+
+fn font_error<E: std::error::Error + Send + Sync>(e: ab_glyph::InvalidFont) -> DrawingErrorKind<E> {
+    DrawingErrorKind::FontError(Box::new(e))
+}
+
+impl<'a> DrawingBackend for GlyphBackend<'a> {
+    type ErrorType = BitmapError<'a>;
+
+    fn get_size(&self) -> (u32, u32) {
+        self.0.get_size()
+    }
+    fn ensure_prepared(&mut self) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        self.0.ensure_prepared()
+    }
+    fn present(&mut self) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        self.0.present()
+    }
+    fn draw_pixel(
+        &mut self,
+        point: BackendCoord,
+        color: BackendColor,
+    ) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        self.0.draw_pixel(point, color)
+    }
+    fn draw_line<S: plotters_backend::BackendStyle>(
+        &mut self,
+        from: BackendCoord,
+        to: BackendCoord,
+        style: &S,
+    ) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        self.0.draw_line(from, to, style)
+    }
+    fn draw_rect<S: plotters_backend::BackendStyle>(
+        &mut self,
+        upper_left: BackendCoord,
+        bottom_right: BackendCoord,
+        style: &S,
+        fill: bool,
+    ) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        self.0.draw_rect(upper_left, bottom_right, style, fill)
+    }
+    fn draw_path<S: plotters_backend::BackendStyle, I: IntoIterator<Item = BackendCoord>>(
+        &mut self,
+        path: I,
+        style: &S,
+    ) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        self.0.draw_path(path, style)
+    }
+    fn draw_circle<S: plotters_backend::BackendStyle>(
+        &mut self,
+        center: BackendCoord,
+        radius: u32,
+        style: &S,
+        fill: bool,
+    ) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        self.0.draw_circle(center, radius, style, fill)
+    }
+    fn fill_polygon<S: plotters_backend::BackendStyle, I: IntoIterator<Item = BackendCoord>>(
+        &mut self,
+        vert: I,
+        style: &S,
+    ) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        self.0.fill_polygon(vert, style)
+    }
+    fn blit_bitmap(
+        &mut self,
+        pos: BackendCoord,
+        size: (u32, u32),
+        src: &[u8],
+    ) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        self.0.blit_bitmap(pos, size, src)
+    }
+
+    fn estimate_text_size<S: plotters_backend::BackendTextStyle>(
+        &self,
+        text: &str,
+        style: &S,
+    ) -> Result<(u32, u32), DrawingErrorKind<Self::ErrorType>> {
+        let (_, w, h) = layout(font().map_err(font_error)?, style.size(), text);
+        Ok((w.ceil() as u32, h.ceil() as u32))
+    }
+
+    fn draw_text<S: plotters_backend::BackendTextStyle>(
+        &mut self,
+        text: &str,
+        style: &S,
+        pos: BackendCoord,
+    ) -> Result<(), DrawingErrorKind<Self::ErrorType>> {
+        let color = style.color();
+        if color.alpha == 0.0 {
+            return Ok(());
+        }
+        let font = font().map_err(font_error)?;
+        let (glyphs, w, h) = layout(font, style.size(), text);
+        let anchor = style.anchor();
+        let dx = match anchor.h_pos {
+            HPos::Left => 0.0,
+            HPos::Center => -w / 2.0,
+            HPos::Right => -w,
+        };
+        let dy = match anchor.v_pos {
+            VPos::Top => 0.0,
+            VPos::Center => -h / 2.0,
+            VPos::Bottom => -h,
+        };
+        let trans: FontTransform = style.transform();
+        let mut result = Ok(());
+        for g in glyphs {
+            let Some(outline) = font.outline_glyph(g) else {
+                continue; // a space
+            };
+            let b = outline.px_bounds();
+            let (ox, oy) = ((b.min.x + dx).round() as i32, (b.min.y + dy).round() as i32);
+            outline.draw(|x, y, coverage| {
+                if result.is_err() || coverage <= 0.0 {
+                    return;
+                }
+                let (tx, ty) = trans.transform(ox + x as i32, oy + y as i32);
+                let c = BackendColor {
+                    alpha: color.alpha * f64::from(coverage.min(1.0)),
+                    rgb: color.rgb,
+                };
+                result = self.0.draw_pixel((pos.0 + tx, pos.1 + ty), c);
+            });
+            std::mem::replace(&mut result, Ok(()))?;
+        }
+        Ok(())
+    }
+}
+
 fn save(stem: &Path, fig: &Figure<'_>) -> Result<PlotFiles> {
     ensure_font()?;
     let files = PlotFiles {
@@ -201,7 +372,8 @@ fn save(stem: &Path, fig: &Figure<'_>) -> Result<PlotFiles> {
             .with_context(|| format!("cannot create the plot directory {}", dir.display()))?;
     }
     {
-        let root = BitMapBackend::new(&files.png, (WIDTH, HEIGHT)).into_drawing_area();
+        let root =
+            GlyphBackend(BitMapBackend::new(&files.png, (WIDTH, HEIGHT))).into_drawing_area();
         fig.draw(&root)
             .and_then(|()| Ok(root.present()?))
             .with_context(|| format!("drawing {}", files.png.display()))?;
@@ -521,11 +693,13 @@ where
                 [(c.mu, y.0), (c.mu, y.1)],
                 RGBColor(90, 90, 90).stroke_width(2),
             ))?;
-            chart.draw_series(std::iter::once(Text::new(
-                mu_text.clone(),
-                (c.mu, y.1),
+            // Beside the line's top end, clear of the line and the frame.
+            let (px, py) = chart.backend_coord(&(c.mu, y.1));
+            root.draw(&Text::new(
+                mu_text,
+                (px + 7, py + 6),
                 TextStyle::from((FAMILY, 18).into_font()).pos(Pos::new(HPos::Left, VPos::Top)),
-            )))?;
+            ))?;
         }
         let mut lines = vec![
             format!("{} = {}", f.efficiency, value_pm(c.c, c.c_err, 3)),
