@@ -43,7 +43,7 @@
 //! and [`BagInput::geometry`] comes from there; bags without it (older bags, bags
 //! recorded from the ROS graph) have `None`, and the caller must ask for the geometry.
 
-use crate::bag::{BagError, BagReader};
+use crate::bag::{BagError, BagReader, RawMessage};
 use crate::cdr;
 use crate::msgs::{Header, ProfileScan, RosMessage, Time, VelocityProfile, VibrationState};
 use crate::run::{SCENE_CUSTOM_DATA_KEY, topics};
@@ -731,7 +731,36 @@ pub fn read_bag(path: &Path, min_scans: usize) -> Result<BagInput, InputError> {
             available: topic_list(&reader),
         });
     }
-    let mut scans = read_topic::<ProfileScan>(&reader, topics::PROFILE)?;
+    let mut profile = TopicDecoder::<ProfileScan>::new(&reader, topics::PROFILE)?;
+    let mut vibration = match reader.topic(topics::VIBRATION) {
+        Ok(_) => Some((
+            TopicDecoder::<VibrationState>::new(&reader, topics::VIBRATION)?,
+            VibrationAcc::default(),
+        )),
+        Err(_) => None,
+    };
+    let mut velocity = match reader.topic(VELOCITY_PROFILE_TOPIC) {
+        Ok(_) => Some(TopicDecoder::<VelocityProfile>::new(
+            &reader,
+            VELOCITY_PROFILE_TOPIC,
+        )?),
+        Err(_) => None,
+    };
+    let mut scans = Vec::with_capacity(profile.expected);
+    let mut velocity_profiles = Vec::with_capacity(velocity.as_ref().map_or(0, |v| v.expected));
+    // One pass over the bag: every chunk is decompressed once, whatever the topics.
+    for m in reader.messages() {
+        let m = m?;
+        if m.topic == profile.topic {
+            scans.push(profile.decode(&m)?);
+        } else if let Some((dec, acc)) = vibration.as_mut().filter(|(d, _)| m.topic == d.topic) {
+            let index = dec.count;
+            let v = dec.decode(&m)?;
+            acc.add(&v, index, path)?;
+        } else if let Some(dec) = velocity.as_mut().filter(|d| m.topic == d.topic) {
+            velocity_profiles.push(dec.decode(&m)?);
+        }
+    }
     sort_by_stamp(&mut scans, |s| s.header.stamp, path, topics::PROFILE)?;
     if scans.len() < min_scans {
         return Err(InputError::TooFewScans {
@@ -740,17 +769,17 @@ pub fn read_bag(path: &Path, min_scans: usize) -> Result<BagInput, InputError> {
             min: min_scans,
         });
     }
-    let vibration = if reader.topic(topics::VIBRATION).is_ok() {
-        vibration_summary(&reader, path)?
-    } else {
-        None
-    };
-    let velocity_profiles = if reader.topic(VELOCITY_PROFILE_TOPIC).is_ok() {
-        let mut v = read_topic::<VelocityProfile>(&reader, VELOCITY_PROFILE_TOPIC)?;
-        sort_by_stamp(&mut v, |m| m.header.stamp, path, VELOCITY_PROFILE_TOPIC)?;
-        Some(v)
-    } else {
-        None
+    let velocity_profiles = match velocity {
+        Some(_) => {
+            sort_by_stamp(
+                &mut velocity_profiles,
+                |m| m.header.stamp,
+                path,
+                VELOCITY_PROFILE_TOPIC,
+            )?;
+            Some(velocity_profiles)
+        }
+        None => None,
     };
     let scene = match reader.custom_data().get(SCENE_CUSTOM_DATA_KEY) {
         Some(text) => Some(
@@ -770,7 +799,7 @@ pub fn read_bag(path: &Path, min_scans: usize) -> Result<BagInput, InputError> {
     Ok(BagInput {
         path: path.to_path_buf(),
         scans,
-        vibration,
+        vibration: vibration.and_then(|(_, acc)| acc.finish()),
         velocity_profiles,
         scene,
         geometry,
@@ -790,34 +819,49 @@ fn topic_list(reader: &BagReader) -> String {
     }
 }
 
-/// Decodes every message of `topic` as `T`, one message in memory at a time besides
-/// the result; errors name the topic and the message's index on it.
-fn read_topic<T: RosMessage>(reader: &BagReader, topic: &str) -> Result<Vec<T>, InputError> {
-    let info = reader.topic(topic)?;
-    if info.type_name != T::TYPE_NAME {
-        return Err(BagError::TypeMismatch {
-            topic: topic.to_string(),
-            actual: info.type_name.clone(),
-            requested: T::TYPE_NAME,
+/// Decodes the messages of one topic as `T`, checking the topic's type first; errors
+/// name the topic and the message's index on it.
+struct TopicDecoder<T> {
+    topic: String,
+    type_name: String,
+    /// [1] messages decoded so far: the index of the next one.
+    count: usize,
+    /// [1] messages the bag says the topic has.
+    expected: usize,
+    _type: std::marker::PhantomData<fn() -> T>,
+}
+
+impl<T: RosMessage> TopicDecoder<T> {
+    fn new(reader: &BagReader, topic: &str) -> Result<Self, InputError> {
+        let info = reader.topic(topic)?;
+        if info.type_name != T::TYPE_NAME {
+            return Err(BagError::TypeMismatch {
+                topic: topic.to_string(),
+                actual: info.type_name.clone(),
+                requested: T::TYPE_NAME,
+            }
+            .into());
         }
-        .into());
-    }
-    let mut out = Vec::with_capacity(info.message_count as usize);
-    for m in reader.messages() {
-        let m = m?;
-        if m.topic != topic {
-            continue;
-        }
-        let msg = cdr::from_slice::<T>(&m.data).map_err(|source| BagError::Decode {
+        Ok(TopicDecoder {
             topic: topic.to_string(),
             type_name: info.type_name.clone(),
-            index: out.len(),
+            count: 0,
+            expected: info.message_count as usize,
+            _type: std::marker::PhantomData,
+        })
+    }
+
+    fn decode(&mut self, m: &RawMessage) -> Result<T, InputError> {
+        let msg = cdr::from_slice::<T>(&m.data).map_err(|source| BagError::Decode {
+            topic: self.topic.clone(),
+            type_name: self.type_name.clone(),
+            index: self.count,
             log_time_ns: m.log_time_ns,
             source,
         })?;
-        out.push(msg);
+        self.count += 1;
+        Ok(msg)
     }
-    Ok(out)
 }
 
 /// Sorts by stamp (a bag is in log-time order, which a recorder may have taken
@@ -845,39 +889,23 @@ fn sort_by_stamp<T>(
     Ok(())
 }
 
-/// Streams `/vibration` (1 kHz: millions of messages in a long run) into a summary.
-fn vibration_summary(reader: &BagReader, path: &Path) -> Result<Option<Vibration>, InputError> {
-    let topic = topics::VIBRATION;
-    let info = reader.topic(topic)?;
-    if info.type_name != VibrationState::TYPE_NAME {
-        return Err(BagError::TypeMismatch {
-            topic: topic.to_string(),
-            actual: info.type_name.clone(),
-            requested: VibrationState::TYPE_NAME,
-        }
-        .into());
-    }
-    let mut index = 0usize;
-    let mut t0: Option<f64> = None;
-    let mut segments: Vec<VibrationSegment> = Vec::new();
-    for m in reader.messages() {
-        let m = m?;
-        if m.topic != topic {
-            continue;
-        }
-        let v: VibrationState = cdr::from_slice(&m.data).map_err(|source| BagError::Decode {
-            topic: topic.to_string(),
-            type_name: info.type_name.clone(),
-            index,
-            log_time_ns: m.log_time_ns,
-            source,
-        })?;
+/// `/vibration` (1 kHz: millions of messages in a long run) folded into a summary as
+/// it streams by.
+#[derive(Default)]
+struct VibrationAcc {
+    t0: Option<f64>,
+    segments: Vec<VibrationSegment>,
+    messages: usize,
+}
+
+impl VibrationAcc {
+    fn add(&mut self, v: &VibrationState, index: usize, bag: &Path) -> Result<(), InputError> {
         let this_t0 = v.header.stamp.as_secs_f64() - v.t;
-        match t0 {
-            None => t0 = Some(this_t0),
+        match self.t0 {
+            None => self.t0 = Some(this_t0),
             Some(first) if (this_t0 - first).abs() > T0_TOLERANCE_S => {
                 return Err(InputError::InconsistentT0 {
-                    bag: path.to_path_buf(),
+                    bag: bag.to_path_buf(),
                     index,
                     t0_s: this_t0,
                     first_t0_s: first,
@@ -892,20 +920,25 @@ fn vibration_summary(reader: &BagReader, path: &Path) -> Result<Option<Vibration
             gamma: v.gamma,
             v_vib: v.v_vib,
         };
-        let same = segments.last().is_some_and(|s| {
+        let same = self.segments.last().is_some_and(|s| {
             (s.amplitude, s.frequency, s.gamma, s.v_vib)
                 == (seg.amplitude, seg.frequency, seg.gamma, seg.v_vib)
         });
         if !same {
-            segments.push(seg);
+            self.segments.push(seg);
         }
-        index += 1;
+        self.messages += 1;
+        Ok(())
     }
-    Ok(t0.map(|t0_s| Vibration {
-        t0_s,
-        segments,
-        messages: index,
-    }))
+
+    /// None when no message came.
+    fn finish(self) -> Option<Vibration> {
+        self.t0.map(|t0_s| Vibration {
+            t0_s,
+            segments: self.segments,
+            messages: self.messages,
+        })
+    }
 }
 
 // ---------------------------------------------------------------------------------

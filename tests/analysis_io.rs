@@ -505,3 +505,86 @@ fn parse_a_thirty_minute_recording() {
     assert!((scans[0].scan_time - 0.02).abs() < 1e-6);
     assert!(scans[5].heights[45].is_nan() && !scans[5].heights[46].is_nan());
 }
+
+fn vib(stamp_ns: u64, t: f64, v_vib: f64) -> VibrationState {
+    VibrationState {
+        header: Header {
+            stamp: Time::from_nanos(stamp_ns).unwrap(),
+            frame_id: String::new(),
+        },
+        t,
+        amplitude: v_vib / (2.0 * std::f64::consts::PI * 200.0),
+        frequency: 200.0,
+        v_vib,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn a_live_drive_change_gives_two_segments_and_a_broken_clock_is_refused() {
+    let work = ScratchDir::new("aio_vibration");
+    let write_bag = |name: &str, vibs: &[VibrationState]| -> PathBuf {
+        let dir = work.path().join(name);
+        let mut w = BagWriter::create(&dir).unwrap();
+        let p = w
+            .add_topic::<ProfileScan>("/profile", Qos::reliable_volatile(10))
+            .unwrap();
+        let v = w
+            .add_topic::<VibrationState>("/vibration", Qos::reliable_volatile(10))
+            .unwrap();
+        for (i, s) in synthetic_scans(3, 8).iter().enumerate() {
+            w.write(&p, i as u64, s).unwrap();
+        }
+        for m in vibs {
+            w.write(&v, m.header.stamp.to_nanos() as u64, m).unwrap();
+        }
+        w.finish().unwrap();
+        dir
+    };
+    let ms = 1_000_000;
+    let dir = write_bag(
+        "change",
+        &[
+            vib(0, -0.25, 0.05),
+            vib(250 * ms, 0.0, 0.05),
+            vib(500 * ms, 0.25, 0.08),
+            vib(750 * ms, 0.5, 0.08),
+        ],
+    );
+    let v = read_bag(&dir, 1).unwrap().vibration.unwrap();
+    assert_eq!(v.messages, 4);
+    assert!((v.t0_s - 0.25).abs() < 1e-12);
+    assert!(v.constant().is_none());
+    assert_eq!(v.segments.len(), 2);
+    assert_eq!((v.segments[1].t_start, v.segments[1].v_vib), (0.25, 0.08));
+    assert_eq!(v.at(0.1).v_vib, 0.05);
+    assert_eq!(v.at(0.3).v_vib, 0.08);
+
+    let dir = write_bag(
+        "broken_clock",
+        &[
+            vib(0, -0.25, 0.05),
+            vib(ms, -0.249, 0.05),
+            vib(2 * ms, -0.1, 0.05),
+        ],
+    );
+    let e = read_bag(&dir, 1).unwrap_err().to_string();
+    assert_has(
+        &e,
+        &["broken_clock", "/vibration message 2", "inconsistent"],
+    );
+}
+
+#[test]
+fn a_profile_topic_of_another_type_is_refused() {
+    let work = ScratchDir::new("aio_wrong_type");
+    let dir = work.path().join("wrong");
+    let mut w = BagWriter::create(&dir).unwrap();
+    let p = w
+        .add_topic::<VibrationState>("/profile", Qos::reliable_volatile(10))
+        .unwrap();
+    w.write(&p, 0, &VibrationState::default()).unwrap();
+    w.finish().unwrap();
+    let e = read_bag(&dir, 1).unwrap_err().to_string();
+    assert_has(&e, &["/profile", "VibrationState", "ProfileScan"]);
+}
