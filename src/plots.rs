@@ -13,7 +13,7 @@
 //! Text is drawn with DejaVu Sans embedded in the binary (`assets/fonts/`, Bitstream
 //! Vera license) and rasterised by `ab_glyph`: rendering never looks for system fonts
 //! or fontconfig, so it works the same on a bare CI machine. The PNG's text goes
-//! through [`GlyphBackend`] rather than plotters' own `ab_glyph` text path, which
+//! through a wrapper of the bitmap backend rather than plotters' own `ab_glyph` text path, which
 //! drops each glyph's side bearing (uneven letter spacing, combining marks such as the
 //! bar of v̄ landing on the next letter). The SVG files carry their text as `<text>`
 //! elements in the `sans-serif` family.
@@ -228,7 +228,7 @@ fn layout(font: &FontRef<'static>, size: f64, text: &str) -> (Vec<ab_glyph::Glyp
 /// plotters' bitmap backend with its text drawn from the embedded font, each glyph at
 /// its own bounds (side bearings, kerning and combining marks as the font means them).
 /// Everything else is the bitmap backend's.
-pub struct GlyphBackend<'a>(BitMapBackend<'a>);
+struct GlyphBackend<'a>(BitMapBackend<'a>);
 
 type BitmapError<'a> = <BitMapBackend<'a> as DrawingBackend>::ErrorType;
 
