@@ -12,11 +12,11 @@
 //!
 //! Text is drawn with DejaVu Sans embedded in the binary (`assets/fonts/`, Bitstream
 //! Vera license) and rasterised by `ab_glyph`: rendering never looks for system fonts
-//! or fontconfig, so it works the same on a bare CI machine. The PNG's text goes
-//! through a wrapper of the bitmap backend rather than plotters' own `ab_glyph` text path, which
-//! drops each glyph's side bearing (uneven letter spacing, combining marks such as the
-//! bar of v̄ landing on the next letter). The SVG files carry their text as `<text>`
-//! elements in the `sans-serif` family.
+//! or fontconfig, so it works the same on a bare CI machine. The PNG's text is drawn
+//! by a wrapper of the bitmap backend, not by plotters' own `ab_glyph` text path,
+//! which drops each glyph's side bearing (uneven letter spacing, combining marks such
+//! as the bar of v̄ landing on the next letter). The SVG files carry their text as
+//! `<text>` elements in the `sans-serif` family.
 
 use ab_glyph::{Font, FontRef, PxScale, ScaleFont, point};
 use anyhow::{Context, Result, anyhow};
