@@ -14,13 +14,17 @@
 //!   bags.
 //! - [`velprofile`], [`shear_band`]: the DEM's time-averaged internal velocity profiles
 //!   (paper Sec. IV B) and their Eq. (18)/(19) fits.
+//! - [`analysis_io`], [`plots`]: the input of the offline analysis (profile CSV files,
+//!   bags) and its figures (PNG, SVG).
 //! - [`run`]: drives a scene from pile to bag; the CLI in `main.rs` is a thin adapter.
 
 pub mod analysis;
+pub mod analysis_io;
 pub mod bag;
 pub mod cdr;
 pub mod dem;
 pub mod msgs;
+pub mod plots;
 pub mod profiler;
 pub mod ros;
 pub mod run;
