@@ -7,14 +7,14 @@
 //! Output goes to a new directory: everything is written into a hidden sibling first
 //! and renamed into place at the end, so a failed analysis leaves nothing half-written.
 
+use crate::analysis::io::Input;
+use crate::analysis::shear_band::ShearBandAnalysis;
 use crate::analysis::{
     DEM_POSITIONS_M, FlowAnalyzer, FlowConfig, Geometry, HALF_WINDOW_M, LAB_POSITIONS_M, MuMode,
     NdtAccumulator, local_fit,
 };
-use crate::analysis_io::Input;
 use crate::msgs::{FlowEstimate, NdtFit, ProfileScan};
 use crate::plots::{self, NdtCurve, PointSet, VelocitySlopeFigure};
-use crate::shear_band::ShearBandAnalysis;
 use anyhow::{Context as _, Result, bail};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -24,6 +24,9 @@ const PAPER_RADIUS_M: f64 = 0.040;
 /// Fewest scans worth analysing: one surface-velocity estimate needs the scan and
 /// 0.24 s of later ones (Table II's largest Δt_0 plus six lags).
 pub const MIN_SCANS: usize = 15;
+
+/// A fitted parameter: (value, standard error, points).
+pub type FitSummary = (f64, f64, usize);
 
 /// Options of `heapflow analyze`.
 #[derive(Clone, Debug, Default)]
@@ -55,7 +58,10 @@ pub struct AnalyzeReport {
     /// The NDT fits.
     pub fit: NdtFit,
     /// Eq. (19): (a, standard error, profiles), when the input had velocity profiles.
-    pub a: Option<(f64, f64, usize)>,
+    pub a: Option<FitSummary>,
+    /// Eq. (16) fitted to the velocity profiles' v_t0 (paper Fig. 4f): (c0, standard
+    /// error, points), when the input had velocity profiles.
+    pub c0_profiles: Option<FitSummary>,
     /// The settings used.
     pub geometry: Geometry,
     /// [m] analysis positions used.
@@ -98,7 +104,10 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
                     vib.segments.len()
                 ),
             },
-            None => bail!("{}: the bag has no /vibration; give --v-vib", input.display()),
+            None => bail!(
+                "{}: the bag has no /vibration; give --v-vib",
+                input.display()
+            ),
         },
         (None, Input::Csv { .. }) => bail!(
             "{}: a profile CSV does not carry the vibration; give --v-vib (m/s, A 2 pi f)",
@@ -125,7 +134,8 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
     };
     cfg.half_window = HALF_WINDOW_M * scale;
     cfg.surface_half_window *= scale;
-    cfg.validate().map_err(|e| anyhow::anyhow!("analysis settings: {e}"))?;
+    cfg.validate()
+        .map_err(|e| anyhow::anyhow!("analysis settings: {e}"))?;
     let mu = opts.mu.unwrap_or(MuMode::Free);
     let t0 = input_data.t0_s().unwrap_or(0.0);
     let fit_start = opts.fit_start.unwrap_or(0.0);
@@ -149,17 +159,19 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
     for e in &estimates {
         acc.add(e, e.header.stamp.as_secs_f64() - t0);
     }
-    let fit = acc.fit(v_vib, mu);
+    let (fit, why, why_surface) = acc.fit_explained(v_vib, mu);
     if !fit.valid {
         bail!(
-            "{}: too few valid (slope, depth-averaged velocity) points to fit Eq. (1): {} from \
-             {} scans at t >= {fit_start} s (positions {:?} mm)",
+            "{}: Eq. (1) cannot be fitted to the {} valid (slope, depth-averaged velocity) \
+             points from {} scans at t >= {fit_start} s (positions {:?} mm): {}",
             input.display(),
             fit.n_points,
             input_data.scans().len(),
-            cfg.positions.iter().map(|r| r * 1e3).collect::<Vec<_>>()
+            cfg.positions.iter().map(|r| r * 1e3).collect::<Vec<_>>(),
+            why.map_or("no reason given".to_string(), |e| e.to_string())
         );
     }
+    let surface_note = why_surface.map(|e| e.to_string());
 
     // Shear band, for DEM input with velocity profiles.
     let mut shear = None;
@@ -181,14 +193,13 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
             let Some(scan) = nearest_scan(scans, t, 0.005) else {
                 continue;
             };
-            let slopes: Vec<f64> = vp
-                .r
-                .iter()
-                .map(|&r| {
-                    let f = local_fit(scan, r as f64, cfg.half_window);
-                    if f.valid { f.slope } else { f64::NAN }
-                })
-                .collect();
+            let slopes: Vec<f64> =
+                vp.r.iter()
+                    .map(|&r| {
+                        let f = local_fit(scan, r as f64, cfg.half_window);
+                        if f.valid { f.slope } else { f64::NAN }
+                    })
+                    .collect();
             sb.add(vp, &slopes).map_err(|e| anyhow::anyhow!("{e}"))?;
         }
         shear = Some(sb);
@@ -207,8 +218,9 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
         &acc,
         shear.as_ref(),
         input_data.scans(),
+        surface_note.as_deref(),
     );
-    let files = match result {
+    let (files, c0_profiles) = match result {
         Ok(f) => f,
         Err(e) => {
             let _ = std::fs::remove_dir_all(&tmp);
@@ -228,6 +240,7 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
             .as_ref()
             .and_then(|s| s.eq19())
             .map(|f| (f.a, f.a_err, f.n)),
+        c0_profiles,
         geometry,
         positions: cfg.positions.clone(),
         files: files.into_iter().map(|f| out.join(f)).collect(),
@@ -291,7 +304,8 @@ fn write_outputs(
     acc: &NdtAccumulator,
     shear: Option<&ShearBandAnalysis>,
     scans: &[ProfileScan],
-) -> Result<Vec<PathBuf>> {
+    surface_note: Option<&str>,
+) -> Result<(Vec<PathBuf>, Option<FitSummary>)> {
     let mut files = Vec::new();
     // flow.csv: one row per position and time, SI units named in the header; empty
     // fields where a value could not be computed.
@@ -301,7 +315,14 @@ fn write_outputs(
     for e in estimates {
         let t = e.header.stamp.as_secs_f64() - t0;
         for k in 0..e.r.len() {
-            let f = |v: &[f32]| num(v[k] as f64);
+            // f32 fields printed at f32 precision (shortest round-trip digits).
+            let f = |v: &[f32]| {
+                if v[k].is_finite() {
+                    format!("{:e}", v[k])
+                } else {
+                    String::new()
+                }
+            };
             writeln!(
                 csv,
                 "{},{},{},{},{},{},{},{},{},{},{},{}",
@@ -332,6 +353,7 @@ fn write_outputs(
         "mu_fixed": matches!(mu, MuMode::Fixed(_)),
         "n_points": fit.n_points, "n_points_surface": fit.n_points_surface,
         "surface_valid": fit.surface_valid,
+        "surface_invalid_reason": surface_note,
         "v_vib": json_num(fit.v_vib),
         "geometry": match geometry { Geometry::Planar => "planar", Geometry::Axisymmetric => "axisymmetric" },
         "t_start": json_num(fit.t_start), "t_end": json_num(fit.t_end),
@@ -346,11 +368,27 @@ fn write_outputs(
         j["a_err"] = json_num(eq19.a_err);
         j["n_profiles"] = eq19.n.into();
     }
+    // The DEM's own surface velocity, as in the paper's Fig. 4f: v_t0 of the Eq. (18)
+    // fits, against the slope, fitted by Eq. (16) with the bulk mu held.
+    let profile_c0 = shear.and_then(|sb| {
+        let pts: Vec<(f64, f64)> = sb
+            .scaling_points()
+            .iter()
+            .filter(|p| p.slope < fit.mu)
+            .map(|p| (p.slope, p.v_t0))
+            .collect();
+        crate::analysis::fit_ndt(&pts, fit.v_vib, MuMode::Fixed(fit.mu)).ok()
+    });
+    if let Some(p) = &profile_c0 {
+        j["c0_profiles"] = json_num(p.c);
+        j["c0_profiles_err"] = json_num(p.c_err);
+        j["n_points_profiles"] = p.n.into();
+    }
     let text = serde_json::to_string_pretty(&j).expect("plain JSON");
     write(dir, "fit.json", text.as_bytes(), &mut files)?;
 
     // Figures.
-    let mm = |r: f64| format!("r = {:.0} mm", r * 1e3);
+    let mm = |r: f64| format!("r = {} mm", (r * 1e4).round() / 10.0);
     let by_position = |v: fn(&crate::analysis::NdtPoint) -> f64| -> Vec<PointSet> {
         cfg.positions
             .iter()
@@ -367,12 +405,12 @@ fn write_outputs(
             .collect()
     };
     let fixed = matches!(mu, MuMode::Fixed(_));
-    let curve = |c: f64, c_err: f64, mu: f64, mu_err: f64, ok: bool| {
+    let curve = |c: f64, c_err: f64, mu: f64, mu_err: Option<f64>, ok: bool| {
         ok.then_some(NdtCurve {
             c,
             c_err,
             mu,
-            mu_err: (!fixed).then_some(mu_err),
+            mu_err,
             v_vib: fit.v_vib,
         })
     };
@@ -384,7 +422,13 @@ fn write_outputs(
             velocity: "v̄ₜ",
             efficiency: "c",
             sets: &bulk,
-            fit: curve(fit.c, fit.c_err, fit.mu, fit.mu_err, fit.valid),
+            fit: curve(
+                fit.c,
+                fit.c_err,
+                fit.mu,
+                (!fixed).then_some(fit.mu_err),
+                fit.valid,
+            ),
         },
     )?;
     files.extend([f.png, f.svg]);
@@ -396,7 +440,8 @@ fn write_outputs(
             velocity: "vₜ₀",
             efficiency: "c₀",
             sets: &surf,
-            fit: curve(fit.c0, fit.c0_err, fit.mu0, fit.mu0_err, fit.surface_valid),
+            // mu0 is held (fixed, or the bulk fit's).
+            fit: curve(fit.c0, fit.c0_err, fit.mu0, None, fit.surface_valid),
         },
     )?;
     files.extend([f.png, f.svg]);
@@ -437,20 +482,37 @@ fn write_outputs(
             &[PointSet::new("upper half of each profile", collapsed)],
         )?;
         files.extend([f.png, f.svg]);
-        let sets: Vec<PointSet> = cfg
-            .positions
-            .iter()
-            .map(|&r| {
-                PointSet::new(
-                    mm(r),
-                    sb.scaling_points()
-                        .iter()
-                        .filter(|p| (p.r - r).abs() < 1e-6)
-                        .map(|p| (p.slope, p.h_s_over_h))
-                        .collect(),
-                )
-            })
-            .collect();
+        // The velocity profiles sit at their own positions (the simulation's).
+        let mut rs: Vec<f64> = sb.scaling_points().iter().map(|p| p.r).collect();
+        rs.sort_by(f64::total_cmp);
+        rs.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
+        let per_r = |v: fn(&crate::analysis::shear_band::ScalingPoint) -> f64| -> Vec<PointSet> {
+            rs.iter()
+                .map(|&r| {
+                    PointSet::new(
+                        mm(r),
+                        sb.scaling_points()
+                            .iter()
+                            .filter(|p| (p.r - r).abs() < 1e-9)
+                            .map(|p| (p.slope, v(p)))
+                            .collect(),
+                    )
+                })
+                .collect()
+        };
+        let v_t0_sets = per_r(|p| p.v_t0);
+        let f = plots::velocity_vs_slope(
+            &dir.join("velocity_surface_profiles_vs_slope"),
+            &VelocitySlopeFigure {
+                title: "Surface velocity from the velocity profiles (paper Fig. 4f)",
+                velocity: "vₜ₀",
+                efficiency: "c₀",
+                sets: &v_t0_sets,
+                fit: profile_c0.and_then(|p| curve(p.c, p.c_err, fit.mu, None, true)),
+            },
+        )?;
+        files.extend([f.png, f.svg]);
+        let sets = per_r(|p| p.h_s_over_h);
         let f = plots::shear_band_thickness(
             &dir.join("shear_band_vs_slope"),
             "Shear band thickness (paper Fig. 4h)",
@@ -460,10 +522,13 @@ fn write_outputs(
         files.extend([f.png, f.svg]);
     }
     // Paths relative to the output directory.
-    Ok(files
-        .into_iter()
-        .map(|p| p.strip_prefix(dir).map(Path::to_path_buf).unwrap_or(p))
-        .collect())
+    Ok((
+        files
+            .into_iter()
+            .map(|p| p.strip_prefix(dir).map(Path::to_path_buf).unwrap_or(p))
+            .collect(),
+        profile_c0.map(|p| (p.c, p.c_err, p.n)),
+    ))
 }
 
 fn write(dir: &Path, name: &str, data: &[u8], files: &mut Vec<PathBuf>) -> Result<()> {

@@ -12,14 +12,14 @@
 //!   fits) and their streaming driver, shared by the analysis node and offline tools.
 //! - [`msgs`], [`cdr`], [`bag`]: the ROS 2 messages, their CDR encoding and rosbag2 MCAP
 //!   bags.
-//! - [`velprofile`], [`shear_band`]: the DEM's time-averaged internal velocity profiles
-//!   (paper Sec. IV B) and their Eq. (18)/(19) fits.
-//! - [`analysis_io`], [`plots`]: the input of the offline analysis (profile CSV files,
-//!   bags) and its figures (PNG, SVG).
+//! - [`velprofile`]: the DEM's time-averaged internal velocity profiles (paper
+//!   Sec. IV B); their Eq. (18)/(19) fits are in [`analysis::shear_band`].
+//! - [`analyze`], [`plots`]: `heapflow analyze` (offline analysis of bags and profile
+//!   CSV files, read by [`analysis::io`]) and its figures (PNG, SVG).
 //! - [`run`]: drives a scene from pile to bag; the CLI in `main.rs` is a thin adapter.
 
 pub mod analysis;
-pub mod analysis_io;
+pub mod analyze;
 pub mod bag;
 pub mod cdr;
 pub mod dem;
@@ -29,6 +29,5 @@ pub mod profiler;
 pub mod ros;
 pub mod run;
 pub mod scene;
-pub mod shear_band;
 pub mod sim;
 pub mod velprofile;

@@ -51,6 +51,40 @@ enum Command {
     },
     /// Print the scene keys (unit, default, range) as a Markdown table.
     SceneKeys,
+    /// The paper's analysis of a recorded run: slope, flux, depth-averaged and surface
+    /// velocity, NDT fits, shear band (DEM bags), with the paper's figures. Writes
+    /// flow.csv, fit.json and PNG/SVG plots into a new directory.
+    Analyze {
+        /// A bag directory (or .mcap file), or a profile CSV (see README).
+        input: PathBuf,
+        /// Output directory to create.
+        #[arg(long)]
+        out: PathBuf,
+        /// Flux geometry: planar (2D piles) or axisymmetric (3D piles, laboratory);
+        /// default: from the bag's scene.
+        #[arg(long)]
+        geometry: Option<String>,
+        /// Maximum vibration velocity A 2 pi f [m/s]; default: the bag's /vibration
+        /// (required for CSV input).
+        #[arg(long = "v-vib", value_name = "M_S")]
+        v_vib: Option<f64>,
+        /// mu in the NDT fits: `free` (fitted with c, the DEM convention; default) or a
+        /// value (e.g. tan theta_c, the laboratory convention).
+        #[arg(long)]
+        mu: Option<String>,
+        /// Analysis positions [mm], comma-separated (default: 10,20,30 for bags, scaled
+        /// to the disk; 5,15,25,35 for CSV).
+        #[arg(long = "positions-mm", value_delimiter = ',')]
+        positions_mm: Option<Vec<f64>>,
+        /// Flux integrand: signed (mass conservation; default) or absolute (Eq. 15's
+        /// |dh| literally).
+        #[arg(long = "flux-form")]
+        flux_form: Option<String>,
+        /// Paper time [s] from which estimates enter the fits (default 0, the end of
+        /// the ramp; a CSV's times count as paper time).
+        #[arg(long = "fit-start")]
+        fit_start: Option<f64>,
+    },
     /// Run the simulation node and the recorder on the ROS 2 graph; the bag is written
     /// from what the recorder receives over DDS.
     Launch {
@@ -446,6 +480,93 @@ fn record(bag: Option<PathBuf>, cfg: &heapflow::ros::launch::RecorderConfig) -> 
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
+fn analyze(
+    input: &Path,
+    out: &Path,
+    geometry: Option<String>,
+    v_vib: Option<f64>,
+    mu: Option<String>,
+    positions_mm: Option<Vec<f64>>,
+    flux_form: Option<String>,
+    fit_start: Option<f64>,
+) -> Result<()> {
+    use heapflow::analysis::MuMode;
+    let opts = heapflow::analyze::AnalyzeOptions {
+        geometry: geometry
+            .map(|g| g.parse().map_err(|e| anyhow::anyhow!("--geometry: {e}")))
+            .transpose()?,
+        v_vib: match v_vib {
+            Some(v) if !(v.is_finite() && v > 0.0) => bail!("--v-vib {v}: not a speed > 0 in m/s"),
+            v => v,
+        },
+        mu: match mu.as_deref() {
+            None => None,
+            Some("free") => Some(MuMode::Free),
+            Some(t) => match t.parse::<f64>() {
+                Ok(x) if x.is_finite() && x > 0.0 => Some(MuMode::Fixed(x)),
+                _ => bail!("--mu {t}: neither `free` nor a positive number"),
+            },
+        },
+        positions: match positions_mm {
+            Some(p) => {
+                if let Some(bad) = p.iter().find(|x| !(x.is_finite() && **x > 0.0)) {
+                    bail!("--positions-mm: {bad} is not a position > 0 mm");
+                }
+                Some(p.iter().map(|mm| mm * 1e-3).collect())
+            }
+            None => None,
+        },
+        flux_form: flux_form
+            .map(|f| f.parse().map_err(|e| anyhow::anyhow!("--flux-form: {e}")))
+            .transpose()?,
+        fit_start,
+    };
+    let r = heapflow::analyze::analyze(input, out, &opts)?;
+    let f = &r.fit;
+    eprintln!(
+        "{} scans, {} flow estimates at r = {:?} mm ({:?})",
+        r.scans,
+        r.estimates,
+        r.positions.iter().map(|x| x * 1e3).collect::<Vec<_>>(),
+        r.geometry
+    );
+    eprintln!(
+        "Eq. (1):  c  = {:.4} ± {:.4}, mu  = {:.3} ± {:.3} ({} points, |grad h| {:.3}..{:.3}, t {:.2}..{:.2} s, v_vib {:.1} mm/s)",
+        f.c,
+        f.c_err,
+        f.mu,
+        f.mu_err,
+        f.n_points,
+        f.slope_min,
+        f.slope_max,
+        f.t_start,
+        f.t_end,
+        f.v_vib * 1e3
+    );
+    if f.surface_valid {
+        eprintln!(
+            "Eq. (16): c0 = {:.4} ± {:.4}, mu0 = {:.3} ± {:.3} ({} points)",
+            f.c0, f.c0_err, f.mu0, f.mu0_err, f.n_points_surface
+        );
+    } else {
+        eprintln!(
+            "Eq. (16): not fitted ({} surface points)",
+            f.n_points_surface
+        );
+    }
+    if let Some((c0, e, n)) = r.c0_profiles {
+        eprintln!(
+            "Eq. (16) on the velocity profiles' v_t0 (Fig. 4f): c0 = {c0:.4} ± {e:.4} ({n} points)"
+        );
+    }
+    if let Some((a, a_err, n)) = r.a {
+        eprintln!("Eq. (19): a = {a:.2} ± {a_err:.2} ({n} profiles)");
+    }
+    eprintln!("wrote {} files into {}", r.files.len(), out.display());
+    Ok(())
+}
+
 fn sim(args: SimArgs) -> Result<()> {
     let mut scene = load_scene(args.scene.as_deref())?;
     apply_overrides(&mut scene, args.duration, args.seed)?;
@@ -614,6 +735,25 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
+        Some(Command::Analyze {
+            input,
+            out,
+            geometry,
+            v_vib,
+            mu,
+            positions_mm,
+            flux_form,
+            fit_start,
+        }) => analyze(
+            &input,
+            &out,
+            geometry,
+            v_vib,
+            mu,
+            positions_mm,
+            flux_form,
+            fit_start,
+        ),
         Some(Command::SceneKeys) => {
             print!("{}", heapflow::scene::markdown_table());
             Ok(())

@@ -1,4 +1,4 @@
-//! The input side of `heapflow analyze` (`heapflow::analysis_io`) as a user meets it:
+//! The input side of `heapflow analyze` (`heapflow::analysis::io`) as a user meets it:
 //! profile CSV files with every kind of mistake a hand-edited or foreign export has
 //! (each error must name line and column), CSV round trips, a bag that `heapflow sim`
 //! wrote read back, bag -> CSV, and bags that are not what analysis needs.
@@ -6,7 +6,7 @@
 mod common;
 
 use common::ScratchDir;
-use heapflow::analysis_io::{
+use heapflow::analysis::io::{
     Geometry, Input, InputError, InputPath, read_bag, read_profile_csv, write_profile_csv,
 };
 use heapflow::bag::{BagReader, BagWriter, Qos};

@@ -7,12 +7,12 @@
 mod common;
 
 use common::ScratchDir;
+use heapflow::analysis::shear_band::ShearBandAnalysis;
 use heapflow::analysis::{HALF_WINDOW_M, local_fit};
 use heapflow::bag::BagReader;
 use heapflow::dem::Dim2;
 use heapflow::msgs::{ProfileScan, VelocityProfile};
 use heapflow::scene::Scene;
-use heapflow::shear_band::ShearBandAnalysis;
 use heapflow::sim::{Output, Quiet, Simulation, Start};
 use std::process::Command;
 

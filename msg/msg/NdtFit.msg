@@ -13,9 +13,9 @@ float64 mu              # [1] bulk friction coefficient in Eq. (1) (fixed or fit
 float64 mu_err          # [1] its standard error (0 when fixed)
 float64 c0              # [1] surface conversion efficiency, Eq. (16) (paper: 0.11)
 float64 c0_err          # [1] its standard error
-float64 mu0             # [1] friction coefficient in Eq. (16) (fixed or fitted)
-float64 mu0_err         # [1] its standard error (0 when fixed)
-bool mu_fixed           # true: mu (and mu0) held at the given value; false: fitted with c
+float64 mu0             # [1] mu in Eq. (16): the fixed value, or (mu fitted) the bulk fit's mu, held as the paper does
+float64 mu0_err         # [1] its standard error (0: held)
+bool mu_fixed           # true: mu held at the given value; false: mu fitted with c in Eq. (1)
 uint32 n_points         # [1] (slope, v_mean) points in the bulk fit
 uint32 n_points_surface # [1] (slope, v_surface) points in the surface fit
 bool valid              # bulk fit converged with enough points

@@ -45,6 +45,15 @@ pub enum Geometry {
 }
 
 impl Geometry {
+    /// The geometry of a scene of `dimension` 2 (planar) or 3 (axisymmetric).
+    pub fn from_dimension(dimension: u8) -> Option<Geometry> {
+        match dimension {
+            2 => Some(Geometry::Planar),
+            3 => Some(Geometry::Axisymmetric),
+            _ => None,
+        }
+    }
+
     /// The `geometry` code of `FlowEstimate`.
     pub fn code(self) -> u8 {
         match self {

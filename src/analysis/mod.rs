@@ -13,7 +13,9 @@
 //! SI units throughout: [m], [s], [m/s].
 
 pub mod flux;
+pub mod io;
 pub mod ndt;
+pub mod shear_band;
 pub mod slope;
 pub mod stream;
 pub mod surface;

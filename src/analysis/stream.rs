@@ -514,26 +514,35 @@ impl NdtAccumulator {
         mode: MuMode,
     ) -> (NdtFit, Option<NdtFitError>, Option<NdtFitError>) {
         let in_window = |p: &&NdtPoint| self.window.is_none_or(|(a, b)| p.t >= a && p.t <= b);
-        let below_mu = |s: f64| match mode {
+        let below_mu = |s: f64, mode: MuMode| match mode {
             MuMode::Fixed(mu) => s < mu,
             MuMode::Free => true,
         };
-        let pick = |v: fn(&NdtPoint) -> f64| -> Vec<&NdtPoint> {
+        let pick = |v: fn(&NdtPoint) -> f64, mode: MuMode| -> Vec<&NdtPoint> {
             self.points
                 .iter()
                 .filter(in_window)
-                .filter(|p| v(p).is_finite() && below_mu(p.slope))
+                .filter(|p| v(p).is_finite() && below_mu(p.slope, mode))
                 .collect()
         };
-        let bulk = pick(|p| p.v_mean);
-        let surf = pick(|p| p.v_surface);
-        let run =
-            |pts: &[&NdtPoint], v: fn(&NdtPoint) -> f64| -> Result<super::NdtParams, NdtFitError> {
-                let xy: Vec<(f64, f64)> = pts.iter().map(|p| (p.slope, v(p))).collect();
-                fit_ndt(&xy, v_vib, mode)
-            };
-        let b = run(&bulk, |p| p.v_mean);
-        let s = run(&surf, |p| p.v_surface);
+        let run = |pts: &[&NdtPoint],
+                   v: fn(&NdtPoint) -> f64,
+                   mode: MuMode|
+         -> Result<super::NdtParams, NdtFitError> {
+            let xy: Vec<(f64, f64)> = pts.iter().map(|p| (p.slope, v(p))).collect();
+            fit_ndt(&xy, v_vib, mode)
+        };
+        let bulk = pick(|p| p.v_mean, mode);
+        let b = run(&bulk, |p| p.v_mean, mode);
+        // The paper's procedure (Sec. IV A): mu is found from the bulk flow and then
+        // held for every other fit, so with a free mu the surface fit takes the bulk's.
+        // (The surface data alone rarely reach close enough to mu to pin it down.)
+        let surface_mode = match (mode, &b) {
+            (MuMode::Free, Ok(f)) => MuMode::Fixed(f.mu),
+            _ => mode,
+        };
+        let surf = pick(|p| p.v_surface, surface_mode);
+        let s = run(&surf, |p| p.v_surface, surface_mode);
         let used = bulk.iter().chain(surf.iter());
         let (mut t0, mut t1, mut s0, mut s1) = (
             f64::INFINITY,

@@ -6,14 +6,21 @@
 //! surface velocity per analysis position) once per profile, published as soon as the
 //! later profiles it needs have arrived, and `/ndt_fit` (`heapflow_msgs/msg/NdtFit`), the
 //! NDT model refitted to everything gathered so far every `fit_interval_s` of profile
-//! time and once more at the end.
+//! time and once more at the end. For DEM runs it also subscribes to `/velocity_profile`
+//! and publishes `/shear_band` (`heapflow_msgs/msg/ShearBand`: Eq. (18) per position,
+//! Eq. (19) over all profiles so far), with the slopes taken from the profile scan of
+//! the same stamp.
 
 use super::{publisher, spawn_spinner, subscription};
-use crate::analysis::{FlowAnalyzer, FlowConfig, FluxForm, Geometry, MuMode, NdtAccumulator};
-use crate::msgs::{FlowEstimate, NdtFit, ProfileScan, VibrationState};
+use crate::analysis::shear_band::ShearBandAnalysis;
+use crate::analysis::{
+    FlowAnalyzer, FlowConfig, FluxForm, Geometry, MuMode, NdtAccumulator, local_fit,
+};
+use crate::msgs::{FlowEstimate, NdtFit, ProfileScan, ShearBand, VelocityProfile, VibrationState};
 use anyhow::{Context as _, Result, bail};
 use ros2_client::ros2::LogLevel;
 use ros2_client::{Context, Node, NodeName, NodeOptions, Publisher, Subscription};
+use std::collections::VecDeque;
 use std::thread::JoinHandle;
 
 /// The node's name on the graph.
@@ -22,6 +29,10 @@ pub const NODE_NAME: &str = "heapflow_analysis";
 pub const FLOW_TOPIC: &str = crate::run::topics::FLOW;
 /// The NDT fit topic.
 pub const NDT_FIT_TOPIC: &str = crate::run::topics::NDT_FIT;
+/// The shear band topic.
+pub const SHEAR_BAND_TOPIC: &str = crate::run::topics::SHEAR_BAND;
+/// Recent scans kept to give a velocity profile its slopes [1]: 1 s at 50 Hz.
+const RECENT_SCANS: usize = 50;
 
 /// The node's parameters (section `heapflow_analysis` of a launch file).
 #[derive(Clone, Debug, PartialEq)]
@@ -43,6 +54,10 @@ pub struct AnalysisConfig {
     /// [s] paper time from which estimates enter the fits (key `fit_start_s`, default
     /// 0: the end of the vibration ramp).
     pub fit_start: f64,
+    /// [m] grain diameter d for the h > 5 d rule of the shear-band fits (key
+    /// `grain_diameter_mm`); default: the launch file's `heapflow_sim` scene. Without
+    /// it, `/velocity_profile` is not analysed (and a warning says so).
+    pub grain_diameter: Option<f64>,
 }
 
 impl Default for AnalysisConfig {
@@ -56,6 +71,7 @@ impl Default for AnalysisConfig {
             v_vib: None,
             fit_interval: 0.5,
             fit_start: 0.0,
+            grain_diameter: None,
         }
     }
 }
@@ -71,6 +87,11 @@ impl AnalysisConfig {
         let sim = super::launch::node_params(&doc, crate::scene::DEFAULT_NODE_NAME, origin)
             .ok()
             .flatten();
+        if sim.is_some()
+            && let Ok(scene) = crate::scene::Scene::from_yaml_str(text, origin)
+        {
+            cfg.grain_diameter = Some(scene.grain.diameter_mm * 1e-3);
+        }
         if let Some(d) = sim
             .and_then(|m| m.get("dimension"))
             .and_then(|v| v.as_i64())
@@ -139,6 +160,7 @@ impl AnalysisConfig {
                     Some(x) => cfg.fit_interval = x,
                     None => bail!("{}: {v:?} is not a positive time in s", key(name)),
                 },
+                "grain_diameter_mm" => cfg.grain_diameter = Some(length_mm(name, v)?),
                 "fit_start_s" => match num(v) {
                     Some(x) => cfg.fit_start = x,
                     None => bail!("{}: {v:?} is not a time in s", key(name)),
@@ -146,7 +168,7 @@ impl AnalysisConfig {
                 other => bail!(
                     "{origin}: key `{NODE_NAME}.{other}`: unknown key (known: positions_mm, \
                      half_window_mm, geometry, flux_form, mu, v_vib_mm_s, fit_interval_s, \
-                     fit_start_s)"
+                     fit_start_s, grain_diameter_mm)"
                 ),
             }
         }
@@ -165,6 +187,18 @@ pub struct AnalysisNode {
     vibration: Subscription<VibrationState>,
     flow: Publisher<FlowEstimate>,
     ndt_fit: Publisher<NdtFit>,
+    velocity_profiles: Subscription<VelocityProfile>,
+    shear_band: Publisher<ShearBand>,
+    shear: Option<ShearBandAnalysis>,
+    /// The latest scans, for the slopes of a velocity profile of the same stamp.
+    recent: VecDeque<ProfileScan>,
+    /// Velocity profiles whose scan has not arrived yet.
+    pending_vp: VecDeque<VelocityProfile>,
+    /// `/shear_band` messages published.
+    pub shear_bands: u64,
+    /// `/velocity_profile` messages received.
+    pub velocity_profiles_received: u64,
+    warned_no_d: bool,
     cfg: AnalysisConfig,
     analyzer: FlowAnalyzer,
     fits: NdtAccumulator,
@@ -198,6 +232,12 @@ impl AnalysisNode {
         let vibration = subscription(&mut node, crate::run::topics::VIBRATION)?;
         let flow = publisher(&mut node, FLOW_TOPIC)?;
         let ndt_fit = publisher(&mut node, NDT_FIT_TOPIC)?;
+        let velocity_profiles = subscription(&mut node, crate::run::topics::VELOCITY_PROFILE)?;
+        let shear_band = publisher(&mut node, SHEAR_BAND_TOPIC)?;
+        let shear = match cfg.grain_diameter {
+            Some(d) => Some(ShearBandAnalysis::new(d).map_err(anyhow::Error::msg)?),
+            None => None,
+        };
         let spinner = Some(spawn_spinner(&mut node)?);
         let fits = NdtAccumulator::new().with_time_window(cfg.fit_start, f64::INFINITY);
         Ok(AnalysisNode {
@@ -207,6 +247,14 @@ impl AnalysisNode {
             vibration,
             flow,
             ndt_fit,
+            velocity_profiles,
+            shear_band,
+            shear,
+            recent: VecDeque::with_capacity(RECENT_SCANS + 1),
+            pending_vp: VecDeque::new(),
+            shear_bands: 0,
+            velocity_profiles_received: 0,
+            warned_no_d: false,
             cfg,
             analyzer,
             fits,
@@ -308,6 +356,10 @@ impl AnalysisNode {
         {
             n += 1;
             self.received += 1;
+            self.recent.push_back(scan.clone());
+            if self.recent.len() > RECENT_SCANS {
+                self.recent.pop_front();
+            }
             match self.analyzer.push(&scan) {
                 Ok(flows) => self.publish_flows(flows)?,
                 Err(e) => {
@@ -320,12 +372,81 @@ impl AnalysisNode {
                 }
             }
         }
+        while let Some((vp, _)) = self
+            .velocity_profiles
+            .take()
+            .map_err(|e| anyhow::anyhow!("reading /velocity_profile: {e:?}"))?
+        {
+            self.velocity_profiles_received += 1;
+            self.pending_vp.push_back(vp);
+        }
+        self.analyse_velocity_profiles(false)?;
         Ok(n)
+    }
+
+    /// Fits the velocity profiles whose scan (same stamp) has arrived; with `end`, the
+    /// rest are dropped with a warning (their scan never came).
+    fn analyse_velocity_profiles(&mut self, end: bool) -> Result<()> {
+        while let Some(vp) = self.pending_vp.front() {
+            let t = vp.header.stamp.as_secs_f64();
+            let scan = self
+                .recent
+                .iter()
+                .rev()
+                .find(|s| (s.header.stamp.as_secs_f64() - t).abs() < 1e-6);
+            let newest = self.recent.back().map(|s| s.header.stamp.as_secs_f64());
+            let Some(scan) = scan else {
+                // Wait for the scan unless newer ones came already (or the stream ended).
+                if end || newest.is_some_and(|n| n > t + 0.5) {
+                    let vp = self.pending_vp.pop_front().expect("front exists");
+                    self.log(
+                        LogLevel::Warn,
+                        &format!(
+                            "no /profile stamped {} s for the velocity profile of that stamp; \
+                             not analysed",
+                            vp.header.stamp.as_secs_f64()
+                        ),
+                    );
+                    continue;
+                }
+                return Ok(());
+            };
+            let slopes: Vec<f64> =
+                vp.r.iter()
+                    .map(|&r| {
+                        let f = local_fit(scan, r as f64, self.cfg.flow.half_window);
+                        if f.valid { f.slope } else { f64::NAN }
+                    })
+                    .collect();
+            let vp = self.pending_vp.pop_front().expect("front exists");
+            let Some(shear) = self.shear.as_mut() else {
+                if !self.warned_no_d {
+                    self.warned_no_d = true;
+                    self.log(
+                        LogLevel::Warn,
+                        "velocity profiles arrive but the grain diameter is unknown (set \
+                         grain_diameter_mm): /shear_band is not published",
+                    );
+                }
+                continue;
+            };
+            match shear.add(&vp, &slopes) {
+                Ok(msg) => {
+                    self.shear_band
+                        .publish(msg)
+                        .map_err(|e| anyhow::anyhow!("publishing /shear_band: {e:?}"))?;
+                    self.shear_bands += 1;
+                }
+                Err(e) => self.log(LogLevel::Warn, &format!("velocity profile refused: {e}")),
+            }
+        }
+        Ok(())
     }
 
     /// End of the stream: publishes the estimates still waiting for later profiles
     /// (their flux or surface velocity invalid where those never came) and a last fit.
     pub fn flush(&mut self) -> Result<()> {
+        self.analyse_velocity_profiles(true)?;
         let rest = self.analyzer.finish();
         // A burst of a dozen messages could overrun a shallow reader (`ros2 topic echo`
         // keeps 5); spaced out, a consumer that keeps up with 50 Hz keeps up with them.

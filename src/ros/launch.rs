@@ -374,23 +374,36 @@ impl Nodes {
             let mut analysis = None;
             if let Some(a) = &self.analysis {
                 let mut a = a.lock().unwrap();
-                if !flushed && a.received == published.profile {
+                if !flushed
+                    && a.received == published.profile
+                    && a.velocity_profiles_received == published.velocity_profile
+                {
                     a.flush()?;
                     flushed = true;
                 }
-                analysis = Some((a.analysed + a.rejected, a.analysed, a.fits_published));
+                analysis = Some((
+                    a.analysed + a.rejected,
+                    a.analysed,
+                    a.fits_published,
+                    a.shear_bands,
+                ));
             }
-            let analysed = analysis.is_none_or(|(n, _, _)| flushed && n == published.profile);
+            let analysed = analysis.is_none_or(|(n, ..)| flushed && n == published.profile);
             let (recorded, missing) = match &self.recorder {
                 Some(r) => {
                     let r = r.lock().unwrap();
                     let got = r.received();
-                    let (flow, fit) = (r.received_flow(), r.received_ndt_fit());
+                    let (flow, fit, sb) = (
+                        r.received_flow(),
+                        r.received_ndt_fit(),
+                        r.received_shear_band(),
+                    );
                     let done = got == *published
-                        && analysis.is_none_or(|(_, f, n)| flushed && flow == f && fit == n);
+                        && analysis
+                            .is_none_or(|(_, f, n, b)| flushed && flow == f && fit == n && sb == b);
                     (
                         done,
-                        format!("recorded {got:?}, {flow} /flow and {fit} /ndt_fit"),
+                        format!("recorded {got:?}, {flow} /flow, {fit} /ndt_fit, {sb} /shear_band"),
                     )
                 }
                 None => (true, String::new()),
@@ -407,7 +420,7 @@ impl Nodes {
                     None => String::new(),
                 };
                 let sent = match analysis {
-                    Some((_, f, n)) => format!("{f} /flow and {n} /ndt_fit"),
+                    Some((_, f, n, b)) => format!("{f} /flow, {n} /ndt_fit, {b} /shear_band"),
                     None => "no analysis".to_string(),
                 };
                 bail!("messages were lost: published {published:?}, {sent}; {missing}{held}");

@@ -15,8 +15,8 @@ use super::foreign::{
 use super::{READER_DEPTH, spawn_spinner, subscription};
 use crate::bag::{self, BagSummary, BagWriter, TopicHandle, Untyped};
 use crate::msgs::{
-    Clock, FlowEstimate, NdtFit, PointCloud2, ProfileScan, RosMessage, ShearBand,
-    VelocityProfile, VibrationState,
+    Clock, FlowEstimate, NdtFit, PointCloud2, ProfileScan, RosMessage, ShearBand, VelocityProfile,
+    VibrationState,
 };
 use crate::ros::sim_node::Published;
 use crate::run::topics;
@@ -381,12 +381,14 @@ impl Recorder {
         self.bag.dir()
     }
 
-    /// Publishers matched on `/flow` and on `/ndt_fit` (the fewer of the two).
+    /// Publishers matched on each of the analysis node's topics (`/flow`, `/ndt_fit`,
+    /// `/shear_band`): the fewest.
     pub fn flow_publishers(&self) -> usize {
         self.flow
             .sub
             .get_publisher_count(&self.node)
             .min(self.ndt_fit.sub.get_publisher_count(&self.node))
+            .min(self.shear_band.sub.get_publisher_count(&self.node))
     }
 
     /// `/ndt_fit` messages recorded so far.

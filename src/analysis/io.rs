@@ -633,26 +633,7 @@ fn header_x_mm(x_min: f32, x_increment: f32, pixels: usize) -> Vec<String> {
 // ---------------------------------------------------------------------------------
 // Bags
 
-/// How the flux of Eq. (15) is to be integrated: the paper's axisymmetric form (3D
-/// piles, the experiment) or its planar analogue (2D DEM piles).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Geometry {
-    /// 2D DEM piles (disks in the x-z plane): q = 1/dt int_0^x |dh| dx'.
-    Planar,
-    /// 3D piles and the experiment: q = 1/(r dt) int_0^r |dh| r' dr'.
-    Axisymmetric,
-}
-
-impl Geometry {
-    /// The geometry of a scene of `dimension` 2 or 3.
-    pub fn from_dimension(dimension: u8) -> Option<Geometry> {
-        match dimension {
-            2 => Some(Geometry::Planar),
-            3 => Some(Geometry::Axisymmetric),
-            _ => None,
-        }
-    }
-}
+pub use super::Geometry;
 
 /// The drive of the disk over a stretch of the run in which it did not change.
 #[derive(Debug, Clone, Copy, PartialEq)]
