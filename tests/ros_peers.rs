@@ -734,6 +734,18 @@ fn launch_loses_nothing_in_a_60_s_run() {
         profiles,
         "/flow, one per profile\n{printed}"
     );
+    assert_eq!(
+        count("/shear_band"),
+        profiles - 1,
+        "/shear_band, one per velocity profile\n{printed}"
+    );
+    // /ndt_fit every 0.5 s of profile time (the first at the first estimate) and once
+    // at the end of the stream.
+    let fits = count("/ndt_fit");
+    assert!(
+        (ms / 500..=ms / 500 + 2).contains(&fits),
+        "/ndt_fit: {fits}\n{printed}"
+    );
 }
 
 /// `list_parameters` answers clients of both request framings with every scene key

@@ -31,8 +31,10 @@ pub const FLOW_TOPIC: &str = crate::run::topics::FLOW;
 pub const NDT_FIT_TOPIC: &str = crate::run::topics::NDT_FIT;
 /// The shear band topic.
 pub const SHEAR_BAND_TOPIC: &str = crate::run::topics::SHEAR_BAND;
-/// Recent scans kept to give a velocity profile its slopes [1]: 1 s at 50 Hz.
-const RECENT_SCANS: usize = 50;
+/// Recent scans kept to give a velocity profile its slopes [1]: 10 s at 50 Hz, so a
+/// simulation far faster than real time, whose profiles and velocity profiles arrive in
+/// large batches on two readers, still finds each pair.
+const RECENT_SCANS: usize = 500;
 
 /// The node's parameters (section `heapflow_analysis` of a launch file).
 #[derive(Clone, Debug, PartialEq)]
@@ -349,17 +351,32 @@ impl AnalysisNode {
             self.last_vibration = Some(v);
         }
         let mut n = 0;
-        while let Some((scan, _)) = self
-            .profiles
-            .take()
-            .map_err(|e| anyhow::anyhow!("reading /profile: {e:?}"))?
-        {
+        // One profile at a time, taking the velocity profiles in between: the two
+        // topics arrive on separate readers, and a long batch of one would push the
+        // other's partners out of `recent`.
+        loop {
+            while let Some((vp, _)) = self
+                .velocity_profiles
+                .take()
+                .map_err(|e| anyhow::anyhow!("reading /velocity_profile: {e:?}"))?
+            {
+                self.velocity_profiles_received += 1;
+                self.pending_vp.push_back(vp);
+            }
+            let Some((scan, _)) = self
+                .profiles
+                .take()
+                .map_err(|e| anyhow::anyhow!("reading /profile: {e:?}"))?
+            else {
+                break;
+            };
             n += 1;
             self.received += 1;
             self.recent.push_back(scan.clone());
             if self.recent.len() > RECENT_SCANS {
                 self.recent.pop_front();
             }
+            self.analyse_velocity_profiles(false)?;
             match self.analyzer.push(&scan) {
                 Ok(flows) => self.publish_flows(flows)?,
                 Err(e) => {
@@ -371,14 +388,6 @@ impl AnalysisNode {
                     );
                 }
             }
-        }
-        while let Some((vp, _)) = self
-            .velocity_profiles
-            .take()
-            .map_err(|e| anyhow::anyhow!("reading /velocity_profile: {e:?}"))?
-        {
-            self.velocity_profiles_received += 1;
-            self.pending_vp.push_back(vp);
         }
         self.analyse_velocity_profiles(false)?;
         Ok(n)
@@ -394,10 +403,11 @@ impl AnalysisNode {
                 .iter()
                 .rev()
                 .find(|s| (s.header.stamp.as_secs_f64() - t).abs() < 1e-6);
-            let newest = self.recent.back().map(|s| s.header.stamp.as_secs_f64());
+            let oldest = self.recent.front().map(|s| s.header.stamp.as_secs_f64());
             let Some(scan) = scan else {
-                // Wait for the scan unless newer ones came already (or the stream ended).
-                if end || newest.is_some_and(|n| n > t + 0.5) {
+                // Wait for the scan, unless it is older than every scan kept (it came
+                // and went, or never came) or the stream ended.
+                if end || oldest.is_some_and(|o| t < o) {
                     let vp = self.pending_vp.pop_front().expect("front exists");
                     self.log(
                         LogLevel::Warn,
