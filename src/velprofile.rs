@@ -387,27 +387,18 @@ impl VelocityProfiler {
 /// The least-squares line through the occupied slots' maxima: (height at the column
 /// centre, slope) [d], [1]. One occupied slot: flat at its top; none: `None`.
 fn surface_line(slot_top: &[f64], hw: f64, width: f64) -> Option<(f64, f64)> {
-    let (mut n, mut su, mut sh, mut suu, mut suh) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    for (s, &t) in slot_top.iter().enumerate() {
-        if t.is_finite() {
-            let u = -hw + (s as f64 + 0.5) * width;
-            n += 1.0;
-            su += u;
-            sh += t;
-            suu += u * u;
-            suh += u * t;
-        }
+    let pts = || {
+        slot_top
+            .iter()
+            .enumerate()
+            .map(move |(s, &t)| (-hw + (s as f64 + 0.5) * width, t))
+    };
+    match crate::analysis::linear_fit(pts()) {
+        // The line's value at u = 0.
+        Some((b, a, _)) => Some((a, b)),
+        // One occupied slot: flat at its top.
+        None => pts().find(|p| p.1.is_finite()).map(|p| (p.1, 0.0)),
     }
-    if n == 0.0 {
-        return None;
-    }
-    let vuu = suu - su * su / n;
-    if n < 2.0 || vuu <= 0.0 {
-        return Some((sh / n, 0.0));
-    }
-    let b = (suh - su * sh / n) / vuu;
-    // The line's value at u = 0.
-    Some(((sh - b * su) / n, b))
 }
 
 #[cfg(test)]

@@ -334,6 +334,9 @@ pub fn fit_profile(vp: &VelocityProfile, k: usize, grain_diameter: f64) -> Profi
     }
 }
 
+/// [1] Largest relative standard error of h_s for a profile to enter Eq. (19).
+pub const MAX_REL_ERR_H_S: f64 = 0.5;
+
 /// One point of Eq. (19) (Fig. 4f-4h).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ScalingPoint {
@@ -421,7 +424,12 @@ impl ShearBandAnalysis {
                     msg.h_s.push(f.h_s as f32);
                     msg.h_s_over_h.push((f.h_s / pf.height) as f32);
                     msg.valid.push(true);
-                    if slope.is_finite() {
+                    // A profile whose decay the upper half cannot resolve (h_s far
+                    // above h, or h_s known to no better than half its value) would
+                    // dominate the least-squares line of Eq. (19); it is fitted and
+                    // published, but kept out of a.
+                    let resolved = f.h_s < pf.height && f.h_s_err < MAX_REL_ERR_H_S * f.h_s;
+                    if slope.is_finite() && resolved {
                         self.scaling.push(ScalingPoint {
                             t,
                             r: pf.r,
