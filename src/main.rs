@@ -125,6 +125,10 @@ enum Command {
         /// Wait (up to 10 s) for this many /profile subscribers before playing.
         #[arg(long, default_value_t = 0)]
         wait_for_subscribers: usize,
+        /// Only these topics, comma-separated (default: all), e.g.
+        /// /profile,/vibration,/clock to analyse a bag that holds an analysis already.
+        #[arg(long, value_delimiter = ',')]
+        topics: Vec<String>,
     },
     /// Read or change a parameter of a running node, as `ros2 param get|set` does.
     Param {
@@ -721,9 +725,11 @@ fn run(cli: Cli) -> Result<()> {
             bag,
             rate,
             wait_for_subscribers,
+            topics,
         }) => {
             let ctx = RosEnv::from_env()?.context()?;
             let opts = heapflow::ros::player::PlayOptions {
+                topics,
                 rate,
                 wait_for_subscribers,
             };

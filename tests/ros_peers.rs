@@ -941,3 +941,66 @@ fn launch_file_chooses_the_nodes() {
     let log = std::fs::read_to_string(dir.path().join("launch.log")).unwrap();
     assert!(!log.contains("heapflow_analysis published"), "{log}");
 }
+
+/// `heapflow play` republishes a recorded bag with its timing (scaled by `--rate`) so
+/// the analysis node analyses a recorded run: a recorder on the graph gets every
+/// profile played and a /flow for each, stamped like the profile.
+#[test]
+fn play_feeds_a_recorded_run_to_the_analysis_node() {
+    let dir = ScratchDir::new("ros_play");
+    let out = run_in_netns(
+        dir.path(),
+        r#"
+        "$HEAPFLOW" sim "$REPO/launch_configs/default.yaml" --duration 0.5 --quiet \
+            --out "$DIR/src" > "$DIR/sim.log" 2>&1; echo sim=$?
+        "$HEAPFLOW" record --bag-dir "$DIR/rec" > "$DIR/record.log" 2>&1 & R=$!
+        "$HEAPFLOW" analysis-node "$REPO/launch_configs/default.yaml" > "$DIR/analysis.log" 2>&1 & A=$!
+        peer nodes --until heapflow_analysis --timeout 30 > /dev/null; echo nodes=$?
+        sleep 1
+        t0=$(date +%s.%N)
+        "$HEAPFLOW" play "$DIR/src" --rate 2 --wait-for-subscribers 2 \
+            --topics /profile,/vibration,/clock > "$DIR/play.log" 2>&1; echo play=$?
+        t1=$(date +%s.%N)
+        awk "BEGIN { print $t1 - $t0 }" > "$DIR/wall"
+        sleep 1; kill -INT $A; wait $A; echo analysis=$?
+        sleep 1; kill -INT $R; wait $R; echo record=$?
+        "#,
+    );
+    let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
+    for name in ["sim", "nodes", "play", "analysis", "record"] {
+        assert_eq!(rc(&out, name), 0, "{name}\n{}", ctx());
+    }
+    // 0.75 s of bag (ramp + 0.5 s) at twice the speed: at least 0.37 s of wall time.
+    let wall: f64 = std::fs::read_to_string(dir.path().join("wall"))
+        .unwrap()
+        .trim()
+        .parse()
+        .unwrap();
+    assert!(
+        (0.37..10.0).contains(&wall),
+        "played in {wall} s\n{}",
+        ctx()
+    );
+    let (ok, printed, v) = common::bag_readers(&dir.path().join("rec"), &dir.path().join("r.json"));
+    assert!(ok, "{printed}");
+    let profiles = 1 + (RAMP_MS + 500) * 50 / 1000;
+    let count = |t: &str| v["topics"][t]["mcap"]["count"].as_u64().unwrap_or(0);
+    assert_eq!(count("/profile"), profiles, "{printed}");
+    assert_eq!(
+        count("/flow"),
+        profiles,
+        "a /flow for every profile played\n{printed}"
+    );
+    assert_eq!(
+        v["topics"]["/flow"]["mcap"]["first_stamp"], v["topics"]["/profile"]["mcap"]["first_stamp"],
+        "{printed}"
+    );
+    assert_eq!(
+        v["topics"]["/flow"]["mcap"]["last_stamp"], v["topics"]["/profile"]["mcap"]["last_stamp"],
+        "{printed}"
+    );
+    assert!(
+        v["topics"].get("/velocity_profile").is_none(),
+        "--topics left it out: {printed}"
+    );
+}

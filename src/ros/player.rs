@@ -79,8 +79,11 @@ impl AnyPub {
 }
 
 /// Options of a replay.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 pub struct PlayOptions {
+    /// Only these topics (empty: all). E.g. `/profile`, `/vibration`, `/clock`, to run
+    /// the analysis node on a bag that already holds an analysis.
+    pub topics: Vec<String>,
     /// Speed factor: 2 plays twice as fast as recorded.
     pub rate: f64,
     /// Before playing, wait (up to 10 s) until `/profile` has this many subscribers.
@@ -93,18 +96,30 @@ pub fn play(ctx: &Context, bag: &Path, opts: &PlayOptions, stop: &AtomicBool) ->
         bail!("--rate must be a positive number, got {}", opts.rate);
     }
     let reader = BagReader::open(bag)?;
+    for t in &opts.topics {
+        if reader.topic(t).is_err() {
+            let have: Vec<&str> = reader.topics().iter().map(|t| t.name.as_str()).collect();
+            bail!(
+                "{}: no topic {t} (it has {})",
+                bag.display(),
+                have.join(", ")
+            );
+        }
+    }
+    let wanted = |name: &str| opts.topics.is_empty() || opts.topics.iter().any(|t| t == name);
     let mut node = ctx.new_node(
         NodeName::new("/", NODE_NAME).map_err(|e| anyhow::anyhow!("{e:?}"))?,
         NodeOptions::new().enable_rosout(true),
     )?;
     let mut pubs = Vec::new();
-    for t in reader.topics() {
+    for t in reader.topics().iter().filter(|t| wanted(&t.name)) {
         pubs.push((
             t.name.clone(),
             AnyPub::new(&mut node, &t.name, &t.type_name)?,
         ));
     }
     let synth_clock = if reader.topics().iter().any(|t| t.name == "/clock") {
+        // Recorded (played, or left out on purpose with --topics).
         None
     } else {
         Some(publisher::<Clock>(&mut node, "/clock")?)
@@ -123,7 +138,10 @@ pub fn play(ctx: &Context, bag: &Path, opts: &PlayOptions, stop: &AtomicBool) ->
             std::thread::sleep(Duration::from_millis(10));
         }
     }
-    let mut msgs: Vec<_> = reader.messages().collect::<Result<Vec<_>, _>>()?;
+    let mut msgs: Vec<_> = reader
+        .messages()
+        .filter(|m| m.as_ref().map_or(true, |m| wanted(&m.topic)))
+        .collect::<Result<Vec<_>, _>>()?;
     msgs.sort_by_key(|m| m.log_time_ns);
     let t_first = msgs.first().map_or(0, |m| m.log_time_ns);
     let wall0 = Instant::now();
