@@ -16,11 +16,13 @@
 //!   Sec. IV B); their Eq. (18)/(19) fits are in [`analysis::shear_band`].
 //! - [`analyze`], [`plots`]: `heapflow analyze` (offline analysis of bags and profile
 //!   CSV files, read by [`analysis::io`]) and its figures (PNG, SVG).
-//! - [`run`]: drives a scene from pile to bag; the CLI in `main.rs` is a thin adapter.
+//! - [`run`]: drives a scene from pile to bag; [`bench`] times its vibration phase;
+//!   the CLI in `main.rs` is a thin adapter.
 
 pub mod analysis;
 pub mod analyze;
 pub mod bag;
+pub mod bench;
 pub mod cdr;
 pub mod dem;
 pub mod msgs;

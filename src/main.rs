@@ -51,6 +51,25 @@ enum Command {
     },
     /// Print the scene keys (unit, default, range) as a Markdown table.
     SceneKeys,
+    /// Time a scene's vibration phase from its settled pile (cached, so only the first
+    /// bench of a pile settles it): grains, contacts, particle-steps/s, wall seconds per
+    /// simulated second, the per-stage split and peak memory.
+    Bench {
+        /// Scene or launch file.
+        scene: PathBuf,
+        /// Steps to time.
+        #[arg(long, default_value_t = 2000)]
+        steps: u64,
+        /// Worker threads (default: one per core).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+        /// Pile cache directory (default: $HEAPFLOW_CACHE_DIR, else ~/.cache/heapflow).
+        #[arg(long)]
+        cache_dir: Option<PathBuf>,
+    },
     /// The paper's analysis of a recorded run: slope, flux, depth-averaged and surface
     /// velocity, NDT fits, shear band (DEM bags), with the paper's figures. Writes
     /// flow.csv, fit.json and PNG/SVG plots into a new directory.
@@ -760,6 +779,27 @@ fn run(cli: Cli) -> Result<()> {
             flux_form,
             fit_start,
         ),
+        Some(Command::Bench {
+            scene,
+            steps,
+            threads,
+            json,
+            cache_dir,
+        }) => {
+            let sc = load_scene(Some(&scene))?;
+            let opts = heapflow::bench::BenchOptions {
+                steps,
+                threads,
+                cache_dir: cache_dir.unwrap_or_else(heapflow::bench::default_cache_dir),
+            };
+            let r = heapflow::bench::bench(&sc, &scene.display().to_string(), &opts)?;
+            if json {
+                println!("{}", serde_json::to_string(&r).expect("plain JSON"));
+            } else {
+                println!("{}", r.text());
+            }
+            Ok(())
+        }
         Some(Command::SceneKeys) => {
             print!("{}", heapflow::scene::markdown_table());
             Ok(())

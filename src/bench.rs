@@ -1,0 +1,260 @@
+//! `heapflow bench`: the price of a scene. Runs its vibration phase from a settled pile
+//! for a number of steps, outputs produced as in a real run but not written anywhere,
+//! and reports particle-steps per second, the real-time factor, the per-stage split
+//! and peak memory. Settled piles are cached on disk, keyed by the scene's pile
+//! fingerprint, so repeated benches (other thread counts, other step counts, other
+//! vibration settings) do not settle again.
+
+use crate::dem::dim::{Dim, Dim2, Dim3};
+use crate::scene::Scene;
+use crate::sim::{Quiet, Simulation, Start, pile_fingerprint};
+use anyhow::{Context as _, Result, bail};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Options of a bench.
+#[derive(Clone, Debug)]
+pub struct BenchOptions {
+    /// Steps of the vibration phase to time (after the ramp has started).
+    pub steps: u64,
+    /// Worker threads (0: one per core).
+    pub threads: usize,
+    /// Where settled piles are cached.
+    pub cache_dir: PathBuf,
+}
+
+/// Seconds spent in each stage of the step pipeline.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct Stages {
+    /// [s] displacement checks and neighbour-list rebuilds.
+    pub neighbours: f64,
+    /// [s] contact forces.
+    pub forces: f64,
+    /// [s] both halves of the integration, base drive included.
+    pub integration: f64,
+    /// [s] grains leaving the disk (the boundary stage).
+    pub base: f64,
+    /// [s] blow-up checks.
+    pub checks: f64,
+    /// [s] simulated instruments (profiles, vibration state, velocity profiles).
+    pub output: f64,
+}
+
+/// What a bench measured.
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchReport {
+    /// The scene file.
+    pub scene: String,
+    /// 2 or 3.
+    pub dimension: u8,
+    /// Free grains at the start of the timed steps.
+    pub grains: usize,
+    /// Free grains at the end.
+    pub grains_at_end: usize,
+    /// Pairs in contact at the end (non-zero tangential history).
+    pub contacts: usize,
+    /// Neighbour-list entries at the end.
+    pub neighbour_pairs: usize,
+    /// Steps timed.
+    pub steps: u64,
+    /// [s] simulated time per step.
+    pub dt_s: f64,
+    /// [s] wall time of the timed steps.
+    pub wall_s: f64,
+    /// Free grains × steps / wall seconds (grains counted at the start).
+    pub particle_steps_per_s: f64,
+    /// Wall seconds per simulated second (below 1: faster than real time).
+    pub wall_s_per_sim_s: f64,
+    /// Worker threads.
+    pub threads: usize,
+    /// Neighbour-list rebuilds during the timed steps.
+    pub rebuilds: u64,
+    /// The per-stage split of the timed steps.
+    pub stages: Stages,
+    /// [MiB] peak resident memory of the process (VmHWM), if the OS says.
+    pub peak_memory_mib: Option<f64>,
+    /// Whether the pile came from the cache.
+    pub pile_cached: bool,
+    /// The cached pile file.
+    pub pile_path: String,
+}
+
+/// The cache file of a scene's settled pile: its name is a hash of the pile
+/// fingerprint (every key the pile depends on), so any change to those settles anew.
+pub fn pile_cache_path(scene: &Scene, cache_dir: &Path) -> PathBuf {
+    // FNV-1a: stable across runs and platforms (std's hasher is not).
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for (k, v) in pile_fingerprint(scene) {
+        for b in k.bytes().chain([b'=']).chain(v.bytes()).chain([b'\n']) {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    cache_dir.join(format!("pile-{}d-{h:016x}.hfpile", scene.dimension))
+}
+
+/// The default cache directory: `$HEAPFLOW_CACHE_DIR`, else `$XDG_CACHE_HOME/heapflow`,
+/// else `~/.cache/heapflow`, else `.heapflow-cache`.
+pub fn default_cache_dir() -> PathBuf {
+    if let Some(d) = std::env::var_os("HEAPFLOW_CACHE_DIR") {
+        return PathBuf::from(d);
+    }
+    if let Some(d) = std::env::var_os("XDG_CACHE_HOME") {
+        return PathBuf::from(d).join("heapflow");
+    }
+    if let Some(d) = std::env::var_os("HOME") {
+        return PathBuf::from(d).join(".cache").join("heapflow");
+    }
+    PathBuf::from(".heapflow-cache")
+}
+
+/// Peak resident memory of this process [MiB], from /proc (Linux).
+pub fn peak_memory_mib() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
+/// Benches `scene` (from the file `origin`).
+pub fn bench(scene: &Scene, origin: &str, opts: &BenchOptions) -> Result<BenchReport> {
+    if opts.steps == 0 {
+        bail!("--steps must be at least 1");
+    }
+    if scene.grains.is_some() {
+        bail!("{origin} places explicit grains (`grains:`); bench needs a pile to settle");
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(opts.threads)
+        .build()
+        .context("starting the worker threads")?;
+    let threads = pool.current_num_threads();
+    pool.install(|| match scene.dimension {
+        2 => bench_dim::<Dim2>(scene, origin, opts, threads),
+        3 => bench_dim::<Dim3>(scene, origin, opts, threads),
+        d => bail!("dimension {d}"),
+    })
+}
+
+fn bench_dim<D: Dim>(
+    scene: &Scene,
+    origin: &str,
+    opts: &BenchOptions,
+    threads: usize,
+) -> Result<BenchReport> {
+    let pile = pile_cache_path(scene, &opts.cache_dir);
+    let cached = pile.is_file();
+    let mut sim = if cached {
+        Simulation::<D>::prepare(scene, Start::from_pile(Some(&pile)), &mut Quiet)
+            .with_context(|| format!("loading the cached pile {}", pile.display()))?
+    } else {
+        eprintln!(
+            "bench: settling the pile of {origin} once (cached as {})",
+            pile.display()
+        );
+        let sim = Simulation::<D>::prepare(scene, Start::from_pile(None), &mut Quiet)?;
+        std::fs::create_dir_all(&opts.cache_dir)
+            .with_context(|| format!("creating {}", opts.cache_dir.display()))?;
+        // Written beside and renamed, so a killed bench never leaves half a pile.
+        let tmp = pile.with_extension(format!("partial-{}", std::process::id()));
+        sim.save_pile(&tmp)?;
+        std::fs::rename(&tmp, &pile)
+            .with_context(|| format!("renaming {} to {}", tmp.display(), pile.display()))?;
+        sim
+    };
+    // The first advance starts the drive; time only steps of the vibration phase.
+    sim.advance()?;
+    let grains = sim.world.grains.n_free();
+    let timers0 = sim.world.timers.clone();
+    let steps0 = sim.world.steps;
+    let builds0 = sim.world.nlist.builds;
+    let target = steps0 + opts.steps;
+    let t0 = Instant::now();
+    while sim.world.steps < target {
+        if sim.finished() {
+            bail!(
+                "{origin}: the scene ends after {} steps (ramp + duration_s); ask for fewer \
+                 --steps or a longer duration_s",
+                sim.world.steps - steps0
+            );
+        }
+        sim.advance()?;
+    }
+    let wall_s = t0.elapsed().as_secs_f64();
+    let steps = sim.world.steps - steps0;
+    let t = &sim.world.timers;
+    let d = |a: std::time::Duration, b: std::time::Duration| (a - b).as_secs_f64();
+    let dt_s = sim.world.dt * sim.units.time_s;
+    Ok(BenchReport {
+        scene: origin.to_string(),
+        dimension: scene.dimension,
+        grains,
+        grains_at_end: sim.world.grains.n_free(),
+        contacts: sim.world.nlist.active_history(),
+        neighbour_pairs: sim.world.nlist.len(),
+        steps,
+        dt_s,
+        wall_s,
+        particle_steps_per_s: grains as f64 * steps as f64 / wall_s,
+        wall_s_per_sim_s: wall_s / (steps as f64 * dt_s),
+        threads,
+        rebuilds: sim.world.nlist.builds - builds0,
+        stages: Stages {
+            neighbours: d(t.neighbours, timers0.neighbours),
+            forces: d(t.forces, timers0.forces),
+            integration: d(t.integrate, timers0.integrate),
+            base: d(t.boundary, timers0.boundary),
+            checks: d(t.checks, timers0.checks),
+            output: d(t.output, timers0.output),
+        },
+        peak_memory_mib: peak_memory_mib(),
+        pile_cached: cached,
+        pile_path: pile.display().to_string(),
+    })
+}
+
+impl BenchReport {
+    /// The human-readable report.
+    pub fn text(&self) -> String {
+        let s = &self.stages;
+        let total = s.neighbours + s.forces + s.integration + s.base + s.checks + s.output;
+        let pct = |x: f64| 100.0 * x / total.max(1e-12);
+        format!(
+            "{} ({}D): {} grains ({} at the end), {} contacts, {} neighbour pairs\n\
+             {} steps of {:.3e} s on {} thread(s) in {:.3} s wall: {:.3e} particle-steps/s, \
+             {:.2} wall s per simulated s, {} neighbour rebuilds\n\
+             stages: neighbours {:.1} %, forces {:.1} %, integration {:.1} %, base {:.1} %, \
+             checks {:.1} %, output {:.1} %\n\
+             peak memory: {}\n\
+             pile: {} ({})",
+            self.scene,
+            self.dimension,
+            self.grains,
+            self.grains_at_end,
+            self.contacts,
+            self.neighbour_pairs,
+            self.steps,
+            self.dt_s,
+            self.threads,
+            self.wall_s,
+            self.particle_steps_per_s,
+            self.wall_s_per_sim_s,
+            self.rebuilds,
+            pct(s.neighbours),
+            pct(s.forces),
+            pct(s.integration),
+            pct(s.base),
+            pct(s.checks),
+            pct(s.output),
+            self.peak_memory_mib
+                .map_or("unknown".to_string(), |m| format!("{m:.1} MiB")),
+            self.pile_path,
+            if self.pile_cached {
+                "cached"
+            } else {
+                "settled now"
+            }
+        )
+    }
+}

@@ -1,0 +1,120 @@
+//! `heapflow bench` as a user runs it: text and JSON reports, and a settled pile that
+//! is cached, so the second bench of the same pile does not settle again while a change
+//! to a key the pile depends on does.
+
+mod common;
+
+use common::ScratchDir;
+use serde_json::Value;
+use std::process::Command;
+
+fn bench(args: &[&str]) -> (bool, String, String) {
+    let o = Command::new(env!("CARGO_BIN_EXE_heapflow"))
+        .arg("bench")
+        .args(args)
+        .output()
+        .expect("running heapflow bench");
+    (
+        o.status.success(),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn bench_reports_json_and_caches_the_pile() {
+    let dir = ScratchDir::new("bench_cli");
+    let cache = dir.path().join("cache");
+    let scene = common::repo_root().join("launch_configs/default.yaml");
+    let scene = scene.to_str().unwrap();
+    let c = cache.to_str().unwrap();
+    let args = [
+        "--steps",
+        "300",
+        "--threads",
+        "1",
+        "--json",
+        "--cache-dir",
+        c,
+    ];
+    let (ok, out, err) = bench(&[&[scene][..], &args[..]].concat());
+    assert!(ok, "{out}\n{err}");
+    assert!(
+        err.contains("settling the pile"),
+        "the first bench settles: {err}"
+    );
+    let j: Value = serde_json::from_str(out.trim()).expect("one JSON object");
+    for key in [
+        "grains",
+        "steps",
+        "wall_s",
+        "particle_steps_per_s",
+        "wall_s_per_sim_s",
+        "threads",
+        "stages",
+        "contacts",
+        "peak_memory_mib",
+    ] {
+        assert!(j.get(key).is_some(), "{key} missing: {j}");
+    }
+    assert_eq!(j["threads"], 1);
+    assert_eq!(j["pile_cached"], false);
+    let steps = j["steps"].as_u64().unwrap();
+    assert!(steps >= 300, "{j}");
+    let grains = j["grains"].as_f64().unwrap();
+    let wall = j["wall_s"].as_f64().unwrap();
+    let rate = j["particle_steps_per_s"].as_f64().unwrap();
+    assert!(
+        (rate - grains * steps as f64 / wall).abs() < 1e-6 * rate,
+        "{j}"
+    );
+    let dt = j["dt_s"].as_f64().unwrap();
+    let rtf = j["wall_s_per_sim_s"].as_f64().unwrap();
+    assert!((rtf - wall / (steps as f64 * dt)).abs() < 1e-9 * rtf, "{j}");
+    for stage in [
+        "neighbours",
+        "forces",
+        "integration",
+        "base",
+        "checks",
+        "output",
+    ] {
+        assert!(j["stages"][stage].as_f64().unwrap() >= 0.0, "{stage}: {j}");
+    }
+    // Same pile: cached.
+    let (ok, out, err) = bench(&[&[scene][..], &args[..]].concat());
+    assert!(ok, "{err}");
+    let j2: Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(j2["pile_cached"], true, "{err}");
+    assert_eq!(j2["pile_path"], j["pile_path"]);
+    assert_eq!(j2["grains"], j["grains"]);
+    // Another seed is another pile; another vibration is the same pile.
+    let yaml = std::fs::read_to_string(scene).unwrap();
+    let other_seed = dir.path().join("seed2.yaml");
+    std::fs::write(&other_seed, yaml.replacen("seed: 1", "seed: 2", 1)).unwrap();
+    let other_vib = dir.path().join("vib.yaml");
+    std::fs::write(
+        &other_vib,
+        yaml.replacen("amplitude_mm: 0.04", "amplitude_mm: 0.05", 1),
+    )
+    .unwrap();
+    let (ok, out, _) = bench(&[&[other_vib.to_str().unwrap()][..], &args[..]].concat());
+    assert!(ok);
+    let j3: Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(
+        j3["pile_cached"], true,
+        "the vibration does not change the pile"
+    );
+    let (ok, out, _) = bench(&[&[other_seed.to_str().unwrap()][..], &args[..]].concat());
+    assert!(ok);
+    let j4: Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(j4["pile_cached"], false, "a new seed is a new pile");
+    assert_ne!(j4["pile_path"], j["pile_path"]);
+    // Text form.
+    let (ok, out, err) = bench(&[scene, "--steps", "100", "--cache-dir", c]);
+    assert!(ok, "{err}");
+    assert!(
+        out.contains("particle-steps/s") && out.contains("stages:"),
+        "{out}"
+    );
+}
