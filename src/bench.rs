@@ -166,7 +166,7 @@ fn bench_dim<D: Dim>(
     // The first advance starts the drive; time only steps of the vibration phase.
     sim.advance()?;
     let grains = sim.world.grains.n_free();
-    let timers0 = sim.world.timers.clone();
+    let timers0 = sim.world.timers;
     let steps0 = sim.world.steps;
     let builds0 = sim.world.nlist.builds;
     let target = steps0 + opts.steps;
