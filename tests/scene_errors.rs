@@ -53,6 +53,23 @@ fn every_launch_config_parses() {
 fn launch_configs_say_what_they_promise() {
     let load = |name: &str| Scene::from_file(&root().join("launch_configs").join(name)).unwrap();
 
+    // The LAMMPS comparison scenes take the decks' step: t_col / 50 of two largest
+    // grains, 4.454e-4 sqrt(d/g) (../shared/peers/lammps/common_params.lmp).
+    for name in ["bench_2d.yaml", "bench_3d.yaml"] {
+        let ts = heapflow::sim::time_step(&load(name)).unwrap();
+        assert!(
+            (ts.dt / (ts.t_col_largest / 50.0) - 1.0).abs() < 1e-3,
+            "{name}: dt {} vs t_col(largest)/50 {}",
+            ts.dt,
+            ts.t_col_largest / 50.0
+        );
+        assert!(
+            (ts.dt / 4.45408e-4 - 1.0).abs() < 1e-3,
+            "{name}: dt {}",
+            ts.dt
+        );
+    }
+
     let d = load("default.yaml");
     assert_eq!(d.dimension, 2);
     assert_eq!(d.base.radius_mm, 10.0);
