@@ -62,7 +62,10 @@ pub struct BenchReport {
     pub dt_s: f64,
     /// [s] wall time of the timed steps.
     pub wall_s: f64,
-    /// Free grains × steps / wall seconds (grains counted at the start).
+    /// Sum over the timed steps of the free grains stepped (grains fall off the disk
+    /// during a run; LAMMPS's figures average the moving grains the same way).
+    pub particle_steps: u64,
+    /// particle_steps / wall seconds.
     pub particle_steps_per_s: f64,
     /// Wall seconds per simulated second (below 1: faster than real time).
     pub wall_s_per_sim_s: f64,
@@ -170,6 +173,7 @@ fn bench_dim<D: Dim>(
     let steps0 = sim.world.steps;
     let builds0 = sim.world.nlist.builds;
     let target = steps0 + opts.steps;
+    let mut particle_steps = 0u64;
     let t0 = Instant::now();
     while sim.world.steps < target {
         if sim.finished() {
@@ -179,7 +183,11 @@ fn bench_dim<D: Dim>(
                 sim.world.steps - steps0
             );
         }
+        // Grains leave only in the boundary stage of a step; counting those present
+        // before each advance over-counts by at most the grains of one output period.
+        let (n, s0) = (sim.world.grains.n_free() as u64, sim.world.steps);
         sim.advance()?;
+        particle_steps += n * (sim.world.steps - s0);
     }
     let wall_s = t0.elapsed().as_secs_f64();
     let steps = sim.world.steps - steps0;
@@ -196,7 +204,8 @@ fn bench_dim<D: Dim>(
         steps,
         dt_s,
         wall_s,
-        particle_steps_per_s: grains as f64 * steps as f64 / wall_s,
+        particle_steps,
+        particle_steps_per_s: particle_steps as f64 / wall_s,
         wall_s_per_sim_s: wall_s / (steps as f64 * dt_s),
         threads,
         rebuilds: sim.world.nlist.builds - builds0,
