@@ -22,6 +22,9 @@ pub struct BenchOptions {
     pub threads: usize,
     /// Where settled piles are cached.
     pub cache_dir: PathBuf,
+    /// Run the vibration ramp (`vibration.ramp_s`) untimed first, and time steps at
+    /// full amplitude (as LAMMPS's bench decks, which restart after the ramp).
+    pub after_ramp: bool,
 }
 
 /// Seconds spent in each stage of the step pipeline.
@@ -79,6 +82,8 @@ pub struct BenchReport {
     pub peak_memory_mib: Option<f64>,
     /// Whether the pile came from the cache.
     pub pile_cached: bool,
+    /// Whether the ramp ran untimed before the timed steps.
+    pub after_ramp: bool,
     /// The cached pile file.
     pub pile_path: String,
 }
@@ -168,6 +173,12 @@ fn bench_dim<D: Dim>(
     };
     // The first advance starts the drive; time only steps of the vibration phase.
     sim.advance()?;
+    if opts.after_ramp {
+        let ramp_steps = (scene.vibration.ramp_s / (sim.world.dt * sim.units.time_s)).ceil() as u64;
+        while sim.world.steps < ramp_steps && !sim.finished() {
+            sim.advance()?;
+        }
+    }
     let grains = sim.world.grains.n_free();
     let timers0 = sim.world.timers;
     let steps0 = sim.world.steps;
@@ -219,6 +230,7 @@ fn bench_dim<D: Dim>(
         },
         peak_memory_mib: peak_memory_mib(),
         pile_cached: cached,
+        after_ramp: opts.after_ramp,
         pile_path: pile.display().to_string(),
     })
 }

@@ -69,6 +69,10 @@ enum Command {
         /// Pile cache directory (default: $HEAPFLOW_CACHE_DIR, else ~/.cache/heapflow).
         #[arg(long)]
         cache_dir: Option<PathBuf>,
+        /// Run the vibration ramp untimed first and time steps at full amplitude (as
+        /// the LAMMPS bench decks do).
+        #[arg(long)]
+        after_ramp: bool,
     },
     /// The paper's analysis of a recorded run: slope, flux, depth-averaged and surface
     /// velocity, NDT fits, shear band (DEM bags), with the paper's figures. Writes
@@ -785,12 +789,14 @@ fn run(cli: Cli) -> Result<()> {
             threads,
             json,
             cache_dir,
+            after_ramp,
         }) => {
             let sc = load_scene(Some(&scene))?;
             let opts = heapflow::bench::BenchOptions {
                 steps,
                 threads,
                 cache_dir: cache_dir.unwrap_or_else(heapflow::bench::default_cache_dir),
+                after_ramp,
             };
             let r = heapflow::bench::bench(&sc, &scene.display().to_string(), &opts)?;
             if json {
