@@ -82,6 +82,8 @@ pub struct RunReport {
     pub bag: BagSummary,
     /// Stage timers of the whole run (settling included).
     pub timers: crate::dem::world::StageTimers,
+    /// The warnings printed before the run ([`crate::sim::scene_warnings`]).
+    pub warnings: Vec<String>,
 }
 
 /// Error of a run; when the bag was written up to the failure, it says so.
@@ -141,6 +143,13 @@ impl Bar {
             }
             b.set_position((frac.clamp(0.0, 1.0) * 1000.0) as u64);
             b.set_message(msg);
+        }
+    }
+    /// Prints a warning on stderr, above the bar when one is shown.
+    pub(crate) fn warn(&self, msg: &str) {
+        match &self.bar {
+            Some(b) => b.suspend(|| eprintln!("warning: {msg}")),
+            None => eprintln!("warning: {msg}"),
         }
     }
     pub(crate) fn finish(&self) {
@@ -240,6 +249,9 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
         Simulation::<D>::prepare(scene, start, &mut prog)?
     };
     let settle_wall_s = t_settle.elapsed().as_secs_f64();
+    for w in &sim.warnings {
+        bar.warn(w);
+    }
     if let Some(p) = &opts.save_pile {
         sim.save_pile(p)?;
     }
@@ -338,6 +350,7 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
             / run_wall_s.max(1e-9),
         bag: summary,
         timers: sim.world.timers,
+        warnings: sim.warnings.clone(),
     })
 }
 

@@ -7,7 +7,7 @@
 //! (and, later, the ROS 2 node) only consume [`Output`]s.
 
 use crate::dem::contact::{ContactLaw, collision_time, eta_for_restitution};
-use crate::dem::dim::Dim;
+use crate::dem::dim::{Dim, Quantity};
 use crate::dem::grains::{GrainInit, Grains, Kind};
 use crate::dem::pile::{FillSpec, PileError, SettleReport, SettleSpec, random_fill, settle};
 use crate::dem::{BlowUp, BlowUpKind, World, base, snapshot};
@@ -24,6 +24,115 @@ use std::path::Path;
 /// The time step refused without `integrator.allow_large_dt`: t_col / 20 (paper
 /// Sec. II B 1).
 pub const MAX_DT_OVER_TCOL: f64 = 0.05;
+
+/// Γ = A(2πf)²/g above which a scene gets the granular-gas warning: the top of the
+/// paper's range Γ = 2–10 (Sec. II A, V), above which it expects the transition to a
+/// granular gas, where the NDT model no longer holds.
+pub const GAS_GAMMA: f64 = 10.0;
+
+/// Γ below which a scene gets the weak-drive warning: the bottom of the paper's range
+/// (fluidisation sets in somewhere in 1 < Γ_c < 2, depending on f).
+pub const FLUID_GAMMA: f64 = 2.0;
+
+/// Γ = A(2πf)²/g of a scene's drive [1].
+pub fn gamma(scene: &Scene) -> f64 {
+    let v = &scene.vibration;
+    let w = 2.0 * PI * v.frequency_hz;
+    v.amplitude_mm * 1e-3 * w * w / scene.gravity_m_s2
+}
+
+/// What a user should know about a scene's drive, in words, when Γ lies outside the
+/// paper's range 2–10 (none for an undriven scene). Checked at prepare time and after
+/// a live change of the amplitude or frequency.
+pub fn gamma_warning(scene: &Scene) -> Option<String> {
+    let v = &scene.vibration;
+    if v.amplitude_mm <= 0.0 {
+        return None;
+    }
+    let g = gamma(scene);
+    let v_vib = v.amplitude_mm * 2.0 * PI * v.frequency_hz; // mm/s
+    let drive = format!(
+        "Γ = A(2πf)²/g = {g:.3} (A = {} mm, f = {} Hz, v_vib = {v_vib:.1} mm/s)",
+        v.amplitude_mm, v.frequency_hz
+    );
+    if g > GAS_GAMMA {
+        // A grain leaving the base at v_vib rises v_vib²/2g; the base's repeated kicks
+        // (each up to (1 + e) v_vib) throw the top grains higher still.
+        let rise_mm = v_vib * v_vib / (2.0 * scene.gravity_m_s2 * 1e3);
+        Some(format!(
+            "{drive} is far above the paper's range Γ = 2–10: the base accelerates at              {g:.1} g, grains will be thrown off it (each kick alone lifts a grain about              {rise_mm:.2} mm, repeated kicks far higher), and the pile fluidises into a              granular gas; the NDT analysis assumes a dense flow and does not describe it"
+        ))
+    } else if g < 1.0 {
+        Some(format!(
+            "{drive} is below 1: the base never accelerates downwards faster than gravity,              so no grain ever leaves it; the pile does not fluidise and will barely flow              (the paper uses Γ = 2–10)"
+        ))
+    } else if g < FLUID_GAMMA {
+        Some(format!(
+            "{drive} is below the paper's range Γ = 2–10: fluidisation sets in somewhere in              1 < Γ < 2 depending on f, so the pile may fluidise only partly or not at all,              and the NDT analysis (a fluidised pile) may not apply"
+        ))
+    } else {
+        None
+    }
+}
+
+/// Everything a user should be warned of before a scene runs: a step beyond t_col/20
+/// let through by `integrator.allow_large_dt`, Γ outside the paper's range, and a drive
+/// whose impacts the springs cannot take.
+pub fn scene_warnings(scene: &Scene, step: &TimeStep) -> Vec<String> {
+    let mut out = Vec::new();
+    let ratio = scene.integrator.dt_over_tcol;
+    if ratio > MAX_DT_OVER_TCOL {
+        let tau = Units::of(scene).time_s;
+        out.push(format!(
+            "integrator.dt_over_tcol = {ratio} is above the paper's 0.05 (let through by              integrator.allow_large_dt): dt = {:.3e} s resolves the shortest collision              (t_col = {:.3e} s) in only {:.1} steps, so restitution and friction come out              wrong, and hard impacts may overlap grains too far and stop the run",
+            step.dt * tau,
+            step.t_col_min * tau,
+            1.0 / ratio
+        ));
+        if ratio > UNSTABLE_DT_OVER_TCOL {
+            out.push(format!(
+                "integrator.dt_over_tcol = {ratio} is above {UNSTABLE_DT_OVER_TCOL}: in a dense \
+                 packing a grain presses on several neighbours at once and vibrates faster \
+                 than a lone pair collides, so the integrator can go unstable and creates \
+                 energy; heapflow does not detect this while the base is driven, and the run \
+                 may end normally with wrong results"
+            ));
+        }
+    }
+    out.extend(gamma_warning(scene));
+    out.extend(impact_warning(scene));
+    out
+}
+
+/// Warns when the drive is too violent for the springs: a grain falling at v_vib onto
+/// the base rising at v_vib meets it at 2 v_vib, and an undamped spring stops a grain of
+/// mass m (a largest grain, on the base) within an overlap of v sqrt(m / k_n). Above
+/// the blow-up limit of 10 % of d the run will likely stop.
+pub fn impact_warning(scene: &Scene) -> Option<String> {
+    let units = Units::of(scene);
+    let v = &scene.vibration;
+    let v_vib = v.amplitude_mm * 1e-3 * 2.0 * PI * v.frequency_hz / units.velocity_m_s();
+    let limit = crate::dem::world::CheckLimits::default().max_overlap;
+    let overlap = 2.0 * v_vib / scene.contact.k_n.sqrt();
+    (overlap > limit).then(|| {
+        // k_n that brings the estimate to half the limit.
+        let kn_needed = (2.0 * v_vib / (0.5 * limit)).powi(2);
+        format!(
+            "contact.k_n = {} is too soft for this drive: impacts on the base at up to \
+             2 v_vib = {:.0} mm/s would overlap grains by about {:.0} % of d, beyond the {:.0} % \
+             at which the run stops with a blow-up; raise contact.k_n to about {kn_needed:.1e} \
+             (overlaps shrink as 1/sqrt(k_n)) or lower the amplitude",
+            scene.contact.k_n,
+            2.0 * v_vib * units.velocity_m_s() * 1e3,
+            overlap * 100.0,
+            limit * 100.0
+        )
+    })
+}
+
+/// dt / t_col above which a dense packing can make the integrator unstable: a hex
+/// packed 2D heap (up to 6 contacts a grain) gains energy at 0.35 (tests/extremes.rs).
+pub const UNSTABLE_DT_OVER_TCOL: f64 = 0.3;
 
 /// Physical units of the dimensionless model: d = grain.diameter_mm, g = gravity.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -279,6 +388,9 @@ pub struct Simulation<D: Dim> {
     pub step: TimeStep,
     /// Settling, when the pile was built here.
     pub settled: Option<SettleReport>,
+    /// Warnings for the user ([`scene_warnings`]): the run goes on, but its physics
+    /// may not be what the paper's analysis assumes.
+    pub warnings: Vec<String>,
     profiler: Profiler,
     /// Steps per profile period (the step is aligned so profiles fall on steps).
     steps_per_scan: u64,
@@ -385,6 +497,7 @@ impl<D: Dim> Simulation<D> {
                         let mut w =
                             World::new(Grains::new(&init), step.law, dt, scene.integrator.skin_d);
                         w.edge = edge;
+                        refuse_initial_overlaps(&mut w, first_free)?;
                         w
                     }
                     None => {
@@ -434,6 +547,7 @@ impl<D: Dim> Simulation<D> {
             world,
             scene: scene.clone(),
             units,
+            warnings: scene_warnings(scene, &step),
             step,
             settled,
             profiler: Profiler::new(scene),
@@ -663,6 +777,49 @@ impl<D: Dim> Simulation<D> {
             .map(|(k, h)| ((k as f64 + 0.5) * l, h * l))
             .collect()
     }
+}
+
+/// Refuses explicit grains placed overlapping each other or the base by more than the
+/// blow-up limit: the run would stop at its first step with a blow-up that blames the
+/// springs, while the cause is the scene's placement. Smaller overlaps are accepted and
+/// pushed apart by the contact springs. `first_free`: id of `grains[0]`.
+fn refuse_initial_overlaps<D: Dim>(w: &mut World<D>, first_free: u32) -> Result<(), SimError> {
+    w.nlist.build(&w.grains);
+    let g = &w.grains;
+    let limit = w.limits.max_overlap;
+    let worst = w
+        .nlist
+        .pairs()
+        .map(|(i, j, _)| {
+            let delta = g.radius[i] + g.radius[j] - (g.pos[i] - g.pos[j]).norm2().sqrt();
+            (delta, i, j)
+        })
+        .fold((0.0, 0, 0), |a, b| if b.0 > a.0 { b } else { a });
+    if worst.0 <= limit {
+        return Ok(());
+    }
+    // Base grains take the ids below `first_free`.
+    let name = |i: usize| match g.id[i].checked_sub(first_free) {
+        Some(k) => format!("grains[{k}]"),
+        None => "the base".to_string(),
+    };
+    let (a, b) = if g.id[worst.1] >= first_free {
+        (worst.1, worst.2)
+    } else {
+        (worst.2, worst.1)
+    };
+    Err(SimError::Scene(SceneError {
+        key: Some(name(a)),
+        message: format!(
+            "starts overlapping {} by {:.1} % of d (the run stops at overlaps above {:.0} %); \
+             move the grains apart (smaller overlaps are pushed apart by the contact \
+             springs)",
+            name(b),
+            worst.0 * 100.0,
+            limit * 100.0
+        ),
+        origin: "scene".into(),
+    }))
 }
 
 /// The scene's velocity profiler, dimensionless, or `None` when turned off.

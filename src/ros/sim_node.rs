@@ -261,6 +261,9 @@ impl SimNode {
             Simulation::<D>::prepare(scene, start, &mut prog)?
         };
         bar.finish();
+        for w in &sim.warnings {
+            self.log(LogLevel::Warn, opts.quiet, w);
+        }
         self.log(
             LogLevel::Info,
             opts.quiet,
@@ -289,19 +292,26 @@ impl SimNode {
                 self.changes.lock().unwrap().try_iter().collect();
             for (name, value) in changes {
                 match sim.set_live(&name, value.clone()) {
-                    Ok(()) => self.log(
-                        LogLevel::Info,
-                        opts.quiet,
-                        &format!(
-                            "parameter {name} = {value} from t = {:.3} s{}",
-                            sim.bag_time_s(),
-                            if name.starts_with("vibration.") {
-                                format!(", ramped over {} s", scene.vibration.ramp_s)
-                            } else {
-                                String::new()
-                            }
-                        ),
-                    ),
+                    Ok(()) => {
+                        self.log(
+                            LogLevel::Info,
+                            opts.quiet,
+                            &format!(
+                                "parameter {name} = {value} from t = {:.3} s{}",
+                                sim.bag_time_s(),
+                                if name.starts_with("vibration.") {
+                                    format!(", ramped over {} s", scene.vibration.ramp_s)
+                                } else {
+                                    String::new()
+                                }
+                            ),
+                        );
+                        if name.starts_with("vibration.")
+                            && let Some(w) = crate::sim::gamma_warning(&sim.scene)
+                        {
+                            self.log(LogLevel::Warn, opts.quiet, &w);
+                        }
+                    }
                     // Checked already by the validator; a refusal here is a bug to report.
                     Err(e) => self.log(
                         LogLevel::Error,
