@@ -77,37 +77,7 @@ enum Command {
     /// The paper's analysis of a recorded run: slope, flux, depth-averaged and surface
     /// velocity, NDT fits, shear band (DEM bags), with the paper's figures. Writes
     /// flow.csv, fit.json and PNG/SVG plots into a new directory.
-    Analyze {
-        /// A bag directory (or .mcap file), or a profile CSV (see README).
-        input: PathBuf,
-        /// Output directory to create.
-        #[arg(long)]
-        out: PathBuf,
-        /// Flux geometry: planar (2D piles) or axisymmetric (3D piles, laboratory);
-        /// default: from the bag's scene.
-        #[arg(long)]
-        geometry: Option<String>,
-        /// Maximum vibration velocity A 2 pi f [m/s]; default: the bag's /vibration
-        /// (required for CSV input).
-        #[arg(long = "v-vib", value_name = "M_S")]
-        v_vib: Option<f64>,
-        /// mu in the NDT fits: `free` (fitted with c, the DEM convention; default) or a
-        /// value (e.g. tan theta_c, the laboratory convention).
-        #[arg(long)]
-        mu: Option<String>,
-        /// Analysis positions [mm], comma-separated (default: 10,20,30 for bags, scaled
-        /// to the disk; 5,15,25,35 for CSV).
-        #[arg(long = "positions-mm", value_delimiter = ',')]
-        positions_mm: Option<Vec<f64>>,
-        /// Flux integrand: signed (mass conservation; default) or absolute (Eq. 15's
-        /// |dh| literally).
-        #[arg(long = "flux-form")]
-        flux_form: Option<String>,
-        /// Paper time [s] from which estimates enter the fits (default 0, the end of
-        /// the ramp; a CSV's times count as paper time).
-        #[arg(long = "fit-start")]
-        fit_start: Option<f64>,
-    },
+    Analyze(AnalyzeArgs),
     /// Run the simulation node and the recorder on the ROS 2 graph; the bag is written
     /// from what the recorder receives over DDS.
     Launch {
@@ -182,6 +152,40 @@ enum Command {
         #[arg(long = "msg-path", value_name = "DIR")]
         msg_path: Vec<PathBuf>,
     },
+}
+
+/// Arguments of `heapflow analyze`.
+#[derive(clap::Args)]
+struct AnalyzeArgs {
+    /// A bag directory (or .mcap file), or a profile CSV (see README).
+    input: PathBuf,
+    /// Output directory to create.
+    #[arg(long)]
+    out: PathBuf,
+    /// Flux geometry: planar (2D piles) or axisymmetric (3D piles, laboratory);
+    /// default: from the bag's scene.
+    #[arg(long)]
+    geometry: Option<String>,
+    /// Maximum vibration velocity A 2 pi f [m/s]; default: the bag's /vibration
+    /// (required for CSV input).
+    #[arg(long = "v-vib", value_name = "M_S")]
+    v_vib: Option<f64>,
+    /// mu in the NDT fits: `free` (fitted with c, the DEM convention; default) or a
+    /// value (e.g. tan theta_c, the laboratory convention).
+    #[arg(long)]
+    mu: Option<String>,
+    /// Analysis positions [mm], comma-separated (default: 10,20,30 for bags, scaled
+    /// to the disk; 5,15,25,35 for CSV).
+    #[arg(long = "positions-mm", value_delimiter = ',')]
+    positions_mm: Option<Vec<f64>>,
+    /// Flux integrand: signed (mass conservation; default) or absolute (Eq. 15's
+    /// |dh| literally).
+    #[arg(long = "flux-form")]
+    flux_form: Option<String>,
+    /// Paper time [s] from which estimates enter the fits (default 0, the end of
+    /// the ramp; a CSV's times count as paper time).
+    #[arg(long = "fit-start")]
+    fit_start: Option<f64>,
 }
 
 /// Options of the ROS 2 nodes.
@@ -507,18 +511,19 @@ fn record(bag: Option<PathBuf>, cfg: &heapflow::ros::launch::RecorderConfig) -> 
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
-fn analyze(
-    input: &Path,
-    out: &Path,
-    geometry: Option<String>,
-    v_vib: Option<f64>,
-    mu: Option<String>,
-    positions_mm: Option<Vec<f64>>,
-    flux_form: Option<String>,
-    fit_start: Option<f64>,
-) -> Result<()> {
+fn analyze(a: AnalyzeArgs) -> Result<()> {
     use heapflow::analysis::MuMode;
+    let AnalyzeArgs {
+        input,
+        out,
+        geometry,
+        v_vib,
+        mu,
+        positions_mm,
+        flux_form,
+        fit_start,
+    } = a;
+    let (input, out) = (input.as_path(), out.as_path());
     let opts = heapflow::analyze::AnalyzeOptions {
         geometry: geometry
             .map(|g| g.parse().map_err(|e| anyhow::anyhow!("--geometry: {e}")))
@@ -764,25 +769,7 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
-        Some(Command::Analyze {
-            input,
-            out,
-            geometry,
-            v_vib,
-            mu,
-            positions_mm,
-            flux_form,
-            fit_start,
-        }) => analyze(
-            &input,
-            &out,
-            geometry,
-            v_vib,
-            mu,
-            positions_mm,
-            flux_form,
-            fit_start,
-        ),
+        Some(Command::Analyze(a)) => analyze(a),
         Some(Command::Bench {
             scene,
             steps,
