@@ -757,10 +757,7 @@ mod tests {
             time_increment: 0.0,
             z_min: -0.01,
             z_max: 0.05,
-            intensities: heights
-                .iter()
-                .map(|h| if h.is_nan() { 0.0 } else { 1.0 })
-                .collect(),
+            intensities: ProfileScan::return_intensities(&heights),
             heights,
         };
         let bytes = to_vec(&scan).unwrap();

@@ -140,6 +140,18 @@ pub struct ProfileScan {
     pub intensities: Vec<f32>,
 }
 
+impl ProfileScan {
+    /// The intensities of a profiler that reports only whether a pixel had a return
+    /// (the simulated one, and profiles read from CSV): 1 where `heights` is a
+    /// number, 0 where it is NaN.
+    pub fn return_intensities(heights: &[f32]) -> Vec<f32> {
+        heights
+            .iter()
+            .map(|h| if h.is_nan() { 0.0 } else { 1.0 })
+            .collect()
+    }
+}
+
 /// `heapflow_msgs/msg/VibrationState`: the state of the vibrating disk,
 /// z_b(s) = ramp(s) A sin(2 pi f s), s = time since the start of the ramp. See
 /// `msg/msg/VibrationState.msg`.

@@ -101,7 +101,6 @@ impl Profiler {
         let clean = self.heights(grains, units);
         let normal = Normal::new(0.0, self.noise.max(0.0)).expect("noise is finite and >= 0");
         let mut heights = Vec::with_capacity(self.pixels);
-        let mut intensities = Vec::with_capacity(self.pixels);
         for h in clean {
             let mut v = h;
             if self.noise > 0.0 {
@@ -114,7 +113,6 @@ impl Profiler {
                 v = f64::NAN;
             }
             heights.push(v as f32);
-            intensities.push(if v.is_nan() { 0.0 } else { 1.0 });
         }
         ProfileScan {
             header,
@@ -124,8 +122,8 @@ impl Profiler {
             time_increment: 0.0,
             z_min: self.z_min as f32,
             z_max: self.z_max as f32,
+            intensities: ProfileScan::return_intensities(&heights),
             heights,
-            intensities,
         }
     }
 }
@@ -167,12 +165,9 @@ mod tests {
     use crate::dem::dim::{Dim2, Dim3};
     use crate::dem::grains::{GrainInit, Kind};
 
+    /// The paper's grains: d = 0.5 mm, g = 9.8 m/s^2.
     fn units() -> Units {
-        Units {
-            length_m: 5e-4,
-            time_s: (5e-4f64 / 9.8).sqrt(),
-            gravity_m_s2: 9.8,
-        }
+        Units::of(&crate::scene::Scene::default())
     }
 
     /// One grain of diameter d at x = 10 d, centre 3 d above the disk.

@@ -407,12 +407,9 @@ mod tests {
     use crate::dem::dim::{Dim2, Dim3};
     use crate::dem::grains::{GrainInit, Kind};
 
+    /// The paper's grains: d = 0.5 mm, g = 9.8 m/s^2.
     fn units() -> Units {
-        Units {
-            length_m: 5e-4,
-            time_s: (5e-4f64 / 9.8).sqrt(),
-            gravity_m_s2: 9.8,
-        }
+        Units::of(&crate::scene::Scene::default())
     }
 
     fn spec(positions: Vec<f64>) -> VelocityProfileSpec {

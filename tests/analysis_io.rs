@@ -191,10 +191,7 @@ fn synthetic_scans(n: usize, pixels: usize) -> Vec<ProfileScan> {
                 scan_time: 0.02,
                 z_min: -0.01,
                 z_max: 0.05,
-                intensities: heights
-                    .iter()
-                    .map(|h| if h.is_nan() { 0.0 } else { 1.0 })
-                    .collect(),
+                intensities: ProfileScan::return_intensities(&heights),
                 heights,
                 ..Default::default()
             }

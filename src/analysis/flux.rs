@@ -312,11 +312,7 @@ fn trapezoid(a: f64, b: f64, xa: f64, xb: f64, fa: f64, fb: f64, w: &impl Fn(f64
 mod tests {
     use super::*;
 
-    const GRID: Grid = Grid {
-        x0: 0.0,
-        dx: 50e-6,
-        n: 800,
-    };
+    const GRID: Grid = Grid::KEYENCE;
 
     #[test]
     fn a_uniform_drop_gives_the_known_flux_in_both_geometries() {

@@ -370,10 +370,7 @@ pub fn parse_profile_csv<R: BufRead>(
                 expected: expected_fields,
             });
         }
-        let intensities = heights
-            .iter()
-            .map(|h| if h.is_nan() { 0.0 } else { 1.0 })
-            .collect();
+        let intensities = ProfileScan::return_intensities(&heights);
         scans.push(ProfileScan {
             header: Header {
                 stamp,

@@ -64,6 +64,15 @@ pub struct Grid {
 }
 
 impl Grid {
+    /// The LJ-V7080 line: 800 pixels at 50 µm from the disk centre.
+    pub const KEYENCE: Grid = Grid {
+        x0: 0.0,
+        dx: 50e-6,
+        n: 800,
+    };
+}
+
+impl Grid {
     /// The grid of `scan`; a pitch that is not positive and finite, or no pixels, is an
     /// error.
     pub fn of(scan: &ProfileScan) -> Result<Grid, AnalysisError> {

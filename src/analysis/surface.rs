@@ -225,11 +225,7 @@ pub fn surface_velocity(matches: &[(f64, Option<Match>)], threshold: f64) -> Sur
 mod tests {
     use super::*;
 
-    const GRID: Grid = Grid {
-        x0: 0.0,
-        dx: 50e-6,
-        n: 800,
-    };
+    const GRID: Grid = Grid::KEYENCE;
 
     /// A sloped base with a fixed wavy texture shifted by `d` [m].
     fn profile(d: f64) -> Vec<f32> {

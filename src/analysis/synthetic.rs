@@ -410,10 +410,7 @@ impl Profiler {
             time_increment: 0.0,
             z_min: -0.01,
             z_max: 0.05,
-            intensities: heights
-                .iter()
-                .map(|h| if h.is_finite() { 1.0 } else { 0.0 })
-                .collect(),
+            intensities: ProfileScan::return_intensities(&heights),
             heights,
         }
     }

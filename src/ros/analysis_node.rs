@@ -270,18 +270,9 @@ impl AnalysisNode {
         })
     }
 
+    #[track_caller]
     fn log(&self, level: LogLevel, msg: &str) {
-        eprintln!("[{NODE_NAME}] {msg}");
-        ros2_client::rosout::RosoutRaw::rosout_raw(
-            &self.node,
-            ros2_client::builtin_interfaces::Time::now(),
-            level,
-            NODE_NAME,
-            msg,
-            file!(),
-            "heapflow_analysis",
-            line!(),
-        );
+        super::log(&self.node, NODE_NAME, level, false, msg);
     }
 
     /// v_vib for the fits: the configured one, else the latest `/vibration`'s.
@@ -466,11 +457,6 @@ impl AnalysisNode {
         }
         let stamp = self.last_fit_stamp.unwrap_or(0.0);
         self.publish_fit(stamp)
-    }
-
-    /// The points gathered for the fits, as (t, r, slope, v_mean, v_surface).
-    pub fn fit_points(&self) -> &[crate::analysis::NdtPoint] {
-        self.fits.points()
     }
 
     /// Stops the spinner and leaves the graph.

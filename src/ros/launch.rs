@@ -241,7 +241,7 @@ pub fn launch(
     }
     if let (Some(r), true) = (&nodes.recorder, plan.analysis) {
         let t0 = Instant::now();
-        while r.lock().unwrap().flow_publishers() < 1 {
+        while r.lock().unwrap().analysis_publishers() < 1 {
             if t0.elapsed() > Duration::from_secs(10) {
                 bail!("the recorder did not discover the analysis node's /flow within 10 s");
             }

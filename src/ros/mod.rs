@@ -72,6 +72,26 @@ pub fn subscription<T: RosMessage + 'static>(
         .with_context(|| format!("subscribing to {name}"))
 }
 
+/// Logs `msg` to `/rosout` as node `name` (the line is attributed to the caller's
+/// file), and to stderr unless `quiet`.
+#[track_caller]
+pub fn log(node: &Node, name: &str, level: ros2_client::ros2::LogLevel, quiet: bool, msg: &str) {
+    let at = std::panic::Location::caller();
+    ros2_client::rosout::RosoutRaw::rosout_raw(
+        node,
+        ros2_client::builtin_interfaces::Time::now(),
+        level,
+        name,
+        msg,
+        at.file(),
+        name,
+        at.line(),
+    );
+    if !quiet {
+        eprintln!("[{name}] {msg}");
+    }
+}
+
 /// Runs a node's spinner (parameter services, graph information, rosout) on its own
 /// thread until [`ros2_client::Node::stop_spinner`] is called.
 pub fn spawn_spinner(node: &mut ros2_client::Node) -> anyhow::Result<std::thread::JoinHandle<()>> {

@@ -383,7 +383,7 @@ impl Recorder {
 
     /// Publishers matched on each of the analysis node's topics (`/flow`, `/ndt_fit`,
     /// `/shear_band`): the fewest.
-    pub fn flow_publishers(&self) -> usize {
+    pub fn analysis_publishers(&self) -> usize {
         self.flow
             .sub
             .get_publisher_count(&self.node)

@@ -15,7 +15,7 @@ use crate::sim::{Output, Progress, Simulation, Start};
 use anyhow::{Context as _, Result, bail};
 use ros2_client::ParameterValue;
 use ros2_client::ros2::LogLevel;
-use ros2_client::{Context, Node, NodeName, NodeOptions, Publisher, rosout};
+use ros2_client::{Context, Node, NodeName, NodeOptions, Publisher};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
 use std::thread::JoinHandle;
@@ -215,20 +215,9 @@ impl SimNode {
     }
 
     /// Logs to `/rosout` (and stderr unless quiet).
+    #[track_caller]
     pub fn log(&self, level: LogLevel, quiet: bool, msg: &str) {
-        rosout::RosoutRaw::rosout_raw(
-            &self.node,
-            ros2_client::builtin_interfaces::Time::now(),
-            level,
-            NODE_NAME,
-            msg,
-            file!(),
-            "heapflow_sim",
-            line!(),
-        );
-        if !quiet {
-            eprintln!("[{NODE_NAME}] {msg}");
-        }
+        super::log(&self.node, NODE_NAME, level, quiet, msg);
     }
 
     /// Runs the scene, publishing as it goes, until its duration is over or `stop` is
