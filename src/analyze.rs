@@ -190,7 +190,7 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
             if t - t0 < fit_start {
                 continue;
             }
-            let Some(scan) = nearest_scan(scans, t, 0.005) else {
+            let Some(scan) = nearest_scan(scans, t, cfg.stamp_tolerance) else {
                 continue;
             };
             let slopes: Vec<f64> =

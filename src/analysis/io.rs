@@ -58,9 +58,6 @@ use std::path::{Path, PathBuf};
 /// to catch a missing or repeated column (which puts the middle half a pitch off).
 pub const X_SPACING_TOLERANCE: f64 = 0.05;
 
-/// The topic of the internal velocity profiles (DEM runs only).
-pub const VELOCITY_PROFILE_TOPIC: &str = "/velocity_profile";
-
 /// [s] how far the bag-clock time of the paper's t = 0 may differ between two
 /// `/vibration` messages (it is one number; stamps are whole nanoseconds).
 const T0_TOLERANCE_S: f64 = 1e-6;
@@ -717,10 +714,10 @@ pub fn read_bag(path: &Path, min_scans: usize) -> Result<BagInput, InputError> {
         )),
         Err(_) => None,
     };
-    let mut velocity = match reader.topic(VELOCITY_PROFILE_TOPIC) {
+    let mut velocity = match reader.topic(topics::VELOCITY_PROFILE) {
         Ok(_) => Some(TopicDecoder::<VelocityProfile>::new(
             &reader,
-            VELOCITY_PROFILE_TOPIC,
+            topics::VELOCITY_PROFILE,
         )?),
         Err(_) => None,
     };
@@ -753,7 +750,7 @@ pub fn read_bag(path: &Path, min_scans: usize) -> Result<BagInput, InputError> {
                 &mut velocity_profiles,
                 |m| m.header.stamp,
                 path,
-                VELOCITY_PROFILE_TOPIC,
+                topics::VELOCITY_PROFILE,
             )?;
             Some(velocity_profiles)
         }

@@ -389,11 +389,9 @@ impl AnalysisNode {
     fn analyse_velocity_profiles(&mut self, end: bool) -> Result<()> {
         while let Some(vp) = self.pending_vp.front() {
             let t = vp.header.stamp.as_secs_f64();
-            let scan = self
-                .recent
-                .iter()
-                .rev()
-                .find(|s| (s.header.stamp.as_secs_f64() - t).abs() < 1e-6);
+            let scan = self.recent.iter().rev().find(|s| {
+                (s.header.stamp.as_secs_f64() - t).abs() <= self.cfg.flow.stamp_tolerance
+            });
             let oldest = self.recent.front().map(|s| s.header.stamp.as_secs_f64());
             let Some(scan) = scan else {
                 // Wait for the scan, unless it is older than every scan kept (it came

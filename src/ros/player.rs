@@ -118,16 +118,23 @@ pub fn play(ctx: &Context, bag: &Path, opts: &PlayOptions, stop: &AtomicBool) ->
             AnyPub::new(&mut node, &t.name, &t.type_name)?,
         ));
     }
-    let synth_clock = if reader.topics().iter().any(|t| t.name == "/clock") {
+    let synth_clock = if reader
+        .topics()
+        .iter()
+        .any(|t| t.name == crate::run::topics::CLOCK)
+    {
         // Recorded (played, or left out on purpose with --topics).
         None
     } else {
-        Some(publisher::<Clock>(&mut node, "/clock")?)
+        Some(publisher::<Clock>(&mut node, crate::run::topics::CLOCK)?)
     };
     let spinner = spawn_spinner(&mut node)?;
     if opts.wait_for_subscribers > 0 {
         let t0 = Instant::now();
-        let profile = pubs.iter().find(|(n, _)| n == "/profile").map(|(_, p)| p);
+        let profile = pubs
+            .iter()
+            .find(|(n, _)| n == crate::run::topics::PROFILE)
+            .map(|(_, p)| p);
         let Some(profile) = profile else {
             bail!("{} has no /profile to wait on", bag.display())
         };
