@@ -16,7 +16,8 @@ use std::time::Instant;
 /// Options of a bench.
 #[derive(Clone, Debug)]
 pub struct BenchOptions {
-    /// Steps of the vibration phase to time (after the ramp has started).
+    /// Steps of the vibration phase to time, at least: stepping goes on to the next
+    /// output, so the report's `steps` may be a few hundred more.
     pub steps: u64,
     /// Worker threads (0: one per core).
     pub threads: usize,

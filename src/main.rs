@@ -57,7 +57,8 @@ enum Command {
     Bench {
         /// Scene or launch file.
         scene: PathBuf,
-        /// Steps to time.
+        /// Steps to time: at least this many; the run stops at the first output after
+        /// them (the report gives the exact count).
         #[arg(long, default_value_t = 2000)]
         steps: u64,
         /// Worker threads (default: one per core).
