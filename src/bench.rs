@@ -85,22 +85,45 @@ pub struct BenchReport {
     pub pile_cached: bool,
     /// Whether the ramp ran untimed before the timed steps.
     pub after_ramp: bool,
+    /// Whether the state after the ramp came from the cache (`ramped-*.hfpile`, with the
+    /// drive's time beside it in `.time`) instead of running the ramp again.
+    pub ramp_cached: bool,
     /// The cached pile file.
     pub pile_path: String,
 }
 
-/// The cache file of a scene's settled pile: its name is a hash of the pile
-/// fingerprint (every key the pile depends on), so any change to those settles anew.
-pub fn pile_cache_path(scene: &Scene, cache_dir: &Path) -> PathBuf {
-    // FNV-1a: stable across runs and platforms (std's hasher is not).
+/// FNV-1a of (key, value) pairs: stable across runs and platforms (std's hasher is not).
+fn fnv(pairs: impl IntoIterator<Item = (String, String)>) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for (k, v) in pile_fingerprint(scene) {
+    for (k, v) in pairs {
         for b in k.bytes().chain([b'=']).chain(v.bytes()).chain([b'\n']) {
             h ^= b as u64;
             h = h.wrapping_mul(0x0100_0000_01b3);
         }
     }
+    h
+}
+
+/// The cache file of a scene's settled pile: its name is a hash of the pile
+/// fingerprint (every key the pile depends on), so any change to those settles anew.
+pub fn pile_cache_path(scene: &Scene, cache_dir: &Path) -> PathBuf {
+    let h = fnv(pile_fingerprint(scene));
     cache_dir.join(format!("pile-{}d-{h:016x}.hfpile", scene.dimension))
+}
+
+/// The cache file of the state at the end of the vibration ramp (`--after-ramp`): it
+/// depends on the pile and on every vibration and integrator key as well.
+pub fn ramped_cache_path(scene: &Scene, cache_dir: &Path) -> PathBuf {
+    let mut keys = pile_fingerprint(scene);
+    keys.extend(
+        scene
+            .params()
+            .into_iter()
+            .filter(|(k, _)| k.starts_with("vibration.") || k.starts_with("integrator."))
+            .map(|(k, v)| (k, v.to_string())),
+    );
+    let h = fnv(keys);
+    cache_dir.join(format!("ramped-{}d-{h:016x}.hfpile", scene.dimension))
 }
 
 /// The default cache directory: `$HEAPFLOW_CACHE_DIR`, else `$XDG_CACHE_HOME/heapflow`,
@@ -153,8 +176,14 @@ fn bench_dim<D: Dim>(
     threads: usize,
 ) -> Result<BenchReport> {
     let pile = pile_cache_path(scene, &opts.cache_dir);
+    let ramped = ramped_cache_path(scene, &opts.cache_dir);
+    let ramped_time = ramped.with_extension("time");
+    let resume = opts.after_ramp && ramped.is_file() && ramped_time.is_file();
     let cached = pile.is_file();
-    let mut sim = if cached {
+    let mut sim = if resume {
+        Simulation::<D>::prepare(scene, Start::from_pile(Some(&ramped)), &mut Quiet)
+            .with_context(|| format!("loading the cached ramped state {}", ramped.display()))?
+    } else if cached {
         Simulation::<D>::prepare(scene, Start::from_pile(Some(&pile)), &mut Quiet)
             .with_context(|| format!("loading the cached pile {}", pile.display()))?
     } else {
@@ -163,22 +192,34 @@ fn bench_dim<D: Dim>(
             pile.display()
         );
         let sim = Simulation::<D>::prepare(scene, Start::from_pile(None), &mut Quiet)?;
-        std::fs::create_dir_all(&opts.cache_dir)
-            .with_context(|| format!("creating {}", opts.cache_dir.display()))?;
-        // Written beside and renamed, so a killed bench never leaves half a pile.
-        let tmp = pile.with_extension(format!("partial-{}", std::process::id()));
-        sim.save_pile(&tmp)?;
-        std::fs::rename(&tmp, &pile)
-            .with_context(|| format!("renaming {} to {}", tmp.display(), pile.display()))?;
+        save_atomically(&opts.cache_dir, &pile, |p| Ok(sim.save_pile(p)?))?;
         sim
     };
     // The first advance starts the drive; time only steps of the vibration phase.
     sim.advance()?;
-    if opts.after_ramp {
+    if resume {
+        // Continue the drive where the saved state left it: the drive's clock starts
+        // that much earlier, so amplitude and phase go on exactly.
+        let text = std::fs::read_to_string(&ramped_time)
+            .with_context(|| format!("reading {}", ramped_time.display()))?;
+        let t: f64 = text
+            .trim()
+            .parse()
+            .with_context(|| format!("{}: not a time", ramped_time.display()))?;
+        sim.world.drive.start = Some(-t);
+    } else if opts.after_ramp {
         let ramp_steps = (scene.vibration.ramp_s / (sim.world.dt * sim.units.time_s)).ceil() as u64;
+        eprintln!("bench: running the ramp of {origin} once ({ramp_steps} steps, cached)");
         while sim.world.steps < ramp_steps && !sim.finished() {
             sim.advance()?;
         }
+        save_atomically(&opts.cache_dir, &ramped, |p| Ok(sim.save_pile(p)?))?;
+        // Drive time (world time since the drive started), full precision.
+        let t = sim.world.time - sim.world.drive.start.unwrap_or(0.0);
+        save_atomically(&opts.cache_dir, &ramped_time, |p| {
+            std::fs::write(p, format!("{t:?}\n"))
+                .with_context(|| format!("writing {}", p.display()))
+        })?;
     }
     let grains = sim.world.grains.n_free();
     let timers0 = sim.world.timers;
@@ -230,10 +271,109 @@ fn bench_dim<D: Dim>(
             output: d(t.output, timers0.output),
         },
         peak_memory_mib: peak_memory_mib(),
-        pile_cached: cached,
+        pile_cached: cached || resume,
         after_ramp: opts.after_ramp,
+        ramp_cached: resume,
         pile_path: pile.display().to_string(),
     })
+}
+
+/// One variant of a comparison: the scene with some keys changed, and its bench.
+#[derive(Clone, Debug, Serialize)]
+pub struct Variant {
+    /// The keys changed, as `key=value`.
+    pub set: Vec<String>,
+    /// Its bench.
+    pub report: BenchReport,
+    /// Wall seconds per simulated second, relative to the scene as written (below 1:
+    /// the change saves time).
+    pub relative_cost: f64,
+}
+
+/// A scene's bench and those of variants of it, to show what a switch costs or saves.
+#[derive(Clone, Debug, Serialize)]
+pub struct Comparison {
+    /// The scene as written.
+    pub base: BenchReport,
+    /// Each `--compare` variant.
+    pub variants: Vec<Variant>,
+}
+
+/// Parses `KEY=VALUE[,KEY=VALUE...]` into key/value pairs.
+pub fn parse_set(text: &str) -> Result<Vec<(String, String)>> {
+    text.split(',')
+        .map(|kv| {
+            let (k, v) = kv
+                .split_once('=')
+                .with_context(|| format!("--compare {text:?}: expected KEY=VALUE, got {kv:?}"))?;
+            Ok((k.trim().to_string(), v.trim().to_string()))
+        })
+        .collect()
+}
+
+/// Benches `scene` and each variant (the scene with the variant's keys changed; every
+/// key is checked as a scene file's would be, and named in the error).
+pub fn compare(
+    scene: &Scene,
+    origin: &str,
+    opts: &BenchOptions,
+    variants: &[Vec<(String, String)>],
+) -> Result<Comparison> {
+    let mut scenes = Vec::new();
+    for set in variants {
+        let mut s = scene.clone();
+        for (k, v) in set {
+            s.set_param_str(k, v)
+                .map_err(|e| anyhow::anyhow!("--compare {k}={v}: {e}"))?;
+        }
+        s.validate()
+            .map_err(|e| anyhow::anyhow!("--compare {set:?}: {e}"))?;
+        scenes.push(s);
+    }
+    let base = bench(scene, origin, opts)?;
+    let mut out = Vec::new();
+    for (set, s) in variants.iter().zip(&scenes) {
+        let report = bench(s, origin, opts)?;
+        out.push(Variant {
+            set: set.iter().map(|(k, v)| format!("{k}={v}")).collect(),
+            relative_cost: report.wall_s_per_sim_s / base.wall_s_per_sim_s,
+            report,
+        });
+    }
+    Ok(Comparison {
+        base,
+        variants: out,
+    })
+}
+
+impl Comparison {
+    /// The human-readable table.
+    pub fn text(&self) -> String {
+        let mut t = format!("{}\n\n", self.base.text());
+        t += "| variant | grains | particle-steps/s | wall s per simulated s | cost vs the scene |\n";
+        t += "| --- | --- | --- | --- | --- |\n";
+        let row = |name: &str, r: &BenchReport, rel: f64| {
+            format!(
+                "| {name} | {} | {:.3e} | {:.3} | {:.2}x |\n",
+                r.grains, r.particle_steps_per_s, r.wall_s_per_sim_s, rel
+            )
+        };
+        t += &row("the scene as written", &self.base, 1.0);
+        for v in &self.variants {
+            t += &row(&v.set.join(", "), &v.report, v.relative_cost);
+        }
+        t
+    }
+}
+
+/// Writes `path` through `write` beside it and renames it into place, so a killed bench
+/// never leaves half a file in the cache.
+fn save_atomically(dir: &Path, path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let tmp = path.with_extension(format!("partial-{}", std::process::id()));
+    write(&tmp)?;
+    std::fs::rename(&tmp, path)
+        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
 }
 
 impl BenchReport {
@@ -272,10 +412,10 @@ impl BenchReport {
             self.peak_memory_mib
                 .map_or("unknown".to_string(), |m| format!("{m:.1} MiB")),
             self.pile_path,
-            if self.pile_cached {
-                "cached"
-            } else {
-                "settled now"
+            match (self.pile_cached, self.ramp_cached) {
+                (_, true) => "cached, resumed after the ramp",
+                (true, false) => "cached",
+                (false, false) => "settled now",
             }
         )
     }

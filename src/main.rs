@@ -71,9 +71,15 @@ enum Command {
         #[arg(long)]
         cache_dir: Option<PathBuf>,
         /// Run the vibration ramp untimed first and time steps at full amplitude (as
-        /// the LAMMPS bench decks do).
+        /// the LAMMPS bench decks do). The state after the ramp is cached too.
         #[arg(long)]
         after_ramp: bool,
+        /// Also bench the scene with these keys changed, and print what each change
+        /// costs or saves, e.g. `--compare contact.friction=0` or
+        /// `--compare velocity_profile.enabled=false` (repeatable; several keys of one
+        /// variant separated by commas). A change to a pile key settles a new pile.
+        #[arg(long = "compare", value_name = "KEY=VALUE[,KEY=VALUE]")]
+        compare: Vec<String>,
     },
     /// The paper's analysis of a recorded run: slope, flux, depth-averaged and surface
     /// velocity, NDT fits, shear band (DEM bags), with the paper's figures. Writes
@@ -778,6 +784,7 @@ fn run(cli: Cli) -> Result<()> {
             json,
             cache_dir,
             after_ramp,
+            compare,
         }) => {
             let sc = load_scene(Some(&scene))?;
             let opts = heapflow::bench::BenchOptions {
@@ -786,7 +793,21 @@ fn run(cli: Cli) -> Result<()> {
                 cache_dir: cache_dir.unwrap_or_else(heapflow::bench::default_cache_dir),
                 after_ramp,
             };
-            let r = heapflow::bench::bench(&sc, &scene.display().to_string(), &opts)?;
+            let origin = scene.display().to_string();
+            if !compare.is_empty() {
+                let sets = compare
+                    .iter()
+                    .map(|c| heapflow::bench::parse_set(c))
+                    .collect::<anyhow::Result<Vec<_>>>()?;
+                let c = heapflow::bench::compare(&sc, &origin, &opts, &sets)?;
+                if json {
+                    println!("{}", serde_json::to_string(&c).expect("plain JSON"));
+                } else {
+                    println!("{}", c.text());
+                }
+                return Ok(());
+            }
+            let r = heapflow::bench::bench(&sc, &origin, &opts)?;
             if json {
                 println!("{}", serde_json::to_string(&r).expect("plain JSON"));
             } else {

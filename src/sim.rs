@@ -415,9 +415,14 @@ pub fn describe_blowup<D: Dim>(b: &BlowUp, units: &Units, t_start: f64) -> Strin
              too soft or the step too large for the impact speeds",
             overlap * 100.0
         ),
-        BlowUpKind::EnergyGrowth { reference, now } => format!(
-            "mechanical energy grew from {reference:.6e} to {now:.6e} m g d with nothing driving \
-             the system"
+        BlowUpKind::EnergyGrowth {
+            reference,
+            input,
+            now,
+        } => format!(
+            "mechanical energy grew from {reference:.6e} to {now:.6e} m g d, more than the \
+             {input:.6e} m g d the vibrating base put in: the time step is creating energy \
+             (too large for the contact stiffness; lower integrator.dt_over_tcol)"
         ),
         BlowUpKind::Runaway { speed, limit } => format!(
             "speed {:.3} m/s, above the {:.3} m/s nothing in this scene can produce",

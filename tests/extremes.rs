@@ -413,7 +413,9 @@ fn restitution_0_05_pile_vibrates_without_nan_tunnelling_or_energy_growth() {
 #[test]
 fn restitution_0_999_pile_vibrates_without_nan_tunnelling_or_energy_growth() {
     let w = pile_run(&[("contact.restitution", "0.999")]);
-    assert!(w.n_start > 20, "{w:?}");
+    // Nearly elastic grains settle as a gas: how many of the 28 stay on this small disk
+    // is chaotic (any round-off change moves it; 20 and 21 have been seen).
+    assert!(w.n_start > 10, "{w:?}");
 }
 
 #[test]
@@ -578,16 +580,39 @@ fn dt_of_half_t_col_warns_that_a_dense_packing_may_go_unstable() {
 /// Found here: the table accepts dt_over_tcol up to 0.5 (with allow_large_dt), but in
 /// a dense monodisperse packing (each grain with up to 6 contacts) the stiffest lattice
 /// mode is faster than a lone pair's collision, and velocity Verlet goes unstable above
-/// dt ~ 0.3 t_col: at 0.5 the heap gains 34 m g d (0.9 per grain) in the first
-/// millisecond while the base has done 2.3 m g d of work; 0.35 fails too. heapflow's
-/// own checks do not see it (its energy check is off while the base is driven, and no
-/// overlap or speed limit is reached), so the run ends normally with wrong
-/// energetics; only the prepare-time warning says so.
+/// dt ~ 0.3 t_col: at 0.5 the heap gained 34 m g d (0.9 per grain) in the first
+/// millisecond while the base had done 2.3 m g d of work; 0.35 failed too. heapflow's
+/// energy check was off while the base was driven, so the run ended normally with wrong
+/// energetics. The core now balances the energy against the base's work while driven,
+/// and stops such a run with a message that says what to change.
 #[test]
-#[ignore = "known instability, not fixed: dt = t_col/2 creates energy in a dense heap, unnoticed while driven (0.1 s wall)"]
-fn dt_of_half_t_col_keeps_the_energy_balance_of_a_dense_heap() {
+fn dt_of_half_t_col_in_a_dense_heap_is_stopped_by_the_energy_balance() {
     for ratio in ["0.35", "0.5"] {
-        run_checked::<Dim2>(&large_dt_heap(ratio), true).unwrap();
+        let s = large_dt_heap(ratio);
+        let mut sim = Simulation::<Dim2>::prepare(&s, Start::Build, &mut Quiet).unwrap();
+        sim.advance().unwrap();
+        let blowup = loop {
+            if sim.finished() {
+                break None;
+            }
+            if let Err(b) = sim.world.step() {
+                break Some(b);
+            }
+        };
+        let b = blowup.unwrap_or_else(|| panic!("dt = {ratio} t_col: the run was not stopped"));
+        assert!(
+            matches!(
+                b.kind,
+                heapflow::dem::world::BlowUpKind::EnergyGrowth { .. }
+            ),
+            "{ratio}: {b:?}"
+        );
+        let msg = heapflow::sim::describe_blowup::<Dim2>(&b, &sim.units, 0.0);
+        eprintln!("dt = {ratio} t_col: {msg}");
+        assert!(
+            msg.contains("creating energy") && msg.contains("integrator.dt_over_tcol"),
+            "{msg}"
+        );
     }
 }
 

@@ -51,6 +51,8 @@ pub struct PairForce<D: Dim> {
     pub torque_j: D::W,
     /// Overlap delta [d] (0 when not touching).
     pub overlap: f64,
+    /// The grains touch (centre distance below the sum of the radii).
+    pub touching: bool,
 }
 
 impl<D: Dim> PairForce<D> {
@@ -62,6 +64,7 @@ impl<D: Dim> PairForce<D> {
             torque_i: D::W::zero(),
             torque_j: D::W::zero(),
             overlap: 0.0,
+            touching: false,
         }
     }
 }
@@ -100,6 +103,18 @@ pub fn evaluate<D: Dim>(
     let delta = rsum - dist;
     let vn = dv.dot(&n);
     let fn_mag = law.kn * delta - law.eta_n * vn;
+    if law.mu == 0.0 {
+        // Frictionless: no tangential force, so no history and no torque (and the
+        // integrator leaves rotation out).
+        *u = D::V::zero();
+        return PairForce {
+            force: n * fn_mag,
+            torque_i: D::W::zero(),
+            torque_j: D::W::zero(),
+            overlap: delta,
+            touching: true,
+        };
+    }
 
     // Relative velocity of the contact points, tangential part (Eq. 7).
     let vt = dv - n * vn - D::cross_wv(wi * ri + wj * rj, n);
@@ -137,6 +152,7 @@ pub fn evaluate<D: Dim>(
         torque_i: nxft * (-ri),
         torque_j: nxft * (-rj),
         overlap: delta,
+        touching: true,
     }
 }
 

@@ -163,12 +163,16 @@ impl<D: Dim> Grains<D> {
     /// Kinetic energy (translational + rotational) of the free grains [m g d], summed in
     /// a fixed order so that it does not depend on the thread count.
     pub fn kinetic_energy(&self) -> f64 {
-        let mut e = 0.0;
-        for i in self.n_static..self.len() {
-            e += 0.5 * self.mass[i] * self.vel[i].norm2();
-            if self.inv_inertia[i] > 0.0 {
-                e += 0.5 * self.omega[i].norm2() / self.inv_inertia[i];
-            }
+        (self.n_static..self.len())
+            .map(|i| self.kinetic_energy_of(i))
+            .sum()
+    }
+
+    /// Kinetic energy of grain `i`, translation and rotation [m g d].
+    pub fn kinetic_energy_of(&self, i: usize) -> f64 {
+        let mut e = 0.5 * self.mass[i] * self.vel[i].norm2();
+        if self.inv_inertia[i] > 0.0 {
+            e += 0.5 * self.omega[i].norm2() / self.inv_inertia[i];
         }
         e
     }

@@ -159,15 +159,24 @@ impl<D: Dim> NeighbourList<D> {
     /// Rebuilds when the list is invalid or a grain moved more than skin/2. Returns true
     /// when it rebuilt.
     /// `per_task`: grains per parallel task in the displacement check.
-    pub fn update(&mut self, grains: &Grains<D>, per_task: usize) -> bool {
+    /// `measured`: the largest squared displacement [d^2] when the caller already
+    /// measured it against [`Self::build_positions`] (the integrator does, while it
+    /// moves the grains, to save a pass over them).
+    pub fn update(&mut self, grains: &Grains<D>, per_task: usize, measured: Option<f64>) -> bool {
         if self.valid && self.pos_at_build.len() == grains.len() {
             let lim = 0.5 * self.skin;
-            if self.max_displacement2(grains, per_task) <= lim * lim {
+            let d2 = measured.unwrap_or_else(|| self.max_displacement2(grains, per_task));
+            if d2 <= lim * lim {
                 return false;
             }
         }
         self.build(grains);
         true
+    }
+
+    /// Positions at the last build, while the list matches a store of `n` grains.
+    pub fn build_positions(&self, n: usize) -> Option<&[D::V]> {
+        (self.valid && self.pos_at_build.len() == n).then_some(&self.pos_at_build[..])
     }
 
     /// Position used for neighbour finding: the rest position for static grains, so the

@@ -126,7 +126,7 @@ fn remove_overlaps<D: Dim>(init: &mut [GrainInit<D>], spec: &FillSpec) -> Result
     let mut corr = vec![D::V::zero(); g.len()];
     let mut worst = f64::INFINITY;
     for _ in 0..MAX_ITER {
-        nl.update(&g, 16_384);
+        nl.update(&g, 16_384, None);
         let (first, partner) = (&nl.first, &nl.partner);
         let (pos, radius) = (&g.pos, &g.radius);
         // Per-pair push, then per-grain gather in a fixed order (thread-count invariant).

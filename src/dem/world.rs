@@ -47,10 +47,14 @@ pub enum BlowUpKind {
         /// The other grain's id.
         other: u32,
     },
-    /// The mechanical energy grew while nothing drives the system.
+    /// The mechanical energy grew by more than the base's work put in (collisions and
+    /// friction only dissipate, so the step is creating energy).
     EnergyGrowth {
         /// Energy at the reference check [m g d].
         reference: f64,
+        /// Work the base did on the grains since then, less the energy of the grains
+        /// that left over the edge [m g d].
+        input: f64,
         /// Energy now [m g d].
         now: f64,
     },
@@ -85,7 +89,8 @@ pub struct CheckLimits {
     pub max_overlap: f64,
     /// Steps between energy checks.
     pub energy_every: u64,
-    /// Relative energy growth tolerated when undriven.
+    /// Energy created that is tolerated, relative to the energy scale (the step's
+    /// O(dt^2) error in the balance).
     pub energy_tolerance: f64,
     /// Speed no grain may exceed [sqrt(g d)].
     pub max_speed: f64,
@@ -166,10 +171,22 @@ pub struct World<D: Dim> {
     pub par: Parallelism,
     /// Largest overlap seen in the last force pass [d].
     pub last_max_overlap: f64,
-    /// Energy reference for the undriven energy check: (time, energy).
+    /// Energy reference of the energy balance: (time, energy) [sqrt(d/g)], [m g d].
     pub energy_ref: Option<(f64, f64)>,
+    /// Since the reference: work the base did on the grains, less the energy the
+    /// grains that left over the edge took along [m g d].
+    pub energy_input: f64,
+    /// Power the base delivered at the end of the last step [m g d / sqrt(d/g)] (the
+    /// balance integrates it by the trapezoidal rule, second order as the integrator).
+    pub(crate) base_power: f64,
     pub(crate) pair_out: Vec<PairOut<D>>,
     pub(crate) primed: bool,
+    /// Largest squared displacement since the last neighbour build [d^2], measured by
+    /// the half-step for the neighbour check that follows it.
+    pub(crate) moved2: Option<f64>,
+    /// Set by the final half-step when some grain is non-finite or too fast, so the
+    /// checks only search for it then.
+    pub(crate) suspect: bool,
 }
 
 impl<D: Dim> World<D> {
@@ -193,8 +210,12 @@ impl<D: Dim> World<D> {
             par: Parallelism::default(),
             last_max_overlap: 0.0,
             energy_ref: None,
+            energy_input: 0.0,
+            base_power: 0.0,
             pair_out: Vec::new(),
             primed: false,
+            moved2: None,
+            suspect: false,
         }
     }
 
@@ -210,6 +231,8 @@ impl<D: Dim> World<D> {
             self.nlist.invalidate(&self.grains);
         }
         self.energy_ref = None;
+        self.energy_input = 0.0;
+        self.base_power = 0.0;
     }
 
     /// Changes the drive's amplitude and angular frequency live (ramped, phase

@@ -4,7 +4,7 @@
 //! grain that has dropped below the base (through the jagged rim of a 3D base): it can
 //! only be falling into the container too.
 
-use crate::dem::dim::Dim;
+use crate::dem::dim::{Dim, Quantity};
 use crate::dem::world::World;
 
 /// Removes the grains past the edge. The neighbour list keeps their partners' history by
@@ -23,6 +23,8 @@ pub fn apply<D: Dim>(w: &mut World<D>) {
     for (i, &f) in flags.iter().enumerate() {
         if f {
             w.removed.push((g.id[i], w.time));
+            // The energy balance: what leaves with the grain is no longer in the pile.
+            w.energy_input -= g.kinetic_energy_of(i) - g.mass[i] * g.pos[i].dot(&w.gravity);
         }
     }
     w.nlist.invalidate(&w.grains);

@@ -1,7 +1,8 @@
 //! Stage 6: blow-up checks. A run whose numbers have gone wrong must stop and say where,
 //! not keep producing plausible-looking output: non-finite states (every step), grains
-//! faster than the scene can make them (every step), and, while nothing drives the
-//! system, mechanical energy that grows (every `energy_every` steps).
+//! faster than the scene can make them (every step), and the energy balance (every
+//! `energy_every` steps): the mechanical energy may grow by at most the work the
+//! vibrating base did on the grains, since collisions and friction only dissipate.
 
 use crate::dem::dim::{Dim, Quantity};
 use crate::dem::world::{BlowUp, BlowUpKind, World};
@@ -16,9 +17,12 @@ pub fn after_step<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
         let v2 = g.vel[i].norm2();
         v2.is_nan() || v2 > vmax2 || !g.pos[i].is_finite() || !g.omega[i].is_finite()
     };
-    // The first offending grain by index, so the report does not depend on threads.
+    // The first offending grain by index, so the report does not depend on threads;
+    // searched for only when the final half-step saw one.
     let per_task = w.par.grains_per_task;
-    let bad = if g.len() - n0 < 4 * per_task {
+    let bad = if !w.suspect {
+        None
+    } else if g.len() - n0 < 4 * per_task {
         (n0..g.len()).find(|&i| bad_at(i))
     } else {
         (n0..g.len())
@@ -45,40 +49,49 @@ pub fn after_step<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
         });
     }
 
-    if w.limits.energy_every > 0 && w.steps.is_multiple_of(w.limits.energy_every) {
-        if w.drive.active(w.time) {
-            w.energy_ref = None;
-        } else if w.nlist.valid {
-            // (Right after a removal the list is stale and the elastic energy cannot be
-            // counted; the check waits for the rebuild.)
-            let e = w.mechanical_energy();
-            match w.energy_ref {
-                None => w.energy_ref = Some((w.time, e)),
-                Some((_, e_ref)) => {
-                    // Tolerance relative to the energy scale, with a floor of one
-                    // thousandth of m g d per grain so a pile at rest is not flagged for
-                    // round-off.
-                    let scale = e_ref.abs() + g.n_free() as f64;
-                    if e > e_ref + w.limits.energy_tolerance * scale {
-                        let (i, _) = (n0..g.len())
-                            .map(|i| (i, g.vel[i].norm2()))
-                            .fold((usize::MAX, -1.0), |a, b| if b.1 > a.1 { b } else { a });
-                        return Err(BlowUp {
-                            step: w.steps,
-                            time: w.time,
-                            grain: (i != usize::MAX).then(|| g.id[i]),
-                            position: (i != usize::MAX).then(|| D::xyz(&g.pos[i])),
-                            kind: BlowUpKind::EnergyGrowth {
-                                reference: e_ref,
-                                now: e,
-                            },
-                        });
-                    }
-                    // Dissipation lowers the reference, so growth is measured from the
-                    // lowest energy reached.
-                    if e < e_ref {
-                        w.energy_ref = Some((w.time, e));
-                    }
+    // The energy balance: the base's power at the end of this step (forces on the base
+    // grains, less their own weight, against their velocity), integrated over the step.
+    let gravity = w.gravity;
+    let power: f64 = (0..n0)
+        .map(|i| -(g.force[i] - gravity * g.mass[i]).dot(&g.vel[i]))
+        .sum();
+    w.energy_input += 0.5 * (power + w.base_power) * w.dt;
+    w.base_power = power;
+
+    if w.limits.energy_every > 0 && w.steps.is_multiple_of(w.limits.energy_every) && w.nlist.valid {
+        // (Right after a removal the list is stale and the elastic energy cannot be
+        // counted; the check waits for the rebuild.)
+        let e = w.mechanical_energy();
+        match w.energy_ref {
+            None => {
+                w.energy_ref = Some((w.time, e));
+                w.energy_input = 0.0;
+            }
+            Some((_, e_ref)) => {
+                let allowed = e_ref + w.energy_input;
+                // Tolerance relative to the energy scale, with a floor of one thousandth
+                // of m g d per grain so a pile at rest is not flagged for round-off.
+                let scale = e_ref.abs() + w.energy_input.abs() + g.n_free() as f64;
+                if e > allowed + w.limits.energy_tolerance * scale {
+                    let (i, _) = (n0..g.len())
+                        .map(|i| (i, g.vel[i].norm2()))
+                        .fold((usize::MAX, -1.0), |a, b| if b.1 > a.1 { b } else { a });
+                    return Err(BlowUp {
+                        step: w.steps,
+                        time: w.time,
+                        grain: (i != usize::MAX).then(|| g.id[i]),
+                        position: (i != usize::MAX).then(|| D::xyz(&g.pos[i])),
+                        kind: BlowUpKind::EnergyGrowth {
+                            reference: e_ref,
+                            input: w.energy_input,
+                            now: e,
+                        },
+                    });
+                }
+                // Dissipation: growth is measured from the lowest balance reached.
+                if e < allowed {
+                    w.energy_ref = Some((w.time, e));
+                    w.energy_input = 0.0;
                 }
             }
         }

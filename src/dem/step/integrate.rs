@@ -2,17 +2,62 @@
 //! kicks velocities by half a step and drifts positions by a whole one, and moves the
 //! base to its prescribed position at the new time; the second half completes the kick
 //! with the new forces.
+//!
+//! Both halves sweep the free grains in fixed blocks of `grains_per_task` (in parallel
+//! when there are several), each block a plain loop over slices that the compiler can
+//! keep in registers; the side results (largest displacement, the suspect flag) are a
+//! maximum and an `or`, which no order of reduction can change.
 
-use crate::dem::dim::Dim;
+use crate::dem::dim::{Dim, Quantity};
 use crate::dem::grains::Kind;
 use crate::dem::world::World;
 use rayon::prelude::*;
 
+/// Splits `0..n` into blocks of `block` and folds `f` over them with `reduce`, in
+/// parallel when there is more than one block.
+fn over_blocks<T: Send + Copy + Sync>(
+    n: usize,
+    block: usize,
+    f: impl Fn(std::ops::Range<usize>) -> T + Sync,
+    reduce: impl Fn(T, T) -> T + Sync + Send,
+    identity: T,
+) -> T {
+    let block = block.max(1);
+    if n <= block {
+        return f(0..n);
+    }
+    (0..n.div_ceil(block))
+        .into_par_iter()
+        .map(|b| f(b * block..((b + 1) * block).min(n)))
+        .reduce(|| identity, &reduce)
+}
+
+/// Raw views of the per-grain arrays, so that the blocks of [`over_blocks`] can each
+/// take their own disjoint range.
+#[derive(Clone, Copy)]
+struct Ptr<T>(*mut T);
+// SAFETY: the blocks touch disjoint index ranges of the arrays behind the pointers, and
+// the arrays outlive the parallel sweep that uses them.
+unsafe impl<T> Send for Ptr<T> {}
+unsafe impl<T> Sync for Ptr<T> {}
+impl<T> Ptr<T> {
+    /// The elements `r` of the array.
+    /// SAFETY: `r` is in bounds and no other live reference covers it.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn slice(&self, r: &std::ops::Range<usize>) -> &mut [T] {
+        unsafe { std::slice::from_raw_parts_mut(self.0.add(r.start), r.len()) }
+    }
+}
+
 /// v += dt/2 F/m, x += dt v, w += dt/2 T/I; base grains to z_b(t + dt). Advances time.
+/// Measures the largest displacement since the neighbour list's build for its check.
 pub fn half_step<D: Dim>(w: &mut World<D>) {
     let dt = w.dt;
     let h = 0.5 * dt;
-    let min_len = w.par.grains_per_task;
+    let block = w.par.grains_per_task;
+    // Without friction no torque acts (the contact law gives none), so rotation stays
+    // as it is and is not integrated.
+    let rotation = w.law.mu != 0.0;
     let g = &mut w.grains;
     let n0 = g.n_static;
     let t_new = w.time + dt;
@@ -24,37 +69,101 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
             g.vel[i] = D::up() * vb;
         }
     }
-    let (pos, vel, omega) = (&mut g.pos[n0..], &mut g.vel[n0..], &mut g.omega[n0..]);
+    let n = g.len();
+    let nf = n - n0;
+    let (pos, vel, omega) = (
+        Ptr(g.pos[n0..].as_mut_ptr()),
+        Ptr(g.vel[n0..].as_mut_ptr()),
+        Ptr(g.omega[n0..].as_mut_ptr()),
+    );
     let (force, torque) = (&g.force[n0..], &g.torque[n0..]);
     let (im, ii) = (&g.inv_mass[n0..], &g.inv_inertia[n0..]);
-    pos.par_iter_mut()
-        .zip(vel.par_iter_mut())
-        .zip(omega.par_iter_mut())
-        .enumerate()
-        .with_min_len(min_len)
-        .for_each(|(k, ((x, v), om))| {
-            *v += force[k] * (h * im[k]);
-            *x += *v * dt;
-            *om += torque[k] * (h * ii[k]);
-        });
+    let at_build = w.nlist.build_positions(n).map(|p| &p[n0..]);
+    let moved2 = over_blocks(
+        nf,
+        block,
+        |r| {
+            // SAFETY: blocks are disjoint ranges of 0..nf, within the free grains.
+            let (x, v, om) = unsafe { (pos.slice(&r), vel.slice(&r), omega.slice(&r)) };
+            let (f, t, im, ii) = (
+                &force[r.clone()],
+                &torque[r.clone()],
+                &im[r.clone()],
+                &ii[r.clone()],
+            );
+            for k in 0..x.len() {
+                v[k] += f[k] * (h * im[k]);
+                x[k] += v[k] * dt;
+            }
+            if rotation {
+                for k in 0..x.len() {
+                    om[k] += t[k] * (h * ii[k]);
+                }
+            }
+            match at_build {
+                Some(p) => {
+                    let p = &p[r];
+                    let mut m = 0.0f64;
+                    for k in 0..x.len() {
+                        m = m.max((x[k] - p[k]).norm2());
+                    }
+                    m
+                }
+                None => 0.0,
+            }
+        },
+        f64::max,
+        0.0,
+    );
+    w.moved2 = at_build.is_some().then_some(moved2);
     w.time = t_new;
 }
 
-/// v += dt/2 F/m, w += dt/2 T/I with the forces of the new positions.
+/// v += dt/2 F/m, w += dt/2 T/I with the forces of the new positions. Flags the world
+/// as suspect when a grain ends the step non-finite or faster than the speed limit, for
+/// the checks stage to find and report it.
 pub fn final_step<D: Dim>(w: &mut World<D>) {
     let h = 0.5 * w.dt;
-    let min_len = w.par.grains_per_task;
+    let block = w.par.grains_per_task;
+    let vmax2 = w.limits.max_speed * w.limits.max_speed;
+    let rotation = w.law.mu != 0.0;
     let g = &mut w.grains;
     let n0 = g.n_static;
-    let (vel, omega) = (&mut g.vel[n0..], &mut g.omega[n0..]);
+    let nf = g.len() - n0;
+    let (vel, omega) = (
+        Ptr(g.vel[n0..].as_mut_ptr()),
+        Ptr(g.omega[n0..].as_mut_ptr()),
+    );
     let (force, torque) = (&g.force[n0..], &g.torque[n0..]);
-    let (im, ii) = (&g.inv_mass[n0..], &g.inv_inertia[n0..]);
-    vel.par_iter_mut()
-        .zip(omega.par_iter_mut())
-        .enumerate()
-        .with_min_len(min_len)
-        .for_each(|(k, (v, om))| {
-            *v += force[k] * (h * im[k]);
-            *om += torque[k] * (h * ii[k]);
-        });
+    let (im, ii, pos) = (&g.inv_mass[n0..], &g.inv_inertia[n0..], &g.pos[n0..]);
+    w.suspect = over_blocks(
+        nf,
+        block,
+        |r| {
+            // SAFETY: blocks are disjoint ranges of 0..nf, within the free grains.
+            let (v, om) = unsafe { (vel.slice(&r), omega.slice(&r)) };
+            let (f, t, im, ii, x) = (
+                &force[r.clone()],
+                &torque[r.clone()],
+                &im[r.clone()],
+                &ii[r.clone()],
+                &pos[r],
+            );
+            let mut bad = false;
+            for k in 0..v.len() {
+                v[k] += f[k] * (h * im[k]);
+                let v2 = v[k].norm2();
+                bad |= v2.is_nan() | (v2 > vmax2) | !x[k].is_finite();
+            }
+            if rotation {
+                for k in 0..v.len() {
+                    om[k] += t[k] * (h * ii[k]);
+                    bad |= !om[k].is_finite();
+                }
+            }
+            bad
+        },
+        |a, b| a | b,
+        false,
+    );
 }

@@ -4,7 +4,9 @@
 use crate::dem::dim::Dim;
 use crate::dem::world::World;
 
-/// Checks displacements and rebuilds the list when needed.
+/// Checks displacements (those the half-step measured, when it could) and rebuilds the
+/// list when needed.
 pub fn update<D: Dim>(w: &mut World<D>) {
-    w.nlist.update(&w.grains, w.par.grains_per_task);
+    let measured = w.moved2.take();
+    w.nlist.update(&w.grains, w.par.grains_per_task, measured);
 }
