@@ -5,8 +5,9 @@
 //! fingerprint, so repeated benches (other thread counts, other step counts, other
 //! vibration settings) do not settle again.
 
+use crate::continuum::ContinuumSim;
 use crate::dem::dim::{Dim, Dim2, Dim3};
-use crate::scene::Scene;
+use crate::scene::{Model, Scene};
 use crate::sim::{Quiet, Simulation, Start, pile_fingerprint};
 use anyhow::{Context as _, Result, bail};
 use serde::Serialize;
@@ -87,6 +88,9 @@ pub struct BenchReport {
     pub after_ramp: bool,
     /// The cached pile file.
     pub pile_path: String,
+    /// `dem` or `ndt`; for `ndt` the grain, contact, neighbour and pile fields are 0 or
+    /// empty, `steps` counts implicit steps and `dt_s` is their mean.
+    pub model: String,
 }
 
 /// The cache file of a scene's settled pile: its name is a hash of the pile
@@ -130,6 +134,9 @@ pub fn peak_memory_mib() -> Option<f64> {
 pub fn bench(scene: &Scene, origin: &str, opts: &BenchOptions) -> Result<BenchReport> {
     if opts.steps == 0 {
         bail!("--steps must be at least 1");
+    }
+    if scene.model() == Model::Ndt {
+        return bench_ndt(scene, origin, opts);
     }
     if scene.grains.is_some() {
         bail!("{origin} places explicit grains (`grains:`); bench needs a pile to settle");
@@ -233,6 +240,63 @@ fn bench_dim<D: Dim>(
         pile_cached: cached,
         after_ramp: opts.after_ramp,
         pile_path: pile.display().to_string(),
+        model: "dem".to_string(),
+    })
+}
+
+/// Benches a `model: ndt` scene: times its implicit steps from the relaxed heap, the
+/// outputs produced as in a run, until `opts.steps` steps or the end of the scene.
+fn bench_ndt(scene: &Scene, origin: &str, opts: &BenchOptions) -> Result<BenchReport> {
+    let mut sim = ContinuumSim::prepare(scene).with_context(|| format!("preparing {origin}"))?;
+    sim.advance()?;
+    if opts.after_ramp {
+        while sim.bag_time_s() < scene.vibration.ramp_s && !sim.finished() {
+            sim.advance()?;
+        }
+    }
+    let (steps0, t_sim0, timers0) = (sim.pile.steps, sim.bag_time_s(), sim.timers);
+    let t0 = Instant::now();
+    while sim.pile.steps - steps0 < opts.steps && !sim.finished() {
+        sim.advance()?;
+    }
+    let wall_s = t0.elapsed().as_secs_f64();
+    let steps = sim.pile.steps - steps0;
+    let sim_s = sim.bag_time_s() - t_sim0;
+    if steps == 0 || sim_s <= 0.0 {
+        bail!(
+            "{origin}: nothing left to time after the ramp (ramp + duration_s = {} s)",
+            scene.vibration.ramp_s + scene.duration_s
+        );
+    }
+    let d = |a: std::time::Duration, b: std::time::Duration| (a - b).as_secs_f64();
+    Ok(BenchReport {
+        scene: origin.to_string(),
+        dimension: scene.dimension,
+        grains: 0,
+        grains_at_end: 0,
+        contacts: 0,
+        neighbour_pairs: 0,
+        steps,
+        dt_s: sim_s / steps as f64,
+        wall_s,
+        particle_steps: 0,
+        particle_steps_per_s: 0.0,
+        wall_s_per_sim_s: wall_s / sim_s,
+        threads: 1,
+        rebuilds: 0,
+        stages: Stages {
+            neighbours: 0.0,
+            forces: 0.0,
+            integration: d(sim.timers.solver, timers0.solver),
+            base: 0.0,
+            checks: 0.0,
+            output: d(sim.timers.output, timers0.output),
+        },
+        peak_memory_mib: peak_memory_mib(),
+        pile_cached: false,
+        after_ramp: opts.after_ramp,
+        pile_path: String::new(),
+        model: "ndt".to_string(),
     })
 }
 
@@ -240,6 +304,23 @@ impl BenchReport {
     /// The human-readable report.
     pub fn text(&self) -> String {
         let s = &self.stages;
+        if self.model == "ndt" {
+            return format!(
+                "{} ({}D, model: ndt): {} implicit steps (mean {:.3e} s) covering {:.3} s                  simulated in {:.3} s wall: {:.4} wall s per simulated s ({:.0}x faster than                  real time); solver {:.3} s, output {:.3} s\npeak memory: {}",
+                self.scene,
+                self.dimension,
+                self.steps,
+                self.dt_s,
+                self.steps as f64 * self.dt_s,
+                self.wall_s,
+                self.wall_s_per_sim_s,
+                1.0 / self.wall_s_per_sim_s,
+                s.integration,
+                s.output,
+                self.peak_memory_mib
+                    .map_or("unknown".to_string(), |m| format!("{m:.1} MiB")),
+            );
+        }
         let total = s.neighbours + s.forces + s.integration + s.base + s.checks + s.output;
         let pct = |x: f64| 100.0 * x / total.max(1e-12);
         format!(

@@ -16,6 +16,8 @@
 //!   Sec. IV B); their Eq. (18)/(19) fits are in [`analysis::shear_band`].
 //! - [`analyze`], [`plots`]: `heapflow analyze` (offline analysis of bags and profile
 //!   CSV files, read by [`analysis::io`]) and its figures (PNG, SVG).
+//! - [`continuum`]: the continuum tier (`model: ndt`), the pile height evolved by the NDT
+//!   law, publishing the same profiles, vibration and clock as the DEM.
 //! - [`run`]: drives a scene from pile to bag; [`bench`] times its vibration phase;
 //!   the CLI in `main.rs` is a thin adapter.
 
@@ -24,6 +26,7 @@ pub mod analyze;
 pub mod bag;
 pub mod bench;
 pub mod cdr;
+pub mod continuum;
 pub mod dem;
 pub mod msgs;
 pub mod plots;

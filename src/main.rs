@@ -611,6 +611,45 @@ fn sim(args: SimArgs) -> Result<()> {
         save_pile: args.save_pile,
     };
     let r = run_to_bag(&scene, &out, &opts)?;
+    if let Some(c) = &r.continuum {
+        eprintln!(
+            "{}D model: ndt (c = {}, mu = {}, {} cells): vibrated {:.3} s in {} implicit steps \
+             ({} retried) in {:.3} s wall ({:.4} wall s per simulated s); volume as filled \
+             {:.6e}, relaxed {:.6e}, at the end {:.6e}, {:.6e} over the rim during the run, \
+             balance drift {:.1e}",
+            r.dimension,
+            c.c,
+            c.mu,
+            c.cells,
+            scene.vibration.ramp_s + scene.duration_s,
+            c.steps,
+            c.retries,
+            r.run_wall_s,
+            c.wall_s_per_sim_s,
+            c.volume_filled,
+            c.volume_relaxed,
+            c.volume_end,
+            c.outflow_run,
+            c.balance_drift
+        );
+    } else {
+        print_dem_run(&r);
+    }
+    eprintln!(
+        "bag: {} ({} messages)",
+        r.bag.dir.display(),
+        r.bag.message_count
+    );
+    for t in &r.bag.topics {
+        eprintln!(
+            "  {:12} {:36} {:7} messages",
+            t.name, t.type_name, t.message_count
+        );
+    }
+    Ok(())
+}
+
+fn print_dem_run(r: &heapflow::run::RunReport) {
     eprintln!(
         "{}D: {} grains settled in {:.3} s simulated ({} steps, {:.1} s wall); vibrated {:.3} s \
          ({} steps of {:.3e} s, t_col {:.3e} s) in {:.1} s wall, {:.3e} particle-steps/s; \
@@ -642,18 +681,6 @@ fn sim(args: SimArgs) -> Result<()> {
         pct(t.checks),
         pct(t.output)
     );
-    eprintln!(
-        "bag: {} ({} messages)",
-        r.bag.dir.display(),
-        r.bag.message_count
-    );
-    for t in &r.bag.topics {
-        eprintln!(
-            "  {:12} {:36} {:7} messages",
-            t.name, t.type_name, t.message_count
-        );
-    }
-    Ok(())
 }
 
 fn main() {

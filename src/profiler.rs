@@ -99,6 +99,12 @@ impl Profiler {
         header: Header,
     ) -> ProfileScan {
         let clean = self.heights(grains, units);
+        self.scan_heights(clean, header)
+    }
+
+    /// One scan of noise-free surface heights [m] at the pixels (NaN: no surface), with
+    /// noise, dropouts and range limits applied: what a continuum surface is scanned by.
+    pub fn scan_heights(&mut self, clean: Vec<f64>, header: Header) -> ProfileScan {
         let normal = Normal::new(0.0, self.noise.max(0.0)).expect("noise is finite and >= 0");
         let mut heights = Vec::with_capacity(self.pixels);
         for h in clean {

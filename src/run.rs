@@ -3,10 +3,11 @@
 //! bag with everything written before the failure, so it stays readable.
 
 use crate::bag::{BagSummary, BagWriter, Qos, TopicHandle};
+use crate::continuum::ContinuumSim;
 use crate::dem::dim::{Dim, Dim2, Dim3};
 use crate::msgs::{Clock, PointCloud2, ProfileScan, VelocityProfile, VibrationState};
-use crate::scene::Scene;
-use crate::sim::{Output, Progress, SimError, Simulation, Start};
+use crate::scene::{Model, Scene};
+use crate::sim::{Output, Progress, SimError, Simulation, Start, Tier};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -84,6 +85,38 @@ pub struct RunReport {
     pub timers: crate::dem::world::StageTimers,
     /// The warnings printed before the run ([`crate::sim::scene_warnings`]).
     pub warnings: Vec<String>,
+    /// The continuum tier's account, for `model: ndt` (then the grain, step and timer
+    /// fields above are 0: there are no grains and no DEM steps).
+    pub continuum: Option<ContinuumReport>,
+}
+
+/// What a `model: ndt` run did.
+#[derive(Clone, Debug)]
+pub struct ContinuumReport {
+    /// [1] c and mu used.
+    pub c: f64,
+    /// [1] mu used.
+    pub mu: f64,
+    /// Finite-volume cells.
+    pub cells: usize,
+    /// Implicit steps of the vibration run, and steps retried with half the step.
+    pub steps: u64,
+    /// Steps retried with half the step.
+    pub retries: u64,
+    /// Volumes (m^2 planar, m^3 per radian axisymmetric): as filled, after relaxing,
+    /// at the end, over the rim during the run, and the balance drift
+    /// |filled - (end + all outflow - clamped)| / filled.
+    pub volume_filled: f64,
+    /// After relaxing the fill.
+    pub volume_relaxed: f64,
+    /// At the end.
+    pub volume_end: f64,
+    /// Over the rim during the vibration run.
+    pub outflow_run: f64,
+    /// Relative balance error over the whole life of the pile [1].
+    pub balance_drift: f64,
+    /// [s] wall time of the run per simulated second.
+    pub wall_s_per_sim_s: f64,
 }
 
 /// Error of a run; when the bag was written up to the failure, it says so.
@@ -145,6 +178,13 @@ impl Bar {
             b.set_message(msg);
         }
     }
+    /// Prints a note on stderr, above the bar when one is shown.
+    pub(crate) fn note(&self, msg: &str) {
+        match &self.bar {
+            Some(b) => b.suspend(|| eprintln!("note: {msg}")),
+            None => eprintln!("note: {msg}"),
+        }
+    }
     /// Prints a warning on stderr, above the bar when one is shown.
     pub(crate) fn warn(&self, msg: &str) {
         match &self.bar {
@@ -201,9 +241,10 @@ pub fn run_to_bag(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRep
         .num_threads(opts.threads)
         .build()
         .map_err(|e| RunError::Threads(e.to_string()))?;
-    pool.install(|| match scene.dimension {
-        2 => run_dim::<Dim2>(scene, out, opts),
-        _ => run_dim::<Dim3>(scene, out, opts),
+    pool.install(|| match (scene.model(), scene.dimension) {
+        (Model::Ndt, _) => run_ndt(scene, out, opts),
+        (Model::Dem, 2) => run_dim::<Dim2>(scene, out, opts),
+        (Model::Dem, _) => run_dim::<Dim3>(scene, out, opts),
     })
 }
 
@@ -255,6 +296,41 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
     if let Some(p) = &opts.save_pile {
         sim.save_pile(p)?;
     }
+    let grains_at_start = sim.world.grains.n_free();
+    let (summary, run_wall_s) = record(&mut sim, scene, out, &mut bar)?;
+    let steps = sim.run_steps();
+    let settled = sim.settled;
+    Ok(RunReport {
+        dimension: scene.dimension,
+        grains_at_start,
+        grains_at_end: sim.world.grains.n_free(),
+        steps,
+        settle_steps: settled.map_or(0, |s| s.steps),
+        settle_s: settled.map_or(0.0, |s| s.time * sim.units.time_s),
+        dt_s: sim.world.dt * sim.units.time_s,
+        t_col_s: sim.step.t_col_min * sim.units.time_s,
+        settle_wall_s,
+        run_wall_s,
+        particle_steps_per_s: (grains_at_start + sim.world.grains.n_free()) as f64
+            * 0.5
+            * steps as f64
+            / run_wall_s.max(1e-9),
+        bag: summary,
+        timers: sim.world.timers,
+        warnings: sim.warnings.clone(),
+        continuum: None,
+    })
+}
+
+/// Records a prepared simulation of `scene` into a new bag at `out` until it is
+/// finished. Returns the bag's summary and the wall time of the run [s]; a failure of
+/// the simulation finalizes the bag and says so ([`RunError::Partial`]).
+fn record(
+    sim: &mut dyn Tier,
+    scene: &Scene,
+    out: &Path,
+    bar: &mut Bar,
+) -> Result<(BagSummary, f64), RunError> {
     let mut bag = BagWriter::create(out)?;
     bag.set_custom_data(SCENE_CUSTOM_DATA_KEY, &scene.to_yaml());
     let topics = Topics {
@@ -266,16 +342,15 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
         } else {
             None
         },
-        velocity_profile: if scene.velocity_profile.enabled {
+        velocity_profile: if scene.velocity_profile_enabled() {
             Some(bag.add_topic(topics::VELOCITY_PROFILE, TOPIC_QOS)?)
         } else {
             None
         },
     };
-    let grains_at_start = sim.world.grains.n_free();
     let total_s = scene.vibration.ramp_s + scene.duration_s;
     let t_run = Instant::now();
-    let mut prog = BarProgress::new(&mut bar);
+    let mut prog = BarProgress::new(bar);
     let mut last_report = Instant::now();
     let result: Result<(), RunError> = loop {
         let outs = match sim.advance() {
@@ -317,7 +392,7 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
             last_report = Instant::now();
         }
     };
-    bar.finish();
+    prog.bar.finish();
     let run_wall_s = t_run.elapsed().as_secs_f64();
     let summary = bag.finish()?;
     match result {
@@ -331,26 +406,62 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
         Err(e) => return Err(e),
         Ok(()) => {}
     }
-    let steps = sim.run_steps();
-    let settled = sim.settled;
+    Ok((summary, run_wall_s))
+}
+
+/// Runs a `model: ndt` scene into a bag.
+fn run_ndt(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunReport, RunError> {
+    check_output_dir(out)?;
+    if opts.load_pile.is_some() || opts.save_pile.is_some() {
+        return Err(RunError::Output(
+            "--pile / --save-pile: model: ndt has no grain pile to load or save (its heap \
+             is the scene's fill surface, relaxed)"
+                .to_string(),
+        ));
+    }
+    let mut bar = Bar::new(opts.quiet);
+    let t_prep = Instant::now();
+    let mut sim = ContinuumSim::prepare(scene)?;
+    let settle_wall_s = t_prep.elapsed().as_secs_f64();
+    for n in &sim.notes {
+        bar.note(n);
+    }
+    for w in &sim.warnings {
+        bar.warn(w);
+    }
+    let volume_relaxed = sim.pile.volume();
+    let outflow0 = sim.pile.outflow;
+    let (summary, run_wall_s) = record(&mut sim, scene, out, &mut bar)?;
+    let p = &sim.pile;
+    let sim_s = sim.bag_time_s();
     Ok(RunReport {
         dimension: scene.dimension,
-        grains_at_start,
-        grains_at_end: sim.world.grains.n_free(),
-        steps,
-        settle_steps: settled.map_or(0, |s| s.steps),
-        settle_s: settled.map_or(0.0, |s| s.time * sim.units.time_s),
-        dt_s: sim.world.dt * sim.units.time_s,
-        t_col_s: sim.step.t_col_min * sim.units.time_s,
+        grains_at_start: 0,
+        grains_at_end: 0,
+        steps: 0,
+        settle_steps: 0,
+        settle_s: 0.0,
+        dt_s: 0.0,
+        t_col_s: 0.0,
         settle_wall_s,
         run_wall_s,
-        particle_steps_per_s: (grains_at_start + sim.world.grains.n_free()) as f64
-            * 0.5
-            * steps as f64
-            / run_wall_s.max(1e-9),
+        particle_steps_per_s: 0.0,
         bag: summary,
-        timers: sim.world.timers,
+        timers: Default::default(),
         warnings: sim.warnings.clone(),
+        continuum: Some(ContinuumReport {
+            c: sim.choice.c,
+            mu: sim.choice.mu,
+            cells: p.h.len(),
+            steps: p.steps,
+            retries: p.retries,
+            volume_filled: sim.volume_filled,
+            volume_relaxed,
+            volume_end: p.volume(),
+            outflow_run: p.outflow - outflow0,
+            balance_drift: (p.balance() - sim.volume_filled).abs() / sim.volume_filled,
+            wall_s_per_sim_s: run_wall_s / sim_s.max(1e-12),
+        }),
     })
 }
 

@@ -309,7 +309,7 @@ pub fn velocity_profile_positions(scene: &Scene) -> Vec<f64> {
 
 /// A periodic output: event k is due at k * period_ns on the bag's clock.
 #[derive(Clone, Copy, Debug)]
-struct Schedule {
+pub(crate) struct Schedule {
     rate_hz: f64,
     /// Stamp of event 0 [ns]: 0, or the last event before a rate change.
     origin_ns: u64,
@@ -317,19 +317,31 @@ struct Schedule {
 }
 
 impl Schedule {
-    fn new(rate_hz: f64) -> Option<Schedule> {
+    pub(crate) fn new(rate_hz: f64) -> Option<Schedule> {
         (rate_hz > 0.0).then_some(Schedule {
             rate_hz,
             origin_ns: 0,
             next: 0,
         })
     }
-    fn stamp_ns(&self, k: u64) -> u64 {
+    pub(crate) fn stamp_ns(&self, k: u64) -> u64 {
         self.origin_ns + (k as f64 * 1e9 / self.rate_hz).round() as u64
+    }
+    /// Stamp of the next event [ns].
+    pub(crate) fn next_ns(&self) -> u64 {
+        self.stamp_ns(self.next)
+    }
+    /// The next event if it is due at `t_ns` or before; counts it as done.
+    pub(crate) fn take_due(&mut self, t_ns: u64) -> Option<u64> {
+        let t = self.next_ns();
+        (t <= t_ns).then(|| {
+            self.next += 1;
+            t
+        })
     }
     /// The same stream at a new rate: the next event comes one new period after the
     /// last one (or now, when the stream was off).
-    fn rerate(old: Option<Schedule>, rate_hz: f64, now_ns: u64) -> Option<Schedule> {
+    pub(crate) fn rerate(old: Option<Schedule>, rate_hz: f64, now_ns: u64) -> Option<Schedule> {
         if rate_hz <= 0.0 {
             return None;
         }
@@ -405,6 +417,58 @@ pub struct Simulation<D: Dim> {
     velocity: Option<VelocityProfiler>,
 }
 
+/// What the callers (the bag recorder, the ROS node, the bench) drive: the DEM
+/// [`Simulation`] or the continuum tier ([`crate::continuum::ContinuumSim`]).
+pub trait Tier {
+    /// Advances to the next output and returns the outputs due then (the first call
+    /// returns those at bag time 0); empty once the run is finished.
+    fn advance(&mut self) -> Result<Vec<Output>, SimError>;
+    /// True when the run is over.
+    fn finished(&self) -> bool;
+    /// Bag time [s]: 0 at the start of the ramp.
+    fn bag_time_s(&self) -> f64;
+    /// Applies a live parameter change.
+    fn set_live(&mut self, key: &str, value: crate::scene::ParamValue) -> Result<(), SceneError>;
+    /// Warnings for the user before the run.
+    fn warnings(&self) -> &[String];
+    /// Information for the user before the run (what was chosen and why).
+    fn notes(&self) -> &[String] {
+        &[]
+    }
+    /// The scene as it is now (live changes included).
+    fn scene(&self) -> &Scene;
+    /// One line saying what is ready to run.
+    fn ready(&self) -> String;
+}
+
+impl<D: Dim> Tier for Simulation<D> {
+    fn advance(&mut self) -> Result<Vec<Output>, SimError> {
+        Simulation::advance(self)
+    }
+    fn finished(&self) -> bool {
+        Simulation::finished(self)
+    }
+    fn bag_time_s(&self) -> f64 {
+        Simulation::bag_time_s(self)
+    }
+    fn set_live(&mut self, key: &str, value: crate::scene::ParamValue) -> Result<(), SceneError> {
+        Simulation::set_live(self, key, value)
+    }
+    fn warnings(&self) -> &[String] {
+        &self.warnings
+    }
+    fn scene(&self) -> &Scene {
+        &self.scene
+    }
+    fn ready(&self) -> String {
+        format!(
+            "{} grains ready ({}D)",
+            self.world.grains.n_free(),
+            self.scene.dimension
+        )
+    }
+}
+
 /// Error text of a blow-up in physical units.
 pub fn describe_blowup<D: Dim>(b: &BlowUp, units: &Units, t_start: f64) -> String {
     let t = (b.time - t_start) * units.time_s;
@@ -453,6 +517,16 @@ impl<D: Dim> Simulation<D> {
             D::D,
             "scene dimension and Simulation<D> differ"
         );
+        if scene.model() != crate::scene::Model::Dem {
+            return Err(SimError::Scene(SceneError {
+                key: Some("model".into()),
+                message: format!(
+                    "the DEM runs model: dem, got {} (run it through crate::continuum)",
+                    scene.model
+                ),
+                origin: "scene".into(),
+            }));
+        }
         let units = Units::of(scene);
         let step = time_step(scene)?;
         let len_mm = scene.grain.diameter_mm;
@@ -825,7 +899,7 @@ fn refuse_initial_overlaps<D: Dim>(w: &mut World<D>, first_free: u32) -> Result<
 /// The scene's velocity profiler, dimensionless, or `None` when turned off.
 fn velocity_profiler(scene: &Scene, units: &Units) -> Result<Option<VelocityProfiler>, SimError> {
     let v = &scene.velocity_profile;
-    if !v.enabled {
+    if !scene.velocity_profile_enabled() {
         return Ok(None);
     }
     let spec = VelocityProfileSpec {
@@ -846,11 +920,11 @@ fn velocity_profiler(scene: &Scene, units: &Units) -> Result<Option<VelocityProf
 }
 
 /// Stamp from integer nanoseconds on the bag clock (never negative by construction).
-fn stamp(t_ns: u64) -> Time {
+pub(crate) fn stamp(t_ns: u64) -> Time {
     Time::from_nanos(t_ns).expect("bag stamps fit a ROS time")
 }
 
-fn header(t_ns: u64, frame: &str) -> Header {
+pub(crate) fn header(t_ns: u64, frame: &str) -> Header {
     Header {
         stamp: stamp(t_ns),
         frame_id: frame.to_string(),

@@ -6,12 +6,14 @@
 
 use super::cyclone_params::CycloneParams;
 use super::{publisher, spawn_spinner};
+use crate::continuum::ContinuumSim;
 use crate::dem::dim::{Dim, Dim2, Dim3};
 use crate::msgs::{Clock, PointCloud2, ProfileScan, VelocityProfile, VibrationState};
 use crate::run::{Bar, BarProgress, topics};
+use crate::scene::Model;
 use crate::scene::ParamValue;
 use crate::scene::Scene;
-use crate::sim::{Output, Progress, Simulation, Start};
+use crate::sim::{Output, Progress, Simulation, Start, Tier};
 use anyhow::{Context as _, Result, bail};
 use ros2_client::ParameterValue;
 use ros2_client::ros2::LogLevel;
@@ -161,7 +163,7 @@ impl SimNode {
             // Created even when off: `grains_topic_rate_hz` can be turned on live.
             grains: Some(publisher(&mut node, topics::GRAINS)?),
             // `velocity_profile.enabled` is fixed at start: no publisher when off.
-            velocity_profile: if scene.velocity_profile.enabled {
+            velocity_profile: if scene.velocity_profile_enabled() {
                 Some(publisher(&mut node, topics::VELOCITY_PROFILE)?)
             } else {
                 None
@@ -231,9 +233,16 @@ impl SimNode {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(opts.threads)
             .build()?;
-        pool.install(|| match scene.dimension {
-            2 => self.run_dim::<Dim2>(scene, opts, stop),
-            _ => self.run_dim::<Dim3>(scene, opts, stop),
+        pool.install(|| match (scene.model(), scene.dimension) {
+            (Model::Ndt, _) => {
+                if opts.load_pile.is_some() {
+                    bail!("--pile: model: ndt has no grain pile to load");
+                }
+                let mut sim = ContinuumSim::prepare(scene)?;
+                self.run_tier(&mut sim, scene, opts, stop)
+            }
+            (Model::Dem, 2) => self.run_dim::<Dim2>(scene, opts, stop),
+            (Model::Dem, _) => self.run_dim::<Dim3>(scene, opts, stop),
         })
     }
 
@@ -250,16 +259,30 @@ impl SimNode {
             Simulation::<D>::prepare(scene, start, &mut prog)?
         };
         bar.finish();
-        for w in &sim.warnings {
+        self.run_tier(&mut sim, scene, opts, stop)
+    }
+
+    /// Publishes a prepared simulation (DEM or continuum) until it is over or `stop`.
+    fn run_tier(
+        &self,
+        sim: &mut dyn Tier,
+        scene: &Scene,
+        opts: &SimNodeOptions,
+        stop: &AtomicBool,
+    ) -> Result<Published> {
+        let mut bar = Bar::new(opts.quiet);
+        for n in sim.notes() {
+            self.log(LogLevel::Info, opts.quiet, n);
+        }
+        for w in sim.warnings() {
             self.log(LogLevel::Warn, opts.quiet, w);
         }
         self.log(
             LogLevel::Info,
             opts.quiet,
             &format!(
-                "{} grains ready ({}D); vibrating for {} s after a {} s ramp{}",
-                sim.world.grains.n_free(),
-                scene.dimension,
+                "{}; vibrating for {} s after a {} s ramp{}",
+                sim.ready(),
                 scene.duration_s,
                 scene.vibration.ramp_s,
                 if opts.realtime {
@@ -296,7 +319,7 @@ impl SimNode {
                             ),
                         );
                         if name.starts_with("vibration.")
-                            && let Some(w) = crate::sim::gamma_warning(&sim.scene)
+                            && let Some(w) = crate::sim::gamma_warning(sim.scene())
                         {
                             self.log(LogLevel::Warn, opts.quiet, &w);
                         }

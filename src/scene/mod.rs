@@ -136,13 +136,54 @@ pub struct ProfilerCfg {
 /// The time-averaged internal velocity profiles (`/velocity_profile`, paper Sec. IV B).
 #[derive(Debug, Clone, PartialEq)]
 pub struct VelocityProfileCfg {
-    /// Whether the simulation accumulates and publishes them.
-    pub enabled: bool,
+    /// Whether the simulation accumulates and publishes them; `None`: true for the DEM,
+    /// false for the continuum tier. Read it through [`Scene::velocity_profile_enabled`].
+    pub enabled: Option<bool>,
     /// Half width of the sampled column in r (and, in 3D, of the slab about the laser
     /// plane), in units of d.
     pub half_width_d: f64,
     /// Depth bin size, in units of d.
     pub bin_d: f64,
+}
+
+/// Which simulation runs the scene.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Model {
+    /// The DEM of grains (`model: dem`).
+    Dem,
+    /// The continuum tier: the pile height evolved by the NDT law (`model: ndt`,
+    /// [`crate::continuum`]).
+    Ndt,
+}
+
+impl Model {
+    /// The accepted `model` values.
+    pub const NAMES: [&'static str; 2] = ["dem", "ndt"];
+
+    /// The model a `model` value names.
+    pub fn parse(text: &str) -> Option<Model> {
+        match text {
+            "dem" => Some(Model::Dem),
+            "ndt" => Some(Model::Ndt),
+            _ => None,
+        }
+    }
+}
+
+/// The continuum tier's parameters (`ndt.*`, used only with `model: ndt`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NdtCfg {
+    /// Conversion efficiency c of Eq. (1), dimensionless; `None`: the default of
+    /// [`crate::continuum::default_c_mu`]. Read it through [`Scene::ndt_c_mu`].
+    pub c: Option<f64>,
+    /// Friction coefficient mu of Eq. (1), dimensionless; `None`: as for `c`.
+    pub mu: Option<f64>,
+    /// Finite-volume cell, um.
+    pub cell_um: f64,
+    /// Longest implicit step, s.
+    pub max_dt_s: f64,
+    /// Rms of the synthetic surface texture on /profile, um; 0 = smooth.
+    pub roughness_um: f64,
 }
 
 /// A validated scene, physical units.
@@ -152,6 +193,8 @@ pub struct Scene {
     pub node_name: String,
     /// 2 (disks, x-z plane) or 3 (spheres).
     pub dimension: u8,
+    /// `dem` or `ndt` (validated); read it through [`Scene::model`].
+    pub model: String,
     pub seed: u64,
     /// Simulated time after the ramp, s.
     pub duration_s: f64,
@@ -165,6 +208,7 @@ pub struct Scene {
     pub vibration: VibrationCfg,
     pub profiler: ProfilerCfg,
     pub velocity_profile: VelocityProfileCfg,
+    pub ndt: NdtCfg,
     /// /grains rate, Hz; 0 = off.
     pub grains_topic_rate_hz: f64,
     /// /vibration rate, Hz.
@@ -247,7 +291,8 @@ default_from_scene!(
     PileCfg.pile,
     VibrationCfg.vibration,
     ProfilerCfg.profiler,
-    VelocityProfileCfg.velocity_profile
+    VelocityProfileCfg.velocity_profile,
+    NdtCfg.ndt
 );
 
 impl Scene {
@@ -256,6 +301,7 @@ impl Scene {
         Scene {
             node_name: DEFAULT_NODE_NAME.to_string(),
             dimension: 0,
+            model: String::new(),
             seed: 0,
             duration_s: 0.0,
             gravity_m_s2: 0.0,
@@ -302,9 +348,16 @@ impl Scene {
                 z_max_mm: 0.0,
             },
             velocity_profile: VelocityProfileCfg {
-                enabled: false,
+                enabled: None,
                 half_width_d: 0.0,
                 bin_d: 0.0,
+            },
+            ndt: NdtCfg {
+                c: None,
+                mu: None,
+                cell_um: 0.0,
+                max_dt_s: 0.0,
+                roughness_um: 0.0,
             },
             grains_topic_rate_hz: 0.0,
             vibration_rate_hz: 0.0,
@@ -419,6 +472,25 @@ impl Scene {
         self.pile.fill_radius_mm.unwrap_or(self.base.radius_mm)
     }
 
+    /// The model that runs the scene (`model`; the scene is validated, so it is known).
+    pub fn model(&self) -> Model {
+        Model::parse(&self.model).unwrap_or(Model::Dem)
+    }
+
+    /// Whether /velocity_profile is published: the given value, else true for the DEM
+    /// and false for the continuum tier (which has no grains to profile).
+    pub fn velocity_profile_enabled(&self) -> bool {
+        self.velocity_profile
+            .enabled
+            .unwrap_or(self.model() == Model::Dem)
+    }
+
+    /// The continuum tier's c and mu: the given ones, else the defaults for the scene's
+    /// grains, and where each came from.
+    pub fn ndt_c_mu(&self) -> crate::continuum::NdtChoice {
+        crate::continuum::choose_c_mu(self)
+    }
+
     /// Re-checks every value and cross-check; for scenes built or edited in code.
     pub fn validate(&self) -> Result<(), SceneError> {
         self.check("scene")
@@ -438,6 +510,20 @@ impl Scene {
         for d in descriptors() {
             d.check(&(d.get)(self))
                 .map_err(|m| SceneError::at(origin, d.name, m))?;
+        }
+        if Model::parse(&self.model).is_none() {
+            return Err(SceneError::at(
+                origin,
+                "model",
+                format!(
+                    "must be one of {}, got {:?}",
+                    Model::NAMES.join(", "),
+                    self.model
+                ),
+            ));
+        }
+        if self.model() == Model::Ndt {
+            self.check_ndt(origin)?;
         }
         let p = &self.profiler;
         if p.z_min_mm >= p.z_max_mm {
@@ -478,6 +564,57 @@ impl Scene {
                 }
             }
             Some(list) => self.check_grains(list, origin)?,
+        }
+        Ok(())
+    }
+
+    /// What the continuum tier cannot do, refused by key rather than ignored.
+    fn check_ndt(&self, origin: &str) -> Result<(), SceneError> {
+        const NO_GRAINS: &str = "model: ndt evolves the pile height, it has no grains";
+        if self.grains.is_some() {
+            return Err(SceneError::at(
+                origin,
+                "grains",
+                format!("{NO_GRAINS}; explicit grains need model: dem"),
+            ));
+        }
+        if self.grains_topic_rate_hz > 0.0 {
+            return Err(SceneError::at(
+                origin,
+                "grains_topic_rate_hz",
+                format!(
+                    "{NO_GRAINS} to publish on /grains; set it to 0 or use model: dem (got {})",
+                    fmt_num(self.grains_topic_rate_hz)
+                ),
+            ));
+        }
+        if self.velocity_profile.enabled == Some(true) {
+            return Err(SceneError::at(
+                origin,
+                "velocity_profile.enabled",
+                format!(
+                    "{NO_GRAINS} and no depth profile of velocity; leave it out (false with \
+                     model: ndt) or use model: dem"
+                ),
+            ));
+        }
+        if !self.base.enabled {
+            return Err(SceneError::at(
+                origin,
+                "base.enabled",
+                "model: ndt needs the disk: the pile flows on it and leaves over its edge",
+            ));
+        }
+        let cells = self.base.radius_mm * 1e3 / self.ndt.cell_um;
+        if !(8.0..=1e6).contains(&cells) {
+            return Err(SceneError::at(
+                origin,
+                "ndt.cell_um",
+                format!(
+                    "gives {cells:.1} cells over base.radius_mm = {} mm; the tier needs 8 to 1e6",
+                    fmt_num(self.base.radius_mm)
+                ),
+            ));
         }
         Ok(())
     }
@@ -738,7 +875,13 @@ mod tests {
             for c in changed {
                 // Derived keys follow their source.
                 let derived = c == "pile.fill_radius_mm" && d.name == "base.radius_mm"
-                    || c == "pile.packing_fraction" && d.name == "dimension";
+                    || c == "pile.packing_fraction" && d.name == "dimension"
+                    // The continuum's c and mu default to a DEM fit for the grains.
+                    || (c == "ndt.c" || c == "ndt.mu")
+                        && (d.name == "dimension"
+                            || d.name.starts_with("grain.")
+                            || d.name.starts_with("contact."))
+                    || c == "velocity_profile.enabled" && d.name == "model";
                 assert!(c == d.name || derived, "setting {} changed {c}", d.name);
             }
         }

@@ -423,6 +423,17 @@ impl Slot for bool {
     }
 }
 
+impl Slot for String {
+    fn get(&self) -> ParamValue {
+        ParamValue::String(self.clone())
+    }
+    fn put(&mut self, v: &ParamValue) {
+        if let Some(t) = v.as_str() {
+            *self = t.to_string();
+        }
+    }
+}
+
 macro_rules! int_slot {
     ($($t:ty),*) => {$(
         impl Slot for $t {
@@ -476,6 +487,16 @@ static DESCRIPTORS: &[ParamDescriptor] = &[
         FIXED,
         "2: disks in the x-z plane; 3: spheres",
         |s| s.dimension
+    ),
+    param!(
+        "model",
+        String("dem"),
+        "",
+        ParamRange::ANY,
+        FIXED,
+        "dem: the DEM of grains; ndt: the continuum tier, the pile height evolved by the NDT \
+         law Eq. (1) (docs/continuum.md)",
+        |s| s.model
     ),
     param!(
         "seed",
@@ -762,16 +783,20 @@ static DESCRIPTORS: &[ParamDescriptor] = &[
         "upper end of the measuring range, above z_min_mm",
         |s| s.profiler.z_max_mm
     ),
-    param!(
-        "velocity_profile.enabled",
-        Bool(true),
-        "",
-        ParamRange::ANY,
-        FIXED,
-        "publish /velocity_profile: down-slope grain velocity against depth at r = (10, 20, \
-         30 mm) x R / 40 mm, averaged over every step between profile frames (paper Sec. IV B)",
-        |s| s.velocity_profile.enabled
-    ),
+    ParamDescriptor {
+        name: "velocity_profile.enabled",
+        kind: ParamKind::Bool,
+        default: DefaultValue::Derived("true (model: dem), false (model: ndt)"),
+        unit: "",
+        range: ParamRange::ANY,
+        description: "publish /velocity_profile: down-slope grain velocity against depth at r = \
+                      (10, 20, 30 mm) x R / 40 mm, averaged over every step between profile \
+                      frames (paper Sec. IV B); the DEM only",
+        live: FIXED,
+        get: |s| ParamValue::Bool(s.velocity_profile_enabled()),
+        set: |s, v| s.velocity_profile.enabled = v.as_bool(),
+        explicit: |s| s.velocity_profile.enabled.is_some(),
+    },
     param!(
         "velocity_profile.half_width_d",
         Double(2.5),
@@ -790,6 +815,63 @@ static DESCRIPTORS: &[ParamDescriptor] = &[
         FIXED,
         "depth bin size of /velocity_profile",
         |s| s.velocity_profile.bin_d
+    ),
+    ParamDescriptor {
+        name: "ndt.c",
+        kind: ParamKind::Double,
+        default: DefaultValue::Derived(
+            "heapflow's DEM fit for the scene's grains if measured, else 0.068 (paper, 2D)",
+        ),
+        unit: "",
+        range: ParamRange::open_closed(0.0, 10.0),
+        description: "conversion efficiency c of Eq. (1), model: ndt only",
+        live: FIXED,
+        get: |s| ParamValue::Double(s.ndt_c_mu().c),
+        set: |s, v| s.ndt.c = v.as_f64(),
+        explicit: |s| s.ndt.c.is_some(),
+    },
+    ParamDescriptor {
+        name: "ndt.mu",
+        kind: ParamKind::Double,
+        default: DefaultValue::Derived(
+            "heapflow's DEM fit for the scene's grains if measured, else 0.28 (paper, 2D)",
+        ),
+        unit: "",
+        range: ParamRange::closed(0.01, 2.0),
+        description: "friction coefficient mu of Eq. (1) (the flux diverges as the slope \
+                      approaches it), model: ndt only",
+        live: FIXED,
+        get: |s| ParamValue::Double(s.ndt_c_mu().mu),
+        set: |s, v| s.ndt.mu = v.as_f64(),
+        explicit: |s| s.ndt.mu.is_some(),
+    },
+    param!(
+        "ndt.cell_um",
+        Double(25.0),
+        "um",
+        ParamRange::closed(1.0, 1e4),
+        FIXED,
+        "finite-volume cell of the continuum tier (at least 8 cells over base.radius_mm)",
+        |s| s.ndt.cell_um
+    ),
+    param!(
+        "ndt.max_dt_s",
+        Double(1e-3),
+        "s",
+        ParamRange::open_closed(0.0, 1.0),
+        FIXED,
+        "longest implicit step of the continuum tier (steps also end at every output)",
+        |s| s.ndt.max_dt_s
+    ),
+    param!(
+        "ndt.roughness_um",
+        Double(0.0),
+        "um",
+        ParamRange::closed(0.0, 1e4),
+        FIXED,
+        "rms of a synthetic grain-scale texture (bumps d apart) carried by the flow on the \
+         continuum's /profile, for the surface velocity estimator; 0 = smooth",
+        |s| s.ndt.roughness_um
     ),
     param!(
         "grains_topic_rate_hz",

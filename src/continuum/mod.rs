@@ -1,0 +1,547 @@
+//! The continuum tier, `model: ndt`: instead of grains, the pile height h(r, t) evolved
+//! by the NDT transport law (paper Eq. 1/16), dh/dt = -div(h v̄), v̄ = (c v_vib / mu^2)
+//! |∇h| / (1 - (|∇h|/mu)^2) down-slope, planar (2D scenes) or axisymmetric (3D), with
+//! free outflow at the disk edge ([`solver`]). It publishes what the DEM publishes
+//! except grains: `/profile` through the same profiler model (pixels, pitch, rate,
+//! noise, dropouts, range), `/vibration` from the same drive (ramp, live changes) and
+//! `/clock`, on the same schedules; hundreds of times faster than real time.
+//!
+//! Initial state: the surface of the heap the DEM scene fills, h(r) = fill_slope
+//! (fill_radius - r) for r < fill_radius (`pile.fill_slope`, `pile.fill_radius_mm`; the
+//! packing fraction only sets how many grains the DEM puts under that surface). The
+//! DEM fill is steeper than repose and collapses while it settles; here
+//! [`solver::NdtPile::relax`] brings every slope below (1 - ε) mu first (what it pours
+//! over the rim counts as outflow), then the ramp starts at bag time 0.
+//!
+//! c and mu: `ndt.c` / `ndt.mu` when given, else [`MEASURED_FITS`], heapflow's own DEM
+//! fits for the same grains, else the paper's 2D values c = 0.068, mu = 0.28
+//! ([`choose_c_mu`]); the run's notes say which and why.
+//!
+//! Time stepping is the tier's own (implicit, adaptive, at most `ndt.max_dt_s`, and
+//! ending on every output stamp): the DEM keys `integrator.*`, `contact.*` and the
+//! settling keys `pile.settle_ke`, `pile.*_settle_s` are accepted in the scene (files
+//! are shared between tiers) but not used. See docs/continuum.md.
+
+pub mod solver;
+
+use crate::analysis::Geometry;
+use crate::dem::base::Drive;
+use crate::msgs::{Clock, VibrationState};
+use crate::profiler::Profiler;
+use crate::scene::{Model, ParamValue, Scene, SceneError};
+use crate::sim::{Output, Schedule, SimError, Tier, header, stamp};
+use rand::{RngExt, SeedableRng};
+use rand_pcg::Pcg64;
+use solver::{NdtPile, RelaxReport};
+use std::f64::consts::PI;
+use std::time::{Duration, Instant};
+
+/// The paper's 2D values (Sec. IV C): the fallback c and mu.
+pub const PAPER_C: f64 = 0.068;
+/// The paper's 2D mu (Sec. IV C).
+pub const PAPER_MU: f64 = 0.28;
+
+/// An NDT fit heapflow measured on its own DEM, and the grains and contacts it holds for.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MeasuredFit {
+    /// 2 or 3.
+    pub dimension: u8,
+    /// [mm] grain.diameter_mm.
+    pub diameter_mm: f64,
+    /// [1] grain.size_ratio.
+    pub size_ratio: f64,
+    /// [m g/d] contact.k_n.
+    pub k_n: f64,
+    /// [1] contact.kt_over_kn.
+    pub kt_over_kn: f64,
+    /// [1] contact.friction.
+    pub friction: f64,
+    /// [1] contact.restitution.
+    pub restitution: f64,
+    /// [1] fitted c (signed flux, mu free).
+    pub c: f64,
+    /// [1] fitted mu.
+    pub mu: f64,
+    /// Where it was measured.
+    pub source: &'static str,
+}
+
+/// heapflow's measured DEM fits. One entry: launch_configs/paper_2d.yaml (A = 0.04 mm,
+/// f = 200 Hz, R = 40 mm, 3516 disks, 5 s after the ramp), analysed with the signed
+/// flux and mu free: c = 0.048 ± 0.006, mu = 0.318 ± 0.011 (docs/analysis.md, "The
+/// paper's 2D pile", measured 2026-12-13).
+pub const MEASURED_FITS: &[MeasuredFit] = &[MeasuredFit {
+    dimension: 2,
+    diameter_mm: 0.5,
+    size_ratio: 0.7071,
+    k_n: 1e4,
+    kt_over_kn: 0.2857,
+    friction: 0.8,
+    restitution: 0.8,
+    c: 0.048,
+    mu: 0.318,
+    source: "heapflow's DEM fit of launch_configs/paper_2d.yaml (docs/analysis.md: \
+             c = 0.048 ± 0.006, mu = 0.318 ± 0.011)",
+}];
+
+impl MeasuredFit {
+    /// Whether the scene's grains and contacts are those of the fit.
+    pub fn matches(&self, scene: &Scene) -> bool {
+        let same = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs();
+        let (g, c) = (&scene.grain, &scene.contact);
+        scene.dimension == self.dimension
+            && same(g.diameter_mm, self.diameter_mm)
+            && same(g.size_ratio, self.size_ratio)
+            && same(c.k_n, self.k_n)
+            && same(c.kt_over_kn, self.kt_over_kn)
+            && same(c.friction, self.friction)
+            && same(c.restitution, self.restitution)
+    }
+}
+
+/// The c and mu a scene's continuum tier uses, and why.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NdtChoice {
+    /// [1] c.
+    pub c: f64,
+    /// [1] mu.
+    pub mu: f64,
+    /// Where c and mu come from, in words.
+    pub why: String,
+}
+
+/// `ndt.c` and `ndt.mu` when given; otherwise the measured fit for the scene's grains
+/// ([`MEASURED_FITS`]), else the paper's c = 0.068 and mu = 0.28.
+pub fn choose_c_mu(scene: &Scene) -> NdtChoice {
+    let fit = MEASURED_FITS.iter().find(|f| f.matches(scene));
+    let (dc, dmu, dwhy) = match fit {
+        Some(f) => (f.c, f.mu, f.source.to_string()),
+        None => (
+            PAPER_C,
+            PAPER_MU,
+            "the paper's 2D values (Sec. IV C; heapflow has no DEM fit measured for these \
+             grains and contacts)"
+                .to_string(),
+        ),
+    };
+    let why = match (scene.ndt.c, scene.ndt.mu) {
+        (Some(_), Some(_)) => "ndt.c and ndt.mu as given".to_string(),
+        (Some(_), None) => format!("ndt.c as given, mu from {dwhy}"),
+        (None, Some(_)) => format!("ndt.mu as given, c from {dwhy}"),
+        (None, None) => format!("c and mu from {dwhy}"),
+    };
+    NdtChoice {
+        c: scene.ndt.c.unwrap_or(dc),
+        mu: scene.ndt.mu.unwrap_or(dmu),
+        why,
+    }
+}
+
+/// [m] the initial surface of a scene's heap at `r` [m]: the DEM's fill shape.
+pub fn initial_height(scene: &Scene, r: f64) -> f64 {
+    (scene.pile.fill_slope * (scene.fill_radius_mm() * 1e-3 - r)).max(0.0)
+}
+
+/// A grain-scale texture carried by the flow: Gaussian bumps about one grain apart,
+/// each moving at the local NDT velocity; gaps opening behind them are filled with new
+/// bumps, so the surface stays textured.
+#[derive(Clone, Debug)]
+struct Texture {
+    /// (x [m], amplitude [m]), sorted by x.
+    bumps: Vec<(f64, f64)>,
+    /// [m] Gaussian sigma of a bump.
+    width: f64,
+    /// [m] mean spacing (the grain diameter).
+    spacing: f64,
+    /// [m] scale of the amplitudes (set so that the texture's rms is as asked at t = 0).
+    amplitude: f64,
+    /// [m] the disk radius: bumps past it leave.
+    radius: f64,
+    rng: Pcg64,
+}
+
+impl Texture {
+    fn new(rms: f64, grain: f64, radius: f64, seed: u64) -> Texture {
+        let mut t = Texture {
+            bumps: Vec::new(),
+            width: grain / 3.0,
+            spacing: grain,
+            amplitude: 1.0,
+            radius,
+            rng: Pcg64::seed_from_u64(seed ^ 0x6a09_e667_f3bc_c909),
+        };
+        let mut x = -2.0 * grain;
+        while x < radius + 2.0 * grain {
+            let a = t.draw();
+            t.bumps.push((x, a));
+            x += grain * (0.5 + t.rng.random::<f64>());
+        }
+        // Normalise to the asked rms over the disk.
+        let n = 4000;
+        let ms = (0..n)
+            .map(|k| t.height(radius * (k as f64 + 0.5) / n as f64).powi(2))
+            .sum::<f64>()
+            / n as f64;
+        let scale = if ms > 0.0 { rms / ms.sqrt() } else { 0.0 };
+        for b in &mut t.bumps {
+            b.1 *= scale;
+        }
+        t.amplitude = scale;
+        t
+    }
+
+    /// A new bump's amplitude: random sign, magnitude in [0.3, 1] times the scale.
+    fn draw(&mut self) -> f64 {
+        let m = 0.3 + 0.7 * self.rng.random::<f64>();
+        self.amplitude * if self.rng.random::<bool>() { m } else { -m }
+    }
+
+    /// Moves the bumps by the pile's velocity over `dt` [s], drops those past the rim
+    /// and fills gaps wider than 1.5 grains.
+    fn advect(&mut self, pile: &NdtPile, dt: f64) {
+        for b in &mut self.bumps {
+            b.0 += pile.velocity_at(b.0) * dt;
+        }
+        let reach = self.radius + 2.0 * self.spacing;
+        self.bumps.retain(|b| b.0 < reach);
+        self.bumps.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut k = 0;
+        while k + 1 < self.bumps.len() {
+            if self.bumps[k + 1].0 - self.bumps[k].0 > 1.5 * self.spacing {
+                let x = 0.5 * (self.bumps[k].0 + self.bumps[k + 1].0);
+                let a = self.draw();
+                self.bumps.insert(k + 1, (x, a));
+            } else {
+                k += 1;
+            }
+        }
+        if self.bumps.last().is_some_and(|b| b.0 < self.radius) {
+            let x = self.bumps.last().map_or(0.0, |b| b.0) + self.spacing;
+            let a = self.draw();
+            self.bumps.push((x, a));
+        }
+    }
+
+    /// [m] the texture at `x` [m].
+    fn height(&self, x: f64) -> f64 {
+        let reach = 5.0 * self.width;
+        let first = self.bumps.partition_point(|b| b.0 < x - reach);
+        self.bumps[first..]
+            .iter()
+            .take_while(|b| b.0 <= x + reach)
+            .map(|&(x0, a)| a * (-0.5 * ((x - x0) / self.width).powi(2)).exp())
+            .sum()
+    }
+}
+
+/// Wall time spent by the tier.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ContinuumTimers {
+    /// Solving the NDT law.
+    pub solver: Duration,
+    /// Texture, profiles, vibration states, clocks.
+    pub output: Duration,
+}
+
+/// A scene's continuum simulation, from the relaxed heap to the end of the vibration run.
+pub struct ContinuumSim {
+    /// The scene (physical units).
+    pub scene: Scene,
+    /// The pile.
+    pub pile: NdtPile,
+    /// c and mu used, and why.
+    pub choice: NdtChoice,
+    /// What relaxing the initial heap did.
+    pub relaxed: RelaxReport,
+    /// Volume of the heap as filled, before relaxing (units of [`NdtPile::volume`]).
+    pub volume_filled: f64,
+    /// Warnings (Γ outside the paper's range).
+    pub warnings: Vec<String>,
+    /// What the user should know: the c and mu chosen and why, the relaxation, the DEM
+    /// keys left unused.
+    pub notes: Vec<String>,
+    /// Wall time spent.
+    pub timers: ContinuumTimers,
+    drive: Drive,
+    profiler: Profiler,
+    texture: Option<Texture>,
+    started: bool,
+    /// Bag time [ns].
+    now_ns: u64,
+    total_ns: u64,
+    profile: Option<Schedule>,
+    vibration: Option<Schedule>,
+    clock: Option<Schedule>,
+}
+
+impl ContinuumSim {
+    /// Builds the heap of a `model: ndt` scene and relaxes it.
+    pub fn prepare(scene: &Scene) -> Result<ContinuumSim, SimError> {
+        if scene.model() != Model::Ndt {
+            return Err(SimError::Scene(SceneError {
+                key: Some("model".into()),
+                message: format!("the continuum tier runs model: ndt, got {}", scene.model),
+                origin: "scene".into(),
+            }));
+        }
+        scene.validate()?;
+        let choice = scene.ndt_c_mu();
+        let geometry = if scene.dimension == 2 {
+            Geometry::Planar
+        } else {
+            Geometry::Axisymmetric
+        };
+        let radius = scene.base.radius_mm * 1e-3;
+        let cells = (radius / (scene.ndt.cell_um * 1e-6)).round() as usize;
+        let bad = |e: solver::SynthError| SimError::Pile(format!("model: ndt: {e}"));
+        let mut pile =
+            NdtPile::from_profile(geometry, choice.c, choice.mu, 0.0, radius, cells, |r| {
+                initial_height(scene, r)
+            })
+            .map_err(bad)?;
+        pile.max_step = scene.ndt.max_dt_s;
+        let volume_filled = pile.volume();
+        let relaxed = pile.relax().map_err(bad)?;
+        let v = &scene.vibration;
+        let drive = Drive::new(
+            v.amplitude_mm * 1e-3,
+            2.0 * PI * v.frequency_hz,
+            v.ramp_s,
+            0.0,
+        );
+        let mut notes = vec![
+            format!(
+                "model: ndt, {} on {cells} cells of {} um: c = {}, mu = {} ({})",
+                match geometry {
+                    Geometry::Planar => "planar (2D)",
+                    Geometry::Axisymmetric => "axisymmetric (3D)",
+                },
+                scene.ndt.cell_um,
+                choice.c,
+                choice.mu,
+                choice.why
+            ),
+            "model: ndt steps implicitly (at most ndt.max_dt_s); the DEM keys contact.*, \
+             integrator.*, pile.packing_fraction and pile.*settle* are not used"
+                .to_string(),
+        ];
+        if relaxed.steps > 0 {
+            notes.push(format!(
+                "the heap as filled (slope {:.3}) is steeper than (1 - {}) mu = {:.4}: relaxed \
+                 to slope {:.4} before the ramp, {:.1} % of its volume poured over the rim",
+                relaxed.max_slope_before,
+                solver::RELAX_MARGIN,
+                (1.0 - solver::RELAX_MARGIN) * choice.mu,
+                relaxed.max_slope_after,
+                100.0 * relaxed.outflow / volume_filled
+            ));
+        }
+        let texture = (scene.ndt.roughness_um > 0.0).then(|| {
+            Texture::new(
+                scene.ndt.roughness_um * 1e-6,
+                scene.grain.diameter_mm * 1e-3,
+                radius,
+                scene.seed,
+            )
+        });
+        Ok(ContinuumSim {
+            scene: scene.clone(),
+            pile,
+            choice,
+            relaxed,
+            volume_filled,
+            warnings: crate::sim::gamma_warning(scene).into_iter().collect(),
+            notes,
+            timers: ContinuumTimers::default(),
+            drive,
+            profiler: Profiler::new(scene),
+            texture,
+            started: false,
+            now_ns: 0,
+            total_ns: ((v.ramp_s + scene.duration_s) * 1e9).round() as u64,
+            profile: Schedule::new(scene.profiler.rate_hz),
+            vibration: Schedule::new(scene.vibration_rate_hz),
+            clock: Schedule::new(scene.clock_rate_hz),
+        })
+    }
+
+    /// [m/s] v_vib = A 2 pi f of the drive at bag time `t` [s], ramp included.
+    pub fn v_vib_at(&self, t: f64) -> f64 {
+        self.drive.ramp_factor(t) * self.drive.amplitude_at(t) * self.drive.omega_at(t)
+    }
+
+    /// Advances to the next output stamp and returns the outputs due there (the first
+    /// call returns those at bag time 0). Returns an empty list once the run is over.
+    pub fn advance(&mut self) -> Result<Vec<Output>, SimError> {
+        if !self.started {
+            self.started = true;
+            return Ok(self.outputs_due());
+        }
+        if self.finished() {
+            return Ok(Vec::new());
+        }
+        let next = [self.profile, self.vibration, self.clock]
+            .iter()
+            .flatten()
+            .map(Schedule::next_ns)
+            .min()
+            .unwrap_or(u64::MAX)
+            .min(self.total_ns);
+        self.integrate_to(next)?;
+        Ok(self.outputs_due())
+    }
+
+    /// Solves up to bag time `t_ns` and moves the texture with the flow.
+    fn integrate_to(&mut self, t_ns: u64) -> Result<(), SimError> {
+        let t0 = Instant::now();
+        let dt = (t_ns - self.now_ns) as f64 * 1e-9;
+        let drive = self.drive;
+        let v_vib = |t: f64| drive.ramp_factor(t) * drive.amplitude_at(t) * drive.omega_at(t);
+        self.pile.advance_with(dt, v_vib).map_err(|e| {
+            SimError::BlowUp(format!(
+                "model: ndt: at t = {:.6} s: {e}",
+                self.now_ns as f64 * 1e-9
+            ))
+        })?;
+        self.now_ns = t_ns;
+        self.timers.solver += t0.elapsed();
+        if let Some(tex) = &mut self.texture {
+            let t1 = Instant::now();
+            tex.advect(&self.pile, dt);
+            self.timers.output += t1.elapsed();
+        }
+        Ok(())
+    }
+
+    /// Outputs whose stamp is now or earlier.
+    fn outputs_due(&mut self) -> Vec<Output> {
+        let t0 = Instant::now();
+        let now = self.now_ns;
+        let mut out = Vec::new();
+        if let Some(t) = self.clock.as_mut().and_then(|s| s.take_due(now)) {
+            out.push(Output::Clock(Clock { clock: stamp(t) }));
+        }
+        if let Some(t) = self.vibration.as_mut().and_then(|s| s.take_due(now)) {
+            out.push(Output::Vibration(self.vibration_state(t)));
+        }
+        if let Some(t) = self.profile.as_mut().and_then(|s| s.take_due(now)) {
+            let clean = self.surface();
+            out.push(Output::Profile(
+                self.profiler.scan_heights(clean, header(t, "profiler")),
+            ));
+        }
+        self.timers.output += t0.elapsed();
+        out
+    }
+
+    /// [m] the surface at the profiler's pixels: the pile plus its texture where there
+    /// is material, the bare disk (0) where there is none, NaN beyond the disk.
+    pub fn surface(&self) -> Vec<f64> {
+        let p = &self.profiler;
+        (0..p.pixels)
+            .map(|k| {
+                let x = p.x_min + k as f64 * p.pitch;
+                if x.abs() > self.pile.radius {
+                    return f64::NAN;
+                }
+                let h = self.pile.height_at(x);
+                match &self.texture {
+                    Some(t) if h > 0.0 => (h + t.height(x)).max(0.0),
+                    _ => h,
+                }
+            })
+            .collect()
+    }
+
+    /// The base's state at bag time `t_ns`, from the drive's closed form.
+    fn vibration_state(&self, t_ns: u64) -> VibrationState {
+        let t = t_ns as f64 * 1e-9;
+        let d = &self.drive;
+        let (a, w) = (d.amplitude_at(t), d.omega_at(t));
+        VibrationState {
+            header: header(t_ns, "base"),
+            t: t - self.scene.vibration.ramp_s,
+            amplitude: a,
+            frequency: w / (2.0 * PI),
+            gamma: a * w * w / self.scene.gravity_m_s2,
+            v_vib: a * w,
+            ramp: d.ramp_factor(t),
+            displacement: d.displacement(t),
+            velocity: d.velocity(t),
+            phase: d.phase_at(t).rem_euclid(2.0 * PI),
+            // No grains: the continuum has none to count.
+            grains_on_disk: 0,
+            grains_removed: 0,
+        }
+    }
+
+    /// True when the run is over.
+    pub fn finished(&self) -> bool {
+        self.started && self.now_ns >= self.total_ns
+    }
+
+    /// Bag time [s]: 0 at the start of the ramp.
+    pub fn bag_time_s(&self) -> f64 {
+        self.now_ns as f64 * 1e-9
+    }
+
+    /// Applies a live parameter change, as [`crate::sim::Simulation::set_live`] does:
+    /// the drive is retargeted (ramped, phase continuous), the profiler's noise and the
+    /// output rates change from the next output.
+    pub fn set_live(&mut self, key: &str, value: ParamValue) -> Result<(), SceneError> {
+        self.scene.set_param_live(key, value)?;
+        let v = &self.scene.vibration;
+        let now = self.now_ns;
+        match key {
+            "vibration.amplitude_mm" | "vibration.frequency_hz" => self.drive.retarget(
+                self.bag_time_s(),
+                v.amplitude_mm * 1e-3,
+                2.0 * PI * v.frequency_hz,
+            ),
+            "profiler.noise_um" => self.profiler.noise = self.scene.profiler.noise_um * 1e-6,
+            "profiler.dropout_prob" => self.profiler.dropout = self.scene.profiler.dropout_prob,
+            "vibration_rate_hz" => {
+                self.vibration = Schedule::rerate(self.vibration, self.scene.vibration_rate_hz, now)
+            }
+            "clock_rate_hz" => {
+                self.clock = Schedule::rerate(self.clock, self.scene.clock_rate_hz, now)
+            }
+            // Only 0 gets past the scene's checks: there is no /grains to turn off.
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+impl Tier for ContinuumSim {
+    fn advance(&mut self) -> Result<Vec<Output>, SimError> {
+        ContinuumSim::advance(self)
+    }
+    fn finished(&self) -> bool {
+        ContinuumSim::finished(self)
+    }
+    fn bag_time_s(&self) -> f64 {
+        ContinuumSim::bag_time_s(self)
+    }
+    fn set_live(&mut self, key: &str, value: ParamValue) -> Result<(), SceneError> {
+        ContinuumSim::set_live(self, key, value)
+    }
+    fn warnings(&self) -> &[String] {
+        &self.warnings
+    }
+    fn notes(&self) -> &[String] {
+        &self.notes
+    }
+    fn scene(&self) -> &Scene {
+        &self.scene
+    }
+    fn ready(&self) -> String {
+        format!(
+            "continuum NDT pile ready ({}D, {} cells, c = {}, mu = {})",
+            self.scene.dimension,
+            self.pile.h.len(),
+            self.choice.c,
+            self.choice.mu
+        )
+    }
+}
