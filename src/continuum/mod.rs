@@ -268,6 +268,8 @@ pub struct ContinuumSim {
     started: bool,
     /// Bag time [ns].
     now_ns: u64,
+    /// Bag time the pile has been solved to [ns] (at most `now_ns`).
+    pile_ns: u64,
     total_ns: u64,
     profile: Option<Schedule>,
     vibration: Option<Schedule>,
@@ -358,6 +360,7 @@ impl ContinuumSim {
             texture,
             started: false,
             now_ns: 0,
+            pile_ns: 0,
             total_ns: ((v.ramp_s + scene.duration_s) * 1e9).round() as u64,
             profile: Schedule::new(scene.profiler.rate_hz),
             vibration: Schedule::new(scene.vibration_rate_hz),
@@ -387,23 +390,32 @@ impl ContinuumSim {
             .min()
             .unwrap_or(u64::MAX)
             .min(self.total_ns);
-        self.integrate_to(next)?;
+        self.now_ns = next;
+        // /vibration and /clock come from the drive's closed form: only a profile (or
+        // the end) needs the pile, so the solver's steps are not cut at every 1 ms.
+        let profile_due = self.profile.is_some_and(|p| p.next_ns() <= next);
+        if profile_due || next >= self.total_ns {
+            self.integrate_to(next)?;
+        }
         Ok(self.outputs_due())
     }
 
-    /// Solves up to bag time `t_ns` and moves the texture with the flow.
+    /// Solves the pile up to bag time `t_ns` and moves the texture with the flow.
     fn integrate_to(&mut self, t_ns: u64) -> Result<(), SimError> {
+        if t_ns <= self.pile_ns {
+            return Ok(());
+        }
         let t0 = Instant::now();
-        let dt = (t_ns - self.now_ns) as f64 * 1e-9;
+        let dt = (t_ns - self.pile_ns) as f64 * 1e-9;
         let drive = self.drive;
         let v_vib = |t: f64| drive.ramp_factor(t) * drive.amplitude_at(t) * drive.omega_at(t);
         self.pile.advance_with(dt, v_vib).map_err(|e| {
             SimError::BlowUp(format!(
                 "model: ndt: at t = {:.6} s: {e}",
-                self.now_ns as f64 * 1e-9
+                self.pile_ns as f64 * 1e-9
             ))
         })?;
-        self.now_ns = t_ns;
+        self.pile_ns = t_ns;
         self.timers.solver += t0.elapsed();
         if let Some(tex) = &mut self.texture {
             let t1 = Instant::now();
@@ -490,8 +502,16 @@ impl ContinuumSim {
     /// output rates change from the next output.
     pub fn set_live(&mut self, key: &str, value: ParamValue) -> Result<(), SceneError> {
         self.scene.set_param_live(key, value)?;
-        let v = &self.scene.vibration;
         let now = self.now_ns;
+        // The change holds from now: the pile must have seen the old drive until then.
+        if let Err(e) = self.integrate_to(now) {
+            return Err(SceneError {
+                key: Some(key.to_string()),
+                message: format!("cannot apply the change: {e}"),
+                origin: crate::scene::SET_PARAM_ORIGIN.into(),
+            });
+        }
+        let v = &self.scene.vibration;
         match key {
             "vibration.amplitude_mm" | "vibration.frequency_hz" => self.drive.retarget(
                 self.bag_time_s(),
