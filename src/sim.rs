@@ -521,7 +521,8 @@ impl<D: Dim> Simulation<D> {
             return Err(SimError::Scene(SceneError {
                 key: Some("model".into()),
                 message: format!(
-                    "the DEM runs model: dem, got {} (run it through crate::continuum)",
+                    "the DEM runs model: dem scenes, got model: {} (the continuum tier has no \
+                     grains to build, settle or load)",
                     scene.model
                 ),
                 origin: "scene".into(),

@@ -9,7 +9,7 @@ mod common;
 use common::ScratchDir;
 use heapflow::analyze::{AnalyzeOptions, analyze};
 use heapflow::bag::BagReader;
-use heapflow::continuum::{ContinuumSim, PAPER_C, PAPER_MU, solver::RELAX_MARGIN};
+use heapflow::continuum::{ContinuumSim, MEASURED_FITS, PAPER_C, PAPER_MU, solver::RELAX_MARGIN};
 use heapflow::msgs::{Clock, ProfileScan, VibrationState};
 use heapflow::scene::{ParamValue, Scene};
 use std::path::{Path, PathBuf};
@@ -57,7 +57,7 @@ fn run_to_end(sim: &mut ContinuumSim) -> (usize, usize, usize) {
     }
 }
 
-/// 1, 2. Volume as filled = volume on the disk + what left over the rim (relaxing
+/// Checks 1 and 2: volume as filled = volume on the disk + what left over the rim (relaxing
 /// included), to 1e-12, for a heap filled at slope 0.6 > mu, planar and axisymmetric,
 /// and for steps as large as 0.25 s.
 #[test]
@@ -96,14 +96,14 @@ fn the_volume_balance_is_exact_over_whole_runs() {
     }
 }
 
-/// 3. The offline analysis of the tier's own bag gives back its c and mu within 2 %
+/// Check 3: the offline analysis of the tier's own bag gives back its c and mu within 2 %
 /// (signed flux, mu free): 2D with heapflow's DEM fit for paper_2d's grains, 3D with
 /// the paper's fallback values.
 #[test]
 fn analysing_its_own_bag_gives_back_c_and_mu() {
     let work = ScratchDir::new("continuum_selffit");
     for (name, scene, c, mu) in [
-        ("2D", ndt_2d(), 0.048, 0.318),
+        ("2D", ndt_2d(), MEASURED_FITS[0].c, MEASURED_FITS[0].mu),
         ("3D", ndt_3d(), PAPER_C, PAPER_MU),
     ] {
         let ch = scene.ndt_c_mu();
@@ -157,7 +157,7 @@ fn heapflow(cwd: &Path, args: &[&str]) -> (bool, String, String) {
     )
 }
 
-/// 4. `heapflow sim` on ndt_2d.yaml: /profile, /vibration and /clock on the DEM's
+/// Check 4: `heapflow sim` on ndt_2d.yaml: /profile, /vibration and /clock on the DEM's
 /// clock, decoded by both third-party readers and by heapflow's; then `heapflow bench`.
 #[test]
 fn sim_writes_a_bag_the_readers_decode_and_bench_times_it() {
@@ -236,7 +236,7 @@ fn sim_writes_a_bag_the_readers_decode_and_bench_times_it() {
     assert!(ok && err.is_empty(), "{err}");
 }
 
-/// 5. What the tier cannot do is refused by key.
+/// Check 5: what the tier cannot do is refused by key.
 #[test]
 fn scene_errors_name_the_key() {
     let base = "    model: ndt\n";

@@ -70,6 +70,9 @@ pub struct MeasuredFit {
 /// f = 200 Hz, R = 40 mm, 3516 disks, 5 s after the ramp), analysed with the signed
 /// flux and mu free: c = 0.048 ± 0.006, mu = 0.318 ± 0.011 (docs/analysis.md, "The
 /// paper's 2D pile", measured 2026-12-13).
+// 0.7071 is the size ratio the scene files write (not 1/sqrt 2), 0.318 a measured mu
+// (not 1/pi).
+#[allow(clippy::approx_constant)]
 pub const MEASURED_FITS: &[MeasuredFit] = &[MeasuredFit {
     dimension: 2,
     diameter_mm: 0.5,
@@ -563,5 +566,89 @@ impl Tier for ContinuumSim {
             self.choice.c,
             self.choice.mu
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scene(roughness_um: f64) -> Scene {
+        let mut s = Scene::default();
+        s.set_param("model", "ndt".into()).unwrap();
+        s.set_param("ndt.roughness_um", roughness_um.into())
+            .unwrap();
+        s
+    }
+
+    /// The texture has the asked rms at the start and moves outward with the flow.
+    #[test]
+    fn the_texture_has_its_rms_and_moves_with_the_flow() {
+        let smooth = ContinuumSim::prepare(&scene(0.0)).unwrap();
+        let mut rough = ContinuumSim::prepare(&scene(30.0)).unwrap();
+        let (a, b) = (smooth.surface(), rough.surface());
+        let d: Vec<f64> = a.iter().zip(&b).map(|(x, y)| y - x).collect();
+        let rms = (d.iter().map(|x| x * x).sum::<f64>() / d.len() as f64).sqrt();
+        assert!((rms / 30e-6 - 1.0).abs() < 0.1, "rms {rms}");
+        let tex = rough.texture.clone().unwrap();
+        let x0: Vec<f64> = tex.bumps.iter().map(|b| b.0).collect();
+        // 1 s of flow: bumps in the middle of the slope move outward, none inward.
+        while rough.bag_time_s() < 1.25 {
+            rough.advance().unwrap();
+        }
+        let tex1 = rough.texture.as_ref().unwrap();
+        let near = |x: f64| {
+            tex1.bumps
+                .iter()
+                .map(|b| b.0 - x)
+                .filter(|d| d.abs() < 1e-3)
+                .count()
+        };
+        assert!(near(0.0) > 0, "the texture keeps covering the centre");
+        let moved: Vec<f64> = tex
+            .bumps
+            .iter()
+            .zip(&x0)
+            .filter(|(_, x)| (0.015..0.025).contains(*x))
+            .map(|(b, x)| {
+                // The bump of the same amplitude now, nearest downstream.
+                tex1.bumps
+                    .iter()
+                    .filter(|c| c.1 == b.1)
+                    .map(|c| c.0 - x)
+                    .fold(f64::INFINITY, |m, d| if d.abs() < m.abs() { d } else { m })
+            })
+            .collect();
+        assert!(!moved.is_empty());
+        for d in &moved {
+            assert!(*d > 1e-5 && *d < 0.02, "moved {d} m in 1.25 s");
+        }
+        // Over one profile period each bump moves by the local velocity x the period.
+        // (The pile and its texture are solved to each profile stamp.)
+        let to_next_profile = |sim: &mut ContinuumSim| {
+            while !sim
+                .advance()
+                .unwrap()
+                .iter()
+                .any(|o| matches!(o, Output::Profile(_)))
+            {}
+            sim.bag_time_s()
+        };
+        let t0 = to_next_profile(&mut rough);
+        let before = rough.texture.clone().unwrap();
+        let dt = to_next_profile(&mut rough) - t0;
+        assert!((dt - 0.02).abs() < 1e-9);
+        let after = rough.texture.as_ref().unwrap();
+        let mut checked = 0;
+        for b in before.bumps.iter().filter(|b| (0.005..0.03).contains(&b.0)) {
+            let v = rough.pile.velocity_at(b.0);
+            let c = after.bumps.iter().find(|c| c.1 == b.1).unwrap();
+            assert!(
+                v > 0.0 && ((c.0 - b.0) - v * dt).abs() < 1e-12,
+                "{b:?} {c:?} {v}"
+            );
+            checked += 1;
+        }
+        assert!(checked > 30, "{checked}");
     }
 }
