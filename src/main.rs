@@ -614,7 +614,7 @@ fn sim(args: SimArgs) -> Result<()> {
     if let Some(c) = &r.continuum {
         eprintln!(
             "{}D model: ndt (c = {}, mu = {}, {} cells): vibrated {:.3} s in {} implicit steps \
-             ({} retried) in {:.3} s wall ({:.4} wall s per simulated s); volume as filled \
+             ({} retried, {} Newton iterations) in {:.3} s wall ({:.4} wall s per simulated s); volume as filled \
              {:.6e}, relaxed {:.6e}, at the end {:.6e}, {:.6e} over the rim during the run, \
              balance drift {:.1e}",
             r.dimension,
@@ -624,6 +624,7 @@ fn sim(args: SimArgs) -> Result<()> {
             scene.vibration.ramp_s + scene.duration_s,
             c.steps,
             c.retries,
+            c.newton_iterations,
             r.run_wall_s,
             c.wall_s_per_sim_s,
             c.volume_filled,

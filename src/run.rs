@@ -103,6 +103,8 @@ pub struct ContinuumReport {
     pub steps: u64,
     /// Steps retried with half the step.
     pub retries: u64,
+    /// Newton iterations over all steps (relaxing included).
+    pub newton_iterations: u64,
     /// Volumes (m^2 planar, m^3 per radian axisymmetric): as filled, after relaxing,
     /// at the end, over the rim during the run, and the balance drift
     /// |filled - (end + all outflow - clamped)| / filled.
@@ -455,6 +457,7 @@ fn run_ndt(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunReport, Ru
             cells: p.h.len(),
             steps: p.steps,
             retries: p.retries,
+            newton_iterations: p.newton_iterations,
             volume_filled: sim.volume_filled,
             volume_relaxed,
             volume_end: p.volume(),

@@ -83,6 +83,8 @@ pub struct NdtPile {
     pub steps: u64,
     /// Steps retried with half the step.
     pub retries: u64,
+    /// Newton iterations over all steps tried.
+    pub newton_iterations: u64,
     dr: f64,
     /// The step the controller will try next [s].
     next_step: f64,
@@ -196,6 +198,7 @@ impl NdtPile {
             clamped: 0.0,
             steps: 0,
             retries: 0,
+            newton_iterations: 0,
             dr,
             next_step: 1e-3,
             cap: None,
@@ -405,7 +408,15 @@ impl NdtPile {
     }
 
     /// One backward-Euler step by Newton's method; None if it fails.
-    fn implicit_step(&self, dt: f64) -> Option<Vec<f64>> {
+    fn implicit_step(&mut self, dt: f64) -> Option<Vec<f64>> {
+        let (h, iterations) = self.newton(dt);
+        self.newton_iterations += iterations;
+        h
+    }
+
+    /// Newton's iteration of a step: the new heights (None if it fails) and the
+    /// iterations it took.
+    fn newton(&self, dt: f64) -> (Option<Vec<f64>>, u64) {
         let n = self.h.len();
         let (wf, vol) = self.weights();
         let old = &self.h;
@@ -413,12 +424,12 @@ impl NdtPile {
         let (mut f, mut dl, mut dr_) = (vec![0.0; n + 1], vec![0.0; n + 1], vec![0.0; n + 1]);
         let mut res = vec![0.0; n];
         let (mut a, mut b, mut cc) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
-        for _ in 0..30 {
+        for it in 1..=30 {
             // Face fluxes and their derivatives wrt the left and right cells.
             for j in 1..n {
                 let s = (h[j - 1] - h[j]) / self.dr;
                 if self.cap.is_none() && s.abs() >= self.mu {
-                    return None;
+                    return (None, it);
                 }
                 let (v, dv) = self.vel(s);
                 let hm = 0.5 * (h[j - 1] + h[j]);
@@ -445,26 +456,28 @@ impl NdtPile {
             }
             b[n - 1] = vol[n - 1] + dt * (wf[n] * d_out_last - wf[n - 1] * dr_[n - 1]);
             a[n - 1] += dt * wf[n] * d_out_prev;
-            let delta = thomas(&a, &b, &cc, &res)?;
+            let Some(delta) = thomas(&a, &b, &cc, &res) else {
+                return (None, it);
+            };
             let mut big = 0.0f64;
             for i in 0..n {
                 h[i] -= delta[i];
                 big = big.max(delta[i].abs());
             }
             if !big.is_finite() {
-                return None;
+                return (None, it);
             }
             if big < 1e-13 {
                 if self.cap.is_none()
                     && h.windows(2)
                         .any(|w| (w[0] - w[1]).abs() >= self.mu * self.dr)
                 {
-                    return None;
+                    return (None, it);
                 }
-                return h.iter().all(|&x| x >= -CLAMP_LIMIT).then_some(h);
+                return (h.iter().all(|&x| x >= -CLAMP_LIMIT).then_some(h), it);
             }
         }
-        None
+        (None, 30)
     }
 
     /// [m] the surface height at `x` [m] (|x| for the mirror half), linear between cell
