@@ -306,7 +306,9 @@ impl BenchReport {
         let s = &self.stages;
         if self.model == "ndt" {
             return format!(
-                "{} ({}D, model: ndt): {} implicit steps (mean {:.3e} s) covering {:.3} s                  simulated in {:.3} s wall: {:.4} wall s per simulated s ({:.0}x faster than                  real time); solver {:.3} s, output {:.3} s\npeak memory: {}",
+                "{} ({}D, model: ndt): {} implicit steps (mean {:.3e} s) covering {:.3} s \
+                 simulated in {:.3} s wall: {:.4} wall s per simulated s ({:.0}x faster than \
+                 real time); solver {:.3} s, output {:.3} s\npeak memory: {}",
                 self.scene,
                 self.dimension,
                 self.steps,
