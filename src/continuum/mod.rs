@@ -651,4 +651,45 @@ mod tests {
         }
         assert!(checked > 30, "{checked}");
     }
+
+    /// A live change of the drive is ramped in as for the DEM and slows the flow; one to
+    /// /grains is refused by key.
+    #[test]
+    fn live_changes_retarget_the_drive_and_the_rates() {
+        let mut a = ContinuumSim::prepare(&scene(0.0)).unwrap();
+        let mut b = ContinuumSim::prepare(&scene(0.0)).unwrap();
+        for sim in [&mut a, &mut b] {
+            while sim.bag_time_s() < 0.5 {
+                sim.advance().unwrap();
+            }
+        }
+        b.set_live("vibration.amplitude_mm", 0.02.into()).unwrap();
+        b.set_live("clock_rate_hz", 10.0.into()).unwrap();
+        assert!(b.set_live("grains_topic_rate_hz", 1.0.into()).is_err());
+        let mut last_vib = None;
+        let mut clocks = Vec::new();
+        while b.bag_time_s() < 1.0 {
+            for o in b.advance().unwrap() {
+                match o {
+                    Output::Vibration(v) => last_vib = Some(v),
+                    Output::Clock(c) => clocks.push(c.clock.to_nanos()),
+                    _ => {}
+                }
+            }
+        }
+        while a.bag_time_s() < 1.0 {
+            a.advance().unwrap();
+        }
+        let v = last_vib.unwrap();
+        // Ramped over vibration.ramp_s = 0.25 s: fully at half the speed by t = 0.75 s.
+        assert!((v.v_vib - 0.5 * a.v_vib_at(1.0)).abs() < 1e-12, "{v:?}");
+        assert!((b.v_vib_at(0.5) - a.v_vib_at(0.5)).abs() < 1e-15);
+        assert!(
+            clocks.windows(2).all(|w| w[1] - w[0] == 100_000_000),
+            "{clocks:?}"
+        );
+        // Half the drive, less flow: more left on the disk.
+        assert!(b.pile.volume() > a.pile.volume());
+        assert!((b.pile.balance() / b.volume_filled - 1.0).abs() < 1e-12);
+    }
 }
