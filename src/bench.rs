@@ -337,6 +337,7 @@ fn bench_ndt(scene: &Scene, origin: &str, opts: &BenchOptions) -> Result<BenchRe
         peak_memory_mib: peak_memory_mib(),
         pile_cached: false,
         after_ramp: opts.after_ramp,
+        ramp_cached: false,
         pile_path: String::new(),
         model: "ndt".to_string(),
     })
