@@ -15,6 +15,7 @@ use crate::analysis::{
 };
 use crate::msgs::{FlowEstimate, NdtFit, ProfileScan};
 use crate::plots::{self, NdtCurve, PointSet, VelocitySlopeFigure};
+use crate::scene::Scene;
 use anyhow::{Context as _, Result, bail};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -70,6 +71,32 @@ pub struct AnalyzeReport {
     pub files: Vec<PathBuf>,
 }
 
+/// The factor [1] a heapflow scene's analysis positions and windows are scaled by:
+/// R / 40 mm, at most 1 (the paper's positions are for R = 40 mm).
+pub fn analysis_scale(scene: &Scene) -> f64 {
+    (scene.base.radius_mm * 1e-3 / PAPER_RADIUS_M).min(1.0)
+}
+
+/// The analysis settings `heapflow analyze` uses for a heapflow run of `scene` with no
+/// options given: the paper's DEM positions and windows scaled by [`analysis_scale`],
+/// planar flux in 2D, axisymmetric in 3D, the signed (mass-conserving) flux.
+pub fn scene_flow_config(scene: &Scene) -> FlowConfig {
+    let scale = analysis_scale(scene);
+    let mut cfg = FlowConfig {
+        geometry: if scene.dimension == 2 {
+            Geometry::Planar
+        } else {
+            Geometry::Axisymmetric
+        },
+        flux_form: crate::analysis::FluxForm::Signed,
+        ..FlowConfig::default()
+    };
+    cfg.positions = DEM_POSITIONS_M.iter().map(|r| r * scale).collect();
+    cfg.half_window = HALF_WINDOW_M * scale;
+    cfg.surface_half_window *= scale;
+    cfg
+}
+
 /// Runs the analysis of `input` into the new directory `out`.
 pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<AnalyzeReport> {
     if out.exists() && std::fs::read_dir(out).map_or(true, |mut d| d.next().is_some()) {
@@ -116,9 +143,7 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
     };
     // The paper's positions and windows are for R = 40 mm; a heapflow pile of another
     // size gets them scaled with its disk (a lab CSV keeps the paper's).
-    let scale = scene
-        .as_ref()
-        .map_or(1.0, |s| (s.base.radius_mm * 1e-3 / PAPER_RADIUS_M).min(1.0));
+    let scale = scene.as_ref().map_or(1.0, analysis_scale);
     let mut cfg = FlowConfig {
         geometry,
         flux_form: opts.flux_form.unwrap_or(crate::analysis::FluxForm::Signed),
@@ -261,7 +286,9 @@ fn nearest_scan(scans: &[ProfileScan], t: f64, tol: f64) -> Option<&ProfileScan>
         .filter(|s| (s.header.stamp.as_secs_f64() - t).abs() <= tol)
 }
 
-fn hidden_sibling(out: &Path) -> Result<PathBuf> {
+/// A new, empty hidden directory beside `out` (`.<name>.partial-<pid>`) to write
+/// into before renaming it to `out`.
+pub(crate) fn hidden_sibling(out: &Path) -> Result<PathBuf> {
     let name = out
         .file_name()
         .with_context(|| format!("{} has no directory name", out.display()))?;

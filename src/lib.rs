@@ -17,6 +17,7 @@
 //! - [`analyze`], [`plots`]: `heapflow analyze` (offline analysis of bags and profile
 //!   CSV files, read by [`analysis::io`]) and its figures (PNG, SVG).
 //! - [`run`]: drives a scene from pile to bag; [`bench`] times its vibration phase;
+//!   [`tradeoff`] measures error against cost over the settings users trade on;
 //!   the CLI in `main.rs` is a thin adapter.
 
 pub mod analysis;
@@ -32,4 +33,5 @@ pub mod ros;
 pub mod run;
 pub mod scene;
 pub mod sim;
+pub mod tradeoff;
 pub mod velprofile;

@@ -75,6 +75,63 @@ enum Command {
         #[arg(long)]
         after_ramp: bool,
     },
+    /// Error against cost: sweep k_n, dt/t_col, k_t/k_n, 2D against 3D and the model
+    /// tier one at a time from the scene's settings; for each, settle the pile (cached),
+    /// vibrate, and measure wall s per simulated s, settling time, the settled pile's
+    /// angle of repose, the height profile at half and all of --vib-s (RMS difference),
+    /// the mass flux off the disk and, with --fit, the NDT c and mu. Errors are against
+    /// each knob's finest value (k_n 1e6, dt t_col/100, 3D, dem; k_t/k_n: the scene's),
+    /// relative (profiles: RMS over the reference's mean height); the scene's setting
+    /// repeated with --seeds seeds gives the run-to-run spread. Writes tradeoff.csv,
+    /// tradeoff.png/.svg (log-log error against cost, Pareto front) and summary.txt
+    /// into a new directory. Only f64 exists (knob `precision` says so, no rows); the
+    /// tiers are the table heapflow::tradeoff::TIERS (only `dem` today).
+    Tradeoff {
+        /// Scene or launch file.
+        scene: PathBuf,
+        /// Output directory to create.
+        #[arg(long)]
+        out: PathBuf,
+        /// Knobs to sweep, comma-separated: kn, dt, kt, dim, precision, tier.
+        #[arg(long, default_value = "kn,dt,kt,dim,tier")]
+        knobs: String,
+        /// k_n values [m g/d] (default 1e3,3e3,1e4,1e5,1e6; the largest is the reference).
+        #[arg(long, value_delimiter = ',')]
+        kn_values: Option<Vec<f64>>,
+        /// dt/t_col values (default 0.1,0.05,0.02,0.01; the smallest is the reference;
+        /// values above 0.05 run with integrator.allow_large_dt).
+        #[arg(long, value_delimiter = ',')]
+        dt_values: Option<Vec<f64>>,
+        /// k_t/k_n values (default 2/7,0.5,2/3; the one closest to the scene's is the
+        /// reference).
+        #[arg(long, value_delimiter = ',')]
+        kt_values: Option<Vec<f64>>,
+        /// Vibration after the ramp [s]; profiles are compared at half of it and at its end.
+        #[arg(long, default_value_t = 1.0)]
+        vib_s: f64,
+        /// Fit c and mu to each run's profiles (needs --vib-s >= 2).
+        #[arg(long)]
+        fit: bool,
+        /// Seeds to run the scene's own setting with (seed, seed+1, ...): the spread
+        /// that "within error" is judged by; 1: none.
+        #[arg(long, default_value_t = 2)]
+        seeds: usize,
+        /// Base radius of the dim knob's 2D and 3D runs [mm] (a paper-size 3D pile is
+        /// ~4e5 spheres); the default gives ~18 000 spheres at d = 0.5 mm.
+        #[arg(long, default_value_t = heapflow::tradeoff::DIM_RADIUS_MM)]
+        dim_radius_mm: f64,
+        /// Start every dt row from the pile settled at the scene's dt (only the
+        /// vibration then sees the step, and the repose angle is the same by
+        /// construction) instead of settling each dt's own pile: far cheaper.
+        #[arg(long)]
+        dt_scene_pile: bool,
+        /// Worker threads (default: one per core).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// Pile cache directory (default: $HEAPFLOW_CACHE_DIR, else ~/.cache/heapflow).
+        #[arg(long)]
+        cache_dir: Option<PathBuf>,
+    },
     /// The paper's analysis of a recorded run: slope, flux, depth-averaged and surface
     /// velocity, NDT fits, shear band (DEM bags), with the paper's figures. Writes
     /// flow.csv, fit.json and PNG/SVG plots into a new directory.
@@ -791,6 +848,48 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{}", serde_json::to_string(&r).expect("plain JSON"));
             } else {
                 println!("{}", r.text());
+            }
+            Ok(())
+        }
+        Some(Command::Tradeoff {
+            scene,
+            out,
+            knobs,
+            kn_values,
+            dt_values,
+            kt_values,
+            vib_s,
+            fit,
+            seeds,
+            dim_radius_mm,
+            dt_scene_pile,
+            threads,
+            cache_dir,
+        }) => {
+            let sc = load_scene(Some(&scene))?;
+            let mut opts = heapflow::tradeoff::TradeoffOptions::new(
+                cache_dir.unwrap_or_else(heapflow::bench::default_cache_dir),
+            );
+            opts.knobs = heapflow::tradeoff::Knob::parse_list(&knobs)?;
+            if let Some(v) = kn_values {
+                opts.kn_values = v;
+            }
+            if let Some(v) = dt_values {
+                opts.dt_values = v;
+            }
+            if let Some(v) = kt_values {
+                opts.kt_values = v;
+            }
+            opts.vib_s = vib_s;
+            opts.fit = fit;
+            opts.seeds = seeds;
+            opts.dim_radius_mm = dim_radius_mm;
+            opts.dt_scene_pile = dt_scene_pile;
+            opts.threads = threads;
+            let r = heapflow::tradeoff::tradeoff(&sc, &scene.display().to_string(), &out, &opts)?;
+            print!("{}", r.summary);
+            for f in &r.files {
+                println!("wrote {}", f.display());
             }
             Ok(())
         }

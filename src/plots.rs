@@ -1,7 +1,8 @@
 //! The paper's figures as PNG and SVG files, for `heapflow analyze`: velocity against
 //! slope with the NDT fit (Fig. 3a, 3c, 4a, 4f), height profiles h(r) at several times
 //! (Fig. 1c), collapsed internal velocity profiles (Fig. 4e) and the scaled shear-band
-//! thickness h_s/h against the slope (Fig. 4h).
+//! thickness h_s/h against the slope (Fig. 4h); and, for `heapflow tradeoff`, error
+//! against cost on log-log axes with the Pareto front.
 //!
 //! The functions take plain numbers (SI units where they have units; the figures
 //! show mm and mm/s), not the estimators' types, so any analysis can call them. Each
@@ -161,6 +162,26 @@ pub fn shear_band_thickness(
     save(stem, &Figure::ShearBand { title, sets, fit })
 }
 
+/// Error against cost on log-log axes (`heapflow tradeoff`): one line per set of
+/// (wall seconds per simulated second [1], relative error [1]) points, labelled by the
+/// knob, and the Pareto front (the same units) as a dashed black line with rings.
+/// Points that are not finite or not positive are left out (log axes).
+pub fn error_vs_cost(
+    stem: &Path,
+    title: &str,
+    curves: &[PointSet],
+    front: &[(f64, f64)],
+) -> Result<PlotFiles> {
+    save(
+        stem,
+        &Figure::ErrorCost {
+            title,
+            curves,
+            front,
+        },
+    )
+}
+
 enum Figure<'a> {
     VelocitySlope(VelocitySlopeFigure<'a>),
     Heights {
@@ -175,6 +196,11 @@ enum Figure<'a> {
         title: &'a str,
         sets: &'a [PointSet],
         fit: Option<(f64, f64)>,
+    },
+    ErrorCost {
+        title: &'a str,
+        curves: &'a [PointSet],
+        front: &'a [(f64, f64)],
     },
 }
 
@@ -606,6 +632,11 @@ impl Figure<'_> {
             Figure::Heights { title, profiles } => draw_heights(root, title, profiles),
             Figure::Collapse { title, sets } => draw_collapse(root, title, sets),
             Figure::ShearBand { title, sets, fit } => draw_shear_band(root, title, sets, *fit),
+            Figure::ErrorCost {
+                title,
+                curves,
+                front,
+            } => draw_error_cost(root, title, curves, front),
         }
     }
 }
@@ -784,6 +815,108 @@ where
     }
     if !has_data {
         no_data_note(root, &chart)?;
+    }
+    Ok(())
+}
+
+/// (lo, hi) of a log axis: whole decades around the positive finite values.
+fn log_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in values.filter(|v| v.is_finite() && *v > 0.0) {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if lo > hi {
+        return (0.1, 10.0);
+    }
+    let (a, b) = (lo.log10().floor(), hi.log10().ceil());
+    let b = if b <= a { a + 1.0 } else { b };
+    (10f64.powf(a), 10f64.powf(b))
+}
+
+fn draw_error_cost<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+    curves: &[PointSet],
+    front: &[(f64, f64)],
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let pos = |p: &&(f64, f64)| p.0.is_finite() && p.1.is_finite() && p.0 > 0.0 && p.1 > 0.0;
+    let all = || {
+        curves
+            .iter()
+            .flat_map(|s| s.points.iter())
+            .chain(front.iter())
+            .filter(pos)
+    };
+    let has_data = all().next().is_some();
+    let x = log_range(all().map(|p| p.0));
+    let y = log_range(all().map(|p| p.1));
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(root)
+        .caption(title, (FAMILY, 24))
+        .margin(18)
+        .x_label_area_size(55)
+        .y_label_area_size(80)
+        .build_cartesian_2d((x.0..x.1).log_scale(), (y.0..y.1).log_scale())?;
+    chart
+        .configure_mesh()
+        .x_desc("wall seconds per simulated second")
+        .y_desc("largest relative error")
+        .x_label_formatter(&|v| format!("{v:.0e}"))
+        .y_label_formatter(&|v| format!("{v:.0e}"))
+        .label_style((FAMILY, 16))
+        .axis_desc_style((FAMILY, 20))
+        .light_line_style(RGBColor(235, 235, 235))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .draw()?;
+    for (i, set) in curves.iter().enumerate() {
+        let c = colour(i);
+        let pts: Vec<(f64, f64)> = set.points.iter().filter(pos).copied().collect();
+        chart
+            .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))?
+            .label(set.label.as_str())
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], c.stroke_width(3)));
+        chart.draw_series(pts.into_iter().map(|p| Circle::new(p, 5, c.filled())))?;
+    }
+    let f: Vec<(f64, f64)> = front.iter().filter(pos).copied().collect();
+    if !f.is_empty() {
+        chart
+            .draw_series(DashedLineSeries::new(
+                f.clone(),
+                8,
+                5,
+                BLACK.stroke_width(2),
+            ))?
+            .label("Pareto front")
+            .legend(|(x, y)| PathElement::new([(x, y), (x + 18, y)], BLACK.stroke_width(2)));
+        chart.draw_series(
+            f.into_iter()
+                .map(|p| Circle::new(p, 9, BLACK.stroke_width(2))),
+        )?;
+    }
+    if !curves.is_empty() || !front.is_empty() {
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .margin(12)
+            .label_font((FAMILY, 17))
+            .background_style(WHITE.mix(0.9))
+            .border_style(BLACK)
+            .draw()?;
+    }
+    if !has_data {
+        let (xr, yr) = chart.plotting_area().get_pixel_range();
+        let style = TextStyle::from((FAMILY, 28).into_font())
+            .color(&RGBColor(120, 120, 120))
+            .pos(Pos::new(HPos::Center, VPos::Center));
+        root.draw(&Text::new(
+            "no data",
+            ((xr.start + xr.end) / 2, (yr.start + yr.end) / 2),
+            style,
+        ))?;
     }
     Ok(())
 }
