@@ -819,6 +819,17 @@ where
     Ok(())
 }
 
+/// A log axis's tick label: plain digits from 0.001 to 10^4 (`0.02`, `300`), powers of
+/// ten beyond (`1e-5`).
+fn log_label(v: f64) -> String {
+    if (1e-3..1e4).contains(&v.abs()) {
+        let s = format!("{v:.3}");
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        format!("{v:.0e}")
+    }
+}
+
 /// (lo, hi) of a log axis: whole decades around the positive finite values.
 fn log_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
@@ -865,8 +876,8 @@ where
         .configure_mesh()
         .x_desc("wall seconds per simulated second")
         .y_desc("largest relative error")
-        .x_label_formatter(&|v| format!("{v:.0e}"))
-        .y_label_formatter(&|v| format!("{v:.0e}"))
+        .x_label_formatter(&|v| log_label(*v))
+        .y_label_formatter(&|v| log_label(*v))
         .label_style((FAMILY, 16))
         .axis_desc_style((FAMILY, 20))
         .light_line_style(RGBColor(235, 235, 235))

@@ -278,7 +278,8 @@ pub struct Row {
     pub knob: String,
     /// The knob's value as text (`1e4`, `0.05`, `3D`, `dem`, `2`).
     pub value: String,
-    /// The value on the plot's axis-free curves (numeric where the knob is).
+    /// The knob's value as a number: k_n [m g/d], dt/t_col, k_t/k_n, the dimension,
+    /// the tier's index in [`TIERS`], the seed.
     pub x: f64,
     /// Whether this row is its knob's reference.
     pub reference: bool,
@@ -305,7 +306,8 @@ pub struct Row {
     /// Whether every error is at most the seed spread (None: no spread measured, or a
     /// row not comparable with it).
     pub within_spread: Option<bool>,
-    /// Whether the row is on the Pareto front of (cost, max_err).
+    /// Whether the row is on the Pareto front of (wall s per sim s, max_err) among the
+    /// non-reference rows of the `kn`, `dt`, `kt` and `tier` knobs.
     pub pareto: bool,
     /// What a reader should know about the row.
     pub note: String,
@@ -416,7 +418,8 @@ fn rel(x: f64, reference: f64) -> f64 {
     (x - reference).abs() / reference.abs()
 }
 
-/// Settings of one knob: (value text, numeric value, scene, reference, note).
+/// One setting to run: its knob, value (text and number), scene, whether it is the
+/// knob's reference, and a note for its row.
 struct Setting {
     knob: String,
     value: String,
@@ -798,9 +801,18 @@ pub fn tradeoff(
             );
         }
     }
+    // The front is over the settings of the scene's pile: not the references (zero
+    // error only against themselves; the tier reference is the scene's own setting),
+    // not the seed rows (no setting), not the dim rows (another pile size).
     let pts: Vec<(f64, f64)> = rows
         .iter()
-        .map(|r| (r.m.wall_s_per_sim_s, r.max_err))
+        .map(|r| {
+            if r.reference || r.knob == "seed" || r.knob == "dim" {
+                (f64::NAN, f64::NAN)
+            } else {
+                (r.m.wall_s_per_sim_s, r.max_err)
+            }
+        })
         .collect();
     for (r, p) in rows.iter_mut().zip(pareto_front(&pts)) {
         r.pareto = p;
@@ -1280,18 +1292,18 @@ mod tests {
 
     #[test]
     fn repose_of_a_synthetic_cone() {
-        // h = 10 mm - tan(25 deg) r on 0.5 mm bins out to 40 mm, a rounded top and a
-        // foot that drops to 0 outside the fit range, which must not bias it.
+        // h = 20 mm - tan(25 deg) r on 0.5 mm bins out to 40 mm, a rounded top and a
+        // foot that drops to 0, both outside the fit range, which must not bias it.
         let tan = 25f64.to_radians().tan();
         let profile: Vec<(f64, f64)> = (0..80)
             .map(|k| {
                 let r = (k as f64 + 0.5) * 0.5e-3;
                 let h = if r < 4e-3 {
-                    0.01 - tan * 4e-3 + 0.3 * (4e-3 - r) // flatter top
+                    0.02 - tan * 4e-3 + 0.3 * (4e-3 - r) // flatter top
                 } else if r > 34e-3 {
                     0.0
                 } else {
-                    (0.01 - tan * r).max(0.0)
+                    0.02 - tan * r
                 };
                 (r, h)
             })
