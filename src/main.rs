@@ -117,7 +117,7 @@ enum Command {
         #[arg(long, default_value_t = 2)]
         seeds: usize,
         /// Base radius of the dim knob's 2D and 3D runs [mm] (a paper-size 3D pile is
-        /// ~4e5 spheres); the default gives ~18 000 spheres at d = 0.5 mm.
+        /// ~4e5 spheres); the default gives roughly 18 000 spheres at d = 0.5 mm.
         #[arg(long, default_value_t = heapflow::tradeoff::DIM_RADIUS_MM)]
         dim_radius_mm: f64,
         /// Start every dt row from the pile settled at the scene's dt (only the

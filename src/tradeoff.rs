@@ -47,7 +47,8 @@ pub const DT_VALUES: [f64; 4] = [0.1, 0.05, 0.02, 0.01];
 /// k_t/k_n values of the `kt` knob [1]: the paper's range 2/7..2/3 and its middle.
 pub const KT_VALUES: [f64; 3] = [2.0 / 7.0, 0.5, 2.0 / 3.0];
 /// Default base radius of the `dim` knob [mm]: at d = 0.5 mm and the paper's fill
-/// (slope 0.6, packing 0.55) the 3D cone holds about 1.03 (R/d)^3 ≈ 18 000 spheres.
+/// (slope 0.6, packing 0.55, diameters uniform in [d/sqrt 2, d]) the 3D cone's volume
+/// holds about 1.03 (R/d)^3 ≈ 18 000 spheres (an estimate; the CSV gives the count).
 pub const DIM_RADIUS_MM: f64 = 13.0;
 /// Shortest vibration [s] for which `fit` is accepted: the NDT fit needs the
 /// surface to have relaxed over a range of slopes.
