@@ -19,6 +19,7 @@
 //! - [`continuum`]: the continuum tier (`model: ndt`), the pile height evolved by the NDT
 //!   law, publishing the same profiles, vibration and clock as the DEM.
 //! - [`run`]: drives a scene from pile to bag; [`bench`] times its vibration phase;
+//!   [`tradeoff`] measures error against cost over the settings users trade on;
 //!   the CLI in `main.rs` is a thin adapter.
 
 pub mod analysis;
@@ -35,4 +36,5 @@ pub mod ros;
 pub mod run;
 pub mod scene;
 pub mod sim;
+pub mod tradeoff;
 pub mod velprofile;
