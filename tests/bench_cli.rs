@@ -118,3 +118,82 @@ fn bench_reports_json_and_caches_the_pile() {
         "{out}"
     );
 }
+
+/// `--after-ramp` runs the ramp once: the state after it is cached beside the pile, and
+/// the next bench resumes from it (same grains on the disk) instead of ramping again.
+#[test]
+fn bench_after_ramp_caches_the_ramped_state() {
+    let dir = ScratchDir::new("bench_ramp");
+    let cache = dir.path().join("cache");
+    let yaml = std::fs::read_to_string(common::repo_root().join("launch_configs/default.yaml"))
+        .unwrap();
+    assert!(yaml.contains("ramp_s: 0.25"), "default.yaml changed");
+    let scene = dir.path().join("short_ramp.yaml");
+    std::fs::write(&scene, yaml.replacen("ramp_s: 0.25", "ramp_s: 0.02", 1)).unwrap();
+    let args = [
+        scene.to_str().unwrap(),
+        "--steps",
+        "200",
+        "--threads",
+        "1",
+        "--json",
+        "--after-ramp",
+        "--cache-dir",
+        cache.to_str().unwrap(),
+    ];
+    let (ok, out, err) = bench(&args);
+    assert!(ok, "{err}");
+    assert!(err.contains("running the ramp"), "{err}");
+    let j: Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(j["ramp_cached"], false, "{j}");
+    assert_eq!(j["after_ramp"], true, "{j}");
+    let (ok, out, err) = bench(&args);
+    assert!(ok, "{err}");
+    assert!(!err.contains("running the ramp"), "{err}");
+    let j2: Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(j2["ramp_cached"], true, "{j2}");
+    assert_eq!(j2["grains"], j["grains"], "resumed from another state");
+    let ramped: Vec<_> = std::fs::read_dir(&cache)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .filter(|n| n.starts_with("ramped-"))
+        .collect();
+    assert_eq!(ramped.len(), 2, "state and its drive time: {ramped:?}");
+}
+
+/// `--compare KEY=VALUE` benches the scene and each variant and prints what each change
+/// costs; a bad key is refused by name before anything runs.
+#[test]
+fn bench_compare_prices_a_switch_and_names_a_bad_key() {
+    let dir = ScratchDir::new("bench_compare");
+    let c = dir.path().join("cache");
+    let scene = common::repo_root().join("launch_configs/default.yaml");
+    let base = [
+        scene.to_str().unwrap(),
+        "--steps",
+        "200",
+        "--threads",
+        "1",
+        "--cache-dir",
+        c.to_str().unwrap(),
+    ];
+    let (ok, out, err) = bench(&[&base[..], &["--compare", "no_such.key=1"]].concat());
+    assert!(!ok, "{out}");
+    assert!(err.contains("no_such.key"), "{err}");
+    let (ok, out, err) = bench(
+        &[
+            &base[..],
+            &["--json", "--compare", "velocity_profile.enabled=false"],
+        ]
+        .concat(),
+    );
+    assert!(ok, "{err}");
+    let j: Value = serde_json::from_str(out.trim()).unwrap();
+    let v = &j["variants"][0];
+    assert_eq!(v["set"][0], "velocity_profile.enabled=false", "{j}");
+    let rel = v["relative_cost"].as_f64().unwrap();
+    let expect = v["report"]["wall_s_per_sim_s"].as_f64().unwrap()
+        / j["base"]["wall_s_per_sim_s"].as_f64().unwrap();
+    assert!(rel > 0.0 && (rel - expect).abs() < 1e-12, "{j}");
+    assert_eq!(v["report"]["grains"], j["base"]["grains"], "same pile");
+}
