@@ -310,6 +310,9 @@ fn load_scene(path: Option<&Path>) -> Result<Scene> {
             "embedded default.yaml".to_string(),
         ),
     };
+    if let Some(n) = &scene.fidelity_note {
+        eprintln!("{n}");
+    }
     // The time-step rule needs the collision time; check it here so the error names
     // the file.
     heapflow::sim::time_step(&scene).map_err(|mut e| {

@@ -125,8 +125,8 @@ fn bench_reports_json_and_caches_the_pile() {
 fn bench_after_ramp_caches_the_ramped_state() {
     let dir = ScratchDir::new("bench_ramp");
     let cache = dir.path().join("cache");
-    let yaml = std::fs::read_to_string(common::repo_root().join("launch_configs/default.yaml"))
-        .unwrap();
+    let yaml =
+        std::fs::read_to_string(common::repo_root().join("launch_configs/default.yaml")).unwrap();
     assert!(yaml.contains("ramp_s: 0.25"), "default.yaml changed");
     let scene = dir.path().join("short_ramp.yaml");
     std::fs::write(&scene, yaml.replacen("ramp_s: 0.25", "ramp_s: 0.02", 1)).unwrap();

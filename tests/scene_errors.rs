@@ -581,3 +581,41 @@ fn docs_are_in_sync_with_the_table() {
          regenerate it with `HEAPFLOW_BLESS=1 cargo test --test scene_errors`"
     );
 }
+
+/// `fidelity` expands into the keys of its measured setting, says what it chose and
+/// what error to expect, refuses a target no measured setting meets, and refuses a file
+/// that contradicts the preset (naming the key), while the scene written back (as into a
+/// bag) reads again to the same scene.
+#[test]
+fn fidelity_expands_says_what_it_chose_and_refuses_what_it_cannot_meet() {
+    let s = parse("    fidelity: balanced\n").unwrap();
+    assert_eq!(s.integrator.dt_over_tcol, 0.1);
+    assert!(s.integrator.allow_large_dt);
+    assert_eq!(s.contact.k_n, 1e4);
+    let note = s.fidelity_note.clone().unwrap();
+    assert!(
+        note.contains("balanced") && note.contains("expected error 5.3 %"),
+        "{note}"
+    );
+    let again = Scene::from_yaml_str(&s.to_yaml(), "written.yaml").unwrap();
+    assert_eq!(again, s);
+
+    let s = parse("    fidelity: paper\n    integrator: {dt_over_tcol: 0.05}\n").unwrap();
+    assert_eq!(s.integrator.dt_over_tcol, 0.05);
+    let e = error_for(
+        "    fidelity: paper\n    integrator: {dt_over_tcol: 0.02}\n",
+        "integrator.dt_over_tcol",
+    );
+    assert!(
+        e.contains("fidelity: paper sets integrator.dt_over_tcol = 0.05"),
+        "{e}"
+    );
+
+    let e = error_for("    fidelity: \"1%\"\n", "fidelity");
+    assert!(e.contains("no measured setting reaches 1.0 %"), "{e}");
+    let e = error_for("    fidelity: finest\n", "fidelity");
+    assert!(e.contains("target error"), "{e}");
+    // A target the table meets picks the cheapest setting within it.
+    let s = parse("    fidelity: \"8%\"\n").unwrap();
+    assert!(s.fidelity_note.unwrap().contains("chose `"));
+}

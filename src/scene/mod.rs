@@ -22,6 +22,7 @@
 //! dimensionless units (d = m = g = 1) and checks what needs the collision time (the
 //! `dt < t_col/20` rule); this module checks everything else.
 
+pub mod fidelity;
 mod grains;
 mod params;
 mod yaml;
@@ -195,6 +196,11 @@ pub struct Scene {
     pub dimension: u8,
     /// `dem` or `ndt` (validated); read it through [`Scene::model`].
     pub model: String,
+    /// `custom`, a preset or a target error ([`fidelity`]); expanded into the keys it
+    /// sets when the scene is read.
+    pub fidelity: String,
+    /// What `fidelity` chose, with the error to expect (set when it was expanded).
+    pub fidelity_note: Option<String>,
     pub seed: u64,
     /// Simulated time after the ramp, s.
     pub duration_s: f64,
@@ -302,6 +308,8 @@ impl Scene {
             node_name: DEFAULT_NODE_NAME.to_string(),
             dimension: 0,
             model: String::new(),
+            fidelity: String::new(),
+            fidelity_note: None,
             seed: 0,
             duration_s: 0.0,
             gravity_m_s2: 0.0,
@@ -409,6 +417,11 @@ impl Scene {
             .map_err(|m| SceneError::at(SET_PARAM_ORIGIN, d.name, m))?;
         let mut next = self.clone();
         (d.set)(&mut next, &v);
+        if d.name == "fidelity" {
+            // Set on its own, the preset sets its keys (nothing was written to contradict).
+            next.fidelity_note =
+                fidelity::apply(&mut next, SET_PARAM_ORIGIN, &|_| false)?.map(|c| c.note);
+        }
         next.check(SET_PARAM_ORIGIN)?;
         *self = next;
         Ok(())
@@ -511,6 +524,7 @@ impl Scene {
             d.check(&(d.get)(self))
                 .map_err(|m| SceneError::at(origin, d.name, m))?;
         }
+        fidelity::resolve(&self.fidelity).map_err(|m| SceneError::at(origin, "fidelity", m))?;
         if Model::parse(&self.model).is_none() {
             return Err(SceneError::at(
                 origin,
@@ -676,7 +690,7 @@ fn valid_node_name(name: &str) -> bool {
 }
 
 /// The descriptor of `dotted`, or an unknown-key error with a suggestion.
-fn lookup(dotted: &str, origin: &str) -> Result<&'static ParamDescriptor, SceneError> {
+pub(crate) fn lookup(dotted: &str, origin: &str) -> Result<&'static ParamDescriptor, SceneError> {
     if dotted == "grains" {
         return Err(SceneError::at(
             origin,

@@ -499,6 +499,19 @@ static DESCRIPTORS: &[ParamDescriptor] = &[
         |s| s.model
     ),
     param!(
+        "fidelity",
+        String("custom"),
+        "",
+        ParamRange::ANY,
+        FIXED,
+        "the speed/accuracy choice in one line: custom (the keys as written), fast (the NDT \
+         tier), balanced (DEM, dt = t_col/10), paper (DEM, k_n = 1e4, dt = t_col/20), or a \
+         target error such as \"10%\" (the cheapest measured setting within it; refused if \
+         none is); sets model, contact.k_n and integrator.* from the table measured on \
+         paper_2d.yaml (docs/tradeoff.md) and prints the error to expect",
+        |s| s.fidelity
+    ),
+    param!(
         "seed",
         Integer(1),
         "",

@@ -151,6 +151,9 @@ pub(super) fn parse(text: &str, origin: &str, want: Option<&str>) -> Result<Scen
         // An explicit-grains scene is a validation scene: no base unless asked for.
         scene.base.enabled = false;
     }
+    let seen = &walk.seen;
+    scene.fidelity_note =
+        super::fidelity::apply(&mut scene, origin, &|k| seen.contains(k))?.map(|c| c.note);
     scene.check(origin)?;
     Ok(scene)
 }
