@@ -93,9 +93,8 @@ pub fn scene_warnings(scene: &Scene, step: &TimeStep) -> Vec<String> {
             out.push(format!(
                 "integrator.dt_over_tcol = {ratio} is above {UNSTABLE_DT_OVER_TCOL}: in a dense \
                  packing a grain presses on several neighbours at once and vibrates faster \
-                 than a lone pair collides, so the integrator can go unstable and creates \
-                 energy; heapflow does not detect this while the base is driven, and the run \
-                 may end normally with wrong results"
+                 than a lone pair collides, so the integrator can go unstable and create \
+                 energy; the energy balance then stops the run"
             ));
         }
     }

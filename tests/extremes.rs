@@ -571,7 +571,7 @@ fn dt_of_half_t_col_warns_that_a_dense_packing_may_go_unstable() {
     assert!(
         sim.warnings
             .iter()
-            .any(|w| w.contains("unstable") && w.contains("creates energy")),
+            .any(|w| w.contains("unstable") && w.contains("create energy")),
         "{:?}",
         sim.warnings
     );

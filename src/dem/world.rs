@@ -108,9 +108,10 @@ impl Default for CheckLimits {
 }
 
 /// How finely the stages split their work over threads. Results never depend on it
-/// (chunk boundaries are fixed and every sum has a fixed order); only speed does. On
-/// small machines waking a second thread costs more than a few thousand grains' work,
-/// hence the large defaults.
+/// (chunk boundaries are fixed and every sum has a fixed order); only speed does. Waking
+/// a second thread costs a few microseconds, about a thousand grains' work, hence tasks
+/// of a few thousand grains; tasks much larger leave a thread idle at the end of a
+/// stage (40 000 spheres in tasks of 16 384 split 2:1 over two threads).
 #[derive(Clone, Copy, Debug)]
 pub struct Parallelism {
     /// Grains per parallel task in the per-grain stages (integration, gather, checks).
@@ -122,8 +123,8 @@ pub struct Parallelism {
 impl Default for Parallelism {
     fn default() -> Self {
         Parallelism {
-            grains_per_task: 16_384,
-            pair_chunks_per_task: 16,
+            grains_per_task: 4096,
+            pair_chunks_per_task: 4,
         }
     }
 }
