@@ -513,15 +513,16 @@ where
     Ok(())
 }
 
-/// "no data" in the middle of the plotting area.
-fn no_data_note<'a, DB: DrawingBackend + 'a>(
+/// "no data" in the middle of the plotting area, whose pixel ranges are `area`
+/// (`chart.plotting_area().get_pixel_range()`, for a chart of any coordinates).
+fn no_data_note<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
-    chart: &Chart<'a, DB>,
+    area: (std::ops::Range<i32>, std::ops::Range<i32>),
 ) -> Result<()>
 where
     DB::ErrorType: 'static,
 {
-    let (xr, yr) = chart.plotting_area().get_pixel_range();
+    let (xr, yr) = area;
     let style = TextStyle::from((FAMILY, 28).into_font())
         .color(&RGBColor(120, 120, 120))
         .pos(Pos::new(HPos::Center, VPos::Center));
@@ -746,7 +747,7 @@ where
         legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
     }
     if !has_data {
-        no_data_note(root, &chart)?;
+        no_data_note(root, chart.plotting_area().get_pixel_range())?;
     }
     Ok(())
 }
@@ -814,7 +815,7 @@ where
         legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     }
     if !has_data {
-        no_data_note(root, &chart)?;
+        no_data_note(root, chart.plotting_area().get_pixel_range())?;
     }
     Ok(())
 }
@@ -919,15 +920,7 @@ where
             .draw()?;
     }
     if !has_data {
-        let (xr, yr) = chart.plotting_area().get_pixel_range();
-        let style = TextStyle::from((FAMILY, 28).into_font())
-            .color(&RGBColor(120, 120, 120))
-            .pos(Pos::new(HPos::Center, VPos::Center));
-        root.draw(&Text::new(
-            "no data",
-            ((xr.start + xr.end) / 2, (yr.start + yr.end) / 2),
-            style,
-        ))?;
+        no_data_note(root, chart.plotting_area().get_pixel_range())?;
     }
     Ok(())
 }
@@ -970,7 +963,7 @@ where
         .legend(|(x, y)| PathElement::new([(x, y), (x + 18, y)], BLACK.stroke_width(2)));
     legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     if !has_data {
-        no_data_note(root, &chart)?;
+        no_data_note(root, chart.plotting_area().get_pixel_range())?;
     }
     Ok(())
 }
@@ -1028,7 +1021,7 @@ where
         legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
     }
     if !has_data {
-        no_data_note(root, &chart)?;
+        no_data_note(root, chart.plotting_area().get_pixel_range())?;
     }
     Ok(())
 }
