@@ -9,9 +9,10 @@
 # so both codes take the same steps. Benchmark it with
 #   heapflow bench launch_configs/bench_3d.yaml --steps 2000 --threads 1|2
 # (the first bench settles the pile once and caches it).
-# Settling as the deck's in.pile3d.setup: 25 sqrt(d/g) = 0.179 s from the lattice, after
-# which its spheres still move (kinetic energy ~8e-4 m g d per grain at the end), hence
-# min_settle_s = 0.179 and settle_ke = 1e-3 instead of the quiet-pile defaults.
+# Settling as the deck's in.pile3d.setup: a fixed 25 sqrt(d/g) = 0.179 s from the fill,
+# after which its spheres still move (kinetic energy ~8e-4 m g d per grain at the end),
+# hence min_settle_s = 0.179 and settle_ke = 1 (the largest accepted: any pile counts as
+# settled once min_settle_s has passed) instead of the quiet-pile defaults.
 # Units: mm, s, Hz; k_n in m g / d.
 heapflow_sim:
   ros__parameters:
@@ -22,7 +23,7 @@ heapflow_sim:
     contact: {k_n: 1.0e4, kt_over_kn: 0.2857, friction: 0.8, restitution: 0.8}
     integrator: {dt_over_tcol: 0.03346}   # = the deck's dt, see above
     base: {enabled: true, radius_mm: 18.5}   # R = 37 d, as the deck
-    pile: {fill_slope: 0.55, packing_fraction: 0.48, min_settle_s: 0.179, settle_ke: 1.0e-3}   # the deck's cone: H = 20.35 d
+    pile: {fill_slope: 0.55, packing_fraction: 0.48, min_settle_s: 0.179, settle_ke: 1.0}   # the deck's cone: H = 20.35 d
     vibration: {amplitude_mm: 0.04, frequency_hz: 200.0, ramp_s: 0.25}
     profiler: {pixels: 800, pitch_um: 50.0, rate_hz: 50.0, noise_um: 0.0}
     grains_topic_rate_hz: 0.0
