@@ -36,5 +36,6 @@ pub mod ros;
 pub mod run;
 pub mod scene;
 pub mod sim;
+pub mod tiers;
 pub mod tradeoff;
 pub mod velprofile;

@@ -91,7 +91,8 @@ enum Command {
     /// repeated with --seeds seeds gives the run-to-run spread. Writes tradeoff.csv,
     /// tradeoff.png/.svg (log-log error against cost, Pareto front) and summary.txt
     /// into a new directory. Only f64 exists (knob `precision` says so, no rows); the
-    /// tiers are the table heapflow::tradeoff::TIERS (only `dem` today).
+    /// tiers are the table heapflow::tradeoff::TIERS (`dem`, the reference, and the
+    /// continuum `ndt`).
     Tradeoff {
         /// Scene or launch file.
         scene: PathBuf,
@@ -132,6 +133,32 @@ enum Command {
         #[arg(long)]
         dt_scene_pile: bool,
         /// Worker threads (default: one per core).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// Pile cache directory (default: $HEAPFLOW_CACHE_DIR, else ~/.cache/heapflow).
+        #[arg(long)]
+        cache_dir: Option<PathBuf>,
+    },
+    /// The DEM against the continuum NDT tier on one scene (either model): both run the
+    /// ramp and --vib-s of vibration, each from its own initial state (the DEM's
+    /// settled pile, cached; the NDT's fill relaxed below mu); compares the smoothed
+    /// surface h(r) (RMS difference, at t = 0, the end of the ramp and every --every-s)
+    /// and the fraction of the pile that has left the disk (DEM: mass, NDT: volume),
+    /// and what each costs. Writes compare.csv, profiles.csv, profiles.png/.svg and
+    /// summary.txt into a new directory.
+    CompareTiers {
+        /// Scene or launch file.
+        scene: PathBuf,
+        /// Output directory to create.
+        #[arg(long)]
+        out: PathBuf,
+        /// Vibration after the ramp [s].
+        #[arg(long, default_value_t = 2.0)]
+        vib_s: f64,
+        /// Sampling period after the ramp [s] (on the profile stamps).
+        #[arg(long, default_value_t = 0.1)]
+        every_s: f64,
+        /// Worker threads of the DEM (default: one per core).
         #[arg(long, default_value_t = 0)]
         threads: usize,
         /// Pile cache directory (default: $HEAPFLOW_CACHE_DIR, else ~/.cache/heapflow).
@@ -936,6 +963,28 @@ fn run(cli: Cli) -> Result<()> {
             opts.dt_scene_pile = dt_scene_pile;
             opts.threads = threads;
             let r = heapflow::tradeoff::tradeoff(&sc, &scene.display().to_string(), &out, &opts)?;
+            print!("{}", r.summary);
+            for f in &r.files {
+                println!("wrote {}", f.display());
+            }
+            Ok(())
+        }
+        Some(Command::CompareTiers {
+            scene,
+            out,
+            vib_s,
+            every_s,
+            threads,
+            cache_dir,
+        }) => {
+            let sc = load_scene(Some(&scene))?;
+            let opts = heapflow::tiers::CompareOptions {
+                vib_s,
+                every_s,
+                threads,
+                cache_dir: cache_dir.unwrap_or_else(heapflow::bench::default_cache_dir),
+            };
+            let r = heapflow::tiers::compare_tiers(&sc, &scene.display().to_string(), &out, &opts)?;
             print!("{}", r.summary);
             for f in &r.files {
                 println!("wrote {}", f.display());

@@ -57,10 +57,8 @@ pub const MIN_FIT_S: f64 = 2.0;
 /// rounded, outside 0.8 R the foot runs out over the rim.
 pub const REPOSE_RANGE: (f64, f64) = (0.2, 0.8);
 
-/// The model tiers: one entry per tier, with the scene keys that select it. Adding a
-/// tier (the continuum `ndt` model, once the scene has a `model` key) is one entry
-/// here, e.g. `Tier { name: "ndt", keys: &[("model", "ndt")] }`. The first entry is
-/// the reference (the finest model).
+/// The model tiers: one entry per tier, with the scene keys that select it. The first
+/// entry is the reference (the finest model).
 #[derive(Clone, Copy, Debug)]
 pub struct Tier {
     /// The value shown in the `tier` rows.
@@ -69,11 +67,18 @@ pub struct Tier {
     pub keys: &'static [(&'static str, &'static str)],
 }
 
-/// The tiers that exist on this build.
-pub const TIERS: &[Tier] = &[Tier {
-    name: "dem",
-    keys: &[],
-}];
+/// The tiers that exist on this build: the DEM (the reference) and the continuum NDT
+/// tier ([`crate::continuum`], run by [`measure_ndt`]).
+pub const TIERS: &[Tier] = &[
+    Tier {
+        name: "dem",
+        keys: &[],
+    },
+    Tier {
+        name: "ndt",
+        keys: &[("model", "ndt")],
+    },
+];
 
 /// Float precisions the DEM core is built for. Only f64 exists, so the `precision`
 /// knob produces no rows, only a note saying so.
@@ -675,10 +680,11 @@ pub fn tradeoff(
         } else {
             s.scene.clone()
         };
-        let result = pool.install(|| match s.scene.dimension {
-            2 => measure::<Dim2>(&s.scene, &pile_scene, &label, opts),
-            3 => measure::<Dim3>(&s.scene, &pile_scene, &label, opts),
-            d => bail!("dimension {d}"),
+        let result = pool.install(|| match (s.scene.model(), s.scene.dimension) {
+            (crate::scene::Model::Ndt, _) => measure_ndt(&s.scene, &label, opts),
+            (_, 2) => measure::<Dim2>(&s.scene, &pile_scene, &label, opts),
+            (_, 3) => measure::<Dim3>(&s.scene, &pile_scene, &label, opts),
+            (_, d) => bail!("dimension {d}"),
         });
         // A setting that blows up is a result (too soft, too large a step), not the
         // end of the sweep.
@@ -726,6 +732,13 @@ pub fn tradeoff(
         }
         if s.knob == "dt" && opts.dt_scene_pile {
             add("pile settled at the scene's dt");
+        }
+        if s.scene.model() == crate::scene::Model::Ndt && m.failed.is_none() {
+            add(
+                "continuum NDT: starts from the fill relaxed below mu (not the DEM's settled \
+                 pile); h(r) on the DEM's Eq. (13) bins; flux = volume fraction; settle_wall_s \
+                 = the relaxation; steps = implicit steps",
+            );
         }
         if !m.pile_cached || m.settle_wall_s.is_some() {
         } else {
@@ -842,7 +855,118 @@ pub fn tradeoff(
     })
 }
 
+/// The cache file of the scene's settled pile as the sweep (and
+/// [`crate::tiers::compare_tiers`]) keys it: the pile depends on the step it settled
+/// with, so each settling step gets its own.
+pub fn pile_path(scene: &Scene, cache_dir: &Path) -> PathBuf {
+    pile_cache_path_with(
+        scene,
+        cache_dir,
+        &[(
+            "settled with integrator.dt_over_tcol".into(),
+            format!("{}", scene.integrator.dt_over_tcol),
+        )],
+    )
+}
+
+/// c and mu fitted (signed flux, mu free) to the flow estimates of a run whose ramp
+/// lasts `ramp` [s]; NaN and the reason when the fit is not valid.
+fn fit_c_mu(
+    scene: &Scene,
+    estimates: &[crate::msgs::FlowEstimate],
+    ramp: f64,
+) -> (f64, f64, Option<String>) {
+    let mut acc = NdtAccumulator::new().with_time_window(0.0, f64::INFINITY);
+    for e in estimates {
+        acc.add(e, e.header.stamp.as_secs_f64() - ramp);
+    }
+    let v = &scene.vibration;
+    let v_vib = v.amplitude_mm * 1e-3 * 2.0 * PI * v.frequency_hz;
+    let (fit, why, _) = acc.fit_explained(v_vib, MuMode::Free);
+    if fit.valid {
+        (fit.c, fit.mu, None)
+    } else {
+        (
+            f64::NAN,
+            f64::NAN,
+            Some(format!(
+                "c, mu not fitted: {}",
+                why.map_or("no reason given".to_string(), |e| e.to_string())
+            )),
+        )
+    }
+}
+
+/// Runs a `model: ndt` scene through [`crate::continuum::ContinuumSim`] and fills the
+/// row fields as [`measure`] does for the DEM: the repose angle of the relaxed initial
+/// profile, the profiles (the NDT's h(r) on the DEM's Eq. (13) bins,
+/// [`crate::tiers::ndt_smoothed_profile`]) at the first profile stamps at or after half
+/// and all of the vibration, the flux as the volume fraction of the pile at the start
+/// of the ramp leaving per second after the ramp (no porosity: no mass flux;
+/// `flux_mass_per_s` is NaN), the cost, and c, mu fitted to its own profiles with
+/// `fit`. The relaxation's wall time is the row's settling time; `steps` are implicit
+/// steps and `dt_s` their mean.
+pub fn measure_ndt(scene: &Scene, label: &str, opts: &TradeoffOptions) -> Result<Measured> {
+    let ramp = scene.vibration.ramp_s;
+    let (t_mid, t_end) = (ramp + 0.5 * opts.vib_s, ramp + opts.vib_s);
+    let mut analyzer = if opts.fit {
+        Some(
+            FlowAnalyzer::new(crate::analyze::scene_flow_config(scene))
+                .map_err(|e| anyhow::anyhow!("analysis settings: {e}"))?,
+        )
+    } else {
+        None
+    };
+    let mut estimates = Vec::new();
+    let track = crate::tiers::ndt_track(scene, label, &[0.0, ramp, t_mid, t_end], &mut |scan| {
+        if let Some(a) = analyzer.as_mut() {
+            estimates.extend(a.push(scan).map_err(|e| anyhow::anyhow!("{e}"))?);
+        }
+        Ok(())
+    })?;
+    let (mut c, mut mu, mut fit_note) = (f64::NAN, f64::NAN, None);
+    if let Some(mut a) = analyzer {
+        estimates.extend(a.finish());
+        (c, mu, fit_note) = fit_c_mu(scene, &estimates, ramp);
+    }
+    let at = |t: f64| {
+        track
+            .t_s
+            .iter()
+            .position(|&s| s >= t - 1e-6)
+            .unwrap_or(track.t_s.len() - 1)
+    };
+    let (k_mid, k_end) = (at(t_mid), at(t_end));
+    let left = |t: f64| track.left_at(t).unwrap_or(f64::NAN);
+    let flux_frac_per_s = (left(t_end) - left(ramp)) / opts.vib_s;
+    Ok(Measured {
+        dimension: scene.dimension,
+        grains: 0,
+        grains_at_end: 0,
+        steps: track.steps,
+        dt_over_tcol: f64::NAN,
+        dt_s: track.sim_s / track.steps.max(1) as f64,
+        wall_s_per_sim_s: track.wall_s / track.sim_s,
+        us_per_grain_step: f64::NAN,
+        cpu_s_per_sim_s: track.cpu_s / track.sim_s,
+        settle_wall_s: track.prepare_wall_s,
+        settle_sim_s: None,
+        pile_cached: false,
+        repose_deg: track.repose_deg,
+        profile_mid: track.profiles[k_mid].clone(),
+        profile_end: track.profiles[k_end].clone(),
+        flux_mass_per_s: f64::NAN,
+        flux_frac_per_s,
+        c,
+        mu,
+        fit_note,
+        warnings: track.notes.clone(),
+        failed: None,
+    })
+}
+
 /// Settles (or loads) the scene's pile and runs its vibration, measuring.
+
 /// `pile_scene`: the scene whose settled pile the run starts from (`scene` itself, or
 /// it at another step), as far as the pile is concerned the same.
 fn measure<D: Dim>(
@@ -851,15 +975,7 @@ fn measure<D: Dim>(
     label: &str,
     opts: &TradeoffOptions,
 ) -> Result<Measured> {
-    // The pile depends on the step it settled with: each settling step gets its own.
-    let pile = pile_cache_path_with(
-        pile_scene,
-        &opts.cache_dir,
-        &[(
-            "settled with integrator.dt_over_tcol".into(),
-            format!("{}", pile_scene.integrator.dt_over_tcol),
-        )],
-    );
+    let pile = pile_path(pile_scene, &opts.cache_dir);
     let (sim, cache): (Simulation<D>, CachedPile) = prepare_cached(pile_scene, label, &pile)?;
     let mut sim = if pile_scene == scene {
         sim
@@ -954,21 +1070,7 @@ fn measure<D: Dim>(
     let (mut c, mut mu, mut fit_note) = (f64::NAN, f64::NAN, None);
     if let Some(mut a) = analyzer {
         estimates.extend(a.finish());
-        let mut acc = NdtAccumulator::new().with_time_window(0.0, f64::INFINITY);
-        for e in &estimates {
-            acc.add(e, e.header.stamp.as_secs_f64() - ramp);
-        }
-        let v = &scene.vibration;
-        let v_vib = v.amplitude_mm * 1e-3 * 2.0 * PI * v.frequency_hz;
-        let (fit, why, _) = acc.fit_explained(v_vib, MuMode::Free);
-        if fit.valid {
-            (c, mu) = (fit.c, fit.mu);
-        } else {
-            fit_note = Some(format!(
-                "c, mu not fitted: {}",
-                why.map_or("no reason given".to_string(), |e| e.to_string())
-            ));
-        }
+        (c, mu, fit_note) = fit_c_mu(scene, &estimates, ramp);
     }
     Ok(Measured {
         dimension: scene.dimension,

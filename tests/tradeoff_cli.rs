@@ -3,7 +3,8 @@
 //! columns and rows, zero error on each reference row, finite errors elsewhere, a
 //! setting that blows up reported as a failed row (not the end of the sweep), dt rows
 //! sharing the scene's pile, the plot and the summary, the pile cache on a second
-//! sweep, and the errors for bad input. About 15 s in --release on 2 cores.
+//! sweep, the continuum `ndt` tier row, and the errors for bad input. About 15 s in
+//! --release on 2 cores.
 
 mod common;
 
@@ -94,7 +95,7 @@ fn tradeoff_writes_csv_plot_and_summary() {
         stdout.contains("precision: the DEM core is built for f64 only"),
         "{stdout}"
     );
-    assert!(stdout.contains("tier: only `dem` exists"), "{stdout}");
+    assert!(!stdout.contains("tier: only `dem` exists"), "{stdout}");
     for f in [
         "tradeoff.csv",
         "tradeoff.png",
@@ -125,6 +126,7 @@ fn tradeoff_writes_csv_plot_and_summary() {
             ("dim", "2D"),
             ("dim", "3D"),
             ("tier", "dem"),
+            ("tier", "ndt"),
             ("seed", "3"),
             ("seed", "4"),
         ],
@@ -157,7 +159,19 @@ fn tradeoff_writes_csv_plot_and_summary() {
             "{name} of a failed row: {soft:?}"
         );
     }
-    for r in &rows[1..] {
+    let ndt_row = 8;
+    for (k, r) in rows.iter().enumerate().skip(1) {
+        let reference = r[col("reference")] == "true";
+        for e in errs {
+            let v = f(r, e);
+            assert!(v.is_finite() && v >= 0.0, "{e} = {v} in {r:?}");
+            if reference {
+                assert_eq!(v, 0.0, "the reference row has zero {e}: {r:?}");
+            }
+        }
+        if k == ndt_row {
+            continue; // checked below
+        }
         for name in [
             "wall_s_per_sim_s",
             "us_per_grain_step",
@@ -172,14 +186,6 @@ fn tradeoff_writes_csv_plot_and_summary() {
         let repose = f(r, "repose_deg");
         assert!((5.0..40.0).contains(&repose), "repose {repose} in {r:?}");
         assert!(r[col("c")].is_empty(), "no --fit, no c: {r:?}");
-        let reference = r[col("reference")] == "true";
-        for e in errs {
-            let v = f(r, e);
-            assert!(v.is_finite() && v >= 0.0, "{e} = {v} in {r:?}");
-            if reference {
-                assert_eq!(v, 0.0, "the reference row has zero {e}: {r:?}");
-            }
-        }
         if !reference && r[col("knob")] != "tier" {
             assert!(f(r, "max_err") > 0.0, "a different run differs: {r:?}");
         }
@@ -188,7 +194,7 @@ fn tradeoff_writes_csv_plot_and_summary() {
     // seed row are the same run, measured once.
     let same = |a: usize, b: usize, name: &str| assert_eq!(rows[a][col(name)], rows[b][col(name)]);
     for name in ["wall_s_per_sim_s", "repose_deg", "flux_frac_per_s"] {
-        for b in [3, 7, 8] {
+        for b in [3, 7, 9] {
             same(2, b, name);
         }
     }
@@ -198,6 +204,28 @@ fn tradeoff_writes_csv_plot_and_summary() {
     assert!(rows[4][col("note")].contains("pile settled at the scene's dt"));
     assert_eq!(f(&rows[6], "dimension"), 3.0);
     assert!(rows[5][col("note")].contains("base radius 3 mm"));
+    // The continuum row: no grains, its own (relaxed) pile and profiles, errors against
+    // the DEM that are not zero, and far cheaper than the DEM.
+    let ndt = &rows[ndt_row];
+    assert_eq!(f(ndt, "grains"), 0.0, "{ndt:?}");
+    assert!(ndt[col("note")].contains("continuum NDT"), "{ndt:?}");
+    assert!(ndt[col("c")].is_empty(), "no --fit, no c: {ndt:?}");
+    assert!(
+        ndt[col("flux_mass_per_s")].is_empty(),
+        "no porosity: {ndt:?}"
+    );
+    for name in ["wall_s_per_sim_s", "steps", "repose_deg", "flux_frac_per_s"] {
+        let v = f(ndt, name);
+        assert!(v.is_finite() && v > 0.0, "{name} = {v} in {ndt:?}");
+    }
+    // Relaxed just below the tier's mu = 0.318 (paper_2d's grains, heapflow's DEM fit):
+    // at most atan(0.98 * 0.318) = 17.3 deg, less where the top is rounded.
+    let repose = f(ndt, "repose_deg");
+    assert!((12.0..17.4).contains(&repose), "ndt repose {repose}");
+    for e in ["repose_err", "rms_mid_rel", "rms_end_rel", "flux_err"] {
+        assert!(f(ndt, e) > 0.0, "{e}: {ndt:?}");
+    }
+    assert!(f(ndt, "wall_s_per_sim_s") < f(&rows[7], "wall_s_per_sim_s"));
     // Softer springs: fewer steps per simulated second, so cheaper.
     assert!(f(&rows[1], "steps") < f(&rows[2], "steps"));
     // The within-spread verdict is given for the kn rows (the seed rows set it).
@@ -219,7 +247,12 @@ fn tradeoff_writes_csv_plot_and_summary() {
     assert_eq!(settled.len(), 1, "{stderr}");
     assert!(settled[0].contains("kn = 100"), "{stderr}");
     let (_, rows2) = read_csv(&out2.join("tradeoff.csv"));
-    for (a, b) in rows.iter().zip(&rows2).skip(1) {
+    for (a, b) in rows
+        .iter()
+        .zip(&rows2)
+        .skip(1)
+        .filter(|(a, _)| a[col("value")] != "ndt")
+    {
         assert_eq!(b[col("pile_cached")], "true");
         assert_eq!(a[col("settle_wall_s")], b[col("settle_wall_s")]);
         assert_eq!(a[col("repose_deg")], b[col("repose_deg")]);

@@ -1,0 +1,150 @@
+//! `heapflow compare-tiers` as a user runs it, on the tiny pile of tests/tradeoff_cli.rs
+//! (R = 8 mm, ~200 disks) and 0.2 s of vibration: the files, one compare.csv row per
+//! sample (t = 0, the end of the ramp, every 0.1 s), both tiers' profiles on the same
+//! bins, the fractions that have left, the summary's costs, the pile cache on a second
+//! run, and the errors for bad input. About 10 s in --release on 2 cores.
+
+mod common;
+
+use common::ScratchDir;
+use std::process::Command;
+
+const SCENE: &str = "heapflow_sim:
+  ros__parameters:
+    dimension: 2
+    seed: 3
+    duration_s: 1.0
+    grain: {diameter_mm: 0.5, size_ratio: 0.7071, density_g_cm3: 3.9}
+    contact: {k_n: 1.0e4, kt_over_kn: 0.2857, friction: 0.8, restitution: 0.8}
+    integrator: {dt_over_tcol: 0.05}
+    base: {enabled: true, radius_mm: 8.0}
+    pile: {fill_slope: 0.6, packing_fraction: 0.75, max_settle_s: 5.0}
+    vibration: {amplitude_mm: 0.04, frequency_hz: 200.0, ramp_s: 0.05}
+    profiler: {pixels: 800, pitch_um: 50.0, rate_hz: 50.0, noise_um: 0.0}
+";
+
+fn compare(args: &[&str]) -> (bool, String, String) {
+    let o = Command::new(env!("CARGO_BIN_EXE_heapflow"))
+        .arg("compare-tiers")
+        .args(args)
+        .output()
+        .expect("running heapflow compare-tiers");
+    (
+        o.status.success(),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn compare_tiers_writes_the_comparison() {
+    let dir = ScratchDir::new("compare_tiers_cli");
+    let scene = dir.path().join("tiny.yaml");
+    std::fs::write(&scene, SCENE).unwrap();
+    let cache = dir.path().join("cache");
+    let out = dir.path().join("out");
+    let args = [
+        scene.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--vib-s",
+        "0.2",
+        "--every-s",
+        "0.1",
+        "--threads",
+        "1",
+        "--cache-dir",
+        cache.to_str().unwrap(),
+    ];
+    let (ok, stdout, stderr) = compare(&args);
+    assert!(ok, "{stdout}\n{stderr}");
+    for f in [
+        "compare.csv",
+        "profiles.csv",
+        "profiles.png",
+        "profiles.svg",
+        "summary.txt",
+    ] {
+        let len = std::fs::metadata(out.join(f)).map(|m| m.len()).unwrap_or(0);
+        assert!(len > 0, "{f} missing or empty");
+    }
+    assert!(stdout.contains("initial states differ"), "{stdout}");
+    assert!(
+        stdout.contains("dem: ") && stdout.contains("ndt: "),
+        "{stdout}"
+    );
+
+    let text = std::fs::read_to_string(out.join("compare.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(header, heapflow::tiers::COMPARE_COLUMNS);
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect();
+    let t: Vec<f64> = rows.iter().map(|r| r[0]).collect();
+    // Bag times 0, the end of the ramp (0.05 s), then every 0.1 s after it, each on
+    // the first 50 Hz profile stamp at or after it; the last is the end of the run.
+    assert_eq!(t, [0.0, 0.06, 0.16, 0.25], "{text}");
+    for r in &rows {
+        let (rms, mean_dem, mean_ndt, left_dem, left_ndt) = (r[2], r[4], r[5], r[6], r[7]);
+        assert!(rms.is_finite() && rms > 0.0, "{r:?}");
+        assert!(mean_dem > 0.1 && mean_ndt > 0.1, "mean heights [mm]: {r:?}");
+        assert!((0.0..1.0).contains(&left_dem) && (0.0..1.0).contains(&left_ndt));
+        assert!((r[3] - rms / mean_dem).abs() < 1e-5 * r[3], "{r:?}");
+    }
+    assert_eq!(
+        (rows[0][6], rows[0][7]),
+        (0.0, 0.0),
+        "nothing has left at t = 0"
+    );
+    // The relaxed NDT pile reaches the rim: it pours over it while vibrated.
+    assert!(rows[3][7] > 0.0, "{text}");
+    for w in rows.windows(2) {
+        assert!(
+            w[1][6] >= w[0][6] && w[1][7] >= w[0][7],
+            "left fractions grow"
+        );
+    }
+    // Both tiers' profiles on the same 16 bins of 1 d at every sample.
+    let prof = std::fs::read_to_string(out.join("profiles.csv")).unwrap();
+    for tier in ["dem", "ndt"] {
+        let n = prof.lines().filter(|l| l.starts_with(tier)).count();
+        assert_eq!(n, 16 * 4, "{tier}");
+    }
+
+    // Again: the DEM pile comes from the cache.
+    let out2 = dir.path().join("out2");
+    let mut args2 = args;
+    args2[2] = out2.to_str().unwrap();
+    let (ok, stdout, stderr) = compare(&args2);
+    assert!(ok, "{stdout}\n{stderr}");
+    assert!(stdout.contains("(pile cached)"), "{stdout}");
+    assert!(!stderr.contains("settling the pile"), "{stderr}");
+
+    // Refused: the directory exists, a bad duration, a bad period.
+    let out3 = dir.path().join("out3");
+    let (s, c) = (scene.to_str().unwrap(), cache.to_str().unwrap());
+    for (o, vib, every, msg) in [
+        (&out, "0.2", "0.1", "already exists"),
+        (&out3, "0", "0.1", "--vib-s: 0 is not a positive duration"),
+        (&out3, "0.2", "0", "--every-s: 0 is not a positive period"),
+    ] {
+        let a = [
+            s,
+            "--out",
+            o.to_str().unwrap(),
+            "--vib-s",
+            vib,
+            "--every-s",
+            every,
+            "--threads",
+            "1",
+            "--cache-dir",
+            c,
+        ];
+        let (ok, _, stderr) = compare(&a);
+        assert!(!ok, "{a:?} accepted");
+        assert!(stderr.contains(msg), "{a:?}: {stderr}");
+    }
+    assert!(!out3.exists());
+}
