@@ -155,9 +155,14 @@ enum Command {
         /// Vibration after the ramp [s].
         #[arg(long, default_value_t = 2.0)]
         vib_s: f64,
-        /// Sampling period after the ramp [s] (on the profile stamps).
+        /// Sampling period after the ramp [s] (on the first output stamp at or after).
         #[arg(long, default_value_t = 0.1)]
         every_s: f64,
+        /// The NDT's initial state: `fill` (the scene's fill relaxed below mu, the
+        /// tier's own start) or `dem` (the DEM's settled smoothed profile, relaxed
+        /// below mu where steeper: the same initial surface).
+        #[arg(long, default_value = "fill")]
+        ndt_start: String,
         /// Worker threads of the DEM (default: one per core).
         #[arg(long, default_value_t = 0)]
         threads: usize,
@@ -974,6 +979,7 @@ fn run(cli: Cli) -> Result<()> {
             out,
             vib_s,
             every_s,
+            ndt_start,
             threads,
             cache_dir,
         }) => {
@@ -981,6 +987,7 @@ fn run(cli: Cli) -> Result<()> {
             let opts = heapflow::tiers::CompareOptions {
                 vib_s,
                 every_s,
+                ndt_start: heapflow::tiers::NdtStart::parse(&ndt_start)?,
                 threads,
                 cache_dir: cache_dir.unwrap_or_else(heapflow::bench::default_cache_dir),
             };

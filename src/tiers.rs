@@ -35,7 +35,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// What one tier did over a run, sampled at the profile stamps asked for.
+/// What one tier did over a run, sampled at the output stamps asked for.
 #[derive(Clone, Debug)]
 pub struct TierTrack {
     /// `dem` or `ndt`.
@@ -139,7 +139,7 @@ impl Sampler {
 
 /// The DEM side: settles (or loads from `cache_dir`) the scene's pile and runs its ramp
 /// and vibration, sampling the smoothed profile and the mass fraction that has left at
-/// the first profile stamp at or after each of `times` [s, bag time] (and at the end).
+/// the first output (/profile, /vibration, /clock) at or after each of `times` [s, bag time] (and at the end).
 /// `on_scan` sees every /profile scan.
 pub fn dem_track<D: Dim>(
     scene: &Scene,
@@ -189,15 +189,13 @@ pub fn dem_track<D: Dim>(
         if outs.is_empty() {
             break;
         }
-        let mut profiled = false;
         for o in &outs {
             if let Output::Profile(scan) = o {
                 on_scan(scan)?;
-                profiled = true;
             }
         }
         let t = sim.bag_time_s();
-        if (profiled && sampler.due(t, half_step)) || sim.finished() {
+        if sampler.due(t, half_step) || sim.finished() {
             for (id, _) in &sim.world.removed[counted..] {
                 lost += mass.get(id).copied().unwrap_or(0.0);
             }
@@ -220,11 +218,14 @@ pub fn dem_track<D: Dim>(
     Ok(track)
 }
 
-/// The NDT side: prepares the scene's continuum pile (relaxing the fill) and runs its
-/// ramp and vibration, sampling as [`dem_track`] does (volume fraction left).
+/// The NDT side: prepares the scene's continuum pile (relaxing the fill, or with
+/// `start` the surface (r [m], h [m]) given, e.g. the DEM's settled profile,
+/// [`ContinuumSim::prepare_from_surface`]) and runs its ramp and vibration, sampling as
+/// [`dem_track`] does (volume fraction left).
 pub fn ndt_track(
     scene: &Scene,
     label: &str,
+    start: Option<&[(f64, f64)]>,
     times: &[f64],
     on_scan: &mut dyn FnMut(&ProfileScan) -> Result<()>,
 ) -> Result<TierTrack> {
@@ -232,11 +233,14 @@ pub fn ndt_track(
         bail!("{label}: ndt_track runs model: ndt, got {}", scene.model);
     }
     let t_prep = Instant::now();
-    let mut sim = ContinuumSim::prepare(scene).with_context(|| label.to_string())?;
+    let mut sim = match start {
+        Some(surface) => ContinuumSim::prepare_from_surface(scene, surface),
+        None => ContinuumSim::prepare(scene),
+    }
+    .with_context(|| label.to_string())?;
     let prepare_wall_s = t_prep.elapsed().as_secs_f64();
     let (v0, out0) = (sim.pile.volume(), sim.pile.outflow);
     let mut sampler = Sampler::new(times)?;
-    let half_period = 0.5 / scene.profiler.rate_hz.max(1e-9);
     let mut track = TierTrack {
         tier: "ndt",
         t_s: Vec::new(),
@@ -268,21 +272,24 @@ pub fn ndt_track(
         if outs.is_empty() {
             break;
         }
-        let mut profiled = false;
         for o in &outs {
             if let Output::Profile(scan) = o {
                 on_scan(scan)?;
-                profiled = true;
             }
         }
         let t = sim.bag_time_s();
-        // The pile is solved to every profile stamp and to the end, nowhere else.
-        if (profiled && sampler.due(t, half_period.min(1e-6))) || sim.finished() {
-            if track.t_s.last().is_none_or(|&last| t > last + 1e-9) {
-                track.t_s.push(t);
-                track.profiles.push(ndt_smoothed_profile(&sim));
-                track.left_frac.push((sim.pile.outflow - out0) / v0);
-            }
+        // Output stamps are integer nanoseconds: 1 ns absorbs the rounding of `times`.
+        if (sampler.due(t, 1e-9) || sim.finished())
+            && track.t_s.last().is_none_or(|&last| t > last + 1e-9)
+        {
+            // The tier solves the pile at profile stamps only: bring it to this one.
+            let (t0, c0) = (Instant::now(), process_cpu_s());
+            sim.solve_to_now().with_context(|| label.to_string())?;
+            track.wall_s += t0.elapsed().as_secs_f64();
+            track.cpu_s += process_cpu_s() - c0;
+            track.t_s.push(t);
+            track.profiles.push(ndt_smoothed_profile(&sim));
+            track.left_frac.push((sim.pile.outflow - out0) / v0);
         }
         if sim.finished() {
             break;
@@ -336,12 +343,44 @@ pub struct CompareOptions {
     /// [s] vibration after the ramp.
     pub vib_s: f64,
     /// [s] sampling period after the ramp (bag time 0 and the end of the ramp are
-    /// sampled too); a sample falls on the first profile stamp at or after its time.
+    /// sampled too); a sample falls on the first output stamp (any topic) at or after
+    /// its time.
     pub every_s: f64,
     /// Worker threads of the DEM (0: one per core).
     pub threads: usize,
     /// Where settled DEM piles are cached.
     pub cache_dir: PathBuf,
+    /// Where the NDT starts from.
+    pub ndt_start: NdtStart,
+}
+
+/// The NDT's initial state in a comparison.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum NdtStart {
+    /// The scene's fill relaxed below mu: the tier's own start (`heapflow sim`).
+    Fill,
+    /// The DEM's settled smoothed profile (relaxed below mu where steeper): the same
+    /// initial surface, so only the dynamics differ.
+    Dem,
+}
+
+impl NdtStart {
+    /// `fill` or `dem`.
+    pub fn parse(text: &str) -> Result<NdtStart> {
+        match text {
+            "fill" => Ok(NdtStart::Fill),
+            "dem" => Ok(NdtStart::Dem),
+            _ => bail!("--ndt-start: `{text}` is neither `fill` nor `dem`"),
+        }
+    }
+
+    /// The name [`NdtStart::parse`] reads.
+    pub fn name(self) -> &'static str {
+        match self {
+            NdtStart::Fill => "fill",
+            NdtStart::Dem => "dem",
+        }
+    }
 }
 
 /// One sample of the comparison.
@@ -434,23 +473,24 @@ pub fn compare_tiers(
         .num_threads(opts.threads)
         .build()
         .context("starting the worker threads")?;
-    eprintln!("compare-tiers: ndt run");
-    let ndt = ndt_track(
-        &ndt_scene,
-        &format!("{origin} as model: ndt"),
-        &times,
-        &mut |_| Ok(()),
-    )?;
-    eprintln!(
-        "compare-tiers: ndt done in {:.2} s wall; dem run (settles the pile unless cached)",
-        ndt.wall_s
-    );
+    eprintln!("compare-tiers: dem run (settles the pile unless cached)");
     let label = format!("{origin} as model: dem");
     let dem = pool.install(|| match dem_scene.dimension {
         2 => dem_track::<Dim2>(&dem_scene, &label, &opts.cache_dir, &times, &mut |_| Ok(())),
         3 => dem_track::<Dim3>(&dem_scene, &label, &opts.cache_dir, &times, &mut |_| Ok(())),
         d => bail!("dimension {d}"),
     })?;
+    eprintln!(
+        "compare-tiers: dem done in {:.1} s wall; ndt run from the {}",
+        dem.wall_s,
+        match opts.ndt_start {
+            NdtStart::Fill => "fill",
+            NdtStart::Dem => "DEM's settled profile",
+        }
+    );
+    let start = (opts.ndt_start == NdtStart::Dem).then(|| dem.profiles[0].as_slice());
+    let ndt_label = format!("{origin} as model: ndt");
+    let ndt = ndt_track(&ndt_scene, &ndt_label, start, &times, &mut |_| Ok(()))?;
     let threads = pool.current_num_threads();
 
     let mut rows = Vec::new();
@@ -605,9 +645,16 @@ fn summary(
     let _ = writeln!(
         s,
         "initial states differ: the DEM starts from its settled pile ({} grains, repose \
-         {:.2} deg), the NDT from the fill relaxed below mu (repose {:.2} deg); the RMS at \
-         t = 0 is that difference",
-        dem.grains.0, dem.repose_deg, ndt.repose_deg
+         {:.2} deg), the NDT (--ndt-start {}) from {} relaxed below mu (repose {:.2} deg); \
+         the RMS at t = 0 is that difference",
+        dem.grains.0,
+        dem.repose_deg,
+        opts.ndt_start.name(),
+        match opts.ndt_start {
+            NdtStart::Fill => "the scene's fill",
+            NdtStart::Dem => "the DEM's settled smoothed profile",
+        },
+        ndt.repose_deg
     );
     let _ = writeln!(
         s,

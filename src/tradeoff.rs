@@ -900,8 +900,8 @@ fn fit_c_mu(
 /// Runs a `model: ndt` scene through [`crate::continuum::ContinuumSim`] and fills the
 /// row fields as [`measure`] does for the DEM: the repose angle of the relaxed initial
 /// profile, the profiles (the NDT's h(r) on the DEM's Eq. (13) bins,
-/// [`crate::tiers::ndt_smoothed_profile`]) at the first profile stamps at or after half
-/// and all of the vibration, the flux as the volume fraction of the pile at the start
+/// [`crate::tiers::ndt_smoothed_profile`]) at the first output stamps at or after half
+/// and all of the vibration (as the DEM's), the flux as the volume fraction of the pile at the start
 /// of the ramp leaving per second after the ramp (no porosity: no mass flux;
 /// `flux_mass_per_s` is NaN), the cost, and c, mu fitted to its own profiles with
 /// `fit`. The relaxation's wall time is the row's settling time; `steps` are implicit
@@ -918,12 +918,18 @@ pub fn measure_ndt(scene: &Scene, label: &str, opts: &TradeoffOptions) -> Result
         None
     };
     let mut estimates = Vec::new();
-    let track = crate::tiers::ndt_track(scene, label, &[0.0, ramp, t_mid, t_end], &mut |scan| {
-        if let Some(a) = analyzer.as_mut() {
-            estimates.extend(a.push(scan).map_err(|e| anyhow::anyhow!("{e}"))?);
-        }
-        Ok(())
-    })?;
+    let track = crate::tiers::ndt_track(
+        scene,
+        label,
+        None,
+        &[0.0, ramp, t_mid, t_end],
+        &mut |scan| {
+            if let Some(a) = analyzer.as_mut() {
+                estimates.extend(a.push(scan).map_err(|e| anyhow::anyhow!("{e}"))?);
+            }
+            Ok(())
+        },
+    )?;
     let (mut c, mut mu, mut fit_note) = (f64::NAN, f64::NAN, None);
     if let Some(mut a) = analyzer {
         estimates.extend(a.finish());
@@ -966,7 +972,6 @@ pub fn measure_ndt(scene: &Scene, label: &str, opts: &TradeoffOptions) -> Result
 }
 
 /// Settles (or loads) the scene's pile and runs its vibration, measuring.
-
 /// `pile_scene`: the scene whose settled pile the run starts from (`scene` itself, or
 /// it at another step), as far as the pile is concerned the same.
 fn measure<D: Dim>(

@@ -82,9 +82,9 @@ fn compare_tiers_writes_the_comparison() {
         .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
         .collect();
     let t: Vec<f64> = rows.iter().map(|r| r[0]).collect();
-    // Bag times 0, the end of the ramp (0.05 s), then every 0.1 s after it, each on
-    // the first 50 Hz profile stamp at or after it; the last is the end of the run.
-    assert_eq!(t, [0.0, 0.06, 0.16, 0.25], "{text}");
+    // Bag times 0, the end of the ramp (0.05 s), then every 0.1 s after it: all on
+    // /vibration stamps (1 kHz), where both tiers are sampled.
+    assert_eq!(t, [0.0, 0.05, 0.15, 0.25], "{text}");
     for r in &rows {
         let (rms, mean_dem, mean_ndt, left_dem, left_ndt) = (r[2], r[4], r[5], r[6], r[7]);
         assert!(rms.is_finite() && rms > 0.0, "{r:?}");

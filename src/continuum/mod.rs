@@ -282,6 +282,47 @@ pub struct ContinuumSim {
 impl ContinuumSim {
     /// Builds the heap of a `model: ndt` scene and relaxes it.
     pub fn prepare(scene: &Scene) -> Result<ContinuumSim, SimError> {
+        Self::prepare_with(scene, |r| initial_height(scene, r))
+    }
+
+    /// Builds a `model: ndt` scene's heap from the surface `surface` (r [m], h [m]),
+    /// e.g. a DEM pile's settled smoothed profile, instead of the fill, and relaxes it
+    /// as [`ContinuumSim::prepare`] does: linear between the points, the nearest point's
+    /// height outside them, negative heights as 0. Needs at least 2 points, sorted by
+    /// r, every value finite.
+    pub fn prepare_from_surface(
+        scene: &Scene,
+        surface: &[(f64, f64)],
+    ) -> Result<ContinuumSim, SimError> {
+        let bad = |m: String| SimError::Pile(format!("model: ndt: initial surface: {m}"));
+        if surface.len() < 2 {
+            return Err(bad(format!("{} points, need at least 2", surface.len())));
+        }
+        if let Some(p) = surface
+            .iter()
+            .find(|p| !(p.0.is_finite() && p.1.is_finite()))
+        {
+            return Err(bad(format!("point {p:?} is not finite")));
+        }
+        if surface.windows(2).any(|w| w[1].0 <= w[0].0) {
+            return Err(bad("points not sorted by increasing r".into()));
+        }
+        let h = |r: f64| {
+            let k = surface.partition_point(|p| p.0 <= r);
+            let v = if k == 0 {
+                surface[0].1
+            } else if k == surface.len() {
+                surface[k - 1].1
+            } else {
+                let (a, b) = (surface[k - 1], surface[k]);
+                a.1 + (b.1 - a.1) * (r - a.0) / (b.0 - a.0)
+            };
+            v.max(0.0)
+        };
+        Self::prepare_with(scene, h)
+    }
+
+    fn prepare_with(scene: &Scene, initial: impl Fn(f64) -> f64) -> Result<ContinuumSim, SimError> {
         if scene.model() != Model::Ndt {
             return Err(SimError::Scene(SceneError {
                 key: Some("model".into()),
@@ -300,10 +341,8 @@ impl ContinuumSim {
         let cells = (radius / (scene.ndt.cell_um * 1e-6)).round() as usize;
         let bad = |e: solver::SynthError| SimError::Pile(format!("model: ndt: {e}"));
         let mut pile =
-            NdtPile::from_profile(geometry, choice.c, choice.mu, 0.0, radius, cells, |r| {
-                initial_height(scene, r)
-            })
-            .map_err(bad)?;
+            NdtPile::from_profile(geometry, choice.c, choice.mu, 0.0, radius, cells, initial)
+                .map_err(bad)?;
         pile.max_step = scene.ndt.max_dt_s;
         let volume_filled = pile.volume();
         let relaxed = pile.relax().map_err(bad)?;
@@ -401,6 +440,14 @@ impl ContinuumSim {
             self.integrate_to(next)?;
         }
         Ok(self.outputs_due())
+    }
+
+    /// Solves the pile up to the current bag time. The tier solves it only at profile
+    /// stamps and at the end (the other outputs do not need it); a caller that reads
+    /// the pile at another output's stamp calls this first. It ends a solver step
+    /// there, as a profile stamp does.
+    pub fn solve_to_now(&mut self) -> Result<(), SimError> {
+        self.integrate_to(self.now_ns)
     }
 
     /// Solves the pile up to bag time `t_ns` and moves the texture with the flow.
