@@ -2,7 +2,7 @@
 //! (R = 8 mm, ~200 disks) and 0.2 s of vibration: the files, one compare.csv row per
 //! sample (t = 0, the end of the ramp, every 0.1 s), both tiers' profiles on the same
 //! bins, the fractions that have left, the summary's costs, the pile cache on a second
-//! run, and the errors for bad input. About 10 s in --release on 2 cores.
+//! run, the NDT started from the DEM's surface, and the errors for bad input. About 10 s in --release on 2 cores.
 
 mod common;
 
@@ -120,6 +120,37 @@ fn compare_tiers_writes_the_comparison() {
     assert!(ok, "{stdout}\n{stderr}");
     assert!(stdout.contains("(pile cached)"), "{stdout}");
     assert!(!stderr.contains("settling the pile"), "{stderr}");
+
+    // The NDT started from the DEM's settled surface: closer at t = 0 than from the
+    // fill (on this tiny pile 0.12 mm against 0.16 mm; not 0: the surface is relaxed
+    // where steeper than mu, and the 5-bin average is applied twice).
+    let out4 = dir.path().join("out4");
+    let mut args4 = args;
+    args4[2] = out4.to_str().unwrap();
+    let args4 = [&args4[..], &["--ndt-start", "dem"]].concat();
+    let (ok, stdout, stderr) = compare(&args4);
+    assert!(ok, "{stdout}\n{stderr}");
+    assert!(stdout.contains("--ndt-start dem"), "{stdout}");
+    let text4 = std::fs::read_to_string(out4.join("compare.csv")).unwrap();
+    let rms0: f64 = text4
+        .lines()
+        .nth(1)
+        .unwrap()
+        .split(',')
+        .nth(2)
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(
+        rms0 < rows[0][2],
+        "from the DEM {rms0} mm, from the fill {} mm",
+        rows[0][2]
+    );
+    let (ok, _, stderr) = compare(&[&args[..], &["--ndt-start", "grains"]].concat());
+    assert!(
+        !ok && stderr.contains("--ndt-start: `grains` is neither"),
+        "{stderr}"
+    );
 
     // Refused: the directory exists, a bad duration, a bad period.
     let out3 = dir.path().join("out3");

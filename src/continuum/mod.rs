@@ -699,6 +699,39 @@ mod tests {
         assert!(checked > 30, "{checked}");
     }
 
+    /// A pile built from a given surface holds that surface (below mu nothing is
+    /// relaxed) and refuses a surface it cannot read.
+    #[test]
+    fn a_pile_from_a_surface() {
+        let s = scene(0.0);
+        let r = s.base.radius_mm * 1e-3;
+        // h = 5 mm - 0.2 r on 1 mm points: slope 0.2, below mu.
+        let pts: Vec<(f64, f64)> = (0..=40)
+            .map(|k| {
+                let x = k as f64 * 1e-3 * r / 0.04;
+                (x, 5e-3 - 0.2 * x)
+            })
+            .collect();
+        let sim = ContinuumSim::prepare_from_surface(&s, &pts).unwrap();
+        assert_eq!(sim.relaxed.steps, 0);
+        for x in [0.001, 0.01 * r / 0.04, 0.5 * r] {
+            assert!(
+                (sim.pile.height_at(x) - (5e-3 - 0.2 * x)).abs() < 1e-9,
+                "{x}"
+            );
+        }
+        for bad in [
+            &pts[..1],
+            &[(0.0, 1e-3), (0.0, 2e-3)][..],
+            &[(0.0, f64::NAN), (1e-3, 0.0)][..],
+        ] {
+            assert!(
+                ContinuumSim::prepare_from_surface(&s, bad).is_err(),
+                "{bad:?}"
+            );
+        }
+    }
+
     /// A live change of the drive is ramped in as for the DEM and slows the flow; one to
     /// /grains is refused by key.
     #[test]
