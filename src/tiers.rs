@@ -47,9 +47,9 @@ pub struct TierTrack {
     /// [1] fraction of the pile at bag time 0 that has left the disk by each sample:
     /// mass fraction (DEM), volume fraction (NDT).
     pub left_frac: Vec<f64>,
-    /// The pile at bag time 0: [m g/d-grain masses] for the DEM (units of the mass m of
-    /// a grain of diameter d), [`crate::continuum::solver::NdtPile::volume`] units for
-    /// the NDT ([m^2] planar, [m^3 per radian] axisymmetric).
+    /// The pile at bag time 0: for the DEM its mass in units of m (the mass of a grain
+    /// of diameter d), for the NDT its volume in [`crate::continuum::solver::NdtPile::volume`]
+    /// units ([m^2] planar, [m^3 per radian] axisymmetric).
     pub initial_amount: f64,
     /// The unit of `initial_amount`, in words.
     pub amount_unit: &'static str,
