@@ -617,5 +617,8 @@ fn fidelity_expands_says_what_it_chose_and_refuses_what_it_cannot_meet() {
     assert!(e.contains("target error"), "{e}");
     // A target the table meets picks the cheapest setting within it.
     let s = parse("    fidelity: \"8%\"\n").unwrap();
-    assert!(s.fidelity_note.unwrap().contains("chose `"));
+    assert!(s.fidelity_note.unwrap().contains("chose `balanced`"));
+    let s = parse("    fidelity: \"70%\"\n").unwrap();
+    assert_eq!(s.model, "ndt");
+    assert!(s.fidelity_note.unwrap().contains("chose `fast`"));
 }

@@ -67,10 +67,14 @@ pub const SETTINGS: &[Setting] = &[
     },
 ];
 
-/// The continuum tier's row (docs/continuum.md: h(r, t) against the DEM of paper_2d).
-const FAST_ERROR: f64 = f64::NAN;
-const FAST_COST: f64 = f64::NAN;
-const FAST_MEASURED: &str = "not measured yet";
+/// The continuum tier's row: `heapflow tradeoff paper_2d.yaml --knobs tier --vib-s 1`
+/// (docs/tradeoff.md, docs/tradeoff/paper_2d_tier.csv).
+const FAST_ERROR: f64 = 0.617;
+const FAST_COST: f64 = 0.103;
+const FAST_MEASURED: &str = "the NDT tier against the DEM: height profile 61.7 % off after \
+                             1 s of vibration, flux off the disk 59.9 %, repose 11.6 % \
+                             (docs/tradeoff.md): a profiler stream for pipelines, not the DEM's \
+                             physics";
 
 /// What `fidelity` chose.
 #[derive(Clone, Debug, PartialEq)]
