@@ -190,6 +190,73 @@ impl<D: Dim> NeighbourList<D> {
         }
     }
 
+    /// Reverse index over `n` grains: for each partner j, the pairs it is in, increasing.
+    fn reverse_index(&mut self, n: usize) {
+        let mut rev_first = vec![0u32; n + 1];
+        for &j in &self.partner {
+            rev_first[j as usize + 1] += 1;
+        }
+        for j in 0..n {
+            rev_first[j + 1] += rev_first[j];
+        }
+        let mut fill = rev_first.clone();
+        let mut rev_pair = vec![0u32; self.partner.len()];
+        for (k, &j) in self.partner.iter().enumerate() {
+            rev_pair[fill[j as usize] as usize] = k as u32;
+            fill[j as usize] += 1;
+        }
+        self.rev_first = rev_first;
+        self.rev_pair = rev_pair;
+    }
+
+    /// Call before the store drops the grains flagged in `remove` (in order, as
+    /// [`Grains::remove_flagged`] does): their pairs go, every other pair stays, with
+    /// its history, re-indexed. The list stays valid, so grains leaving the disk (in 3D
+    /// a few every hundred steps) cost no rebuild. Forces do not depend on it: the
+    /// pairs in contact are all still listed, in the same order, and the others add
+    /// nothing. A list that no longer matches the store is invalidated as before.
+    pub fn remove_flagged(&mut self, grains: &Grains<D>, remove: &[bool]) {
+        let n = remove.len();
+        if !self.valid
+            || self.pending.is_some()
+            || self.pos_at_build.len() != n
+            || self.first.len() != n + 1
+        {
+            self.invalidate(grains);
+            return;
+        }
+        let mut new_index = vec![u32::MAX; n];
+        let mut kept = 0u32;
+        for (i, &r) in remove.iter().enumerate() {
+            if !r {
+                new_index[i] = kept;
+                kept += 1;
+            }
+        }
+        let mut first = Vec::with_capacity(kept as usize + 1);
+        first.push(0u32);
+        let mut partner = Vec::with_capacity(self.partner.len());
+        let mut history = Vec::with_capacity(self.history.len());
+        let mut at_build = Vec::with_capacity(kept as usize);
+        for i in (0..n).filter(|&i| !remove[i]) {
+            for k in self.first[i] as usize..self.first[i + 1] as usize {
+                let j = self.partner[k] as usize;
+                // The map is increasing, so each row stays sorted by partner.
+                if !remove[j] {
+                    partner.push(new_index[j]);
+                    history.push(self.history[k]);
+                }
+            }
+            first.push(partner.len() as u32);
+            at_build.push(self.pos_at_build[i]);
+        }
+        self.first = first;
+        self.partner = partner;
+        self.history = history;
+        self.pos_at_build = at_build;
+        self.reverse_index(kept as usize);
+    }
+
     /// Builds the list from scratch, re-attaching the contact history by id.
     pub fn build(&mut self, grains: &Grains<D>) {
         let old = self.extract_history(grains);
@@ -360,22 +427,7 @@ impl<D: Dim> NeighbourList<D> {
             })
             .collect();
 
-        // Reverse index: for each partner j, the pairs it is in, increasing.
-        let mut rev_first = vec![0u32; n + 1];
-        for &j in &self.partner {
-            rev_first[j as usize + 1] += 1;
-        }
-        for j in 0..n {
-            rev_first[j + 1] += rev_first[j];
-        }
-        let mut fill = rev_first.clone();
-        let mut rev_pair = vec![0u32; self.partner.len()];
-        for (k, &j) in self.partner.iter().enumerate() {
-            rev_pair[fill[j as usize] as usize] = k as u32;
-            fill[j as usize] += 1;
-        }
-        self.rev_first = rev_first;
-        self.rev_pair = rev_pair;
+        self.reverse_index(n);
         self.pos_at_build = grains.pos.clone();
         self.valid = true;
         self.builds += 1;

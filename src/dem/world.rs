@@ -111,10 +111,12 @@ impl Default for CheckLimits {
 /// (chunk boundaries are fixed and every sum has a fixed order); only speed does. Waking
 /// a second thread costs a few microseconds, about a thousand grains' work, hence tasks
 /// of a few thousand grains; tasks much larger leave a thread idle at the end of a
-/// stage (40 000 spheres in tasks of 16 384 split 2:1 over two threads). Below 16
-/// chunks of pairs the force stage runs its fused serial pass, which on the 2D LAMMPS
-/// pile (9 000 pairs) beat the two-pass parallel form on two threads (2.9e7 against
-/// 1.8e7 particle-steps/s, docs/performance.md).
+/// stage (40 000 spheres in tasks of 16 384 split 2:1 over two threads). The force
+/// stage runs its fused serial pass unless the pairs exceed `pair_chunks_per_task`
+/// chunks: by default never, since the two-pass parallel form lost to it on two
+/// threads on both LAMMPS piles (2D: 1.8e7 against 2.9e7 particle-steps/s; 3D: its
+/// random-order gather over a 15 MB scratch made the force stage twice as slow,
+/// docs/performance.md). Tests force it to check that it gives the same bits.
 #[derive(Clone, Copy, Debug)]
 pub struct Parallelism {
     /// Grains per parallel task in the per-grain stages (integration, gather, checks).
@@ -127,7 +129,7 @@ impl Default for Parallelism {
     fn default() -> Self {
         Parallelism {
             grains_per_task: 4096,
-            pair_chunks_per_task: 16,
+            pair_chunks_per_task: usize::MAX / 4096,
         }
     }
 }

@@ -7,8 +7,8 @@
 use crate::dem::dim::{Dim, Quantity};
 use crate::dem::world::World;
 
-/// Removes the grains past the edge. The neighbour list keeps their partners' history by
-/// id and is rebuilt at the next neighbour stage.
+/// Removes the grains past the edge. The neighbour list drops their pairs and stays
+/// valid (no rebuild for a removal).
 pub fn apply<D: Dim>(w: &mut World<D>) {
     let Some(edge) = w.edge else { return };
     let g = &w.grains;
@@ -27,6 +27,6 @@ pub fn apply<D: Dim>(w: &mut World<D>) {
             w.energy_input -= g.kinetic_energy_of(i) - g.mass[i] * g.pos[i].dot(&w.gravity);
         }
     }
-    w.nlist.invalidate(&w.grains);
+    w.nlist.remove_flagged(&w.grains, &flags);
     w.grains.remove_flagged(&flags);
 }
