@@ -231,32 +231,21 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
     }
 
     // Write everything beside the target, then move it into place.
-    let tmp = hidden_sibling(out)?;
-    let result = write_outputs(
-        &tmp,
-        &estimates,
-        t0,
-        &fit,
-        mu,
-        geometry,
-        &cfg,
-        &acc,
-        shear.as_ref(),
-        input_data.scans(),
-        surface_note.as_deref(),
-    );
-    let (files, c0_profiles) = match result {
-        Ok(f) => f,
-        Err(e) => {
-            let _ = std::fs::remove_dir_all(&tmp);
-            return Err(e);
-        }
-    };
-    if out.exists() {
-        std::fs::remove_dir(out).with_context(|| format!("replacing empty {}", out.display()))?;
-    }
-    std::fs::rename(&tmp, out)
-        .with_context(|| format!("moving {} to {}", tmp.display(), out.display()))?;
+    let (files, c0_profiles) = write_dir_atomically(out, |tmp| {
+        write_outputs(
+            tmp,
+            &estimates,
+            t0,
+            &fit,
+            mu,
+            geometry,
+            &cfg,
+            &acc,
+            shear.as_ref(),
+            input_data.scans(),
+            surface_note.as_deref(),
+        )
+    })?;
     Ok(AnalyzeReport {
         scans: input_data.scans().len(),
         estimates: estimates.len(),
@@ -288,6 +277,29 @@ fn nearest_scan(scans: &[ProfileScan], t: f64, tol: f64) -> Option<&ProfileScan>
 
 /// A new, empty hidden directory beside `out` (`.<name>.partial-<pid>`) to write
 /// into before renaming it to `out`.
+/// Writes an output directory as a whole or not at all: `write` fills a hidden sibling
+/// of `out`, which is then renamed to `out` (which must be absent or empty); on an
+/// error the sibling is removed and `out` is left as it was.
+pub(crate) fn write_dir_atomically<T>(
+    out: &Path,
+    write: impl FnOnce(&Path) -> Result<T>,
+) -> Result<T> {
+    let tmp = hidden_sibling(out)?;
+    let written = match write(&tmp) {
+        Ok(v) => v,
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            return Err(e);
+        }
+    };
+    if out.exists() {
+        std::fs::remove_dir(out).with_context(|| format!("replacing empty {}", out.display()))?;
+    }
+    std::fs::rename(&tmp, out)
+        .with_context(|| format!("moving {} to {}", tmp.display(), out.display()))?;
+    Ok(written)
+}
+
 pub(crate) fn hidden_sibling(out: &Path) -> Result<PathBuf> {
     let name = out
         .file_name()

@@ -524,20 +524,9 @@ pub fn compare_tiers(
     let flux_frac_per_s = (flux(&dem), flux(&ndt));
     let summary = summary(origin, opts, threads, &dem, &ndt, &rows, flux_frac_per_s);
 
-    let tmp = crate::analyze::hidden_sibling(out)?;
-    let written = write_compare(&tmp, &dem, &ndt, &rows, &summary, ramp, t_end);
-    let files = match written {
-        Ok(f) => f,
-        Err(e) => {
-            let _ = std::fs::remove_dir_all(&tmp);
-            return Err(e);
-        }
-    };
-    if out.exists() {
-        std::fs::remove_dir(out).with_context(|| format!("replacing empty {}", out.display()))?;
-    }
-    std::fs::rename(&tmp, out)
-        .with_context(|| format!("moving {} to {}", tmp.display(), out.display()))?;
+    let files = crate::analyze::write_dir_atomically(out, |tmp| {
+        write_compare(tmp, &dem, &ndt, &rows, &summary, ramp, t_end)
+    })?;
     Ok(TierComparison {
         dem,
         ndt,

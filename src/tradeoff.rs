@@ -833,20 +833,9 @@ pub fn tradeoff(
     }
 
     let summary = summary_text(origin, opts, threads, &rows, spread.as_ref(), &notes);
-    let tmp = crate::analyze::hidden_sibling(out)?;
-    let written = write_outputs(&tmp, &rows, &summary, opts.vib_s, threads);
-    let files = match written {
-        Ok(f) => f,
-        Err(e) => {
-            let _ = std::fs::remove_dir_all(&tmp);
-            return Err(e);
-        }
-    };
-    if out.exists() {
-        std::fs::remove_dir(out).with_context(|| format!("replacing empty {}", out.display()))?;
-    }
-    std::fs::rename(&tmp, out)
-        .with_context(|| format!("moving {} to {}", tmp.display(), out.display()))?;
+    let files = crate::analyze::write_dir_atomically(out, |tmp| {
+        write_outputs(tmp, &rows, &summary, opts.vib_s, threads)
+    })?;
     Ok(TradeoffReport {
         rows,
         spread,

@@ -6,19 +6,9 @@ mod common;
 
 use common::ScratchDir;
 use serde_json::Value;
-use std::process::Command;
 
 fn bench(args: &[&str]) -> (bool, String, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_heapflow"))
-        .arg("bench")
-        .args(args)
-        .output()
-        .expect("running heapflow bench");
-    (
-        o.status.success(),
-        String::from_utf8_lossy(&o.stdout).into_owned(),
-        String::from_utf8_lossy(&o.stderr).into_owned(),
-    )
+    common::heapflow("bench", args)
 }
 
 #[test]

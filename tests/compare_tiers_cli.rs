@@ -7,40 +7,16 @@
 mod common;
 
 use common::ScratchDir;
-use std::process::Command;
-
-const SCENE: &str = "heapflow_sim:
-  ros__parameters:
-    dimension: 2
-    seed: 3
-    duration_s: 1.0
-    grain: {diameter_mm: 0.5, size_ratio: 0.7071, density_g_cm3: 3.9}
-    contact: {k_n: 1.0e4, kt_over_kn: 0.2857, friction: 0.8, restitution: 0.8}
-    integrator: {dt_over_tcol: 0.05}
-    base: {enabled: true, radius_mm: 8.0}
-    pile: {fill_slope: 0.6, packing_fraction: 0.75, max_settle_s: 5.0}
-    vibration: {amplitude_mm: 0.04, frequency_hz: 200.0, ramp_s: 0.05}
-    profiler: {pixels: 800, pitch_um: 50.0, rate_hz: 50.0, noise_um: 0.0}
-";
 
 fn compare(args: &[&str]) -> (bool, String, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_heapflow"))
-        .arg("compare-tiers")
-        .args(args)
-        .output()
-        .expect("running heapflow compare-tiers");
-    (
-        o.status.success(),
-        String::from_utf8_lossy(&o.stdout).into_owned(),
-        String::from_utf8_lossy(&o.stderr).into_owned(),
-    )
+    common::heapflow("compare-tiers", args)
 }
 
 #[test]
 fn compare_tiers_writes_the_comparison() {
     let dir = ScratchDir::new("compare_tiers_cli");
     let scene = dir.path().join("tiny.yaml");
-    std::fs::write(&scene, SCENE).unwrap();
+    std::fs::write(&scene, common::SMALL_PILE_SCENE).unwrap();
     let cache = dir.path().join("cache");
     let out = dir.path().join("out");
     let args = [

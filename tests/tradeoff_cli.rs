@@ -10,33 +10,9 @@ mod common;
 
 use common::ScratchDir;
 use std::path::Path;
-use std::process::Command;
-
-const SCENE: &str = "heapflow_sim:
-  ros__parameters:
-    dimension: 2
-    seed: 3
-    duration_s: 1.0
-    grain: {diameter_mm: 0.5, size_ratio: 0.7071, density_g_cm3: 3.9}
-    contact: {k_n: 1.0e4, kt_over_kn: 0.2857, friction: 0.8, restitution: 0.8}
-    integrator: {dt_over_tcol: 0.05}
-    base: {enabled: true, radius_mm: 8.0}
-    pile: {fill_slope: 0.6, packing_fraction: 0.75, max_settle_s: 5.0}
-    vibration: {amplitude_mm: 0.04, frequency_hz: 200.0, ramp_s: 0.05}
-    profiler: {pixels: 800, pitch_um: 50.0, rate_hz: 50.0, noise_um: 0.0}
-";
 
 fn tradeoff(args: &[&str]) -> (bool, String, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_heapflow"))
-        .arg("tradeoff")
-        .args(args)
-        .output()
-        .expect("running heapflow tradeoff");
-    (
-        o.status.success(),
-        String::from_utf8_lossy(&o.stdout).into_owned(),
-        String::from_utf8_lossy(&o.stderr).into_owned(),
-    )
+    common::heapflow("tradeoff", args)
 }
 
 /// (header, rows) of a CSV whose only quoted field is the last.
@@ -59,7 +35,7 @@ fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
 fn tradeoff_writes_csv_plot_and_summary() {
     let dir = ScratchDir::new("tradeoff_cli");
     let scene = dir.path().join("tiny.yaml");
-    std::fs::write(&scene, SCENE).unwrap();
+    std::fs::write(&scene, common::SMALL_PILE_SCENE).unwrap();
     let cache = dir.path().join("cache");
     let out = dir.path().join("out");
     let (s, c, o) = (
@@ -268,7 +244,7 @@ fn tradeoff_writes_csv_plot_and_summary() {
 fn tradeoff_refuses_bad_input() {
     let dir = ScratchDir::new("tradeoff_cli_bad");
     let scene = dir.path().join("tiny.yaml");
-    std::fs::write(&scene, SCENE).unwrap();
+    std::fs::write(&scene, common::SMALL_PILE_SCENE).unwrap();
     let out = dir.path().join("out");
     let (s, o) = (scene.to_str().unwrap(), out.to_str().unwrap());
     let cases: [(&[&str], &str); 6] = [
