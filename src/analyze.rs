@@ -99,12 +99,7 @@ pub fn scene_flow_config(scene: &Scene) -> FlowConfig {
 
 /// Runs the analysis of `input` into the new directory `out`.
 pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<AnalyzeReport> {
-    if out.exists() && std::fs::read_dir(out).map_or(true, |mut d| d.next().is_some()) {
-        bail!(
-            "output directory {} already exists and is not empty; choose a new one",
-            out.display()
-        );
-    }
+    ensure_new_output_dir(out)?;
     let input_data = Input::read(input, MIN_SCANS)?;
     let scene = match &input_data {
         Input::Bag(b) => b.scene.clone(),
@@ -277,6 +272,18 @@ fn nearest_scan(scans: &[ProfileScan], t: f64, tol: f64) -> Option<&ProfileScan>
 
 /// A new, empty hidden directory beside `out` (`.<name>.partial-<pid>`) to write
 /// into before renaming it to `out`.
+/// Refuses an output directory that exists and is not empty, before any work is done:
+/// results are never mixed into an earlier run's.
+pub(crate) fn ensure_new_output_dir(out: &Path) -> Result<()> {
+    if out.exists() && std::fs::read_dir(out).map_or(true, |mut d| d.next().is_some()) {
+        bail!(
+            "output directory {} already exists and is not empty; choose a new one",
+            out.display()
+        );
+    }
+    Ok(())
+}
+
 /// Writes an output directory as a whole or not at all: `write` fills a hidden sibling
 /// of `out`, which is then renamed to `out` (which must be absent or empty); on an
 /// error the sibling is removed and `out` is left as it was.

@@ -443,12 +443,7 @@ pub fn compare_tiers(
     out: &Path,
     opts: &CompareOptions,
 ) -> Result<TierComparison> {
-    if out.exists() && std::fs::read_dir(out).map_or(true, |mut d| d.next().is_some()) {
-        bail!(
-            "output directory {} already exists and is not empty; choose a new one",
-            out.display()
-        );
-    }
+    crate::analyze::ensure_new_output_dir(out)?;
     if !(opts.vib_s.is_finite() && opts.vib_s > 0.0) {
         bail!("--vib-s: {} is not a positive duration", opts.vib_s);
     }

@@ -284,9 +284,6 @@ pub struct Row {
     pub knob: String,
     /// The knob's value as text (`1e4`, `0.05`, `3D`, `dem`, `2`).
     pub value: String,
-    /// The knob's value as a number: k_n [m g/d], dt/t_col, k_t/k_n, the dimension,
-    /// the tier's index in [`TIERS`], the seed.
-    pub x: f64,
     /// Whether this row is its knob's reference.
     pub reference: bool,
     /// The run.
@@ -403,21 +400,11 @@ pub fn pareto_front(points: &[(f64, f64)]) -> Vec<bool> {
         .collect()
 }
 
-/// RMS difference [m] of two profiles on the same bins, and the second's mean height
-/// [m], over the bins where both are finite.
+/// RMS difference of `a` from `reference` over the bins where both have a height, and
+/// the reference's mean height there [m] ([`crate::tiers::profile_rms`]).
 fn profile_rms(a: &[(f64, f64)], reference: &[(f64, f64)]) -> (f64, f64) {
-    let (mut n, mut s2, mut sh) = (0usize, 0.0, 0.0);
-    for (p, q) in a.iter().zip(reference) {
-        if p.1.is_finite() && q.1.is_finite() && (p.0 - q.0).abs() < 1e-9 {
-            n += 1;
-            s2 += (p.1 - q.1).powi(2);
-            sh += q.1;
-        }
-    }
-    if n == 0 || a.len() != reference.len() {
-        return (f64::NAN, f64::NAN);
-    }
-    ((s2 / n as f64).sqrt(), sh / n as f64)
+    let (rms, _, mean_ref) = crate::tiers::profile_rms(a, reference);
+    (rms, mean_ref)
 }
 
 fn rel(x: f64, reference: f64) -> f64 {
@@ -429,7 +416,6 @@ fn rel(x: f64, reference: f64) -> f64 {
 struct Setting {
     knob: String,
     value: String,
-    x: f64,
     scene: Scene,
     reference: bool,
     note: String,
@@ -486,7 +472,6 @@ fn settings(scene: &Scene, opts: &TradeoffOptions) -> Result<(Vec<Setting>, Vec<
                     out.push(Setting {
                         knob: name.clone(),
                         value: fmt_value(v),
-                        x: v,
                         scene: with_key(scene, "contact.k_n", v, "kn")?,
                         reference: v == finest,
                         note: String::new(),
@@ -507,7 +492,6 @@ fn settings(scene: &Scene, opts: &TradeoffOptions) -> Result<(Vec<Setting>, Vec<
                     out.push(Setting {
                         knob: name.clone(),
                         value: fmt_value(v),
-                        x: v,
                         scene: s,
                         reference: v == finest,
                         note,
@@ -521,7 +505,6 @@ fn settings(scene: &Scene, opts: &TradeoffOptions) -> Result<(Vec<Setting>, Vec<
                     out.push(Setting {
                         knob: name.clone(),
                         value: fmt_value(v),
-                        x: v,
                         scene: with_key(scene, "contact.kt_over_kn", v, "kt")?,
                         reference: v == reference,
                         note: String::new(),
@@ -552,7 +535,6 @@ fn settings(scene: &Scene, opts: &TradeoffOptions) -> Result<(Vec<Setting>, Vec<
                     out.push(Setting {
                         knob: name.clone(),
                         value: format!("{dim}D"),
-                        x: dim as f64,
                         scene: s,
                         reference: dim == 3,
                         note,
@@ -573,7 +555,6 @@ fn settings(scene: &Scene, opts: &TradeoffOptions) -> Result<(Vec<Setting>, Vec<
                     out.push(Setting {
                         knob: name.clone(),
                         value: t.name.to_string(),
-                        x: i as f64,
                         scene: s,
                         reference: i == 0,
                         note: String::new(),
@@ -597,7 +578,6 @@ fn settings(scene: &Scene, opts: &TradeoffOptions) -> Result<(Vec<Setting>, Vec<
         out.push(Setting {
             knob: "seed".into(),
             value: s.seed.to_string(),
-            x: s.seed as f64,
             scene: s,
             reference: k == 0,
             note: String::new(),
@@ -613,12 +593,7 @@ pub fn tradeoff(
     out: &Path,
     opts: &TradeoffOptions,
 ) -> Result<TradeoffReport> {
-    if out.exists() && std::fs::read_dir(out).map_or(true, |mut d| d.next().is_some()) {
-        bail!(
-            "output directory {} already exists and is not empty; choose a new one",
-            out.display()
-        );
-    }
+    crate::analyze::ensure_new_output_dir(out)?;
     if scene.grains.is_some() {
         bail!("{origin} places explicit grains (`grains:`); tradeoff needs a pile to settle");
     }
@@ -757,7 +732,6 @@ pub fn tradeoff(
         let mut row = Row {
             knob: s.knob.clone(),
             value: s.value.clone(),
-            x: s.x,
             reference: s.reference,
             repose_err: rel(m.repose_deg, mr.repose_deg),
             rms_mid_mm: rms_mid * 1e3,
