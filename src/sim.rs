@@ -414,6 +414,12 @@ pub struct Simulation<D: Dim> {
     grains: Option<Schedule>,
     /// The velocity profiles being accumulated (none when the scene turns them off).
     velocity: Option<VelocityProfiler>,
+    /// Whether the velocity profiles are wanted from the next profile frame on.
+    velocity_wanted: bool,
+    /// Whether they are being accumulated in the current frame interval (follows
+    /// `velocity_wanted` at each profile frame, so every published profile averages a
+    /// whole interval).
+    velocity_active: bool,
 }
 
 /// What the callers (the bag recorder, the ROS node, the bench) drive: the DEM
@@ -438,6 +444,10 @@ pub trait Tier {
     fn scene(&self) -> &Scene;
     /// One line saying what is ready to run.
     fn ready(&self) -> String;
+    /// Asks for `/velocity_profile` (or stops asking): from the next profile frame on
+    /// the profiles are accumulated and published, or no longer (the interval under way
+    /// is completed either way). A tier without velocity profiles ignores it.
+    fn want_velocity_profiles(&mut self, _on: bool) {}
 }
 
 impl<D: Dim> Tier for Simulation<D> {
@@ -458,6 +468,9 @@ impl<D: Dim> Tier for Simulation<D> {
     }
     fn scene(&self) -> &Scene {
         &self.scene
+    }
+    fn want_velocity_profiles(&mut self, on: bool) {
+        self.velocity_wanted = on;
     }
     fn ready(&self) -> String {
         format!(
@@ -639,6 +652,8 @@ impl<D: Dim> Simulation<D> {
             clock: Schedule::new(scene.clock_rate_hz),
             grains: Schedule::new(scene.grains_topic_rate_hz),
             velocity: velocity_profiler(scene, &units)?,
+            velocity_wanted: true,
+            velocity_active: true,
         })
     }
 
@@ -702,7 +717,9 @@ impl<D: Dim> Simulation<D> {
                 let t0 = self.world.drive.start.unwrap_or(0.0);
                 SimError::BlowUp(describe_blowup::<D>(&b, &self.units, t0))
             })?;
-            if let Some(v) = &mut self.velocity {
+            if let Some(v) = &mut self.velocity
+                && self.velocity_active
+            {
                 let t0 = std::time::Instant::now();
                 v.accumulate(&self.world.grains);
                 self.world.timers.output += t0.elapsed();
@@ -751,6 +768,7 @@ impl<D: Dim> Simulation<D> {
             {
                 out.push(Output::VelocityProfile(m));
             }
+            self.velocity_active = self.velocity_wanted;
         }
         if let Some(t) = due(&mut self.grains) {
             out.push(Output::Grains(self.grains_cloud(t)));

@@ -38,9 +38,10 @@
 //!
 //! Velocities are summed at every step. Column membership, the surface lines and each
 //! member's depth bin and outward direction are found anew every [`REFRESH_STEPS`] steps,
-//! at the first step of every interval, and whenever grains have left the store: grains
-//! move by ~1e-2 d in that many steps, and a step then costs a few operations per column
-//! grain and nothing for the grains outside the columns. The surface height enters the
+//! at the first step of every interval, and whenever grains have changed index (some
+//! left the store, or it was re-sorted): grains move by ~1e-2 d in that many steps, and
+//! a step then costs a few operations per column grain and nothing for the grains
+//! outside the columns. The surface height enters the
 //! average at every step with the line of the last refresh.
 //!
 //! Per bin the message carries the grain-weighted mean of v_r over all the steps of the
@@ -127,8 +128,8 @@ pub struct VelocityProfiler {
     members: Vec<Member>,
     /// (rho - r [d], flank) of each member at the last refresh (scratch).
     offsets: Vec<(f64, u8)>,
-    /// Grains in the store at the last refresh; `None`: refresh at the next step.
-    refreshed_len: Option<usize>,
+    /// The store's layout at the last refresh; `None`: refresh at the next step.
+    refreshed_layout: Option<u64>,
     /// Steps since the last refresh.
     since_refresh: u64,
     /// Steps accumulated in the current interval.
@@ -191,7 +192,7 @@ impl VelocityProfiler {
             spec,
             members: Vec::new(),
             offsets: Vec::new(),
-            refreshed_len: None,
+            refreshed_layout: None,
             since_refresh: 0,
             steps: 0,
         })
@@ -210,12 +211,12 @@ impl VelocityProfiler {
     /// Adds the current state of the free grains as one step's sample: every column
     /// grain's radial velocity into its depth bin, and the surface height. Who is in
     /// which column and bin, and the surface lines, are found anew every
-    /// [`REFRESH_STEPS`] steps (and whenever grains have left the store), so that a
+    /// [`REFRESH_STEPS`] steps (and whenever grains have changed index), so that a
     /// step costs a few operations per column grain and nothing for the others.
     pub fn accumulate<D: Dim>(&mut self, grains: &Grains<D>) {
-        // The store only changes during a run by losing grains at the edge, which
-        // changes its length.
-        if self.refreshed_len != Some(grains.len()) || self.since_refresh >= REFRESH_STEPS {
+        // Grains change index when some leave at the edge or the store is re-sorted;
+        // either changes its layout count.
+        if self.refreshed_layout != Some(grains.layout) || self.since_refresh >= REFRESH_STEPS {
             self.refresh(grains);
         }
         self.since_refresh += 1;
@@ -333,7 +334,7 @@ impl VelocityProfiler {
         }
         self.members.truncate(kept);
         self.offsets = offsets;
-        self.refreshed_len = Some(grains.len());
+        self.refreshed_layout = Some(grains.layout);
         self.since_refresh = 0;
     }
 
@@ -378,7 +379,7 @@ impl VelocityProfiler {
             c.bins.clear();
         }
         // The bins start empty: members find theirs again at the next step.
-        self.refreshed_len = None;
+        self.refreshed_layout = None;
         self.steps = 0;
         Some(msg)
     }

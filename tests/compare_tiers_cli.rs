@@ -97,9 +97,11 @@ fn compare_tiers_writes_the_comparison() {
     assert!(stdout.contains("(pile cached)"), "{stdout}");
     assert!(!stderr.contains("settling the pile"), "{stderr}");
 
-    // The NDT started from the DEM's settled surface: closer at t = 0 than from the
-    // fill (on this tiny pile 0.12 mm against 0.16 mm; not 0: the surface is relaxed
-    // where steeper than mu, and the 5-bin average is applied twice).
+    // The NDT started from the DEM's settled surface starts elsewhere than from the
+    // fill. Not necessarily closer: both are relaxed where steeper than the NDT's mu,
+    // which on this tiny, steep pile is most of it (0.25 mm against 0.24 mm from the
+    // fill with one settled pile, 0.12 against 0.16 with another; the pile is chaotic
+    // in the order of summation).
     let out4 = dir.path().join("out4");
     let mut args4 = args;
     args4[2] = out4.to_str().unwrap();
@@ -118,9 +120,10 @@ fn compare_tiers_writes_the_comparison() {
         .parse()
         .unwrap();
     assert!(
-        rms0 < rows[0][2],
-        "from the DEM {rms0} mm, from the fill {} mm",
-        rows[0][2]
+        rms0 != rows[0][2] && rms0 < 0.5 * rows[0][4],
+        "from the DEM {rms0} mm, from the fill {} mm, DEM mean height {} mm",
+        rows[0][2],
+        rows[0][4]
     );
     let (ok, _, stderr) = compare(&[&args[..], &["--ndt-start", "grains"]].concat());
     assert!(

@@ -588,7 +588,11 @@ fn dt_of_half_t_col_warns_that_a_dense_packing_may_go_unstable() {
 #[test]
 fn dt_of_half_t_col_in_a_dense_heap_is_stopped_by_the_energy_balance() {
     for ratio in ["0.35", "0.5"] {
-        let s = large_dt_heap(ratio);
+        let mut s = large_dt_heap(ratio);
+        // The unstable mode grows from the rounding noise of a perfect lattice, so how
+        // soon it shows depends on the order of summation: at 0.35 t_col it took more
+        // than 0.1 s of the drive with the store in spatial order (0.03 s before).
+        s.duration_s = 0.3;
         let mut sim = Simulation::<Dim2>::prepare(&s, Start::Build, &mut Quiet).unwrap();
         sim.advance().unwrap();
         let blowup = loop {

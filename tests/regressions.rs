@@ -127,11 +127,13 @@ fn thread_count_does_not_change_results() {
             .unwrap();
         pool.install(|| {
             let mut w = collapsing_pile::<D>(14.0, 0.3, 9);
-            // Split the work finely, so two threads really share every stage.
+            // Split the work finely, so two threads really share every stage, and
+            // re-sort often, so the layout changes under the run.
             w.par = heapflow::dem::world::Parallelism {
                 grains_per_task: 64,
-                pair_chunks_per_task: 1,
             };
+            w.force_block = 64;
+            w.sort_every = 50;
             for _ in 0..5_000 {
                 w.step().unwrap();
             }

@@ -339,6 +339,55 @@ fn cyclone_echo_receives_clock_and_vibration() {
     );
 }
 
+/// With `velocity_profile.enabled` unset (the default scene), the sim node makes
+/// `/velocity_profile` only while something subscribes to it: none for a peer that
+/// reads only `/profile`, whole-interval averages for one that reads them.
+#[test]
+fn velocity_profiles_are_made_only_while_subscribed() {
+    let dir = ScratchDir::new("ros_velprof_auto");
+    let out = run_in_netns(
+        dir.path(),
+        r#"
+        peer echo /profile heapflow_msgs/msg/ProfileScan --count 10 --timeout 120 \
+            --summary "$DIR/profile.json" --ready-file "$DIR/ready_p" & P=$!
+        wait_file "$DIR/ready_p"
+        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 0.3 \
+            > "$DIR/sim_unasked.log" 2>&1; echo unasked=$?
+        finish $P profile
+        peer echo /velocity_profile heapflow_msgs/msg/VelocityProfile --count 10 \
+            --timeout 120 --series steps --summary "$DIR/vp.json" \
+            --ready-file "$DIR/ready_v" & V=$!
+        wait_file "$DIR/ready_v"
+        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 0.3 \
+            > "$DIR/sim_asked.log" 2>&1; echo asked=$?
+        finish $V vp
+        "#,
+    );
+    let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
+    assert_eq!(rc(&out, "unasked"), 0, "sim-node failed\n{}", ctx());
+    assert_eq!(rc(&out, "asked"), 0, "sim-node failed\n{}", ctx());
+    assert_eq!(rc(&out, "profile"), 0, "/profile\n{}", ctx());
+    assert_eq!(rc(&out, "vp"), 0, "/velocity_profile\n{}", ctx());
+    let unasked = std::fs::read_to_string(dir.path().join("sim_unasked.log")).unwrap();
+    assert!(
+        unasked.contains(" 0 velocity profiles"),
+        "profiles made with nobody subscribed\n{}",
+        ctx()
+    );
+    let asked = std::fs::read_to_string(dir.path().join("sim_asked.log")).unwrap();
+    assert!(
+        !asked.contains(" 0 velocity profiles"),
+        "no profiles for a subscriber\n{}",
+        ctx()
+    );
+    let v = read_json(&dir.path().join("vp.json"), &out);
+    assert!(v["count"].as_u64().unwrap() >= 10, "{v}");
+    // Each averages a whole frame interval (the same number of steps).
+    let steps = u64s(&v["series"]["steps"]);
+    assert!(steps.len() >= 10 && steps[0] > 0, "{v}");
+    assert!(steps.iter().all(|&s| s == steps[0]), "{steps:?}");
+}
+
 /// (c) Two sim-nodes on different ROS_DOMAIN_IDs share the namespace but not a graph:
 /// a Cyclone subscriber on each domain gets only that domain's stream (the scenes
 /// differ in vibration frequency and seed, so the streams can be told apart), and a

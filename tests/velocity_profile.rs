@@ -13,7 +13,7 @@ use heapflow::bag::BagReader;
 use heapflow::dem::Dim2;
 use heapflow::msgs::{ProfileScan, VelocityProfile};
 use heapflow::scene::Scene;
-use heapflow::sim::{Output, Quiet, Simulation, Start};
+use heapflow::sim::{Output, Quiet, Simulation, Start, Tier};
 use std::process::Command;
 
 /// Three grains of diameter 0.4 mm (0.8 d) falling freely from 60 mm: nothing touches
@@ -101,6 +101,48 @@ fn free_flight_gives_exactly_the_grains_speeds_over_exactly_the_steps_between_fr
             );
         }
     }
+}
+
+/// Asked for mid-run (as the ROS node does when a subscriber appears), velocity
+/// profiles start with the frame interval after the request and each averages a whole
+/// interval; asked to stop, the interval under way is completed, then none.
+#[test]
+fn velocity_profiles_asked_for_mid_run_average_whole_intervals() {
+    let scene = Scene::from_yaml_str(
+        "heapflow_sim:\n  ros__parameters:\n    duration_s: 0.12\n    \
+         vibration: {amplitude_mm: 0.0, ramp_s: 0.0}\n    grains:\n      \
+         - {x_mm: 9.5, z_mm: 60.0, vx_mm_s: 12.0, diameter_mm: 0.4}\n",
+        "asked_mid_run",
+    )
+    .unwrap();
+    let mut sim = Simulation::<Dim2>::prepare(&scene, Start::Build, &mut Quiet).unwrap();
+    Tier::want_velocity_profiles(&mut sim, false);
+    let mut frames = 0;
+    let mut got: Vec<(usize, u32)> = Vec::new();
+    loop {
+        let outs = sim.advance().unwrap();
+        if outs.is_empty() && sim.finished() {
+            break;
+        }
+        for o in outs {
+            match o {
+                Output::Profile(_) => frames += 1,
+                Output::VelocityProfile(v) => got.push((frames, v.steps)),
+                _ => {}
+            }
+        }
+        // Frames 0, 20, 40, ... ms are numbered 1, 2, 3, ...: asked after frame 2,
+        // stopped after frame 4.
+        if frames == 2 {
+            Tier::want_velocity_profiles(&mut sim, true);
+        }
+        if frames == 4 {
+            Tier::want_velocity_profiles(&mut sim, false);
+        }
+    }
+    assert_eq!(frames, 7);
+    let whole = sim.steps_per_scan() as u32;
+    assert_eq!(got, vec![(4, whole), (5, whole)]);
 }
 
 /// `heapflow sim` on the default scene: `/velocity_profile` is in the bag, both

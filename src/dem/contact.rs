@@ -88,18 +88,38 @@ pub fn evaluate<D: Dim>(
     dt: f64,
 ) -> PairForce<D> {
     let rsum = ri + rj;
-    let dist2 = dx.norm2();
-    if dist2 >= rsum * rsum {
+    if dx.norm2() >= rsum * rsum {
         *u = D::V::zero();
         return PairForce::none();
     }
+    evaluate_candidate(law, dx, dv, ri, rj, wi, wj, u, dt)
+}
+
+/// [`evaluate`] for a pair that touches or may still carry history, without a branch
+/// on the data: every case (touching or not, first touch, sticking or sliding) is
+/// computed and the right one selected. The force stage calls it for the few pairs in
+/// ten that need it, one after another; with no mispredicted branch between them the
+/// processor overlaps their long chains of square roots and divisions.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_candidate<D: Dim>(
+    law: &ContactLaw,
+    dx: D::V,
+    dv: D::V,
+    ri: f64,
+    rj: f64,
+    wi: D::W,
+    wj: D::W,
+    u: &mut D::V,
+    dt: f64,
+) -> PairForce<D> {
+    let rsum = ri + rj;
+    let dist2 = dx.norm2();
+    let touching = dist2 < rsum * rsum;
     let dist = dist2.sqrt();
     // Coincident centres have no defined normal; the overlap check reports them.
-    let n = if dist > 0.0 {
-        dx * (1.0 / dist)
-    } else {
-        D::up()
-    };
+    let inv = 1.0 / dist;
+    let n = if dist > 0.0 { dx * inv } else { D::up() };
     let delta = rsum - dist;
     let vn = dv.dot(&n);
     let fn_mag = law.kn * delta - law.eta_n * vn;
@@ -108,11 +128,11 @@ pub fn evaluate<D: Dim>(
         // integrator leaves rotation out).
         *u = D::V::zero();
         return PairForce {
-            force: n * fn_mag,
+            force: if touching { n * fn_mag } else { D::V::zero() },
             torque_i: D::W::zero(),
             torque_j: D::W::zero(),
-            overlap: delta,
-            touching: true,
+            overlap: if touching { delta } else { 0.0 },
+            touching,
         };
     }
 
@@ -121,29 +141,37 @@ pub fn evaluate<D: Dim>(
 
     // Keep u in the current tangent plane (Eq. 6), preserving its length so that the
     // stored elastic energy does not leak as the contact rolls.
-    let u_len2 = u.norm2();
-    if u_len2 > 0.0 {
-        let proj = *u - n * u.dot(&n);
-        let p2 = proj.norm2();
-        *u = if p2 > 0.0 {
-            proj * (u_len2 / p2).sqrt()
-        } else {
-            D::V::zero()
-        };
-    }
-    *u += vt * dt;
+    let u0 = *u;
+    let u_len2 = u0.norm2();
+    let proj = u0 - n * u0.dot(&n);
+    let p2 = proj.norm2();
+    let kept = if p2 > 0.0 {
+        proj * (u_len2 / p2).sqrt()
+    } else {
+        D::V::zero()
+    };
+    let u1 = if u_len2 > 0.0 { kept } else { u0 } + vt * dt;
 
-    let mut ft = *u * (-law.kt);
+    let ft0 = u1 * (-law.kt);
     let limit = law.mu * fn_mag.abs();
-    let ft2 = ft.norm2();
-    if ft2 > limit * limit {
-        // Sliding: the force sits on the Coulomb cone and the spring is reset to match.
-        ft = ft * (limit / ft2.sqrt());
-        *u = if law.kt > 0.0 {
-            ft * (-1.0 / law.kt)
-        } else {
-            D::V::zero()
-        };
+    let ft2 = ft0.norm2();
+    // Sliding: the force sits on the Coulomb cone and the spring is reset to match.
+    let sliding = ft2 > limit * limit;
+    let ft = if sliding {
+        ft0 * (limit / ft2.sqrt())
+    } else {
+        ft0
+    };
+    let u2 = if sliding && law.kt > 0.0 {
+        ft * (-1.0 / law.kt)
+    } else if sliding {
+        D::V::zero()
+    } else {
+        u1
+    };
+    *u = if touching { u2 } else { D::V::zero() };
+    if !touching {
+        return PairForce::none();
     }
     let force = n * fn_mag + ft;
     let nxft = D::cross_vv(n, ft);

@@ -110,6 +110,8 @@ pub trait Dim: Copy + Debug + Send + Sync + 'static {
     /// Horizontal distance from the vertical axis through the origin: |x| in 2D,
     /// sqrt(x^2 + y^2) in 3D.
     fn radial(v: &Self::V) -> f64;
+    /// Its square, x^2 in 2D and x^2 + y^2 in 3D (no square root in per-step checks).
+    fn radial2(v: &Self::V) -> f64;
     /// Unit vertical vector (0, .., 1).
     fn up() -> Self::V;
     /// Component `k` (0 = x; the last is z).
@@ -158,6 +160,10 @@ impl Dim for Dim2 {
     fn radial(v: &Vector2<f64>) -> f64 {
         v.x.abs()
     }
+    #[inline(always)]
+    fn radial2(v: &Vector2<f64>) -> f64 {
+        v.x * v.x
+    }
     fn up() -> Vector2<f64> {
         Vector2::new(0.0, 1.0)
     }
@@ -198,6 +204,10 @@ impl Dim for Dim3 {
     #[inline(always)]
     fn radial(v: &Vector3<f64>) -> f64 {
         (v.x * v.x + v.y * v.y).sqrt()
+    }
+    #[inline(always)]
+    fn radial2(v: &Vector3<f64>) -> f64 {
+        v.x * v.x + v.y * v.y
     }
     fn up() -> Vector3<f64> {
         Vector3::new(0.0, 0.0, 1.0)

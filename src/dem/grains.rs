@@ -67,6 +67,9 @@ pub struct Grains<D: Dim> {
     pub home: Vec<D::V>,
     /// Kind of each static grain (Base or Fixed), indexed like `home`.
     pub static_kind: Vec<Kind>,
+    /// Changes whenever grains move between indices (removal, re-ordering), so that a
+    /// caller holding indices knows when to find its grains again.
+    pub layout: u64,
 }
 
 /// Mass of a grain of diameter `d` (in units of the largest diameter) at constant density.
@@ -91,6 +94,7 @@ impl<D: Dim> Grains<D> {
             n_static: 0,
             home: Vec::new(),
             static_kind: Vec::new(),
+            layout: 0,
         };
         let statics = grains.iter().filter(|gi| gi.kind != Kind::Free);
         let frees = grains.iter().filter(|gi| gi.kind == Kind::Free);
@@ -157,7 +161,34 @@ impl<D: Dim> Grains<D> {
         compact(&mut self.mass, remove);
         compact(&mut self.inv_mass, remove);
         compact(&mut self.inv_inertia, remove);
+        self.layout += 1;
         before - self.len()
+    }
+
+    /// Re-orders the free grains: the free grain at index `n_static + k` afterwards is
+    /// the one at `order[k]` before. `order` is a permutation of `n_static..len()`.
+    pub fn permute_free(&mut self, order: &[u32]) {
+        let n0 = self.n_static;
+        assert_eq!(
+            order.len(),
+            self.len() - n0,
+            "not a permutation of the free grains"
+        );
+        fn gather<T: Copy>(v: &mut [T], n0: usize, order: &[u32]) {
+            let moved: Vec<T> = order.iter().map(|&i| v[i as usize]).collect();
+            v[n0..].copy_from_slice(&moved);
+        }
+        gather(&mut self.id, n0, order);
+        gather(&mut self.pos, n0, order);
+        gather(&mut self.vel, n0, order);
+        gather(&mut self.omega, n0, order);
+        gather(&mut self.force, n0, order);
+        gather(&mut self.torque, n0, order);
+        gather(&mut self.radius, n0, order);
+        gather(&mut self.mass, n0, order);
+        gather(&mut self.inv_mass, n0, order);
+        gather(&mut self.inv_inertia, n0, order);
+        self.layout += 1;
     }
 
     /// Kinetic energy (translational + rotational) of the free grains [m g d], summed in

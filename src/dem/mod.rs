@@ -7,6 +7,7 @@ pub mod base;
 pub mod contact;
 pub mod dim;
 pub mod grains;
+pub mod layout;
 pub mod neighbours;
 pub mod pile;
 pub mod snapshot;

@@ -2,9 +2,8 @@
 //! r_i + r_j + skin), rebuilt only when some grain has moved more than skin/2.
 //!
 //! The list is stored as CSR (`first`, `partner`) with, per pair, the tangential
-//! contact history. A reverse index (`rev_first`, `rev_pair`) lets forces be gathered per
-//! grain in a fixed order, so results do not depend on the number of threads and no
-//! locks are needed. History is carried across rebuilds (and grain removals) by keying it
+//! contact history; [`NeighbourList::reverse_index`] gives, per grain, the pairs in
+//! which it is the partner, for sums gathered per grain in a fixed order. History is carried across rebuilds (and grain removals) by keying it
 //! on the pair's stable ids. The base moves every step by at most its amplitude; instead
 //! of rebuilding for that, base pairs are found from the base's rest position with the
 //! amplitude added to the cut-off.
@@ -35,10 +34,10 @@ pub struct NeighbourList<D: Dim> {
     pub partner: Vec<u32>,
     /// Tangential displacement of each pair (i relative to j) [d].
     pub history: Vec<D::V>,
-    /// `rev_first[j]..rev_first[j+1]` index `rev_pair`: pairs in which j is the partner.
-    pub rev_first: Vec<u32>,
-    /// Pair indices, grouped by partner, increasing within a group.
-    pub rev_pair: Vec<u32>,
+    /// Per pair, 1 when its history may be non-zero (it touched at the last force
+    /// pass), 0 when the history is known to be zero: the force pass then needs to look
+    /// at a pair only if it touches now or this is set.
+    pub live: Vec<u8>,
     /// Positions at the last build, for the displacement check.
     pos_at_build: Vec<D::V>,
     /// Verlet skin [d].
@@ -52,6 +51,8 @@ pub struct NeighbourList<D: Dim> {
     pending: Option<Vec<HistoryEntry<D>>>,
     /// Number of builds so far.
     pub builds: u64,
+    /// Reused scratch of the removal.
+    scratch_index: Vec<u32>,
 }
 
 #[inline(always)]
@@ -70,14 +71,14 @@ impl<D: Dim> NeighbourList<D> {
             first: vec![0],
             partner: Vec::new(),
             history: Vec::new(),
-            rev_first: vec![0],
-            rev_pair: Vec::new(),
+            live: Vec::new(),
             pos_at_build: Vec::new(),
             skin,
             base_margin,
             valid: false,
             pending: None,
             builds: 0,
+            scratch_index: Vec::new(),
         }
     }
 
@@ -190,8 +191,10 @@ impl<D: Dim> NeighbourList<D> {
         }
     }
 
-    /// Reverse index over `n` grains: for each partner j, the pairs it is in, increasing.
-    fn reverse_index(&mut self, n: usize) {
+    /// Reverse index: `(rev_first, rev_pair)` with `rev_pair[rev_first[j]..rev_first[j +
+    /// 1]]` the pairs in which grain j is the partner, increasing.
+    pub fn reverse_index(&self) -> (Vec<u32>, Vec<u32>) {
+        let n = self.first.len() - 1;
         let mut rev_first = vec![0u32; n + 1];
         for &j in &self.partner {
             rev_first[j as usize + 1] += 1;
@@ -205,8 +208,7 @@ impl<D: Dim> NeighbourList<D> {
             rev_pair[fill[j as usize] as usize] = k as u32;
             fill[j as usize] += 1;
         }
-        self.rev_first = rev_first;
-        self.rev_pair = rev_pair;
+        (rev_first, rev_pair)
     }
 
     /// Call before the store drops the grains flagged in `remove` (in order, as
@@ -225,7 +227,12 @@ impl<D: Dim> NeighbourList<D> {
             self.invalidate(grains);
             return;
         }
-        let mut new_index = vec![u32::MAX; n];
+        // In place: every write index trails its read index, and nothing is
+        // allocated (a removal happens every few steps in 3D; fresh arrays of the list's
+        // size would cost page faults each time).
+        let mut new_index = std::mem::take(&mut self.scratch_index);
+        new_index.clear();
+        new_index.resize(n, u32::MAX);
         let mut kept = 0u32;
         for (i, &r) in remove.iter().enumerate() {
             if !r {
@@ -233,28 +240,34 @@ impl<D: Dim> NeighbourList<D> {
                 kept += 1;
             }
         }
-        let mut first = Vec::with_capacity(kept as usize + 1);
-        first.push(0u32);
-        let mut partner = Vec::with_capacity(self.partner.len());
-        let mut history = Vec::with_capacity(self.history.len());
-        let mut at_build = Vec::with_capacity(kept as usize);
-        for i in (0..n).filter(|&i| !remove[i]) {
-            for k in self.first[i] as usize..self.first[i + 1] as usize {
-                let j = self.partner[k] as usize;
-                // The map is increasing, so each row stays sorted by partner.
-                if !remove[j] {
-                    partner.push(new_index[j]);
-                    history.push(self.history[k]);
+        let mut w = 0usize;
+        let mut row = 0usize;
+        let mut k0 = self.first[0] as usize;
+        for i in 0..n {
+            let k1 = self.first[i + 1] as usize;
+            if !remove[i] {
+                for k in k0..k1 {
+                    let j = self.partner[k] as usize;
+                    // The map is increasing, so each row stays sorted by partner.
+                    if !remove[j] {
+                        self.partner[w] = new_index[j];
+                        self.history[w] = self.history[k];
+                        self.live[w] = self.live[k];
+                        w += 1;
+                    }
                 }
+                self.pos_at_build[row] = self.pos_at_build[i];
+                row += 1;
+                self.first[row] = w as u32;
             }
-            first.push(partner.len() as u32);
-            at_build.push(self.pos_at_build[i]);
+            k0 = k1;
         }
-        self.first = first;
-        self.partner = partner;
-        self.history = history;
-        self.pos_at_build = at_build;
-        self.reverse_index(kept as usize);
+        self.first.truncate(row + 1);
+        self.partner.truncate(w);
+        self.history.truncate(w);
+        self.live.truncate(w);
+        self.pos_at_build.truncate(row);
+        self.scratch_index = new_index;
     }
 
     /// Builds the list from scratch, re-attaching the contact history by id.
@@ -403,6 +416,7 @@ impl<D: Dim> NeighbourList<D> {
 
         // Re-attach history by id.
         let ids = &grains.id;
+        let (pos, radius) = (&grains.pos, &grains.radius);
         let first = &self.first;
         let partner = &self.partner;
         self.history = (0..n)
@@ -411,10 +425,13 @@ impl<D: Dim> NeighbourList<D> {
             .flat_map_iter(|i| {
                 let old = &old;
                 (first[i] as usize..first[i + 1] as usize).map(move |k| {
-                    if old.is_empty() {
+                    let j = partner[k] as usize;
+                    // Only a pair in contact has a history (it is cleared when the
+                    // grains part), so the others need no search.
+                    let rs = radius[i] + radius[j];
+                    if old.is_empty() || (pos[i] - pos[j]).norm2() >= rs * rs {
                         return D::V::zero();
                     }
-                    let j = partner[k] as usize;
                     let (key, flip) = pair_key(ids[i], ids[j]);
                     match old.binary_search_by_key(&key, |h| h.key) {
                         Ok(pos) => {
@@ -427,7 +444,11 @@ impl<D: Dim> NeighbourList<D> {
             })
             .collect();
 
-        self.reverse_index(n);
+        self.live = self
+            .history
+            .iter()
+            .map(|u| u8::from(u.norm2() != 0.0))
+            .collect();
         self.pos_at_build = grains.pos.clone();
         self.valid = true;
         self.builds += 1;

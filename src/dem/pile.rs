@@ -156,7 +156,7 @@ fn remove_overlaps<D: Dim>(init: &mut [GrainInit<D>], spec: &FillSpec) -> Result
         if worst < TOL {
             break;
         }
-        let (rev_first, rev_pair) = (&nl.rev_first, &nl.rev_pair);
+        let (rev_first, rev_pair) = nl.reverse_index();
         corr.par_iter_mut().enumerate().for_each(|(i, c)| {
             let mut s = D::V::zero();
             for p in &pushes[first[i] as usize..first[i + 1] as usize] {

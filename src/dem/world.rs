@@ -107,43 +107,61 @@ impl Default for CheckLimits {
     }
 }
 
-/// How finely the stages split their work over threads. Results never depend on it
-/// (chunk boundaries are fixed and every sum has a fixed order); only speed does. Waking
-/// a second thread costs a few microseconds, about a thousand grains' work, hence tasks
+/// How finely the per-grain stages split their work over threads. Results never depend
+/// on it (every reduction there is a maximum or an `or`); only speed does. Waking a
+/// second thread costs a few microseconds, about a thousand grains' work, hence tasks
 /// of a few thousand grains; tasks much larger leave a thread idle at the end of a
 /// stage (40 000 spheres in tasks of 16 384 split 2:1 over two threads). The force
-/// stage runs its fused serial pass unless the pairs exceed `pair_chunks_per_task`
-/// chunks: by default never, since the two-pass parallel form lost to it on two
-/// threads on both LAMMPS piles (2D: 1.8e7 against 2.9e7 particle-steps/s; 3D: its
-/// random-order gather over a 15 MB scratch made the force stage twice as slow,
-/// docs/performance.md). Tests force it to check that it gives the same bits.
+/// stage's blocks are not a thread setting: they fix its order of summation
+/// ([`World::force_block`]).
 #[derive(Clone, Copy, Debug)]
 pub struct Parallelism {
-    /// Grains per parallel task in the per-grain stages (integration, gather, checks).
+    /// Grains per parallel task in the per-grain stages (integration, checks).
     pub grains_per_task: usize,
-    /// Pair chunks (of 2048 pairs) per parallel task in the pair pass.
-    pub pair_chunks_per_task: usize,
 }
 
 impl Default for Parallelism {
     fn default() -> Self {
         Parallelism {
             grains_per_task: 4096,
-            pair_chunks_per_task: usize::MAX / 4096,
         }
     }
 }
 
-/// Per-pair scratch results of the force pass.
+/// A pair's share for a partner in a later force block, added after the blocks ran.
 #[derive(Clone, Copy, Debug)]
-pub struct PairOut<D: Dim> {
-    /// Force on the lower-index grain.
+pub struct Aside<D: Dim> {
+    /// The partner's index.
+    pub j: u32,
+    /// Force on the row's grain; the partner gets minus it [m g].
     pub force: D::V,
-    /// Torque on the lower-index grain.
-    pub ti: D::W,
-    /// Torque on the higher-index grain.
-    pub tj: D::W,
+    /// Torque on the partner [m g d].
+    pub torque: D::W,
 }
+
+/// Reused scratch of one force block.
+#[derive(Clone, Debug)]
+pub struct BlockScratch<D: Dim> {
+    /// Shares for partners in later blocks.
+    pub aside: Vec<Aside<D>>,
+    /// The pairs that touch or may carry history (capacity reused).
+    pub cand: Vec<u32>,
+}
+
+impl<D: Dim> Default for BlockScratch<D> {
+    fn default() -> Self {
+        BlockScratch {
+            aside: Vec::new(),
+            cand: Vec::new(),
+        }
+    }
+}
+
+/// Grains per force block (see [`World::force_block`]).
+pub const FORCE_BLOCK: usize = 2048;
+
+/// Steps between spatial re-sorts of the store (see [`World::sort_every`]).
+pub const SORT_EVERY: u64 = 1000;
 
 /// One DEM simulation.
 #[derive(Clone, Debug)]
@@ -175,6 +193,14 @@ pub struct World<D: Dim> {
     pub timers: StageTimers,
     /// Work splitting over threads.
     pub par: Parallelism,
+    /// Grains per block of the force stage, which runs its blocks in parallel. Part of
+    /// the order of summation, like the time step part of the trajectory: results are
+    /// the same for any thread count, and change (by rounding) with this.
+    pub force_block: usize,
+    /// Steps between spatial re-sorts of the free grains (0: never). Re-sorting on a
+    /// fixed schedule of step counts, rather than at neighbour rebuilds, keeps the layout
+    /// a function of the state, so a loaded state continues bit for bit.
+    pub sort_every: u64,
     /// Largest overlap seen in the last force pass [d].
     pub last_max_overlap: f64,
     /// Energy reference of the energy balance: (time, energy) [sqrt(d/g)], [m g d].
@@ -185,14 +211,18 @@ pub struct World<D: Dim> {
     /// Power the base delivered at the end of the last step [m g d / sqrt(d/g)] (the
     /// balance integrates it by the trapezoidal rule, second order as the integrator).
     pub(crate) base_power: f64,
-    pub(crate) pair_out: Vec<PairOut<D>>,
+    /// Per force block, its scratch.
+    pub(crate) blocks: Vec<BlockScratch<D>>,
     pub(crate) primed: bool,
     /// Largest squared displacement since the last neighbour build [d^2], measured by
     /// the half-step for the neighbour check that follows it.
     pub(crate) moved2: Option<f64>,
-    /// Set by the final half-step when some grain is non-finite or too fast, so the
+    /// Set by the two half-steps when some grain is non-finite or too fast, so the
     /// checks only search for it then.
     pub(crate) suspect: bool,
+    /// Set by the half-step when some free grain is past the edge or below the base,
+    /// so the boundary stage only searches for them then.
+    pub(crate) leaving: bool,
 }
 
 impl<D: Dim> World<D> {
@@ -214,14 +244,17 @@ impl<D: Dim> World<D> {
             limits: CheckLimits::default(),
             timers: StageTimers::default(),
             par: Parallelism::default(),
+            force_block: FORCE_BLOCK,
+            sort_every: SORT_EVERY,
             last_max_overlap: 0.0,
             energy_ref: None,
             energy_input: 0.0,
             base_power: 0.0,
-            pair_out: Vec::new(),
+            blocks: Vec::new(),
             primed: false,
             moved2: None,
             suspect: false,
+            leaving: false,
         }
     }
 

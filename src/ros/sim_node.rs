@@ -1,6 +1,6 @@
 //! The simulation node `heapflow_sim`: runs a scene and publishes its outputs live on
-//! `/profile`, `/vibration`, `/clock` (and `/grains`, `/velocity_profile` when enabled),
-//! stamped with
+//! `/profile`, `/vibration`, `/clock`, `/grains` when enabled, and `/velocity_profile`
+//! when enabled or, by default, while something subscribes to it; stamped with
 //! simulated time. By default it runs as fast as it can; with `realtime` it is paced to
 //! the wall clock, like the hardware profiler, and says when it cannot keep up.
 
@@ -162,7 +162,8 @@ impl SimNode {
             clock: publisher(&mut node, topics::CLOCK)?,
             // Created even when off: `grains_topic_rate_hz` can be turned on live.
             grains: Some(publisher(&mut node, topics::GRAINS)?),
-            // `velocity_profile.enabled` is fixed at start: no publisher when off.
+            // `velocity_profile.enabled` is fixed at start: no publisher when off; when
+            // unset, a publisher whose subscribers decide whether profiles are made.
             velocity_profile: if scene.velocity_profile_enabled() {
                 Some(publisher(&mut node, topics::VELOCITY_PROFILE)?)
             } else {
@@ -293,6 +294,11 @@ impl SimNode {
             ),
         );
         let total_s = scene.vibration.ramp_s + scene.duration_s;
+        // `velocity_profile.enabled` unset: the profiles cost a few per cent of the
+        // step, so they are computed only while something subscribes to them (the
+        // analysis node, a recorder, `ros2 topic echo`), from the frame after it
+        // appears to the frame after it leaves.
+        let auto_velocity = scene.velocity_profile.enabled.is_none();
         let mut published = Published::default();
         let wall0 = Instant::now();
         let mut last_lag_report: Option<Instant> = None;
@@ -331,6 +337,9 @@ impl SimNode {
                         &format!("parameter {name}: {e}"),
                     ),
                 }
+            }
+            if auto_velocity && let Some(p) = &self.pubs.velocity_profile {
+                sim.want_velocity_profiles(p.get_subscription_count(&self.node) > 0);
             }
             let outs = sim.advance()?;
             if outs.is_empty() && sim.finished() {

@@ -137,8 +137,10 @@ pub struct ProfilerCfg {
 /// The time-averaged internal velocity profiles (`/velocity_profile`, paper Sec. IV B).
 #[derive(Debug, Clone, PartialEq)]
 pub struct VelocityProfileCfg {
-    /// Whether the simulation accumulates and publishes them; `None`: true for the DEM,
-    /// false for the continuum tier. Read it through [`Scene::velocity_profile_enabled`].
+    /// Whether the simulation accumulates and publishes them; `None`: for the DEM, in a
+    /// recording (`heapflow sim --out`, the bench) always and in the ROS node while
+    /// something subscribes to `/velocity_profile`; never for the continuum tier. Read
+    /// it through [`Scene::velocity_profile_enabled`] (false: never made).
     pub enabled: Option<bool>,
     /// Half width of the sampled column in r (and, in 3D, of the slab about the laser
     /// plane), in units of d.
@@ -490,8 +492,9 @@ impl Scene {
         Model::parse(&self.model).unwrap_or(Model::Dem)
     }
 
-    /// Whether /velocity_profile is published: the given value, else true for the DEM
-    /// and false for the continuum tier (which has no grains to profile).
+    /// Whether /velocity_profile can be made at all: the given value, else true for the
+    /// DEM and false for the continuum tier (which has no grains to profile). Unset, the
+    /// ROS node makes them only while they have a subscriber.
     pub fn velocity_profile_enabled(&self) -> bool {
         self.velocity_profile
             .enabled

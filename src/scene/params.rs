@@ -799,7 +799,12 @@ static DESCRIPTORS: &[ParamDescriptor] = &[
     ParamDescriptor {
         name: "velocity_profile.enabled",
         kind: ParamKind::Bool,
-        default: DefaultValue::Derived("true (model: dem), false (model: ndt)"),
+        default: DefaultValue::Derived(
+            "unset: model dem: made in recordings (sim --out, bench) and, in the ROS \
+             node, only while /velocity_profile has a subscriber (the analysis node, a \
+             recorder, ros2 topic echo), which saves their cost otherwise; model ndt: \
+             never",
+        ),
         unit: "",
         range: ParamRange::ANY,
         description: "publish /velocity_profile: down-slope grain velocity against depth at r = \

@@ -7,18 +7,27 @@
 use crate::dem::dim::{Dim, Quantity};
 use crate::dem::world::World;
 
-/// Removes the grains past the edge. The neighbour list drops their pairs and stays
-/// valid (no rebuild for a removal).
+/// Where a free grain has left: (squared edge radius [d^2], floor height [d]).
+/// `None` when the scene has no edge.
+pub(crate) fn exits<D: Dim>(w: &World<D>) -> Option<(f64, f64)> {
+    // The floor is below the bottom of the base grains (centres at -1/2, radius 1/2) at
+    // their lowest.
+    w.edge
+        .map(|edge| (edge * edge, -1.0 - w.drive.reach() - 1.0))
+}
+
+/// Removes the grains past the edge, which the half-step flagged it saw. The neighbour
+/// list drops their pairs and stays valid (no rebuild for a removal).
 pub fn apply<D: Dim>(w: &mut World<D>) {
-    let Some(edge) = w.edge else { return };
-    let g = &w.grains;
-    let n0 = g.n_static;
-    // Below the bottom of the base grains (centres at -1/2, radius 1/2) at their lowest.
-    let floor = -1.0 - w.drive.reach() - 1.0;
-    let gone = |p: &D::V| D::radial(p) > edge || D::z(p) < floor;
-    if !g.pos[n0..].iter().any(gone) {
+    let Some((edge2, floor)) = exits(w) else {
+        return;
+    };
+    if !std::mem::take(&mut w.leaving) {
         return;
     }
+    let g = &w.grains;
+    let n0 = g.n_static;
+    let gone = |p: &D::V| D::radial2(p) > edge2 || D::z(p) < floor;
     let flags: Vec<bool> = (0..g.len()).map(|i| i >= n0 && gone(&g.pos[i])).collect();
     for (i, &f) in flags.iter().enumerate() {
         if f {

@@ -1,193 +1,199 @@
-//! Stage 3: contact forces. Pass 1 evaluates every listed pair in parallel, each writing
-//! only its own slot (force, two torques, history); pass 2 gathers, per grain and in a
-//! fixed order, gravity plus the pairs it belongs to. No atomics, no locks, and the sums
-//! are the same for any number of threads.
+//! Stage 3: contact forces, in fixed blocks of consecutive grains run in parallel.
+//!
+//! The store is in spatial order ([`crate::dem::layout`]), so a block of consecutive
+//! grains is a compact region and most of its pairs lie inside it. Each block sweeps the
+//! rows of its grains once, evaluating every pair and adding its force to both grains
+//! when both are in the block; the share of a partner in a later block is kept aside,
+//! and added afterwards, block by block in pair order. A block writes only its own
+//! grains, history and aside list: no atomics, no locks, no per-pair scratch. The blocks
+//! are fixed by the store (`World::force_block` grains each), not by the threads, so the
+//! sums are the same for any number of threads.
 
-use crate::dem::contact::{PairForce, evaluate};
+use crate::dem::contact::{PairForce, evaluate_candidate};
 use crate::dem::dim::{Dim, Quantity};
-use crate::dem::world::{BlowUp, BlowUpKind, PairOut, World};
+use crate::dem::world::{Aside, BlockScratch, BlowUp, BlowUpKind, World};
 use rayon::prelude::*;
 
-/// Pairs per chunk; fixed, so the reduction order is fixed too.
-const PAIR_CHUNK: usize = 2048;
+/// Raw view of an array whose disjoint ranges the blocks write.
+#[derive(Clone, Copy)]
+struct Ptr<T>(*mut T);
+// SAFETY: each block dereferences only the indices of its own grains and pairs, which
+// no other block touches, and the arrays outlive the sweep.
+unsafe impl<T> Send for Ptr<T> {}
+unsafe impl<T> Sync for Ptr<T> {}
 
 /// Computes `grains.force` and `grains.torque` for the current positions and advances
 /// the contact history. Fails when an overlap exceeds the limit.
 pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
+    let n = w.grains.len();
+    let block = w.force_block.max(1);
+    let nb = n.div_ceil(block);
+    w.blocks.resize_with(nb, BlockScratch::default);
+    let first = &w.nlist.first;
     let np = w.nlist.partner.len();
-    // One task's worth of pairs, or one thread: the fused pass (no scratch, one sweep)
-    // gives the same sums in the same order as the two-pass parallel form.
-    let (max_overlap, worst) =
-        if rayon::current_num_threads() == 1 || np <= PAIR_CHUNK * w.par.pair_chunks_per_task {
-            fused(w)
+    assert!(first.len() == n + 1 && w.nlist.history.len() == np && w.nlist.live.len() == np);
+    assert!(first[n] as usize == np);
+    let sweep = Sweep {
+        dt: w.dt,
+        law: w.law,
+        gravity: w.gravity,
+        n,
+        block,
+        first,
+        partner: &w.nlist.partner,
+        pos: &w.grains.pos,
+        vel: &w.grains.vel,
+        omega: &w.grains.omega,
+        radius: &w.grains.radius,
+        mass: &w.grains.mass,
+        history: Ptr(w.nlist.history.as_mut_ptr()),
+        live: Ptr(w.nlist.live.as_mut_ptr()),
+        force: Ptr(w.grains.force.as_mut_ptr()),
+        torque: Ptr(w.grains.torque.as_mut_ptr()),
+    };
+    let pick = |a: (f64, usize), b: (f64, usize)| {
+        if b.0 > a.0 || (b.0 == a.0 && b.1 < a.1) {
+            b
         } else {
-            two_pass(w)
-        };
-    finish(w, max_overlap, worst)
+            a
+        }
+    };
+    let blocks = &mut w.blocks[..nb];
+    let worst = if nb < PARALLEL_BLOCKS || rayon::current_num_threads() == 1 {
+        blocks
+            .iter_mut()
+            .enumerate()
+            .map(|(b, out)| sweep.block(b, out))
+            .fold((0.0, usize::MAX), pick)
+    } else {
+        blocks
+            .par_iter_mut()
+            .enumerate()
+            .map(|(b, out)| sweep.block(b, out))
+            .reduce(|| (0.0, usize::MAX), pick)
+    };
+    // The shares kept aside, in block order and, within a block, pair order.
+    let (force, torque) = (&mut w.grains.force, &mut w.grains.torque);
+    for out in blocks.iter() {
+        for a in &out.aside {
+            force[a.j as usize] -= a.force;
+            torque[a.j as usize] += a.torque;
+        }
+    }
+    finish(w, worst.0, worst.1)
 }
 
-/// The per-grain order of summation both forms share, so that results are the same for
-/// any thread count: gravity, then minus the force of every pair in which the grain is
-/// the partner (increasing pair index), then plus the force of its own pairs (increasing
-/// pair index). The serial sweep over pairs produces exactly this order.
-fn fused<D: Dim>(w: &mut World<D>) -> (f64, usize) {
-    let dt = w.dt;
-    let law = w.law;
-    let gravity = w.gravity;
-    let g = &mut w.grains;
-    let n = g.len();
-    let first = &w.nlist.first;
-    let partner = &w.nlist.partner;
-    let hist = &mut w.nlist.history;
-    assert!(first.len() == n + 1 && hist.len() == partner.len());
-    assert!(first[n] as usize == partner.len());
-    for i in 0..n {
-        g.force[i] = gravity * g.mass[i];
-        g.torque[i] = D::W::zero();
-    }
-    let (pos, vel, omega, radius) = (&g.pos, &g.vel, &g.omega, &g.radius);
-    let (force, torque) = (&mut g.force, &mut g.torque);
-    let mut worst = (0.0f64, usize::MAX);
-    for i in 0..n {
-        let (k0, k1) = (first[i] as usize, first[i + 1] as usize);
-        if k0 == k1 {
-            continue;
+/// Below this many blocks the stage runs on one thread (the blocks, and so the results,
+/// are the same; two small blocks are not worth waking a second thread).
+const PARALLEL_BLOCKS: usize = 4;
+
+/// What every block reads, and the arrays whose own ranges it writes.
+struct Sweep<'a, D: Dim> {
+    dt: f64,
+    law: crate::dem::contact::ContactLaw,
+    gravity: D::V,
+    n: usize,
+    block: usize,
+    first: &'a [u32],
+    partner: &'a [u32],
+    pos: &'a [D::V],
+    vel: &'a [D::V],
+    omega: &'a [D::W],
+    radius: &'a [f64],
+    mass: &'a [f64],
+    history: Ptr<D::V>,
+    live: Ptr<u8>,
+    force: Ptr<D::V>,
+    torque: Ptr<D::W>,
+}
+
+// SAFETY: see `Ptr`; the shared slices are only read.
+unsafe impl<D: Dim> Sync for Sweep<'_, D> {}
+
+impl<D: Dim> Sweep<'_, D> {
+    /// Block `b`: gravity, then its pairs in list order. Per grain the sum runs:
+    /// gravity, the pairs of the block in list order (as the row's grain or as the
+    /// partner), then the shares of earlier blocks. Returns the largest overlap and its
+    /// pair.
+    ///
+    /// The pairs are swept twice: first without branches, for those that touch or still
+    /// carry history (a few in ten; a branch per pair would be mispredicted at random),
+    /// then the contact law for those only, back to back.
+    fn block(&self, b: usize, scratch: &mut BlockScratch<D>) -> (f64, usize) {
+        let (b0, b1) = (b * self.block, ((b + 1) * self.block).min(self.n));
+        let (pos, vel, omega, radius) = (self.pos, self.vel, self.omega, self.radius);
+        let (force, torque) = (self.force.0, self.torque.0);
+        let (history, live) = (self.history.0, self.live.0);
+        let (p0, p1) = (self.first[b0] as usize, self.first[b1] as usize);
+        let BlockScratch { aside, cand } = scratch;
+        aside.clear();
+        if cand.len() < p1 - p0 {
+            cand.resize(p1 - p0, 0);
         }
-        let (pi, vi, wi, ri) = (pos[i], vel[i], omega[i], radius[i]);
-        let mut fi = force[i];
-        let mut ti = torque[i];
-        for (off, &j) in partner[k0..k1].iter().enumerate() {
-            let (k, j) = (k0 + off, j as usize);
-            // SAFETY: the list is built over this store (`first` has n + 1 monotone
-            // entries ending at partner.len(), asserted above) and every partner is a
-            // grain index j < n, which the build guarantees; removals invalidate the
-            // list, so it is rebuilt before any stale index can be read.
-            debug_assert!(j < n);
-            let (pj, vj, wj, rj) = unsafe {
-                (
-                    *pos.get_unchecked(j),
-                    *vel.get_unchecked(j),
-                    *omega.get_unchecked(j),
-                    *radius.get_unchecked(j),
-                )
-            };
-            let u = unsafe { hist.get_unchecked_mut(k) };
-            let pf: PairForce<D> = evaluate::<D>(&law, pi - pj, vi - vj, ri, rj, wi, wj, u, dt);
-            if pf.touching {
-                fi += pf.force;
-                ti += pf.torque_i;
-                unsafe {
-                    *force.get_unchecked_mut(j) -= pf.force;
-                    *torque.get_unchecked_mut(j) += pf.torque_j;
-                }
-                if pf.overlap > worst.0 {
-                    worst = (pf.overlap, k);
+        let mut worst = (0.0f64, usize::MAX);
+        // SAFETY (all raw accesses below): force and torque are written at indices
+        // b0..b1 only (i in the block, j checked against b1), history and live at the
+        // block's pairs p0..p1 only, cand below its length p1 - p0; the list is built
+        // over this store (checked in `compute`), so every j < n.
+        unsafe {
+            for i in b0..b1 {
+                *force.add(i) = self.gravity * self.mass[i];
+                *torque.add(i) = D::W::zero();
+            }
+            let mut nc = 0usize;
+            for i in b0..b1 {
+                let (k0, k1) = (self.first[i] as usize, self.first[i + 1] as usize);
+                let (pi, ri) = (pos[i], radius[i]);
+                for k in k0..k1 {
+                    let j = *self.partner.get_unchecked(k) as usize;
+                    let rs = ri + *radius.get_unchecked(j);
+                    let d2 = (pi - *pos.get_unchecked(j)).norm2();
+                    let look = (d2 < rs * rs) | (*live.add(k) != 0);
+                    *cand.get_unchecked_mut(nc) = k as u32;
+                    nc += usize::from(look);
                 }
             }
-        }
-        force[i] = fi;
-        torque[i] = ti;
-    }
-    worst
-}
-
-/// The parallel form: pass 1 evaluates every listed pair, each writing only its own
-/// slot; pass 2 gathers per grain in the order [`fused`] documents.
-fn two_pass<D: Dim>(w: &mut World<D>) -> (f64, usize) {
-    let np = w.nlist.partner.len();
-    let dt = w.dt;
-    let law = w.law;
-    w.pair_out.resize(
-        np,
-        PairOut {
-            force: D::V::zero(),
-            ti: D::W::zero(),
-            tj: D::W::zero(),
-        },
-    );
-    let g = &w.grains;
-    let first = &w.nlist.first;
-    let partner = &w.nlist.partner;
-
-    // Pass 1: pairs. Each chunk finds the row of its first pair, then walks the rows.
-    let worst = w
-        .nlist
-        .history
-        .par_chunks_mut(PAIR_CHUNK)
-        .zip(w.pair_out.par_chunks_mut(PAIR_CHUNK))
-        .enumerate()
-        .with_min_len(w.par.pair_chunks_per_task)
-        .map(|(c, (hist, out))| {
-            let k0 = c * PAIR_CHUNK;
-            let mut i = first.partition_point(|&f| f as usize <= k0) - 1;
-            let mut worst = (0.0f64, usize::MAX);
-            for (off, (u, o)) in hist.iter_mut().zip(out.iter_mut()).enumerate() {
-                let k = k0 + off;
-                while first[i + 1] as usize <= k {
+            let mut i = b0;
+            for &k in cand.get_unchecked(..nc) {
+                let k = k as usize;
+                while self.first[i + 1] as usize <= k {
                     i += 1;
                 }
-                let j = partner[k] as usize;
-                let pf: PairForce<D> = evaluate::<D>(
-                    &law,
-                    g.pos[i] - g.pos[j],
-                    g.vel[i] - g.vel[j],
-                    g.radius[i],
-                    g.radius[j],
-                    g.omega[i],
-                    g.omega[j],
-                    u,
-                    dt,
+                let j = *self.partner.get_unchecked(k) as usize;
+                debug_assert!(j < self.n);
+                let pf: PairForce<D> = evaluate_candidate::<D>(
+                    &self.law,
+                    pos[i] - *pos.get_unchecked(j),
+                    vel[i] - *vel.get_unchecked(j),
+                    radius[i],
+                    *radius.get_unchecked(j),
+                    omega[i],
+                    *omega.get_unchecked(j),
+                    &mut *history.add(k),
+                    self.dt,
                 );
-                o.force = pf.force;
-                o.ti = pf.torque_i;
-                o.tj = pf.torque_j;
-                if pf.overlap > worst.0 {
-                    worst = (pf.overlap, k);
+                *live.add(k) = u8::from(pf.touching);
+                if pf.touching {
+                    *force.add(i) += pf.force;
+                    *torque.add(i) += pf.torque_i;
+                    if j < b1 {
+                        *force.add(j) -= pf.force;
+                        *torque.add(j) += pf.torque_j;
+                    } else {
+                        aside.push(Aside {
+                            j: j as u32,
+                            force: pf.force,
+                            torque: pf.torque_j,
+                        });
+                    }
+                    if pf.overlap > worst.0 {
+                        worst = (pf.overlap, k);
+                    }
                 }
             }
-            worst
-        })
-        .reduce(
-            || (0.0, usize::MAX),
-            |a, b| {
-                if b.0 > a.0 || (b.0 == a.0 && b.1 < a.1) {
-                    b
-                } else {
-                    a
-                }
-            },
-        );
-
-    // Pass 2: gather per grain. A pair out of contact adds zeros, which leaves every sum
-    // as the fused pass (that skips it) has it: the sums start at +0.0 or a non-zero
-    // value, so none is ever -0.0.
-    let pair_out = &w.pair_out;
-    let rev_first = &w.nlist.rev_first;
-    let rev_pair = &w.nlist.rev_pair;
-    let gravity = w.gravity;
-    let mass = &w.grains.mass;
-    let (force, torque) = (&mut w.grains.force, &mut w.grains.torque);
-    force
-        .par_iter_mut()
-        .zip(torque.par_iter_mut())
-        .enumerate()
-        .with_min_len(w.par.grains_per_task)
-        .for_each(|(i, (f, t))| {
-            let mut fi = gravity * mass[i];
-            let mut ti = D::W::zero();
-            for &k in &rev_pair[rev_first[i] as usize..rev_first[i + 1] as usize] {
-                let o = &pair_out[k as usize];
-                fi -= o.force;
-                ti += o.tj;
-            }
-            for o in &pair_out[first[i] as usize..first[i + 1] as usize] {
-                fi += o.force;
-                ti += o.ti;
-            }
-            *f = fi;
-            *t = ti;
-        });
-    worst
+        }
+        worst
+    }
 }
 
 /// Records the largest overlap and stops the run when it exceeds the limit.

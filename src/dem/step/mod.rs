@@ -28,7 +28,7 @@ macro_rules! timed {
 /// Makes the forces of the current state available (before the first step, after a
 /// load); the first half-step needs them.
 pub fn prime<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
-    timed!(w, neighbours, neighbour::update(w));
+    timed!(w, neighbours, neighbour::update(w, false));
     timed!(w, forces, force::compute(w))?;
     w.primed = true;
     Ok(())
@@ -40,7 +40,7 @@ pub fn run<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
         prime(w)?;
     }
     timed!(w, integrate, integrate::half_step(w));
-    timed!(w, neighbours, neighbour::update(w));
+    timed!(w, neighbours, neighbour::update(w, true));
     timed!(w, forces, force::compute(w))?;
     timed!(w, boundary, boundary::apply(w));
     timed!(w, integrate, integrate::final_step(w));
