@@ -16,6 +16,19 @@ use heapflow::scene::Scene;
 use heapflow::sim::{Output, Quiet, Simulation, Start, Tier};
 use std::process::Command;
 
+/// Runs `sim` to its end, handing every output to `each` in order.
+fn run_to_end(sim: &mut Simulation<Dim2>, mut each: impl FnMut(&mut Simulation<Dim2>, Output)) {
+    loop {
+        let outs = sim.advance().unwrap();
+        if outs.is_empty() && sim.finished() {
+            break;
+        }
+        for o in outs {
+            each(sim, o);
+        }
+    }
+}
+
 /// Three grains of diameter 0.4 mm (0.8 d) falling freely from 60 mm: nothing touches
 /// them, so their horizontal velocities stay exactly what the scene gives. Two at
 /// x = +-9.5 mm move outward at 12 mm/s (r = 10 mm column, both flanks), one at
@@ -33,19 +46,11 @@ fn free_flight_gives_exactly_the_grains_speeds_over_exactly_the_steps_between_fr
     .unwrap();
     let mut sim = Simulation::<Dim2>::prepare(&scene, Start::Build, &mut Quiet).unwrap();
     let (mut profiles, mut vps) = (Vec::new(), Vec::new());
-    loop {
-        let outs = sim.advance().unwrap();
-        if outs.is_empty() && sim.finished() {
-            break;
-        }
-        for o in outs {
-            match o {
-                Output::Profile(p) => profiles.push(p),
-                Output::VelocityProfile(v) => vps.push(v),
-                _ => {}
-            }
-        }
-    }
+    run_to_end(&mut sim, |_, o| match o {
+        Output::Profile(p) => profiles.push(p),
+        Output::VelocityProfile(v) => vps.push(v),
+        _ => {}
+    });
     // Frames at 0, 20, 40, 60 ms; a velocity profile with each but the first.
     assert_eq!(profiles.len(), 4);
     assert_eq!(vps.len(), 3);
@@ -119,27 +124,21 @@ fn velocity_profiles_asked_for_mid_run_average_whole_intervals() {
     Tier::want_velocity_profiles(&mut sim, false);
     let mut frames = 0;
     let mut got: Vec<(usize, u32)> = Vec::new();
-    loop {
-        let outs = sim.advance().unwrap();
-        if outs.is_empty() && sim.finished() {
-            break;
-        }
-        for o in outs {
-            match o {
-                Output::Profile(_) => frames += 1,
-                Output::VelocityProfile(v) => got.push((frames, v.steps)),
-                _ => {}
+    run_to_end(&mut sim, |sim, o| match o {
+        // Frames 0, 20, 40, ... ms are numbered 1, 2, 3, ...: asked after frame 2,
+        // stopped after frame 4 (the simulation has made the frame's outputs by then).
+        Output::Profile(_) => {
+            frames += 1;
+            if frames == 2 {
+                Tier::want_velocity_profiles(sim, true);
+            }
+            if frames == 4 {
+                Tier::want_velocity_profiles(sim, false);
             }
         }
-        // Frames 0, 20, 40, ... ms are numbered 1, 2, 3, ...: asked after frame 2,
-        // stopped after frame 4.
-        if frames == 2 {
-            Tier::want_velocity_profiles(&mut sim, true);
-        }
-        if frames == 4 {
-            Tier::want_velocity_profiles(&mut sim, false);
-        }
-    }
+        Output::VelocityProfile(v) => got.push((frames, v.steps)),
+        _ => {}
+    });
     assert_eq!(frames, 7);
     let whole = sim.steps_per_scan() as u32;
     assert_eq!(got, vec![(4, whole), (5, whole)]);

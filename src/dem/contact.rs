@@ -74,35 +74,15 @@ impl<D: Dim> PairForce<D> {
 ///
 /// `dx = r_i - r_j`, `dv = v_i - v_j`. When the grains do not overlap the history is
 /// cleared: it lives exactly as long as the contact.
+///
+/// Without a branch on the data: every case (touching or not, first touch, sticking or
+/// sliding) is computed and the right one selected. The force stage calls it only for
+/// the pairs that touch or still carry history (a few in ten), one after another; with
+/// no mispredicted branch between them the processor overlaps their long chains of
+/// square roots and divisions.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate<D: Dim>(
-    law: &ContactLaw,
-    dx: D::V,
-    dv: D::V,
-    ri: f64,
-    rj: f64,
-    wi: D::W,
-    wj: D::W,
-    u: &mut D::V,
-    dt: f64,
-) -> PairForce<D> {
-    let rsum = ri + rj;
-    if dx.norm2() >= rsum * rsum {
-        *u = D::V::zero();
-        return PairForce::none();
-    }
-    evaluate_candidate(law, dx, dv, ri, rj, wi, wj, u, dt)
-}
-
-/// [`evaluate`] for a pair that touches or may still carry history, without a branch
-/// on the data: every case (touching or not, first touch, sticking or sliding) is
-/// computed and the right one selected. The force stage calls it for the few pairs in
-/// ten that need it, one after another; with no mispredicted branch between them the
-/// processor overlaps their long chains of square roots and divisions.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-pub fn evaluate_candidate<D: Dim>(
     law: &ContactLaw,
     dx: D::V,
     dv: D::V,

@@ -9,7 +9,7 @@
 //! are fixed by the store (`World::force_block` grains each), not by the threads, so the
 //! sums are the same for any number of threads.
 
-use crate::dem::contact::{PairForce, evaluate_candidate};
+use crate::dem::contact::{PairForce, evaluate};
 use crate::dem::dim::{Dim, Quantity};
 use crate::dem::world::{Aside, BlockScratch, BlowUp, BlowUpKind, World};
 use rayon::prelude::*;
@@ -161,7 +161,7 @@ impl<D: Dim> Sweep<'_, D> {
                 }
                 let j = *self.partner.get_unchecked(k) as usize;
                 debug_assert!(j < self.n);
-                let pf: PairForce<D> = evaluate_candidate::<D>(
+                let pf: PairForce<D> = evaluate::<D>(
                     &self.law,
                     pos[i] - *pos.get_unchecked(j),
                     vel[i] - *vel.get_unchecked(j),
