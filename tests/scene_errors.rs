@@ -594,7 +594,7 @@ fn fidelity_expands_says_what_it_chose_and_refuses_what_it_cannot_meet() {
     assert_eq!(s.contact.k_n, 1e4);
     let note = s.fidelity_note.clone().unwrap();
     assert!(
-        note.contains("balanced") && note.contains("expected error 5.3 %"),
+        note.contains("balanced") && note.contains("expected error 5.7 %"),
         "{note}"
     );
     let again = Scene::from_yaml_str(&s.to_yaml(), "written.yaml").unwrap();

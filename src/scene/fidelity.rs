@@ -45,11 +45,11 @@ pub const SETTINGS: &[Setting] = &[
             ("integrator.dt_over_tcol", "0.1"),
             ("integrator.allow_large_dt", "true"),
         ],
-        error: 0.053,
-        cpu_s_per_sim_s: 20.1,
-        measured: "DEM, k_n = 1e4, dt = t_col/10: 5.3 % on the height profile against \
-                   t_col/50 (docs/tradeoff.md, 0.5 s of vibration; within the 4-5 % by which \
-                   single runs scatter)",
+        error: 0.057,
+        cpu_s_per_sim_s: 12.4,
+        measured: "DEM, k_n = 1e4, dt = t_col/10: 5.7 % on the flux against t_col/50 and \
+                   5.6 % on the height profile against k_n = 1e6 (docs/tradeoff.md, 0.5 s of \
+                   vibration; single runs scatter by 4-5 % on profiles)",
     },
     Setting {
         name: "paper",
@@ -59,9 +59,9 @@ pub const SETTINGS: &[Setting] = &[
             ("integrator.dt_over_tcol", "0.05"),
         ],
         error: 0.078,
-        cpu_s_per_sim_s: 35.0,
-        measured: "DEM as the paper, k_n = 1e4, dt = t_col/20: 6.0 % on the height profile \
-                   against k_n = 1e5 and 7.8 % on the flux against t_col/100 \
+        cpu_s_per_sim_s: 22.5,
+        measured: "DEM as the paper, k_n = 1e4, dt = t_col/20: 5.6 % on the height profile \
+                   against k_n = 1e6 and 7.8 % on the flux against t_col/100 \
                    (docs/tradeoff.md, 0.5 s of vibration; single runs scatter by 4-5 % on \
                    profiles, up to 9 % on the flux)",
     },
