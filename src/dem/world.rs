@@ -144,8 +144,8 @@ pub struct Aside<D: Dim> {
 pub struct BlockScratch<D: Dim> {
     /// Shares for partners in later blocks.
     pub aside: Vec<Aside<D>>,
-    /// The pairs that touch or may carry history (capacity reused).
-    pub cand: Vec<u32>,
+    /// (grain, pair) of the pairs that touch or may carry history (capacity reused).
+    pub cand: Vec<(u32, u32)>,
 }
 
 impl<D: Dim> Default for BlockScratch<D> {
@@ -217,7 +217,7 @@ pub struct World<D: Dim> {
     /// Largest squared displacement since the last neighbour build [d^2], measured by
     /// the half-step for the neighbour check that follows it.
     pub(crate) moved2: Option<f64>,
-    /// Set by the two half-steps when some grain is non-finite or too fast, so the
+    /// Set by the final half-step when some grain is non-finite or too fast, so the
     /// checks only search for it then.
     pub(crate) suspect: bool,
     /// Set by the half-step when some free grain is past the edge or below the base,

@@ -128,7 +128,7 @@ impl<D: Dim> Sweep<'_, D> {
         let BlockScratch { aside, cand } = scratch;
         aside.clear();
         if cand.len() < p1 - p0 {
-            cand.resize(p1 - p0, 0);
+            cand.resize(p1 - p0, (0, 0));
         }
         let mut worst = (0.0f64, usize::MAX);
         // SAFETY (all raw accesses below): force and torque are written at indices
@@ -149,16 +149,15 @@ impl<D: Dim> Sweep<'_, D> {
                     let rs = ri + *radius.get_unchecked(j);
                     let d2 = (pi - *pos.get_unchecked(j)).norm2();
                     let look = (d2 < rs * rs) | (*live.add(k) != 0);
-                    *cand.get_unchecked_mut(nc) = k as u32;
+                    // The grain is kept with the pair: finding it again from the
+                    // pair is a data-dependent loop (2D bench: forces 1.72 s against
+                    // 1.22 s).
+                    *cand.get_unchecked_mut(nc) = (i as u32, k as u32);
                     nc += usize::from(look);
                 }
             }
-            let mut i = b0;
-            for &k in cand.get_unchecked(..nc) {
-                let k = k as usize;
-                while self.first[i + 1] as usize <= k {
-                    i += 1;
-                }
+            for &(i, k) in cand.get_unchecked(..nc) {
+                let (i, k) = (i as usize, k as usize);
                 let j = *self.partner.get_unchecked(k) as usize;
                 debug_assert!(j < self.n);
                 let pf: PairForce<D> = evaluate::<D>(

@@ -51,8 +51,7 @@ impl<T> Ptr<T> {
 
 /// v += dt/2 F/m, x += dt v, w += dt/2 T/I; base grains to z_b(t + dt). Advances time.
 /// Measures the largest displacement since the neighbour list's build for its check,
-/// flags the world when a grain has left over the edge, for the boundary stage, and
-/// when a position is not finite, for the checks.
+/// and flags the world when a grain has left over the edge, for the boundary stage.
 pub fn half_step<D: Dim>(w: &mut World<D>) {
     let dt = w.dt;
     let h = 0.5 * dt;
@@ -83,7 +82,7 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
     let (force, torque) = (&g.force[n0..], &g.torque[n0..]);
     let (im, ii) = (&g.inv_mass[n0..], &g.inv_inertia[n0..]);
     let at_build = w.nlist.build_positions(n).map(|p| &p[n0..]);
-    let (moved2, leaving, bad) = over_blocks(
+    let (moved2, leaving) = over_blocks(
         nf,
         block,
         |r| {
@@ -95,45 +94,39 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
                 &im[r.clone()],
                 &ii[r.clone()],
             );
-            // One sweep for the kick, the drift and what the later stages want to know
-            // of the new positions (re-reading them would cost more than the sums).
-            let (mut moved, mut gone, mut bad) = (0.0f64, false, false);
-            let mut kick_drift = |k: usize| -> D::V {
+            // Separate plain loops: each vectorises over the grains, which one sweep
+            // doing all of it did not (2D bench: integration 0.44 s against 0.35 s).
+            for k in 0..x.len() {
                 v[k] += f[k] * (h * im[k]);
                 x[k] += v[k] * dt;
-                let p = x[k];
-                gone |= (D::radial2(&p) > edge2) | (D::z(&p) < floor);
-                bad |= !p.is_finite();
-                p
-            };
-            match at_build {
-                Some(p0) => {
-                    let p0 = &p0[r.clone()];
-                    for (k, q) in p0.iter().enumerate() {
-                        let p = kick_drift(k);
-                        moved = moved.max((p - *q).norm2());
-                    }
-                }
-                None => {
-                    for k in 0..r.len() {
-                        kick_drift(k);
-                    }
-                }
             }
             if rotation {
-                for k in 0..om.len() {
+                for k in 0..x.len() {
                     om[k] += t[k] * (h * ii[k]);
                 }
             }
-            (moved, gone, bad)
+            let mut gone = false;
+            for p in x.iter() {
+                gone |= (D::radial2(p) > edge2) | (D::z(p) < floor);
+            }
+            let moved = match at_build {
+                Some(p) => {
+                    let p = &p[r];
+                    let mut m = 0.0f64;
+                    for k in 0..x.len() {
+                        m = m.max((x[k] - p[k]).norm2());
+                    }
+                    m
+                }
+                None => 0.0,
+            };
+            (moved, gone)
         },
-        |a, b| (a.0.max(b.0), a.1 | b.1, a.2 | b.2),
-        (0.0, false, false),
+        |a, b| (a.0.max(b.0), a.1 | b.1),
+        (0.0, false),
     );
     w.moved2 = at_build.is_some().then_some(moved2);
     w.leaving = leaving;
-    // Positions do not change again in the step; the final half-step adds velocities.
-    w.suspect = bad;
     w.time = t_new;
 }
 
@@ -153,25 +146,25 @@ pub fn final_step<D: Dim>(w: &mut World<D>) {
         Ptr(g.omega[n0..].as_mut_ptr()),
     );
     let (force, torque) = (&g.force[n0..], &g.torque[n0..]);
-    let (im, ii) = (&g.inv_mass[n0..], &g.inv_inertia[n0..]);
-    // Or'ed with the half-step's finding on the positions.
-    w.suspect |= over_blocks(
+    let (im, ii, pos) = (&g.inv_mass[n0..], &g.inv_inertia[n0..], &g.pos[n0..]);
+    w.suspect = over_blocks(
         nf,
         block,
         |r| {
             // SAFETY: blocks are disjoint ranges of 0..nf, within the free grains.
             let (v, om) = unsafe { (vel.slice(&r), omega.slice(&r)) };
-            let (f, t, im, ii) = (
+            let (f, t, im, ii, x) = (
                 &force[r.clone()],
                 &torque[r.clone()],
                 &im[r.clone()],
-                &ii[r],
+                &ii[r.clone()],
+                &pos[r],
             );
             let mut bad = false;
             for k in 0..v.len() {
                 v[k] += f[k] * (h * im[k]);
                 let v2 = v[k].norm2();
-                bad |= v2.is_nan() | (v2 > vmax2);
+                bad |= v2.is_nan() | (v2 > vmax2) | !x[k].is_finite();
             }
             if rotation {
                 for k in 0..v.len() {
