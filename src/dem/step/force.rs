@@ -2,12 +2,13 @@
 //!
 //! The store is in spatial order ([`crate::dem::layout`]), so a block of consecutive
 //! grains is a compact region and most of its pairs lie inside it. Each block sweeps the
-//! rows of its grains once, evaluating every pair and adding its force to both grains
-//! when both are in the block; the share of a partner in a later block is kept aside,
-//! and added afterwards, block by block in pair order. A block writes only its own
-//! grains, history and aside list: no atomics, no locks, no per-pair scratch. The blocks
-//! are fixed by the store (`World::force_block` grains each), not by the threads, so the
-//! sums are the same for any number of threads.
+//! pairs of its grains' rows twice: a branch-free filter for those that touch or still
+//! carry history, then the contact law on those, adding each force to both grains when
+//! both are in the block; the share of a partner in a later block is kept aside, and
+//! added afterwards, block by block in pair order. A block writes only its own grains,
+//! pairs, candidates and aside list: no atomics, no locks, no per-pair force scratch.
+//! The blocks are fixed by the store (`World::force_block` grains each), not by the
+//! threads, so the sums are the same for any number of threads.
 
 use crate::dem::contact::{PairForce, evaluate};
 use crate::dem::dim::{Dim, Quantity};
@@ -132,7 +133,8 @@ impl<D: Dim> Sweep<'_, D> {
         }
         let mut worst = (0.0f64, usize::MAX);
         // SAFETY (all raw accesses below): force and torque are written at indices
-        // b0..b1 only (i in the block, j checked against b1), history and live at the
+        // b0..b1 only (i in the block; j > i >= b0 in a half list, and checked against
+        // b1), history and live at the
         // block's pairs p0..p1 only, cand below its length p1 - p0; the list is built
         // over this store (checked in `compute`), so every j < n.
         unsafe {
