@@ -2,9 +2,10 @@
 //! r_i + r_j + skin), rebuilt only when some grain has moved more than skin/2.
 //!
 //! The list is stored as CSR (`first`, `partner`) with, per pair, the tangential
-//! contact history; [`NeighbourList::reverse_index`] gives, per grain, the pairs in
-//! which it is the partner, for sums gathered per grain in a fixed order. History is carried across rebuilds (and grain removals) by keying it
-//! on the pair's stable ids. The base moves every step by at most its amplitude; instead
+//! contact history and a flag saying whether that history may be non-zero;
+//! [`NeighbourList::reverse_index`] gives, per grain, the pairs in which it is the
+//! partner, for sums gathered per grain in a fixed order (pile building). History is
+//! carried across rebuilds (and grain removals) by keying it on the pair's stable ids. The base moves every step by at most its amplitude; instead
 //! of rebuilding for that, base pairs are found from the base's rest position with the
 //! amplitude added to the cut-off.
 

@@ -18,7 +18,7 @@ pub struct StageTimers {
     pub integrate: Duration,
     /// Displacement checks and neighbour-list rebuilds.
     pub neighbours: Duration,
-    /// Contact forces (pair evaluation and per-grain gathering).
+    /// Contact forces (the blocks' pair sweeps and the shares set aside).
     pub forces: Duration,
     /// Boundary: grains leaving the disk.
     pub boundary: Duration,
