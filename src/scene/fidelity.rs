@@ -49,7 +49,9 @@ pub const SETTINGS: &[Setting] = &[
         cpu_s_per_sim_s: 12.4,
         measured: "DEM, k_n = 1e4, dt = t_col/10: 5.7 % on the flux against t_col/50 and \
                    5.6 % on the height profile against k_n = 1e6 (docs/tradeoff.md, 0.5 s of \
-                   vibration; single runs scatter by 4-5 % on profiles)",
+                   vibration; single runs scatter by 4-5 % on profiles); not for fitting c \
+                   and mu: a 2 s run fits c = 0.41, mu = 0.69 against 0.085, 0.37 at \
+                   t_col/20 (use `paper`)",
     },
     Setting {
         name: "paper",
