@@ -51,7 +51,7 @@ pub const SETTINGS: &[Setting] = &[
                    5.6 % on the height profile against k_n = 1e6 (docs/tradeoff.md, 0.5 s of \
                    vibration; single runs scatter by 4-5 % on profiles); not for fitting c \
                    and mu: a 2 s run fits c = 0.41, mu = 0.69 against 0.085, 0.37 at \
-                   t_col/20 (use `paper`)",
+                   t_col/20, three times the seed scatter (use `paper`)",
     },
     Setting {
         name: "paper",
