@@ -388,7 +388,7 @@ fn write_outputs(
             .expect("writing to a String");
         }
     }
-    write(dir, "flow.csv", csv.as_bytes(), &mut files)?;
+    write_output(dir, "flow.csv", csv.as_bytes(), &mut files)?;
 
     // fit.json
     let mut j = serde_json::json!({
@@ -431,7 +431,7 @@ fn write_outputs(
         j["n_points_profiles"] = p.n.into();
     }
     let text = serde_json::to_string_pretty(&j).expect("plain JSON");
-    write(dir, "fit.json", text.as_bytes(), &mut files)?;
+    write_output(dir, "fit.json", text.as_bytes(), &mut files)?;
 
     // Figures.
     let mm = |r: f64| format!("r = {} mm", (r * 1e4).round() / 10.0);
@@ -577,9 +577,23 @@ fn write_outputs(
     ))
 }
 
-fn write(dir: &Path, name: &str, data: &[u8], files: &mut Vec<PathBuf>) -> Result<()> {
+/// Writes `data` to `dir/name` and records `name` among the files written (the
+/// outputs of `analyze`, `tradeoff` and `compare-tiers`).
+pub(crate) fn write_output(
+    dir: &Path,
+    name: &str,
+    data: &[u8],
+    files: &mut Vec<PathBuf>,
+) -> Result<()> {
     let p = dir.join(name);
     std::fs::write(&p, data).with_context(|| format!("writing {}", p.display()))?;
     files.push(PathBuf::from(name));
     Ok(())
+}
+
+/// Records a plot's two files among the files written, relative to `dir`.
+pub(crate) fn record_plot(dir: &Path, f: plots::PlotFiles, files: &mut Vec<PathBuf>) {
+    for p in [f.png, f.svg] {
+        files.push(p.strip_prefix(dir).map(Path::to_path_buf).unwrap_or(p));
+    }
 }

@@ -21,6 +21,7 @@
 //! sample), `profiles.csv` (every sampled profile of both tiers), `profiles.png`/`.svg`
 //! and `summary.txt` into a new directory.
 
+use crate::analyze::{record_plot, write_output};
 use crate::bench::{CachedPile, prepare_cached};
 use crate::continuum::ContinuumSim;
 use crate::dem::dim::{Dim, Dim2, Dim3};
@@ -402,6 +403,23 @@ pub struct CompareRow {
     pub left_ndt: f64,
 }
 
+impl CompareRow {
+    /// The row as written, in the order and units of [`COMPARE_COLUMNS`] (the CSV and
+    /// the printed table).
+    pub fn columns(&self) -> [f64; 8] {
+        [
+            self.t_s,
+            self.t_vib_s,
+            self.rms_m * 1e3,
+            self.rms_m / self.mean_dem_m,
+            self.mean_dem_m * 1e3,
+            self.mean_ndt_m * 1e3,
+            self.left_dem,
+            self.left_ndt,
+        ]
+    }
+}
+
 /// What [`compare_tiers`] measured.
 #[derive(Clone, Debug)]
 pub struct TierComparison {
@@ -557,22 +575,14 @@ fn write_compare(
     let mut s = COMPARE_COLUMNS.join(",");
     s.push('\n');
     for r in rows {
-        let _ = writeln!(
-            s,
-            "{:.4},{:.4},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e},{:.6e}",
-            r.t_s,
-            r.t_vib_s,
-            r.rms_m * 1e3,
-            r.rms_m / r.mean_dem_m,
-            r.mean_dem_m * 1e3,
-            r.mean_ndt_m * 1e3,
-            r.left_dem,
-            r.left_ndt
-        );
+        let [t, t_vib, rest @ ..] = r.columns();
+        let _ = write!(s, "{t:.4},{t_vib:.4}");
+        for v in rest {
+            let _ = write!(s, ",{v:.6e}");
+        }
+        s.push('\n');
     }
-    let p = dir.join("compare.csv");
-    std::fs::write(&p, s).with_context(|| format!("writing {}", p.display()))?;
-    files.push(PathBuf::from("compare.csv"));
+    write_output(dir, "compare.csv", s.as_bytes(), &mut files)?;
 
     let mut s = String::from("tier,t_s,r_mm,h_mm\n");
     for tr in [dem, ndt] {
@@ -582,9 +592,7 @@ fn write_compare(
             }
         }
     }
-    let p = dir.join("profiles.csv");
-    std::fs::write(&p, s).with_context(|| format!("writing {}", p.display()))?;
-    files.push(PathBuf::from("profiles.csv"));
+    write_output(dir, "profiles.csv", s.as_bytes(), &mut files)?;
 
     let mut sets = Vec::new();
     for t in [0.0, ramp, 0.5 * (ramp + t_end), t_end] {
@@ -597,16 +605,13 @@ fn write_compare(
             }
         }
     }
-    plots::height_profiles(
+    let f = plots::height_profiles(
         &dir.join("profiles"),
         "Smoothed surface, DEM against NDT",
         &sets,
     )?;
-    files.push(PathBuf::from("profiles.png"));
-    files.push(PathBuf::from("profiles.svg"));
-    let p = dir.join("summary.txt");
-    std::fs::write(&p, summary).with_context(|| format!("writing {}", p.display()))?;
-    files.push(PathBuf::from("summary.txt"));
+    record_plot(dir, f, &mut files);
+    write_output(dir, "summary.txt", summary.as_bytes(), &mut files)?;
     Ok(files)
 }
 
@@ -652,17 +657,11 @@ fn summary(
         "t_s", "t_vib", "rms_mm", "rms_rel", "mean_dem", "mean_ndt", "left_dem", "left_ndt"
     );
     for r in rows {
+        let [t, t_vib, rms, rel, h_dem, h_ndt, left_dem, left_ndt] = r.columns();
         let _ = writeln!(
             s,
-            "{:>7.3} {:>7.3} {:>9.4} {:>8.4} {:>10.4} {:>10.4} {:>9.5} {:>9.5}",
-            r.t_s,
-            r.t_vib_s,
-            r.rms_m * 1e3,
-            r.rms_m / r.mean_dem_m,
-            r.mean_dem_m * 1e3,
-            r.mean_ndt_m * 1e3,
-            r.left_dem,
-            r.left_ndt
+            "{t:>7.3} {t_vib:>7.3} {rms:>9.4} {rel:>8.4} {h_dem:>10.4} {h_ndt:>10.4} \
+             {left_dem:>9.5} {left_ndt:>9.5}"
         );
     }
     let _ = writeln!(

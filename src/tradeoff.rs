@@ -27,6 +27,7 @@
 //! cost, log-log, one curve per knob, the Pareto front marked) and `summary.txt`.
 
 use crate::analysis::{FlowAnalyzer, MuMode, NdtAccumulator};
+use crate::analyze::{record_plot, write_output};
 use crate::bench::{CachedPile, pile_cache_path_with, prepare_cached};
 use crate::dem::dim::{Dim, Dim2, Dim3};
 use crate::plots::{self, PointSet};
@@ -1311,22 +1312,17 @@ fn write_outputs(
     threads: usize,
 ) -> Result<Vec<PathBuf>> {
     let mut files = Vec::new();
-    let p = dir.join("tradeoff.csv");
-    std::fs::write(&p, csv(rows, vib_s, threads))
-        .with_context(|| format!("writing {}", p.display()))?;
-    files.push(PathBuf::from("tradeoff.csv"));
+    let csv = csv(rows, vib_s, threads);
+    write_output(dir, "tradeoff.csv", csv.as_bytes(), &mut files)?;
     let (sets, front) = curves(rows);
-    plots::error_vs_cost(
+    let f = plots::error_vs_cost(
         &dir.join("tradeoff"),
         "Largest relative error against cost",
         &sets,
         &front,
     )?;
-    files.push(PathBuf::from("tradeoff.png"));
-    files.push(PathBuf::from("tradeoff.svg"));
-    let p = dir.join("summary.txt");
-    std::fs::write(&p, summary).with_context(|| format!("writing {}", p.display()))?;
-    files.push(PathBuf::from("summary.txt"));
+    record_plot(dir, f, &mut files);
+    write_output(dir, "summary.txt", summary.as_bytes(), &mut files)?;
     Ok(files)
 }
 

@@ -125,8 +125,12 @@ fn remove_overlaps<D: Dim>(init: &mut [GrainInit<D>], spec: &FillSpec) -> Result
     let mut nl = NeighbourList::<D>::new(0.3, 0.0);
     let mut corr = vec![D::V::zero(); g.len()];
     let mut worst = f64::INFINITY;
+    let mut rev: (Vec<u32>, Vec<u32>) = (Vec::new(), Vec::new());
     for _ in 0..MAX_ITER {
-        nl.update(&g, 16_384, None);
+        // The reverse index changes only with the list.
+        if nl.update(&g, 16_384, None) || rev.0.len() != g.len() + 1 {
+            rev = nl.reverse_index();
+        }
         let (first, partner) = (&nl.first, &nl.partner);
         let (pos, radius) = (&g.pos, &g.radius);
         // Per-pair push, then per-grain gather in a fixed order (thread-count invariant).
@@ -156,7 +160,7 @@ fn remove_overlaps<D: Dim>(init: &mut [GrainInit<D>], spec: &FillSpec) -> Result
         if worst < TOL {
             break;
         }
-        let (rev_first, rev_pair) = nl.reverse_index();
+        let (rev_first, rev_pair) = (&rev.0, &rev.1);
         corr.par_iter_mut().enumerate().for_each(|(i, c)| {
             let mut s = D::V::zero();
             for p in &pushes[first[i] as usize..first[i + 1] as usize] {
