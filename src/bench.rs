@@ -78,6 +78,11 @@ pub struct BenchReport {
     pub threads: usize,
     /// Neighbour-list rebuilds during the timed steps.
     pub rebuilds: u64,
+    /// Near-list builds during the timed steps (the force stage's thin-skin pairs,
+    /// taken afresh from the whole list; see `dem::neighbours::NearList`).
+    pub near_rebuilds: u64,
+    /// Pairs in the near list at the end.
+    pub near_pairs: usize,
     /// The per-stage split of the timed steps.
     pub stages: Stages,
     /// [MiB] peak resident memory of the process (VmHWM), if the OS says.
@@ -329,6 +334,7 @@ fn bench_dim<D: Dim>(
     let timers0 = sim.world.timers;
     let steps0 = sim.world.steps;
     let builds0 = sim.world.nlist.builds;
+    let near_builds0 = sim.world.near.builds;
     let target = steps0 + opts.steps;
     let mut particle_steps = 0u64;
     let t0 = Instant::now();
@@ -366,6 +372,8 @@ fn bench_dim<D: Dim>(
         wall_s_per_sim_s: wall_s / (steps as f64 * dt_s),
         threads,
         rebuilds: sim.world.nlist.builds - builds0,
+        near_rebuilds: sim.world.near.builds - near_builds0,
+        near_pairs: sim.world.near_pairs(),
         stages: Stages {
             neighbours: d(t.neighbours, timers0.neighbours),
             forces: d(t.forces, timers0.forces),
@@ -423,6 +431,8 @@ fn bench_ndt(scene: &Scene, origin: &str, opts: &BenchOptions) -> Result<BenchRe
         wall_s_per_sim_s: wall_s / sim_s,
         threads: 1,
         rebuilds: 0,
+        near_rebuilds: 0,
+        near_pairs: 0,
         stages: Stages {
             neighbours: 0.0,
             forces: 0.0,
@@ -566,7 +576,8 @@ impl BenchReport {
         format!(
             "{} ({}D): {} grains ({} at the end), {} contacts, {} neighbour pairs\n\
              {} steps of {:.3e} s on {} thread(s) in {:.3} s wall: {:.3e} particle-steps/s, \
-             {:.2} wall s per simulated s, {} neighbour rebuilds\n\
+             {:.2} wall s per simulated s, {} neighbour rebuilds, {} near rebuilds \
+             ({} near pairs)\n\
              stages: neighbours {:.1} %, forces {:.1} %, integration {:.1} %, base {:.1} %, \
              checks {:.1} %, output {:.1} %\n\
              peak memory: {}\n\
@@ -584,6 +595,8 @@ impl BenchReport {
             self.particle_steps_per_s,
             self.wall_s_per_sim_s,
             self.rebuilds,
+            self.near_rebuilds,
+            self.near_pairs,
             pct(s.neighbours),
             pct(s.forces),
             pct(s.integration),

@@ -161,6 +161,102 @@ fn thread_count_does_not_change_results() {
     assert!(moved > 0.0);
 }
 
+/// The force stage sweeps only the pairs within the near list's thin skin, kept across
+/// steps, removals and the vibrating base's motion; the forces must be those of the whole
+/// Verlet list, to the last bit, or a pair was left out that touched.
+#[test]
+fn near_list_gives_the_trajectory_of_the_whole_list() {
+    fn run<D: Dim>(near_skin: f64) -> World<D> {
+        let mut w = collapsing_pile::<D>(10.0, 0.3, 11);
+        // A base shaking at Gamma = 3, so that the base's rows move under the near pairs.
+        w.start_drive(0.05, (3.0f64 / 0.05).sqrt(), 0.5);
+        w.near.skin = near_skin;
+        w.force_block = 64;
+        w.sort_every = 700;
+        for _ in 0..8_000 {
+            w.step().unwrap();
+        }
+        w
+    }
+    fn same<D: Dim>() {
+        let whole = run::<D>(0.0);
+        for skin in [0.005, 0.05] {
+            let near = run::<D>(skin);
+            assert!(
+                near.near.builds > 20 && near.near_pairs() < near.nlist.len(),
+                "{}D: the near list must have been in use ({} builds, {} of {} pairs)",
+                D::D,
+                near.near.builds,
+                near.near_pairs(),
+                near.nlist.len()
+            );
+            assert!(!near.removed.is_empty(), "{}D: grains must have left", D::D);
+            assert_eq!(whole.removed, near.removed);
+            assert_eq!(whole.grains.id, near.grains.id);
+            let g = (&whole.grains, &near.grains);
+            for i in 0..g.0.len() {
+                assert!(
+                    g.0.pos[i] == g.1.pos[i]
+                        && g.0.vel[i] == g.1.vel[i]
+                        && g.0.omega[i] == g.1.omega[i],
+                    "{}D, near skin {skin}: grain {} differs",
+                    D::D,
+                    g.0.id[i]
+                );
+            }
+            // By ids: the lists themselves differ (the near list's bound on the
+            // displacement rebuilds the Verlet list at other steps).
+            let by_id = |w: &World<D>| w.nlist.extract_history(&w.grains);
+            let (hw, hn) = (by_id(&whole), by_id(&near));
+            assert!(hw.len() > 10, "{}D: the history must be in use", D::D);
+            let same_history = hw.len() == hn.len()
+                && hw
+                    .iter()
+                    .zip(&hn)
+                    .all(|(a, b)| a.key == b.key && a.u == b.u);
+            assert!(
+                same_history,
+                "{}D, near skin {skin}: the history differs",
+                D::D
+            );
+        }
+        assert_eq!(whole.near.builds, 0);
+    }
+    same::<Dim2>();
+    same::<Dim3>();
+}
+
+/// A grain at rest just above the vibrating base: the base, not the grain, closes the
+/// gap, which the near list's displacement check does not see; the base's rows are
+/// measured from its rest position with its reach added, so the hit is not missed.
+#[test]
+fn near_list_sees_the_base_rise_to_a_grain_at_rest() {
+    fn run(near_skin: f64) -> World<Dim3> {
+        let mut init = base_grains::<Dim3>(3.0, 0);
+        // Base grains: centres at z = -1/2, radius 1/2; a gap of 0.04 d above one.
+        init.push(GrainInit {
+            id: 1000,
+            pos: Dim3::vec(0.5, 0.5, 0.54),
+            vel: Dim3::vec(0.0, 0.0, 0.0),
+            omega: Dim3::ang(0.0, 0.0, 0.0),
+            diameter: 1.0,
+            kind: Kind::Free,
+        });
+        let mut w = World::new(Grains::new(&init), law(), 1e-3, 0.3);
+        w.gravity = Dim3::vec(0.0, 0.0, 0.0);
+        w.start_drive(0.05, 10.0, 0.0);
+        w.near.skin = near_skin;
+        for _ in 0..400 {
+            w.step().unwrap();
+        }
+        w
+    }
+    let (whole, near) = (run(0.0), run(0.02));
+    let v = whole.grains.vel[whole.grains.n_static];
+    assert!(v.z > 0.01, "the base must have kicked the grain: v = {v:?}");
+    assert_eq!(v, near.grains.vel[near.grains.n_static]);
+}
+
 fn two_grains(v: f64, kn: f64, eta_n: f64) -> World<Dim2> {
     let gs = [
         GrainInit::<Dim2> {

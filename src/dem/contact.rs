@@ -69,17 +69,42 @@ impl<D: Dim> PairForce<D> {
     }
 }
 
+/// One pair's input to the law: `dx = r_i - r_j` [d], `dv = v_i - v_j` [sqrt(g d)],
+/// the radii [d] and angular velocities [sqrt(g/d)] of the two grains.
+#[derive(Clone, Copy, Debug)]
+pub struct PairIn<D: Dim> {
+    /// r_i - r_j [d].
+    pub dx: D::V,
+    /// v_i - v_j [sqrt(g d)].
+    pub dv: D::V,
+    /// Radius of grain i [d].
+    pub ri: f64,
+    /// Radius of grain j [d].
+    pub rj: f64,
+    /// Angular velocity of grain i [sqrt(g/d)].
+    pub wi: D::W,
+    /// Angular velocity of grain j [sqrt(g/d)].
+    pub wj: D::W,
+}
+
+impl<D: Dim> PairIn<D> {
+    /// A pair far apart (padding for a short batch; its result is not used).
+    #[inline(always)]
+    pub fn apart() -> Self {
+        PairIn {
+            dx: D::up() * 4.0,
+            dv: D::V::zero(),
+            ri: 0.5,
+            rj: 0.5,
+            wi: D::W::zero(),
+            wj: D::W::zero(),
+        }
+    }
+}
+
 /// Evaluates the contact between grain i and grain j and advances its tangential
 /// displacement `u` (the history, oriented as i relative to j) by one step `dt`.
-///
-/// `dx = r_i - r_j`, `dv = v_i - v_j`. When the grains do not overlap the history is
-/// cleared: it lives exactly as long as the contact.
-///
-/// Without a branch on the data: every case (touching or not, first touch, sticking or
-/// sliding) is computed and the right one selected. The force stage calls it only for
-/// the pairs that touch or still carry history (a few in ten), one after another; with
-/// no mispredicted branch between them the processor overlaps their long chains of
-/// square roots and divisions.
+/// The law for one pair: [`evaluate_lanes`] with one lane.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate<D: Dim>(
@@ -93,75 +118,131 @@ pub fn evaluate<D: Dim>(
     u: &mut D::V,
     dt: f64,
 ) -> PairForce<D> {
-    let rsum = ri + rj;
-    let dist2 = dx.norm2();
-    let touching = dist2 < rsum * rsum;
-    let dist = dist2.sqrt();
-    // Coincident centres have no defined normal; the overlap check reports them.
-    let inv = 1.0 / dist;
-    let n = if dist > 0.0 { dx * inv } else { D::up() };
-    let delta = rsum - dist;
-    let vn = dv.dot(&n);
-    let fn_mag = law.kn * delta - law.eta_n * vn;
+    let mut us = [*u];
+    let [pf] = evaluate_lanes::<D, 1>(
+        law,
+        &[PairIn {
+            dx,
+            dv,
+            ri,
+            rj,
+            wi,
+            wj,
+        }],
+        &mut us,
+        dt,
+    );
+    *u = us[0];
+    pf
+}
+
+/// The contact law for `L` independent pairs at once: pair `l` is `input[l]` with
+/// history `u[l]` (oriented as i relative to j), advanced by one step `dt`. When the
+/// grains do not overlap the history is cleared: it lives exactly as long as the
+/// contact.
+///
+/// Without a branch on the data: every case (touching or not, first touch, sticking or
+/// sliding) is computed and the right one selected. Each stage runs over all `L` pairs
+/// before the next, so the long chains of square roots and divisions of different pairs
+/// are independent neighbours in the instruction stream, which the processor overlaps
+/// (one pair at a time, the law waits on them: 49 ns a pair in the 3D bench). The
+/// arithmetic of each pair is the same for any `L`, so are its bits.
+#[inline(always)]
+pub fn evaluate_lanes<D: Dim, const L: usize>(
+    law: &ContactLaw,
+    input: &[PairIn<D>; L],
+    u: &mut [D::V; L],
+    dt: f64,
+) -> [PairForce<D>; L] {
+    let mut touching = [false; L];
+    let mut n = [D::V::zero(); L];
+    let mut delta = [0.0f64; L];
+    let mut vn = [0.0f64; L];
+    let mut fn_mag = [0.0f64; L];
+    for l in 0..L {
+        let p = &input[l];
+        let rsum = p.ri + p.rj;
+        let dist2 = p.dx.norm2();
+        touching[l] = dist2 < rsum * rsum;
+        let dist = dist2.sqrt();
+        // Coincident centres have no defined normal; the overlap check reports them.
+        let inv = 1.0 / dist;
+        n[l] = if dist > 0.0 { p.dx * inv } else { D::up() };
+        delta[l] = rsum - dist;
+        vn[l] = p.dv.dot(&n[l]);
+        fn_mag[l] = law.kn * delta[l] - law.eta_n * vn[l];
+    }
+    let mut out = [PairForce::none(); L];
     if law.mu == 0.0 {
         // Frictionless: no tangential force, so no history and no torque (and the
         // integrator leaves rotation out).
-        *u = D::V::zero();
-        return PairForce {
-            force: if touching { n * fn_mag } else { D::V::zero() },
-            torque_i: D::W::zero(),
-            torque_j: D::W::zero(),
-            overlap: if touching { delta } else { 0.0 },
-            touching,
+        for l in 0..L {
+            u[l] = D::V::zero();
+            out[l] = PairForce {
+                force: if touching[l] {
+                    n[l] * fn_mag[l]
+                } else {
+                    D::V::zero()
+                },
+                torque_i: D::W::zero(),
+                torque_j: D::W::zero(),
+                overlap: if touching[l] { delta[l] } else { 0.0 },
+                touching: touching[l],
+            };
+        }
+        return out;
+    }
+
+    let mut u1 = [D::V::zero(); L];
+    for l in 0..L {
+        let p = &input[l];
+        // Relative velocity of the contact points, tangential part (Eq. 7).
+        let vt = p.dv - n[l] * vn[l] - D::cross_wv(p.wi * p.ri + p.wj * p.rj, n[l]);
+        // Keep u in the current tangent plane (Eq. 6), preserving its length so that
+        // the stored elastic energy does not leak as the contact rolls.
+        let u0 = u[l];
+        let u_len2 = u0.norm2();
+        let proj = u0 - n[l] * u0.dot(&n[l]);
+        let p2 = proj.norm2();
+        let kept = if p2 > 0.0 {
+            proj * (u_len2 / p2).sqrt()
+        } else {
+            D::V::zero()
         };
+        u1[l] = if u_len2 > 0.0 { kept } else { u0 } + vt * dt;
     }
-
-    // Relative velocity of the contact points, tangential part (Eq. 7).
-    let vt = dv - n * vn - D::cross_wv(wi * ri + wj * rj, n);
-
-    // Keep u in the current tangent plane (Eq. 6), preserving its length so that the
-    // stored elastic energy does not leak as the contact rolls.
-    let u0 = *u;
-    let u_len2 = u0.norm2();
-    let proj = u0 - n * u0.dot(&n);
-    let p2 = proj.norm2();
-    let kept = if p2 > 0.0 {
-        proj * (u_len2 / p2).sqrt()
-    } else {
-        D::V::zero()
-    };
-    let u1 = if u_len2 > 0.0 { kept } else { u0 } + vt * dt;
-
-    let ft0 = u1 * (-law.kt);
-    let limit = law.mu * fn_mag.abs();
-    let ft2 = ft0.norm2();
-    // Sliding: the force sits on the Coulomb cone and the spring is reset to match.
-    let sliding = ft2 > limit * limit;
-    let ft = if sliding {
-        ft0 * (limit / ft2.sqrt())
-    } else {
-        ft0
-    };
-    let u2 = if sliding && law.kt > 0.0 {
-        ft * (-1.0 / law.kt)
-    } else if sliding {
-        D::V::zero()
-    } else {
-        u1
-    };
-    *u = if touching { u2 } else { D::V::zero() };
-    if !touching {
-        return PairForce::none();
+    for l in 0..L {
+        let p = &input[l];
+        let ft0 = u1[l] * (-law.kt);
+        let limit = law.mu * fn_mag[l].abs();
+        let ft2 = ft0.norm2();
+        // Sliding: the force sits on the Coulomb cone and the spring is reset to match.
+        let sliding = ft2 > limit * limit;
+        let ft = if sliding {
+            ft0 * (limit / ft2.sqrt())
+        } else {
+            ft0
+        };
+        let u2 = if sliding && law.kt > 0.0 {
+            ft * (-1.0 / law.kt)
+        } else if sliding {
+            D::V::zero()
+        } else {
+            u1[l]
+        };
+        u[l] = if touching[l] { u2 } else { D::V::zero() };
+        if touching[l] {
+            let nxft = D::cross_vv(n[l], ft);
+            out[l] = PairForce {
+                force: n[l] * fn_mag[l] + ft,
+                torque_i: nxft * (-p.ri),
+                torque_j: nxft * (-p.rj),
+                overlap: delta[l],
+                touching: true,
+            };
+        }
     }
-    let force = n * fn_mag + ft;
-    let nxft = D::cross_vv(n, ft);
-    PairForce {
-        force,
-        torque_i: nxft * (-ri),
-        torque_j: nxft * (-rj),
-        overlap: delta,
-        touching: true,
-    }
+    out
 }
 
 #[cfg(test)]

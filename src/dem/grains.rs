@@ -151,16 +151,19 @@ impl<D: Dim> Grains<D> {
         debug_assert_eq!(remove.len(), self.len());
         debug_assert!(remove[..self.n_static].iter().all(|r| !r));
         let before = self.len();
-        compact(&mut self.id, remove);
-        compact(&mut self.pos, remove);
-        compact(&mut self.vel, remove);
-        compact(&mut self.omega, remove);
-        compact(&mut self.force, remove);
-        compact(&mut self.torque, remove);
-        compact(&mut self.radius, remove);
-        compact(&mut self.mass, remove);
-        compact(&mut self.inv_mass, remove);
-        compact(&mut self.inv_inertia, remove);
+        let Some(from) = remove.iter().position(|&r| r) else {
+            return 0;
+        };
+        compact(&mut self.id, remove, from);
+        compact(&mut self.pos, remove, from);
+        compact(&mut self.vel, remove, from);
+        compact(&mut self.omega, remove, from);
+        compact(&mut self.force, remove, from);
+        compact(&mut self.torque, remove, from);
+        compact(&mut self.radius, remove, from);
+        compact(&mut self.mass, remove, from);
+        compact(&mut self.inv_mass, remove, from);
+        compact(&mut self.inv_inertia, remove, from);
         self.layout += 1;
         before - self.len()
     }
@@ -220,11 +223,15 @@ impl<D: Dim> Grains<D> {
 }
 
 /// Keeps the elements whose `remove` flag is false, in order.
-fn compact<T>(v: &mut Vec<T>, remove: &[bool]) {
-    let mut k = 0;
-    v.retain(|_| {
-        let keep = !remove[k];
-        k += 1;
-        keep
-    });
+/// Drops the elements flagged in `remove`, none of which is before `from`: only the tail
+/// moves (a grain leaving the disk sits anywhere in the spatial order).
+fn compact<T: Copy>(v: &mut Vec<T>, remove: &[bool], from: usize) {
+    let mut w = from;
+    for r in from..v.len() {
+        if !remove[r] {
+            v[w] = v[r];
+            w += 1;
+        }
+    }
+    v.truncate(w);
 }

@@ -47,9 +47,15 @@ fn morton(c: [u64; 3], dims: usize) -> u64 {
     }
 }
 
+/// Width of the rim ring whose grains are sorted last [d].
+const RIM: f64 = 3.0;
+
 /// The free grains' indices in Morton order of their cells (ties by id), or `None` when
-/// the store is already in that order.
-pub fn spatial_order<D: Dim>(grains: &Grains<D>) -> Option<Vec<u32>> {
+/// the store is already in that order. With an `edge` [d] (the disk's radius), the
+/// grains within [`RIM`] of it come after all others, in their own Morton order: they
+/// are the ones that leave, and a removal moves only the store's tail after the first
+/// grain removed (in the 3D bench pile a grain leaves every few steps).
+pub fn spatial_order<D: Dim>(grains: &Grains<D>, edge: Option<f64>) -> Option<Vec<u32>> {
     let n0 = grains.n_static;
     let n = grains.len();
     if n - n0 < 2 {
@@ -67,22 +73,25 @@ pub fn spatial_order<D: Dim>(grains: &Grains<D>) -> Option<Vec<u32>> {
     } else {
         0x1f_ffff as f64
     };
-    let mut keys: Vec<(u64, u32, u32)> = (n0..n)
+    let inner2 = edge.map_or(f64::INFINITY, |e| (e - RIM).max(0.0).powi(2));
+    let mut keys: Vec<(bool, u64, u32, u32)> = (n0..n)
         .map(|i| {
             let p = &grains.pos[i];
+            let rim = D::radial2(p) > inner2;
             let mut c = [0u64; 3];
             for (k, ck) in c.iter_mut().enumerate().take(D::D) {
                 let x = ((D::comp(p, k) - lo[k]) / CELL).floor();
                 *ck = if x.is_nan() { max } else { x.clamp(0.0, max) } as u64;
             }
-            (morton(c, D::D), grains.id[i], i as u32)
+            (rim, morton(c, D::D), grains.id[i], i as u32)
         })
         .collect();
-    if keys.windows(2).all(|w| (w[0].0, w[0].1) < (w[1].0, w[1].1)) {
+    let key = |k: &(bool, u64, u32, u32)| (k.0, k.1, k.2);
+    if keys.windows(2).all(|w| key(&w[0]) < key(&w[1])) {
         return None;
     }
-    keys.sort_unstable_by_key(|&(m, id, _)| (m, id));
-    Some(keys.into_iter().map(|(_, _, i)| i).collect())
+    keys.sort_unstable_by_key(key);
+    Some(keys.into_iter().map(|(_, _, _, i)| i).collect())
 }
 
 #[cfg(test)]

@@ -52,8 +52,39 @@ pub struct NeighbourList<D: Dim> {
     pending: Option<Vec<HistoryEntry<D>>>,
     /// Number of builds so far.
     pub builds: u64,
-    /// Reused scratch of the removal.
+    /// Reused scratch of the removal: new index of each grain, and of each pair.
     scratch_index: Vec<u32>,
+    scratch_pair: Vec<u32>,
+    /// Of the last removal: the first row and the first pair that moved.
+    removal_from: (usize, usize),
+}
+
+/// Where a removal moved the grains and pairs (see [`NeighbourList::remove_flagged`]).
+pub struct RemovalMaps<'a> {
+    grain: &'a [u32],
+    pair: &'a [u32],
+    /// Rows (grains) before this one kept their index.
+    pub first_row: usize,
+    /// Pairs before this one kept their index.
+    pub first_pair: usize,
+}
+
+impl RemovalMaps<'_> {
+    /// The new index of old grain `i` (`u32::MAX`: removed).
+    #[inline]
+    pub fn grain(&self, i: u32) -> u32 {
+        self.grain[i as usize]
+    }
+
+    /// The new index of old pair `k` (`u32::MAX`: removed).
+    #[inline]
+    pub fn pair(&self, k: u32) -> u32 {
+        if (k as usize) < self.first_pair {
+            k
+        } else {
+            self.pair[k as usize]
+        }
+    }
 }
 
 #[inline(always)]
@@ -80,6 +111,8 @@ impl<D: Dim> NeighbourList<D> {
             pending: None,
             builds: 0,
             scratch_index: Vec::new(),
+            scratch_pair: Vec::new(),
+            removal_from: (0, 0),
         }
     }
 
@@ -218,7 +251,10 @@ impl<D: Dim> NeighbourList<D> {
     /// a few every hundred steps) cost no rebuild. Forces do not depend on it: the
     /// pairs in contact are all still listed, in the same order, and the others add
     /// nothing. A list that no longer matches the store is invalidated as before.
-    pub fn remove_flagged(&mut self, grains: &Grains<D>, remove: &[bool]) {
+    ///
+    /// Returns true when the list was compacted (false: invalidated); then
+    /// [`Self::removal_maps`] tells where each grain and pair went.
+    pub fn remove_flagged(&mut self, grains: &Grains<D>, remove: &[bool]) -> bool {
         let n = remove.len();
         if !self.valid
             || self.pending.is_some()
@@ -226,11 +262,12 @@ impl<D: Dim> NeighbourList<D> {
             || self.first.len() != n + 1
         {
             self.invalidate(grains);
-            return;
+            return false;
         }
         // In place: every write index trails its read index, and nothing is
         // allocated (a removal happens every few steps in 3D; fresh arrays of the list's
-        // size would cost page faults each time).
+        // size would cost page faults each time). Only the tail from the first dropped
+        // pair moves; the pairs before it keep their place and history.
         let mut new_index = std::mem::take(&mut self.scratch_index);
         new_index.clear();
         new_index.resize(n, u32::MAX);
@@ -241,16 +278,36 @@ impl<D: Dim> NeighbourList<D> {
                 kept += 1;
             }
         }
-        let mut w = 0usize;
-        let mut row = 0usize;
-        let mut k0 = self.first[0] as usize;
-        for i in 0..n {
+        let r0 = remove.iter().position(|&r| r).unwrap_or(n);
+        // The first pair that goes: of the first removed grain, or of an earlier grain
+        // with a removed partner.
+        let (mut row_drop, mut p_drop) = (r0, self.first[r0] as usize);
+        'rows: for i in 0..r0 {
+            for k in self.first[i] as usize..self.first[i + 1] as usize {
+                if remove[self.partner[k] as usize] {
+                    (row_drop, p_drop) = (i, k);
+                    break 'rows;
+                }
+            }
+        }
+        for p in &mut self.partner[..p_drop] {
+            *p = new_index[*p as usize];
+        }
+        let mut pair_index = std::mem::take(&mut self.scratch_pair);
+        pair_index.resize(self.partner.len(), u32::MAX);
+        pair_index.truncate(self.partner.len());
+        pair_index[p_drop..].fill(u32::MAX);
+        let mut w = p_drop;
+        let mut row = row_drop;
+        let mut k0 = p_drop;
+        for i in row_drop..n {
             let k1 = self.first[i + 1] as usize;
             if !remove[i] {
-                for k in k0..k1 {
+                for (k, slot) in pair_index.iter_mut().enumerate().take(k1).skip(k0) {
                     let j = self.partner[k] as usize;
                     // The map is increasing, so each row stays sorted by partner.
                     if !remove[j] {
+                        *slot = w as u32;
                         self.partner[w] = new_index[j];
                         self.history[w] = self.history[k];
                         self.live[w] = self.live[k];
@@ -269,6 +326,19 @@ impl<D: Dim> NeighbourList<D> {
         self.live.truncate(w);
         self.pos_at_build.truncate(row);
         self.scratch_index = new_index;
+        self.scratch_pair = pair_index;
+        self.removal_from = (row_drop, p_drop);
+        true
+    }
+
+    /// After a compacting [`Self::remove_flagged`], where each grain and pair went.
+    pub fn removal_maps(&self) -> RemovalMaps<'_> {
+        RemovalMaps {
+            grain: &self.scratch_index,
+            pair: &self.scratch_pair,
+            first_row: self.removal_from.0,
+            first_pair: self.removal_from.1,
+        }
     }
 
     /// Builds the list from scratch, re-attaching the contact history by id.
@@ -453,5 +523,133 @@ impl<D: Dim> NeighbourList<D> {
         self.pos_at_build = grains.pos.clone();
         self.valid = true;
         self.builds += 1;
+    }
+}
+
+/// The pairs of the Verlet list closer than a second, thinner skin: the force stage
+/// looks only at these, and goes back to the whole list only when a grain has moved
+/// more than half of it.
+///
+/// Between two Verlet builds the grains of a dense pile move a few hundredths of d, so a
+/// thin skin holds a quarter of the list's pairs for tens of steps: the force stage's
+/// per-pair filter then runs over a quarter of the pairs on most steps. The pairs left
+/// out cannot touch before the check sees a grain move half the thin skin, and have no
+/// history, so they add nothing: forces are bit for bit those of the whole list, in the
+/// same order. The pairs themselves are kept per force block ([`crate::dem::world::BlockScratch`]);
+/// this holds what decides when they are stale.
+#[derive(Clone, Debug)]
+pub struct NearList<D: Dim> {
+    /// Thin skin [d]; 0 turns the near list off (every step filters every pair).
+    pub skin: f64,
+    /// Positions of the free grains at the last near build (the base's rows use its
+    /// rest position and the drive's reach, as the Verlet list does).
+    pos_at_build: Vec<D::V>,
+    /// What the near pairs were taken from: (Verlet builds, store layout, grains, force
+    /// block). Any change of these makes them stale.
+    stamp: Option<(u64, u64, usize, usize)>,
+    /// Number of near builds so far.
+    pub builds: u64,
+    /// Largest displacement of a free grain between the Verlet build and the near
+    /// build [d] (`None`: not known).
+    drift: Option<f64>,
+}
+
+impl<D: Dim> NearList<D> {
+    /// A near list of thin skin `skin` [d], built on first use.
+    pub fn new(skin: f64) -> Self {
+        NearList {
+            skin,
+            pos_at_build: Vec::new(),
+            stamp: None,
+            builds: 0,
+            drift: None,
+        }
+    }
+
+    /// Positions at the last near build while it may still be current for a store of `n`
+    /// grains, for the half-step's displacement measure.
+    pub fn build_positions(&self, n: usize) -> Option<&[D::V]> {
+        (self.skin > 0.0 && self.stamp.is_some() && self.pos_at_build.len() == n)
+            .then_some(&self.pos_at_build[..])
+    }
+
+    /// Whether the near pairs taken under `stamp` are still good: same list and store,
+    /// and no free grain moved more than skin/2 since (`moved2` [d^2], measured against
+    /// [`Self::build_positions`]; `None` when it was not measured).
+    pub fn current(&self, stamp: (u64, u64, usize, usize), moved2: Option<f64>) -> bool {
+        let lim = 0.5 * self.skin;
+        self.skin > 0.0 && self.stamp == Some(stamp) && moved2.is_some_and(|m| m <= lim * lim)
+    }
+
+    /// Records a near build from `grains` under `stamp`.
+    /// `verlet`: the Verlet list's build positions, when they match the store.
+    pub fn built(
+        &mut self,
+        grains: &Grains<D>,
+        stamp: (u64, u64, usize, usize),
+        verlet: Option<&[D::V]>,
+    ) {
+        self.pos_at_build.clone_from(&grains.pos);
+        self.stamp = Some(stamp);
+        self.builds += 1;
+        let n0 = grains.n_static;
+        self.drift = verlet.map(|at| {
+            grains.pos[n0..]
+                .iter()
+                .zip(&at[n0..])
+                .map(|(p, q)| (*p - *q).norm2())
+                .fold(0.0, f64::max)
+                .sqrt()
+        });
+    }
+
+    /// A bound on the largest displacement of a free grain since the Verlet build
+    /// `verlet_builds` [d^2], from the displacement since the near build (`moved2`
+    /// [d^2]): the half-step then measures one displacement instead of two. `None` when
+    /// the near build is older than that Verlet build.
+    pub fn verlet_bound2(&self, verlet_builds: u64, moved2: f64) -> Option<f64> {
+        let drift = self.drift?;
+        (self.stamp?.0 == verlet_builds).then(|| (moved2.sqrt() + drift).powi(2))
+    }
+
+    /// Whether [`Self::verlet_bound2`] will give a bound for the Verlet build
+    /// `verlet_builds`.
+    pub fn bounds_verlet(&self, verlet_builds: u64) -> bool {
+        self.skin > 0.0 && self.drift.is_some() && self.stamp.is_some_and(|s| s.0 == verlet_builds)
+    }
+
+    /// Follows a removal of the grains flagged in `remove` when the near pairs were
+    /// current under the old store: the build positions are compacted as the store is,
+    /// and the pairs (re-indexed by the caller) are current under `stamp`.
+    pub fn after_removal(&mut self, remove: &[bool], stamp: (u64, u64, usize, usize)) {
+        let from = remove.iter().position(|&r| r).unwrap_or(remove.len());
+        let mut row = from;
+        for (i, &r) in remove.iter().enumerate().skip(from) {
+            if !r {
+                self.pos_at_build[row] = self.pos_at_build[i];
+                row += 1;
+            }
+        }
+        self.pos_at_build.truncate(row);
+        self.stamp = Some(stamp);
+    }
+
+    /// The stamp the near pairs were last taken under.
+    pub fn stamp(&self) -> Option<(u64, u64, usize, usize)> {
+        self.stamp
+    }
+
+    /// Largest squared displacement of a free grain since the last near build [d^2],
+    /// when the store still has its size.
+    pub fn max_displacement2(&self, grains: &Grains<D>) -> Option<f64> {
+        let at = self.build_positions(grains.len())?;
+        let n0 = grains.n_static;
+        Some(
+            grains.pos[n0..]
+                .iter()
+                .zip(&at[n0..])
+                .map(|(p, q)| (*p - *q).norm2())
+                .fold(0.0, f64::max),
+        )
     }
 }

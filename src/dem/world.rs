@@ -8,7 +8,7 @@ use super::base::Drive;
 use super::contact::ContactLaw;
 use super::dim::{Dim, Quantity};
 use super::grains::Grains;
-use super::neighbours::NeighbourList;
+use super::neighbours::{NearList, NeighbourList};
 use std::time::Duration;
 
 /// Wall time spent in each stage of the step pipeline.
@@ -146,6 +146,9 @@ pub struct BlockScratch<D: Dim> {
     pub aside: Vec<Aside<D>>,
     /// (grain, pair) of the pairs that touch or may carry history (capacity reused).
     pub cand: Vec<(u32, u32)>,
+    /// (grain, pair) of the block's pairs within the near list's thin skin, in list
+    /// order ([`NearList`]).
+    pub near: Vec<(u32, u32)>,
 }
 
 impl<D: Dim> Default for BlockScratch<D> {
@@ -153,12 +156,18 @@ impl<D: Dim> Default for BlockScratch<D> {
         BlockScratch {
             aside: Vec::new(),
             cand: Vec::new(),
+            near: Vec::new(),
         }
     }
 }
 
 /// Grains per force block (see [`World::force_block`]).
 pub const FORCE_BLOCK: usize = 2048;
+
+/// Thin skin of the near list [d] (see [`NearList`]). In the 3D bench pile (Verlet skin
+/// 0.3) it holds 93 000 of the 208 000 pairs and is taken afresh every 15 steps; 0.015,
+/// 0.05 and 0.08 were slower or within noise.
+pub const NEAR_SKIN: f64 = 0.03;
 
 /// Steps between spatial re-sorts of the store (see [`World::sort_every`]).
 pub const SORT_EVERY: u64 = 1000;
@@ -170,6 +179,8 @@ pub struct World<D: Dim> {
     pub grains: Grains<D>,
     /// Neighbour list and contact history.
     pub nlist: NeighbourList<D>,
+    /// The Verlet list's pairs within a thinner skin, which the force stage sweeps.
+    pub near: NearList<D>,
     /// Contact constants.
     pub law: ContactLaw,
     /// Time step [sqrt(d/g)].
@@ -213,10 +224,18 @@ pub struct World<D: Dim> {
     pub(crate) base_power: f64,
     /// Per force block, its scratch.
     pub(crate) blocks: Vec<BlockScratch<D>>,
+    /// Reused scratch for re-splitting the near pairs after a removal.
+    pub(crate) near_scratch: Vec<(u32, u32)>,
     pub(crate) primed: bool,
     /// Largest squared displacement since the last neighbour build [d^2], measured by
     /// the half-step for the neighbour check that follows it.
     pub(crate) moved2: Option<f64>,
+    /// Largest squared displacement since the last near build [d^2], measured by the
+    /// half-step.
+    pub(crate) near_moved2: Option<f64>,
+    /// Set by the neighbour stage when the force stage must take the near pairs afresh
+    /// from the whole list.
+    pub(crate) near_stale: bool,
     /// Set by the final half-step when some grain is non-finite or too fast, so the
     /// checks only search for it then.
     pub(crate) suspect: bool,
@@ -233,6 +252,7 @@ impl<D: Dim> World<D> {
         World {
             grains,
             nlist: NeighbourList::new(skin, 0.0),
+            near: NearList::new(NEAR_SKIN.min(skin)),
             law,
             dt,
             gravity: g,
@@ -251,8 +271,11 @@ impl<D: Dim> World<D> {
             energy_input: 0.0,
             base_power: 0.0,
             blocks: Vec::new(),
+            near_scratch: Vec::new(),
             primed: false,
             moved2: None,
+            near_moved2: None,
+            near_stale: true,
             suspect: false,
             leaving: false,
         }
@@ -316,6 +339,11 @@ impl<D: Dim> World<D> {
                 0.5 * self.law.kn * d * d + 0.5 * self.law.kt * self.nlist.history[k].norm2()
             })
             .sum()
+    }
+
+    /// Pairs the force stage's near list holds now (all force blocks).
+    pub fn near_pairs(&self) -> usize {
+        self.blocks.iter().map(|b| b.near.len()).sum()
     }
 
     /// Number of pairs currently in contact (overlapping).

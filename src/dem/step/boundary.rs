@@ -17,7 +17,7 @@ pub(crate) fn exits<D: Dim>(w: &World<D>) -> Option<(f64, f64)> {
 }
 
 /// Removes the grains past the edge, which the half-step flagged it saw. The neighbour
-/// list drops their pairs and stays valid (no rebuild for a removal).
+/// list and the near pairs drop theirs and stay valid (no rebuild for a removal).
 pub fn apply<D: Dim>(w: &mut World<D>) {
     let Some((edge2, floor)) = exits(w) else {
         return;
@@ -36,6 +36,12 @@ pub fn apply<D: Dim>(w: &mut World<D>) {
             w.energy_input -= g.kinetic_energy_of(i) - g.mass[i] * g.pos[i].dot(&w.gravity);
         }
     }
-    w.nlist.remove_flagged(&w.grains, &flags);
+    let near_current = w.near.stamp() == Some(super::neighbour::near_stamp(w));
+    let compacted = w.nlist.remove_flagged(&w.grains, &flags);
     w.grains.remove_flagged(&flags);
+    if near_current && compacted {
+        // A grain leaves every few steps in 3D: the near pairs follow the list instead
+        // of being taken afresh each time.
+        super::force::near_after_removal(w, &flags);
+    }
 }

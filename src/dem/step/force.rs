@@ -10,7 +10,7 @@
 //! The blocks are fixed by the store (`World::force_block` grains each), not by the
 //! threads, so the sums are the same for any number of threads.
 
-use crate::dem::contact::{PairForce, evaluate};
+use crate::dem::contact::{PairForce, PairIn, evaluate_lanes};
 use crate::dem::dim::{Dim, Quantity};
 use crate::dem::world::{Aside, BlockScratch, BlowUp, BlowUpKind, World};
 use rayon::prelude::*;
@@ -29,12 +29,27 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
     let n = w.grains.len();
     let block = w.force_block.max(1);
     let nb = n.div_ceil(block);
-    w.blocks.resize_with(nb, BlockScratch::default);
     let first = &w.nlist.first;
     let np = w.nlist.partner.len();
     assert!(first.len() == n + 1 && w.nlist.history.len() == np && w.nlist.live.len() == np);
     assert!(first[n] as usize == np);
+    // The near pairs are taken afresh from the whole list when stale; with the thin skin
+    // off, every step filters the whole list.
+    let near = if w.near.skin <= 0.0 {
+        Near::Off
+    } else if w.near_stale || w.blocks.len() != nb {
+        Near::Rebuild {
+            skin: w.near.skin,
+            margin: w.nlist.base_margin,
+        }
+    } else {
+        Near::Use
+    };
+    w.blocks.resize_with(nb, BlockScratch::default);
     let sweep = Sweep {
+        near,
+        n_static: w.grains.n_static,
+        home: &w.grains.home,
         dt: w.dt,
         law: w.law,
         gravity: w.gravity,
@@ -81,7 +96,74 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
             torque[a.j as usize] += a.torque;
         }
     }
+    if let Near::Rebuild { .. } = near {
+        let stamp = super::neighbour::near_stamp(w);
+        let verlet = w.nlist.build_positions(w.grains.len());
+        w.near.built(&w.grains, stamp, verlet);
+        w.near_stale = false;
+    }
     finish(w, worst.0, worst.1)
+}
+
+/// Re-indexes the blocks' near pairs after the neighbour list dropped the grains flagged
+/// in `remove` (and their pairs), and re-splits them over the blocks of the smaller
+/// store: they stay current.
+pub(crate) fn near_after_removal<D: Dim>(w: &mut World<D>, remove: &[bool]) {
+    let maps = w.nlist.removal_maps();
+    let block = w.force_block.max(1);
+    // Blocks before the first moved row keep their pairs as they are; the later ones are
+    // re-indexed and re-split (a kept grain's new index is at least that row).
+    let fb = maps.first_row / block;
+    let mut all = std::mem::take(&mut w.near_scratch);
+    all.clear();
+    for b in w.blocks.iter().skip(fb) {
+        for &(i, k) in &b.near {
+            let k = maps.pair(k);
+            // A kept pair has both grains kept.
+            if k != u32::MAX {
+                all.push((maps.grain(i), k));
+            }
+        }
+    }
+    let nb = w.grains.len().div_ceil(block);
+    w.blocks.resize_with(nb, BlockScratch::default);
+    for b in w.blocks.iter_mut().skip(fb) {
+        b.near.clear();
+    }
+    for &(i, k) in &all {
+        w.blocks[i as usize / block].near.push((i, k));
+    }
+    w.near_scratch = all;
+    let stamp = super::neighbour::near_stamp(w);
+    w.near.after_removal(remove, stamp);
+}
+
+/// Asks the cache for the line holding `*p` (a hint: no effect on results).
+#[inline(always)]
+fn prefetch<T>(p: *const T) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch never faults, whatever the address.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p.cast());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
+}
+
+/// Pairs per batch of the contact law.
+const LANES: usize = 8;
+
+/// How a block finds the pairs to look at.
+#[derive(Clone, Copy)]
+enum Near {
+    /// Every pair of the list.
+    Off,
+    /// The block's near pairs, still current.
+    Use,
+    /// Every pair, keeping those within `skin` [d] as the new near pairs (`margin` [d]:
+    /// the drive's reach, added for the base's rows, which are measured from its rest
+    /// position).
+    Rebuild { skin: f64, margin: f64 },
 }
 
 /// Below this many blocks the stage runs on one thread (the blocks, and so the results,
@@ -90,6 +172,9 @@ const PARALLEL_BLOCKS: usize = 4;
 
 /// What every block reads, and the arrays whose own ranges it writes.
 struct Sweep<'a, D: Dim> {
+    near: Near,
+    n_static: usize,
+    home: &'a [D::V],
     dt: f64,
     law: crate::dem::contact::ContactLaw,
     gravity: D::V,
@@ -126,10 +211,15 @@ impl<D: Dim> Sweep<'_, D> {
         let (force, torque) = (self.force.0, self.torque.0);
         let (history, live) = (self.history.0, self.live.0);
         let (p0, p1) = (self.first[b0] as usize, self.first[b1] as usize);
-        let BlockScratch { aside, cand } = scratch;
+        let BlockScratch { aside, cand, near } = scratch;
         aside.clear();
         if cand.len() < p1 - p0 {
             cand.resize(p1 - p0, (0, 0));
+        }
+        if let Near::Rebuild { .. } = self.near
+            && near.len() < p1 - p0
+        {
+            near.resize(p1 - p0, (0, 0));
         }
         let mut worst = (0.0f64, usize::MAX);
         // SAFETY (all raw accesses below): force and torque are written at indices
@@ -142,59 +232,124 @@ impl<D: Dim> Sweep<'_, D> {
                 *force.add(i) = self.gravity * self.mass[i];
                 *torque.add(i) = D::W::zero();
             }
-            let mut nc = 0usize;
-            for i in b0..b1 {
-                let (k0, k1) = (self.first[i] as usize, self.first[i + 1] as usize);
-                let (pi, ri) = (pos[i], radius[i]);
-                for k in k0..k1 {
-                    let j = *self.partner.get_unchecked(k) as usize;
-                    let rs = ri + *radius.get_unchecked(j);
-                    let d2 = (pi - *pos.get_unchecked(j)).norm2();
-                    let look = (d2 < rs * rs) | (*live.add(k) != 0);
-                    // The grain is kept with the pair: finding it again from the
-                    // pair is a data-dependent loop (2D bench: forces 1.72 s against
-                    // 1.22 s).
-                    *cand.get_unchecked_mut(nc) = (i as u32, k as u32);
-                    nc += usize::from(look);
-                }
-            }
-            for &(i, k) in cand.get_unchecked(..nc) {
-                let (i, k) = (i as usize, k as usize);
-                let j = *self.partner.get_unchecked(k) as usize;
-                debug_assert!(j < self.n);
-                let pf: PairForce<D> = evaluate::<D>(
-                    &self.law,
-                    pos[i] - *pos.get_unchecked(j),
-                    vel[i] - *vel.get_unchecked(j),
-                    radius[i],
-                    *radius.get_unchecked(j),
-                    omega[i],
-                    *omega.get_unchecked(j),
-                    &mut *history.add(k),
-                    self.dt,
-                );
-                *live.add(k) = u8::from(pf.touching);
-                if pf.touching {
-                    *force.add(i) += pf.force;
-                    *torque.add(i) += pf.torque_i;
-                    if j < b1 {
-                        *force.add(j) -= pf.force;
-                        *torque.add(j) += pf.torque_j;
-                    } else {
-                        aside.push(Aside {
-                            j: j as u32,
-                            force: pf.force,
-                            torque: pf.torque_j,
-                        });
+            // Keeps the pairs of rows `rows` whose gap, measured from `at`, is below
+            // `gap` [d], or that may carry history, in `out` from index 0: their count.
+            // The grain is kept with the pair: finding it again from the pair is a
+            // data-dependent loop (2D bench: forces 1.72 s against 1.22 s).
+            let filter_rows = |rows: std::ops::Range<usize>,
+                               at: &[D::V],
+                               gap: f64,
+                               out: &mut [(u32, u32)],
+                               mut n: usize| {
+                for i in rows {
+                    let (k0, k1) = (self.first[i] as usize, self.first[i + 1] as usize);
+                    let (pi, ri) = (*at.get_unchecked(i), radius[i] + gap);
+                    for k in k0..k1 {
+                        let j = *self.partner.get_unchecked(k) as usize;
+                        let rs = ri + *radius.get_unchecked(j);
+                        let d2 = (pi - *pos.get_unchecked(j)).norm2();
+                        let look = (d2 < rs * rs) | (*live.add(k) != 0);
+                        *out.get_unchecked_mut(n) = (i as u32, k as u32);
+                        n += usize::from(look);
                     }
-                    if pf.overlap > worst.0 {
-                        worst = (pf.overlap, k);
+                }
+                n
+            };
+            let nc = match self.near {
+                Near::Off => filter_rows(b0..b1, pos, 0.0, cand, 0),
+                Near::Rebuild { skin, margin } => {
+                    // Base rows from the base's rest position (it moves every step, by
+                    // at most `margin`), so that only the free grains' moves count.
+                    let e = b1.min(self.n_static);
+                    let nn = filter_rows(b0..e, self.home, skin + margin, near, 0);
+                    let nn = filter_rows(e.max(b0)..b1, pos, skin, near, nn);
+                    near.truncate(nn);
+                    touching(self, near, cand)
+                }
+                Near::Use => touching(self, near, cand),
+            };
+            // The law runs over batches of LANES pairs (see `evaluate_lanes`); the
+            // results are then added in candidate order, as one pair at a time would.
+            let cands = cand.get_unchecked(..nc);
+            for (bi, batch) in cands.chunks(LANES).enumerate() {
+                // The history and the partners' state of the next batch are scattered
+                // over arrays larger than the cache; asking for them now overlaps
+                // their fetch with this batch's law.
+                let next = ((bi + 1) * LANES).min(nc);
+                for &(_, k) in cands.get_unchecked(next..(next + LANES).min(nc)) {
+                    let j = *self.partner.get_unchecked(k as usize) as usize;
+                    prefetch(history.add(k as usize));
+                    prefetch(vel.as_ptr().add(j));
+                    prefetch(omega.as_ptr().add(j));
+                }
+                let mut input = [PairIn::<D>::apart(); LANES];
+                let mut u = [D::V::zero(); LANES];
+                for (l, &(i, k)) in batch.iter().enumerate() {
+                    let (i, k) = (i as usize, k as usize);
+                    let j = *self.partner.get_unchecked(k) as usize;
+                    debug_assert!(j < self.n);
+                    input[l] = PairIn {
+                        dx: pos[i] - *pos.get_unchecked(j),
+                        dv: vel[i] - *vel.get_unchecked(j),
+                        ri: radius[i],
+                        rj: *radius.get_unchecked(j),
+                        wi: omega[i],
+                        wj: *omega.get_unchecked(j),
+                    };
+                    u[l] = *history.add(k);
+                }
+                let out = evaluate_lanes::<D, LANES>(&self.law, &input, &mut u, self.dt);
+                for (l, &(i, k)) in batch.iter().enumerate() {
+                    let (i, k) = (i as usize, k as usize);
+                    let j = *self.partner.get_unchecked(k) as usize;
+                    let pf: &PairForce<D> = &out[l];
+                    *history.add(k) = u[l];
+                    *live.add(k) = u8::from(pf.touching);
+                    if pf.touching {
+                        *force.add(i) += pf.force;
+                        *torque.add(i) += pf.torque_i;
+                        if j < b1 {
+                            *force.add(j) -= pf.force;
+                            *torque.add(j) += pf.torque_j;
+                        } else {
+                            aside.push(Aside {
+                                j: j as u32,
+                                force: pf.force,
+                                torque: pf.torque_j,
+                            });
+                        }
+                        if pf.overlap > worst.0 {
+                            worst = (pf.overlap, k);
+                        }
                     }
                 }
             }
         }
         worst
     }
+}
+
+/// Keeps the pairs of `from` that touch or may carry history, in `out` from index 0:
+/// their count.
+///
+/// SAFETY: every pair of `from` is a pair of the sweep's list, `out` is at least as long.
+#[inline(always)]
+unsafe fn touching<D: Dim>(s: &Sweep<'_, D>, from: &[(u32, u32)], out: &mut [(u32, u32)]) -> usize {
+    let (pos, radius, live) = (s.pos, s.radius, s.live.0);
+    let mut n = 0usize;
+    for &(i, k) in from {
+        // SAFETY: as the caller promises.
+        unsafe {
+            let j = *s.partner.get_unchecked(k as usize) as usize;
+            let i = i as usize;
+            let rs = *radius.get_unchecked(i) + *radius.get_unchecked(j);
+            let d2 = (*pos.get_unchecked(i) - *pos.get_unchecked(j)).norm2();
+            let look = (d2 < rs * rs) | (*live.add(k as usize) != 0);
+            *out.get_unchecked_mut(n) = (i as u32, k);
+            n += usize::from(look);
+        }
+    }
+    n
 }
 
 /// Records the largest overlap and stops the run when it exceeds the limit.

@@ -50,7 +50,8 @@ impl<T> Ptr<T> {
 }
 
 /// v += dt/2 F/m, x += dt v, w += dt/2 T/I; base grains to z_b(t + dt). Advances time.
-/// Measures the largest displacement since the neighbour list's build for its check,
+/// Measures the largest displacement since the neighbour list's build and since the near
+/// list's, for their checks,
 /// and flags the world when a grain has left over the edge, for the boundary stage.
 pub fn half_step<D: Dim>(w: &mut World<D>) {
     let dt = w.dt;
@@ -81,8 +82,15 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
     );
     let (force, torque) = (&g.force[n0..], &g.torque[n0..]);
     let (im, ii) = (&g.inv_mass[n0..], &g.inv_inertia[n0..]);
-    let at_build = w.nlist.build_positions(n).map(|p| &p[n0..]);
-    let (moved2, leaving) = over_blocks(
+    // While the near positions were taken after the Verlet build, the Verlet check is
+    // bounded from the near displacement alone (see `NearList::verlet_bound2`).
+    let at_build = if w.near.bounds_verlet(w.nlist.builds) {
+        None
+    } else {
+        w.nlist.build_positions(n).map(|p| &p[n0..])
+    };
+    let at_near = w.near.build_positions(n).map(|p| &p[n0..]);
+    let (moved2, near_moved2, leaving) = over_blocks(
         nf,
         block,
         |r| {
@@ -109,9 +117,9 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
             for p in x.iter() {
                 gone |= (D::radial2(p) > edge2) | (D::z(p) < floor);
             }
-            let moved = match at_build {
+            let moved_from = |at: Option<&[D::V]>| match at {
                 Some(p) => {
-                    let p = &p[r];
+                    let p = &p[r.clone()];
                     let mut m = 0.0f64;
                     for k in 0..x.len() {
                         m = m.max((x[k] - p[k]).norm2());
@@ -120,12 +128,13 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
                 }
                 None => 0.0,
             };
-            (moved, gone)
+            (moved_from(at_build), moved_from(at_near), gone)
         },
-        |a, b| (a.0.max(b.0), a.1 | b.1),
-        (0.0, false),
+        |a, b| (a.0.max(b.0), a.1.max(b.1), a.2 | b.2),
+        (0.0, 0.0, false),
     );
     w.moved2 = at_build.is_some().then_some(moved2);
+    w.near_moved2 = at_near.is_some().then_some(near_moved2);
     w.leaving = leaving;
     w.time = t_new;
 }
