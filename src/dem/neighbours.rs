@@ -1,5 +1,8 @@
-//! Neighbour search: a cell list builds a half Verlet list (pairs i < j within
-//! r_i + r_j + skin), rebuilt only when some grain has moved more than skin/2.
+//! Neighbour search: a cell list builds a half Verlet list (pairs j < i within
+//! r_i + r_j + skin, in the row of the higher index i), rebuilt only when some grain has
+//! moved more than skin/2. A pair sits in its higher grain's row so that removing the
+//! grains at the store's tail (the rim, sorted last: [`super::layout`]) touches only the
+//! tail of the list, and the base (the lowest indices) is only ever a partner.
 //!
 //! The list is stored as CSR (`first`, `partner`) with, per pair, the tangential
 //! contact history and a flag saying whether that history may be non-zero;
@@ -31,7 +34,7 @@ pub struct HistoryEntry<D: Dim> {
 pub struct NeighbourList<D: Dim> {
     /// `first[i]..first[i+1]` are the pairs of grain i (as the lower index).
     pub first: Vec<u32>,
-    /// Partner j > i of each pair.
+    /// Partner j < i of each pair.
     pub partner: Vec<u32>,
     /// Tangential displacement of each pair (i relative to j) [d].
     pub history: Vec<D::V>,
@@ -266,8 +269,8 @@ impl<D: Dim> NeighbourList<D> {
         }
         // In place: every write index trails its read index, and nothing is
         // allocated (a removal happens every few steps in 3D; fresh arrays of the list's
-        // size would cost page faults each time). Only the tail from the first dropped
-        // pair moves; the pairs before it keep their place and history.
+        // size would cost page faults each time). Only the rows from the first removed
+        // grain on move; those before keep their place, partners and history.
         let mut new_index = std::mem::take(&mut self.scratch_index);
         new_index.clear();
         new_index.resize(n, u32::MAX);
@@ -278,21 +281,10 @@ impl<D: Dim> NeighbourList<D> {
                 kept += 1;
             }
         }
+        // Every pair of a removed grain is in its row or a later one (partners are
+        // lower), and rows before the first removed grain keep their partners.
         let r0 = remove.iter().position(|&r| r).unwrap_or(n);
-        // The first pair that goes: of the first removed grain, or of an earlier grain
-        // with a removed partner.
-        let (mut row_drop, mut p_drop) = (r0, self.first[r0] as usize);
-        'rows: for i in 0..r0 {
-            for k in self.first[i] as usize..self.first[i + 1] as usize {
-                if remove[self.partner[k] as usize] {
-                    (row_drop, p_drop) = (i, k);
-                    break 'rows;
-                }
-            }
-        }
-        for p in &mut self.partner[..p_drop] {
-            *p = new_index[*p as usize];
-        }
+        let (row_drop, p_drop) = (r0, self.first[r0] as usize);
         let mut pair_index = std::mem::take(&mut self.scratch_pair);
         pair_index.resize(self.partner.len(), u32::MAX);
         pair_index.truncate(self.partner.len());
@@ -416,8 +408,19 @@ impl<D: Dim> NeighbourList<D> {
 
         let skin = self.skin;
         let margin = self.base_margin;
-        let radius = &grains.radius;
-        let static_kind = &grains.static_kind;
+        let (radius, static_kind) = (&grains.radius, &grains.static_kind);
+        // Per grain, its radius plus the drive's reach for a base grain (a pair has at
+        // most one: static pairs are not listed), so that the cut-off needs no branch.
+        let ext = |j: usize| {
+            let driven = j < n_static && static_kind[j] == super::grains::Kind::Base;
+            radius[j] + if driven { margin } else { 0.0 }
+        };
+        // Cell-ordered copies, so that a cell's grains are read from consecutive memory.
+        let cell_pos: Vec<D::V> = cell_items
+            .iter()
+            .map(|&j| Self::search_pos(grains, j as usize))
+            .collect();
+        let cell_ext: Vec<f64> = cell_items.iter().map(|&j| ext(j as usize)).collect();
         let chunks: Vec<(Vec<u32>, Vec<u32>)> = (0..n)
             .into_par_iter()
             .step_by(BUILD_CHUNK)
@@ -427,10 +430,10 @@ impl<D: Dim> NeighbourList<D> {
                 let mut js = Vec::new();
                 let mut scratch: Vec<u32> = Vec::new();
                 for i in start..end {
-                    scratch.clear();
                     let pi = Self::search_pos(grains, i);
                     let ci = cell_of(&pi);
                     let i_static = i < n_static;
+                    let ext_i = ext(i);
                     let lo_c = |k: usize| ci[k].saturating_sub(1);
                     let hi_c = |k: usize| {
                         if k < D::D {
@@ -439,36 +442,32 @@ impl<D: Dim> NeighbourList<D> {
                             0
                         }
                     };
+                    let mut nn = 0usize;
                     for cz in lo_c(2)..=hi_c(2) {
                         for cy in lo_c(1)..=hi_c(1) {
                             for cx in lo_c(0)..=hi_c(0) {
                                 let c = flat([cx, cy, cz]);
-                                for &j in
-                                    &cell_items[cell_start[c] as usize..cell_start[c + 1] as usize]
-                                {
-                                    let j = j as usize;
-                                    if j <= i || (i_static && j < n_static) {
-                                        continue;
-                                    }
-                                    let mut cut = radius[i] + radius[j] + skin;
-                                    let driven = (i_static
-                                        && static_kind[i] == super::grains::Kind::Base)
-                                        || (j < n_static
-                                            && static_kind[j] == super::grains::Kind::Base);
-                                    if driven {
-                                        cut += margin;
-                                    }
-                                    let d2 = (pi - Self::search_pos(grains, j)).norm2();
-                                    if d2 < cut * cut {
-                                        scratch.push(j as u32);
-                                    }
+                                let (a, b) = (cell_start[c] as usize, cell_start[c + 1] as usize);
+                                if scratch.len() < nn + (b - a) {
+                                    scratch.resize(nn + (b - a), 0);
+                                }
+                                // Without branches: which candidates are kept is data.
+                                for s in a..b {
+                                    let j = cell_items[s] as usize;
+                                    let cut = ext_i + cell_ext[s] + skin;
+                                    let d2 = (pi - cell_pos[s]).norm2();
+                                    let keep =
+                                        (j < i) & !(i_static & (j < n_static)) & (d2 < cut * cut);
+                                    scratch[nn] = j as u32;
+                                    nn += usize::from(keep);
                                 }
                             }
                         }
                     }
-                    scratch.sort_unstable();
-                    counts.push(scratch.len() as u32);
-                    js.extend_from_slice(&scratch);
+                    let row = &mut scratch[..nn];
+                    row.sort_unstable();
+                    counts.push(nn as u32);
+                    js.extend_from_slice(row);
                 }
                 (counts, js)
             })

@@ -128,7 +128,7 @@ impl Default for Parallelism {
     }
 }
 
-/// A pair's share for a partner in a later force block, added after the blocks ran.
+/// A pair's share for a partner in an earlier force block, added after the blocks ran.
 #[derive(Clone, Copy, Debug)]
 pub struct Aside<D: Dim> {
     /// The partner's index.
@@ -142,7 +142,7 @@ pub struct Aside<D: Dim> {
 /// Reused scratch of one force block.
 #[derive(Clone, Debug)]
 pub struct BlockScratch<D: Dim> {
-    /// Shares for partners in later blocks.
+    /// Shares for partners in earlier blocks.
     pub aside: Vec<Aside<D>>,
     /// (grain, pair) of the pairs that touch or may carry history (capacity reused).
     pub cand: Vec<(u32, u32)>,

@@ -4,8 +4,8 @@
 //! grains is a compact region and most of its pairs lie inside it. Each block sweeps the
 //! pairs of its grains' rows twice: a branch-free filter for those that touch or still
 //! carry history, then the contact law on those, adding each force to both grains when
-//! both are in the block; the share of a partner in a later block is kept aside, and
-//! added afterwards, block by block in pair order. A block writes only its own grains,
+//! both are in the block; the share of a partner in an earlier block (partners are
+//! lower) is kept aside, and added afterwards, block by block in pair order. A block writes only its own grains,
 //! pairs, candidates and aside list: no atomics, no locks, no per-pair force scratch.
 //! The blocks are fixed by the store (`World::force_block` grains each), not by the
 //! threads, so the sums are the same for any number of threads.
@@ -199,7 +199,7 @@ unsafe impl<D: Dim> Sync for Sweep<'_, D> {}
 impl<D: Dim> Sweep<'_, D> {
     /// Block `b`: gravity, then its pairs in list order. Per grain the sum runs:
     /// gravity, the pairs of the block in list order (as the row's grain or as the
-    /// partner), then the shares of earlier blocks. Returns the largest overlap and its
+    /// partner), then the shares of later blocks. Returns the largest overlap and its
     /// pair.
     ///
     /// The pairs are swept twice: first without branches, for those that touch or still
@@ -223,31 +223,36 @@ impl<D: Dim> Sweep<'_, D> {
         }
         let mut worst = (0.0f64, usize::MAX);
         // SAFETY (all raw accesses below): force and torque are written at indices
-        // b0..b1 only (i in the block; j > i >= b0 in a half list, and checked against
-        // b1), history and live at the
-        // block's pairs p0..p1 only, cand below its length p1 - p0; the list is built
-        // over this store (checked in `compute`), so every j < n.
+        // b0..b1 only (i in the block; j < i < b1 in a half list, and checked against
+        // b0), history and live at the block's pairs p0..p1 only, cand and near below
+        // their length p1 - p0; the list is built over this store (checked in
+        // `compute`), so every j < n, and home is read below n_static only.
         unsafe {
             for i in b0..b1 {
                 *force.add(i) = self.gravity * self.mass[i];
                 *torque.add(i) = D::W::zero();
             }
-            // Keeps the pairs of rows `rows` whose gap, measured from `at`, is below
-            // `gap` [d], or that may carry history, in `out` from index 0: their count.
+            // Keeps the block's pairs whose gap is below `gap` [d], or that may carry
+            // history, in `out` from index 0: their count. A static partner (the base,
+            // which moves every step by at most `margin` [d]) is measured from its rest
+            // position with `margin` added, so that only the free grains' moves count.
             // The grain is kept with the pair: finding it again from the pair is a
             // data-dependent loop (2D bench: forces 1.72 s against 1.22 s).
-            let filter_rows = |rows: std::ops::Range<usize>,
-                               at: &[D::V],
-                               gap: f64,
-                               out: &mut [(u32, u32)],
-                               mut n: usize| {
-                for i in rows {
+            let filter_rows = |gap: f64, margin: f64, out: &mut [(u32, u32)]| {
+                let mut n = 0usize;
+                for i in b0..b1 {
                     let (k0, k1) = (self.first[i] as usize, self.first[i + 1] as usize);
-                    let (pi, ri) = (*at.get_unchecked(i), radius[i] + gap);
+                    let (pi, ri) = (pos[i], radius[i] + gap);
                     for k in k0..k1 {
                         let j = *self.partner.get_unchecked(k) as usize;
-                        let rs = ri + *radius.get_unchecked(j);
-                        let d2 = (pi - *pos.get_unchecked(j)).norm2();
+                        let fixed = j < self.n_static;
+                        let pj = if fixed {
+                            *self.home.get_unchecked(j)
+                        } else {
+                            *pos.get_unchecked(j)
+                        };
+                        let rs = ri + *radius.get_unchecked(j) + if fixed { margin } else { 0.0 };
+                        let d2 = (pi - pj).norm2();
                         let look = (d2 < rs * rs) | (*live.add(k) != 0);
                         *out.get_unchecked_mut(n) = (i as u32, k as u32);
                         n += usize::from(look);
@@ -256,13 +261,9 @@ impl<D: Dim> Sweep<'_, D> {
                 n
             };
             let nc = match self.near {
-                Near::Off => filter_rows(b0..b1, pos, 0.0, cand, 0),
+                Near::Off => touching_rows(self, b0..b1, cand),
                 Near::Rebuild { skin, margin } => {
-                    // Base rows from the base's rest position (it moves every step, by
-                    // at most `margin`), so that only the free grains' moves count.
-                    let e = b1.min(self.n_static);
-                    let nn = filter_rows(b0..e, self.home, skin + margin, near, 0);
-                    let nn = filter_rows(e.max(b0)..b1, pos, skin, near, nn);
+                    let nn = filter_rows(skin, margin, near);
                     near.truncate(nn);
                     touching(self, near, cand)
                 }
@@ -308,7 +309,7 @@ impl<D: Dim> Sweep<'_, D> {
                     if pf.touching {
                         *force.add(i) += pf.force;
                         *torque.add(i) += pf.torque_i;
-                        if j < b1 {
+                        if j >= b0 {
                             *force.add(j) -= pf.force;
                             *torque.add(j) += pf.torque_j;
                         } else {
@@ -327,6 +328,35 @@ impl<D: Dim> Sweep<'_, D> {
         }
         worst
     }
+}
+
+/// Keeps the pairs of rows `rows` that touch or may carry history, in `out` from index
+/// 0: their count.
+///
+/// SAFETY: the rows are rows of the sweep's list, `out` holds at least their pairs.
+#[inline(always)]
+unsafe fn touching_rows<D: Dim>(
+    s: &Sweep<'_, D>,
+    rows: std::ops::Range<usize>,
+    out: &mut [(u32, u32)],
+) -> usize {
+    let (pos, radius, live) = (s.pos, s.radius, s.live.0);
+    let mut n = 0usize;
+    for i in rows {
+        let (pi, ri) = (pos[i], radius[i]);
+        for k in s.first[i] as usize..s.first[i + 1] as usize {
+            // SAFETY: as the caller promises.
+            unsafe {
+                let j = *s.partner.get_unchecked(k) as usize;
+                let rs = ri + *radius.get_unchecked(j);
+                let d2 = (pi - *pos.get_unchecked(j)).norm2();
+                let look = (d2 < rs * rs) | (*live.add(k) != 0);
+                *out.get_unchecked_mut(n) = (i as u32, k as u32);
+                n += usize::from(look);
+            }
+        }
+    }
+    n
 }
 
 /// Keeps the pairs of `from` that touch or may carry history, in `out` from index 0:
