@@ -152,7 +152,11 @@ impl<D: Dim> NeighbourList<D> {
         if !self.valid {
             return out;
         }
+        // Only a pair flagged live can have a history (see `live`).
         for (i, j, k) in self.pairs() {
+            if self.live[k] == 0 {
+                continue;
+            }
             let u = self.history[k];
             if u.norm2() > 0.0 {
                 let (key, flip) = pair_key(grains.id[i], grains.id[j]);
@@ -484,41 +488,42 @@ impl<D: Dim> NeighbourList<D> {
             self.partner.extend_from_slice(&js);
         }
 
-        // Re-attach history by id.
-        let ids = &grains.id;
-        let (pos, radius) = (&grains.pos, &grains.radius);
-        let first = &self.first;
-        let partner = &self.partner;
-        self.history = (0..n)
-            .into_par_iter()
-            .with_min_len(1024)
-            .flat_map_iter(|i| {
-                let old = &old;
-                (first[i] as usize..first[i + 1] as usize).map(move |k| {
-                    let j = partner[k] as usize;
-                    // Only a pair in contact has a history (it is cleared when the
-                    // grains part), so the others need no search.
-                    let rs = radius[i] + radius[j];
-                    if old.is_empty() || (pos[i] - pos[j]).norm2() >= rs * rs {
-                        return D::V::zero();
-                    }
-                    let (key, flip) = pair_key(ids[i], ids[j]);
-                    match old.binary_search_by_key(&key, |h| h.key) {
-                        Ok(pos) => {
-                            let u = old[pos].u;
-                            if flip { -u } else { u }
-                        }
-                        Err(_) => D::V::zero(),
-                    }
-                })
-            })
-            .collect();
-
-        self.live = self
-            .history
-            .iter()
-            .map(|u| u8::from(u.norm2() != 0.0))
-            .collect();
+        // Re-attach the history by id: each saved contact finds its pair in the row of
+        // its higher-index grain (rows are sorted by partner). A contact whose pair is
+        // not listed any more has parted; one whose grains have just parted is cleared
+        // by the next force pass, as it would have been without the rebuild.
+        let np = self.partner.len();
+        let mut history = std::mem::take(&mut self.history);
+        history.clear();
+        history.resize(np, D::V::zero());
+        let mut live = std::mem::take(&mut self.live);
+        live.clear();
+        live.resize(np, 0);
+        if !old.is_empty() {
+            let max_id = grains.id.iter().copied().max().unwrap_or(0) as usize;
+            let mut index = vec![u32::MAX; max_id + 1];
+            for (i, &id) in grains.id.iter().enumerate() {
+                index[id as usize] = i as u32;
+            }
+            let at = |id: u64| index.get(id as usize).copied().filter(|&i| i != u32::MAX);
+            for h in &old {
+                let (Some(a), Some(b)) = (at(h.key >> 32), at(h.key & 0xffff_ffff)) else {
+                    continue;
+                };
+                let (i, j) = (a.max(b) as usize, a.min(b));
+                let row = &self.partner[self.first[i] as usize..self.first[i + 1] as usize];
+                if let Ok(r) = row.binary_search(&j) {
+                    let k = self.first[i] as usize + r;
+                    // u is kept as the lower id relative to the higher; the pair holds
+                    // it as the row's grain relative to its partner.
+                    let (_, flip) = pair_key(grains.id[i], grains.id[j as usize]);
+                    history[k] = if flip { -h.u } else { h.u };
+                    live[k] = u8::from(h.u.norm2() != 0.0);
+                }
+            }
+        }
+        self.history = history;
+        self.live = live;
         self.pos_at_build = grains.pos.clone();
         self.valid = true;
         self.builds += 1;

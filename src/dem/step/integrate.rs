@@ -90,7 +90,7 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
         w.nlist.build_positions(n).map(|p| &p[n0..])
     };
     let at_near = w.near.build_positions(n).map(|p| &p[n0..]);
-    let (moved2, near_moved2, leaving) = over_blocks(
+    let (moved2, near_moved2, leaving, lost) = over_blocks(
         nf,
         block,
         |r| {
@@ -113,9 +113,10 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
                     om[k] += t[k] * (h * ii[k]);
                 }
             }
-            let mut gone = false;
+            let (mut gone, mut lost) = (false, false);
             for p in x.iter() {
                 gone |= (D::radial2(p) > edge2) | (D::z(p) < floor);
+                lost |= !p.is_finite();
             }
             let moved_from = |at: Option<&[D::V]>| match at {
                 Some(p) => {
@@ -128,11 +129,13 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
                 }
                 None => 0.0,
             };
-            (moved_from(at_build), moved_from(at_near), gone)
+            (moved_from(at_build), moved_from(at_near), gone, lost)
         },
-        |a, b| (a.0.max(b.0), a.1.max(b.1), a.2 | b.2),
-        (0.0, 0.0, false),
+        |a, b| (a.0.max(b.0), a.1.max(b.1), a.2 | b.2, a.3 | b.3),
+        (0.0, 0.0, false, false),
     );
+    // The positions are final for the step: the final half-step adds to this.
+    w.suspect = lost;
     w.moved2 = at_build.is_some().then_some(moved2);
     w.near_moved2 = at_near.is_some().then_some(near_moved2);
     w.leaving = leaving;
@@ -141,7 +144,7 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
 
 /// v += dt/2 F/m, w += dt/2 T/I with the forces of the new positions. Flags the world
 /// as suspect when a grain ends the step non-finite or faster than the speed limit, for
-/// the checks stage to find and report it.
+/// the checks stage to find and report it (the half-step flagged non-finite positions).
 pub fn final_step<D: Dim>(w: &mut World<D>) {
     let h = 0.5 * w.dt;
     let block = w.par.grains_per_task;
@@ -155,25 +158,24 @@ pub fn final_step<D: Dim>(w: &mut World<D>) {
         Ptr(g.omega[n0..].as_mut_ptr()),
     );
     let (force, torque) = (&g.force[n0..], &g.torque[n0..]);
-    let (im, ii, pos) = (&g.inv_mass[n0..], &g.inv_inertia[n0..], &g.pos[n0..]);
-    w.suspect = over_blocks(
+    let (im, ii) = (&g.inv_mass[n0..], &g.inv_inertia[n0..]);
+    w.suspect |= over_blocks(
         nf,
         block,
         |r| {
             // SAFETY: blocks are disjoint ranges of 0..nf, within the free grains.
             let (v, om) = unsafe { (vel.slice(&r), omega.slice(&r)) };
-            let (f, t, im, ii, x) = (
+            let (f, t, im, ii) = (
                 &force[r.clone()],
                 &torque[r.clone()],
                 &im[r.clone()],
-                &ii[r.clone()],
-                &pos[r],
+                &ii[r],
             );
             let mut bad = false;
             for k in 0..v.len() {
                 v[k] += f[k] * (h * im[k]);
                 let v2 = v[k].norm2();
-                bad |= v2.is_nan() | (v2 > vmax2) | !x[k].is_finite();
+                bad |= v2.is_nan() | (v2 > vmax2);
             }
             if rotation {
                 for k in 0..v.len() {
