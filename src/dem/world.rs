@@ -239,6 +239,9 @@ pub struct World<D: Dim> {
     /// Set by the final half-step when some grain is non-finite or too fast, so the
     /// checks only search for it then.
     pub(crate) suspect: bool,
+    /// Set by the half-step, which leaves the forces at gravity and the torques at zero
+    /// once it has used them, so the force stage need not start them again.
+    pub(crate) forces_reset: bool,
     /// Set by the half-step when some free grain is past the edge or below the base,
     /// so the boundary stage only searches for them then.
     pub(crate) leaving: bool,
@@ -277,6 +280,7 @@ impl<D: Dim> World<D> {
             near_moved2: None,
             near_stale: true,
             suspect: false,
+            forces_reset: false,
             leaving: false,
         }
     }

@@ -47,6 +47,7 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
     };
     w.blocks.resize_with(nb, BlockScratch::default);
     let sweep = Sweep {
+        reset: std::mem::take(&mut w.forces_reset),
         near,
         n_static: w.grains.n_static,
         home: &w.grains.home,
@@ -172,6 +173,9 @@ const PARALLEL_BLOCKS: usize = 4;
 
 /// What every block reads, and the arrays whose own ranges it writes.
 struct Sweep<'a, D: Dim> {
+    /// The forces already stand at gravity and the torques at zero (the half-step left
+    /// them so).
+    reset: bool,
     near: Near,
     n_static: usize,
     home: &'a [D::V],
@@ -228,9 +232,11 @@ impl<D: Dim> Sweep<'_, D> {
         // their length p1 - p0; the list is built over this store (checked in
         // `compute`), so every j < n, and home is read below n_static only.
         unsafe {
-            for i in b0..b1 {
-                *force.add(i) = self.gravity * self.mass[i];
-                *torque.add(i) = D::W::zero();
+            if !self.reset {
+                for i in b0..b1 {
+                    *force.add(i) = self.gravity * self.mass[i];
+                    *torque.add(i) = D::W::zero();
+                }
             }
             // Keeps the block's pairs whose gap is below `gap` [d], or that may carry
             // history, in `out` from index 0: their count. A static partner (the base,

@@ -50,6 +50,8 @@ impl<T> Ptr<T> {
 }
 
 /// v += dt/2 F/m, x += dt v, w += dt/2 T/I; base grains to z_b(t + dt). Advances time.
+/// Leaves every grain's force at gravity and its torque at zero, the force stage's start
+/// (`World::forces_reset`).
 /// Measures the largest displacement since the neighbour list's build and since the near
 /// list's, for their checks,
 /// and flags the world when a grain has left over the edge, for the boundary stage.
@@ -62,6 +64,7 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
     let rotation = w.law.mu != 0.0;
     // No edge: nothing is ever past it.
     let (edge2, floor) = super::boundary::exits(w).unwrap_or((f64::INFINITY, f64::NEG_INFINITY));
+    let gravity = w.gravity;
     let g = &mut w.grains;
     let n0 = g.n_static;
     let t_new = w.time + dt;
@@ -72,6 +75,8 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
             g.pos[i] = g.home[i] + D::up() * zb;
             g.vel[i] = D::up() * vb;
         }
+        g.force[i] = gravity * g.mass[i];
+        g.torque[i] = D::W::zero();
     }
     let n = g.len();
     let nf = n - n0;
@@ -80,8 +85,11 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
         Ptr(g.vel[n0..].as_mut_ptr()),
         Ptr(g.omega[n0..].as_mut_ptr()),
     );
-    let (force, torque) = (&g.force[n0..], &g.torque[n0..]);
-    let (im, ii) = (&g.inv_mass[n0..], &g.inv_inertia[n0..]);
+    let (force, torque) = (
+        Ptr(g.force[n0..].as_mut_ptr()),
+        Ptr(g.torque[n0..].as_mut_ptr()),
+    );
+    let (im, ii, mass) = (&g.inv_mass[n0..], &g.inv_inertia[n0..], &g.mass[n0..]);
     // While the near positions were taken after the Verlet build, the Verlet check is
     // bounded from the near displacement alone (see `NearList::verlet_bound2`).
     let at_build = if w.near.bounds_verlet(w.nlist.builds) {
@@ -95,23 +103,32 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
         block,
         |r| {
             // SAFETY: blocks are disjoint ranges of 0..nf, within the free grains.
-            let (x, v, om) = unsafe { (pos.slice(&r), vel.slice(&r), omega.slice(&r)) };
-            let (f, t, im, ii) = (
-                &force[r.clone()],
-                &torque[r.clone()],
-                &im[r.clone()],
-                &ii[r.clone()],
-            );
+            let (x, v, om, f, t) = unsafe {
+                (
+                    pos.slice(&r),
+                    vel.slice(&r),
+                    omega.slice(&r),
+                    force.slice(&r),
+                    torque.slice(&r),
+                )
+            };
+            let (im, ii, m) = (&im[r.clone()], &ii[r.clone()], &mass[r.clone()]);
             // Separate plain loops: each vectorises over the grains, which one sweep
             // doing all of it did not (2D bench: integration 0.44 s against 0.35 s).
+            // The force, once used, is reset to gravity here, where its line is in
+            // cache, for the force stage to add the contacts to.
             for k in 0..x.len() {
                 v[k] += f[k] * (h * im[k]);
                 x[k] += v[k] * dt;
+                f[k] = gravity * m[k];
             }
             if rotation {
                 for k in 0..x.len() {
                     om[k] += t[k] * (h * ii[k]);
+                    t[k] = D::W::zero();
                 }
+            } else {
+                t.fill(D::W::zero());
             }
             let (mut gone, mut lost) = (false, false);
             for p in x.iter() {
@@ -136,6 +153,7 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
     );
     // The positions are final for the step: the final half-step adds to this.
     w.suspect = lost;
+    w.forces_reset = true;
     w.moved2 = at_build.is_some().then_some(moved2);
     w.near_moved2 = at_near.is_some().then_some(near_moved2);
     w.leaving = leaving;
