@@ -594,7 +594,7 @@ fn fidelity_expands_says_what_it_chose_and_refuses_what_it_cannot_meet() {
     assert_eq!(s.contact.k_n, 1e4);
     let note = s.fidelity_note.clone().unwrap();
     assert!(
-        note.contains("balanced") && note.contains("expected error 5.7 %"),
+        note.contains("balanced") && note.contains("expected error 8.2 %"),
         "{note}"
     );
     let again = Scene::from_yaml_str(&s.to_yaml(), "written.yaml").unwrap();
@@ -616,8 +616,10 @@ fn fidelity_expands_says_what_it_chose_and_refuses_what_it_cannot_meet() {
     let e = error_for("    fidelity: finest\n", "fidelity");
     assert!(e.contains("target error"), "{e}");
     // A target the table meets picks the cheapest setting within it.
-    let s = parse("    fidelity: \"8%\"\n").unwrap();
+    let s = parse("    fidelity: \"9%\"\n").unwrap();
     assert!(s.fidelity_note.unwrap().contains("chose `balanced`"));
+    let s = parse("    fidelity: \"8%\"\n").unwrap();
+    assert!(s.fidelity_note.unwrap().contains("chose `paper`"));
     let s = parse("    fidelity: \"70%\"\n").unwrap();
     assert_eq!(s.model, "ndt");
     assert!(s.fidelity_note.unwrap().contains("chose `fast`"));

@@ -28,7 +28,7 @@ pub struct Setting {
 }
 
 /// The table, cheapest first. Every figure is a measurement on `paper_2d.yaml`
-/// (2-vCPU Xeon VM, 2026-12-13), see the docs named in `measured`.
+/// (2-vCPU Xeon VM, 2026-12-13 and -14), see the docs named in `measured`.
 pub const SETTINGS: &[Setting] = &[
     Setting {
         name: "fast",
@@ -45,13 +45,14 @@ pub const SETTINGS: &[Setting] = &[
             ("integrator.dt_over_tcol", "0.1"),
             ("integrator.allow_large_dt", "true"),
         ],
-        error: 0.057,
-        cpu_s_per_sim_s: 12.4,
-        measured: "DEM, k_n = 1e4, dt = t_col/10: 5.7 % on the flux against t_col/50 and \
-                   5.6 % on the height profile against k_n = 1e6 (docs/tradeoff.md, 0.5 s of \
-                   vibration; single runs scatter by 4-5 % on profiles); not for fitting c \
-                   and mu: a 2 s run fits c = 0.41, mu = 0.69 against 0.085, 0.37 at \
-                   t_col/20, three times the seed scatter (use `paper`)",
+        error: 0.082,
+        cpu_s_per_sim_s: 6.0,
+        measured: "DEM, k_n = 1e4, dt = t_col/10: 8.2 % on the flux against t_col/100, two \
+                   seeds each settled at its own dt, 1 s of vibration, and 5.6 % on the height \
+                   profile against k_n = 1e6 (docs/tradeoff.md; the two seeds' references \
+                   differ by 6.2 % in repose angle); not for fitting c and mu: a 2 s run fits \
+                   c = 0.41, mu = 0.69 against 0.085, 0.37 at t_col/20, three times the seed \
+                   scatter (use `paper`)",
     },
     Setting {
         name: "paper",
@@ -60,12 +61,13 @@ pub const SETTINGS: &[Setting] = &[
             ("contact.k_n", "10000"),
             ("integrator.dt_over_tcol", "0.05"),
         ],
-        error: 0.078,
-        cpu_s_per_sim_s: 22.5,
-        measured: "DEM as the paper, k_n = 1e4, dt = t_col/20: 5.6 % on the height profile \
-                   against k_n = 1e6 and 7.8 % on the flux against t_col/100 \
-                   (docs/tradeoff.md, 0.5 s of vibration; single runs scatter by 4-5 % on \
-                   profiles, up to 9 % on the flux)",
+        error: 0.070,
+        cpu_s_per_sim_s: 10.5,
+        measured: "DEM as the paper, k_n = 1e4, dt = t_col/20: 7.0 % on the repose angle and \
+                   at most 4.8 % on the profiles and the flux against t_col/100, two seeds \
+                   each settled at its own dt, 1 s of vibration, and 5.6 % on the height \
+                   profile against k_n = 1e6 (docs/tradeoff.md; the two seeds' references \
+                   differ by 6.2 % in repose angle)",
     },
 ];
 
