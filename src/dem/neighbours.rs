@@ -556,6 +556,8 @@ pub struct NearList<D: Dim> {
     /// Largest displacement of a free grain between the Verlet build and the near
     /// build [d] (`None`: not known).
     drift: Option<f64>,
+    /// The thin skin the pairs were taken with [d] (a changed `skin` makes them stale).
+    skin_at_build: f64,
 }
 
 impl<D: Dim> NearList<D> {
@@ -567,6 +569,7 @@ impl<D: Dim> NearList<D> {
             stamp: None,
             builds: 0,
             drift: None,
+            skin_at_build: 0.0,
         }
     }
 
@@ -582,7 +585,10 @@ impl<D: Dim> NearList<D> {
     /// [`Self::build_positions`]; `None` when it was not measured).
     pub fn current(&self, stamp: (u64, u64, usize, usize), moved2: Option<f64>) -> bool {
         let lim = 0.5 * self.skin;
-        self.skin > 0.0 && self.stamp == Some(stamp) && moved2.is_some_and(|m| m <= lim * lim)
+        self.skin > 0.0
+            && self.skin == self.skin_at_build
+            && self.stamp == Some(stamp)
+            && moved2.is_some_and(|m| m <= lim * lim)
     }
 
     /// Records a near build from `grains` under `stamp`.
@@ -595,6 +601,7 @@ impl<D: Dim> NearList<D> {
     ) {
         self.pos_at_build.clone_from(&grains.pos);
         self.stamp = Some(stamp);
+        self.skin_at_build = self.skin;
         self.builds += 1;
         let n0 = grains.n_static;
         self.drift = verlet.map(|at| {

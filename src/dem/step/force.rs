@@ -1,11 +1,13 @@
 //! Stage 3: contact forces, in fixed blocks of consecutive grains run in parallel.
 //!
 //! The store is in spatial order ([`crate::dem::layout`]), so a block of consecutive
-//! grains is a compact region and most of its pairs lie inside it. Each block sweeps the
-//! pairs of its grains' rows twice: a branch-free filter for those that touch or still
-//! carry history, then the contact law on those, adding each force to both grains when
-//! both are in the block; the share of a partner in an earlier block (partners are
-//! lower) is kept aside, and added afterwards, block by block in pair order. A block writes only its own grains,
+//! grains is a compact region and most of its pairs lie inside it. Each block sweeps
+//! its near pairs (those of its rows within the near list's thin skin,
+//! [`crate::dem::neighbours::NearList`], taken afresh from the rows when stale) twice: a
+//! branch-free filter for those that touch or still carry history, then the contact law
+//! on those in batches, adding each force to both grains when both are in the block;
+//! the share of a partner in an earlier block (partners are lower) is kept aside, and
+//! added afterwards, block by block in pair order. A block writes only its own grains,
 //! pairs, candidates and aside list: no atomics, no locks, no per-pair force scratch.
 //! The blocks are fixed by the store (`World::force_block` grains each), not by the
 //! threads, so the sums are the same for any number of threads.
