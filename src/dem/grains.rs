@@ -154,16 +154,7 @@ impl<D: Dim> Grains<D> {
         let Some(from) = remove.iter().position(|&r| r) else {
             return 0;
         };
-        compact(&mut self.id, remove, from);
-        compact(&mut self.pos, remove, from);
-        compact(&mut self.vel, remove, from);
-        compact(&mut self.omega, remove, from);
-        compact(&mut self.force, remove, from);
-        compact(&mut self.torque, remove, from);
-        compact(&mut self.radius, remove, from);
-        compact(&mut self.mass, remove, from);
-        compact(&mut self.inv_mass, remove, from);
-        compact(&mut self.inv_inertia, remove, from);
+        per_grain_field!(self, compact(remove, from));
         self.layout += 1;
         before - self.len()
     }
@@ -181,16 +172,7 @@ impl<D: Dim> Grains<D> {
             let moved: Vec<T> = order.iter().map(|&i| v[i as usize]).collect();
             v[n0..].copy_from_slice(&moved);
         }
-        gather(&mut self.id, n0, order);
-        gather(&mut self.pos, n0, order);
-        gather(&mut self.vel, n0, order);
-        gather(&mut self.omega, n0, order);
-        gather(&mut self.force, n0, order);
-        gather(&mut self.torque, n0, order);
-        gather(&mut self.radius, n0, order);
-        gather(&mut self.mass, n0, order);
-        gather(&mut self.inv_mass, n0, order);
-        gather(&mut self.inv_inertia, n0, order);
+        per_grain_field!(self, gather(n0, order));
         self.layout += 1;
     }
 
@@ -223,6 +205,32 @@ impl<D: Dim> Grains<D> {
 }
 
 /// Keeps the elements whose `remove` flag is false, in order.
+/// Calls `f(&mut field, args..)` on every per-grain array of the store (static and free
+/// grains), so that removal and re-ordering cannot miss one.
+macro_rules! per_grain_field {
+    ($g:expr, $f:ident($($arg:expr),*)) => {
+        $f(&mut $g.id, $($arg),*);
+        $f(&mut $g.pos, $($arg),*);
+        $f(&mut $g.vel, $($arg),*);
+        $f(&mut $g.omega, $($arg),*);
+        $f(&mut $g.force, $($arg),*);
+        $f(&mut $g.torque, $($arg),*);
+        $f(&mut $g.radius, $($arg),*);
+        $f(&mut $g.mass, $($arg),*);
+        $f(&mut $g.inv_mass, $($arg),*);
+        $f(&mut $g.inv_inertia, $($arg),*);
+    };
+}
+use per_grain_field;
+
+/// Drops the elements flagged in `remove` (indexed like `v`), keeping the order; only
+/// the tail from the first flagged one moves.
+pub(crate) fn compact_flagged<T: Copy>(v: &mut Vec<T>, remove: &[bool]) {
+    if let Some(from) = remove.iter().position(|&r| r) {
+        compact(v, remove, from);
+    }
+}
+
 /// Drops the elements flagged in `remove`, none of which is before `from`: only the tail
 /// moves (a grain leaving the disk sits anywhere in the spatial order).
 fn compact<T: Copy>(v: &mut Vec<T>, remove: &[bool], from: usize) {

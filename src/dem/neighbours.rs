@@ -58,8 +58,8 @@ pub struct NeighbourList<D: Dim> {
     /// Reused scratch of the removal: new index of each grain, and of each pair.
     scratch_index: Vec<u32>,
     scratch_pair: Vec<u32>,
-    /// Of the last removal: the first row and the first pair that moved.
-    removal_from: (usize, usize),
+    /// Of the last removal: the first row that moved (the first removed grain).
+    removal_from: usize,
 }
 
 /// Where a removal moved the grains and pairs (see [`NeighbourList::remove_flagged`]).
@@ -115,7 +115,7 @@ impl<D: Dim> NeighbourList<D> {
             builds: 0,
             scratch_index: Vec::new(),
             scratch_pair: Vec::new(),
-            removal_from: (0, 0),
+            removal_from: 0,
         }
     }
 
@@ -288,15 +288,12 @@ impl<D: Dim> NeighbourList<D> {
         // Every pair of a removed grain is in its row or a later one (partners are
         // lower), and rows before the first removed grain keep their partners.
         let r0 = remove.iter().position(|&r| r).unwrap_or(n);
-        let (row_drop, p_drop) = (r0, self.first[r0] as usize);
+        let p0 = self.first[r0] as usize;
         let mut pair_index = std::mem::take(&mut self.scratch_pair);
         pair_index.resize(self.partner.len(), u32::MAX);
-        pair_index.truncate(self.partner.len());
-        pair_index[p_drop..].fill(u32::MAX);
-        let mut w = p_drop;
-        let mut row = row_drop;
-        let mut k0 = p_drop;
-        for i in row_drop..n {
+        pair_index[p0..].fill(u32::MAX);
+        let (mut w, mut row, mut k0) = (p0, r0, p0);
+        for i in r0..n {
             let k1 = self.first[i + 1] as usize;
             if !remove[i] {
                 for (k, slot) in pair_index.iter_mut().enumerate().take(k1).skip(k0) {
@@ -323,17 +320,18 @@ impl<D: Dim> NeighbourList<D> {
         self.pos_at_build.truncate(row);
         self.scratch_index = new_index;
         self.scratch_pair = pair_index;
-        self.removal_from = (row_drop, p_drop);
+        self.removal_from = r0;
         true
     }
 
     /// After a compacting [`Self::remove_flagged`], where each grain and pair went.
     pub fn removal_maps(&self) -> RemovalMaps<'_> {
+        // The rows before the first removed grain, and so their pairs, did not move.
         RemovalMaps {
             grain: &self.scratch_index,
             pair: &self.scratch_pair,
-            first_row: self.removal_from.0,
-            first_pair: self.removal_from.1,
+            first_row: self.removal_from,
+            first_pair: self.first[self.removal_from] as usize,
         }
     }
 
@@ -530,6 +528,20 @@ impl<D: Dim> NeighbourList<D> {
     }
 }
 
+/// What near pairs were taken from besides positions: (Verlet builds, store layout,
+/// grains, force block).
+pub type NearStamp = (u64, u64, usize, usize);
+
+/// Largest squared distance [d^2] between the free grains (from `n0` on) of `pos` and
+/// of `at`.
+fn max_moved2<V: Quantity>(pos: &[V], at: &[V], n0: usize) -> f64 {
+    pos[n0..]
+        .iter()
+        .zip(&at[n0..])
+        .map(|(p, q)| (*p - *q).norm2())
+        .fold(0.0, f64::max)
+}
+
 /// The pairs of the Verlet list closer than a second, thinner skin: the force stage
 /// looks only at these, and goes back to the whole list only when a grain has moved
 /// more than half of it.
@@ -548,9 +560,8 @@ pub struct NearList<D: Dim> {
     /// Positions of the free grains at the last near build (the base's rows use its
     /// rest position and the drive's reach, as the Verlet list does).
     pos_at_build: Vec<D::V>,
-    /// What the near pairs were taken from: (Verlet builds, store layout, grains, force
-    /// block). Any change of these makes them stale.
-    stamp: Option<(u64, u64, usize, usize)>,
+    /// What the near pairs were taken from; any change makes them stale.
+    stamp: Option<NearStamp>,
     /// Number of near builds so far.
     pub builds: u64,
     /// Largest displacement of a free grain between the Verlet build and the near
@@ -583,7 +594,7 @@ impl<D: Dim> NearList<D> {
     /// Whether the near pairs taken under `stamp` are still good: same list and store,
     /// and no free grain moved more than skin/2 since (`moved2` [d^2], measured against
     /// [`Self::build_positions`]; `None` when it was not measured).
-    pub fn current(&self, stamp: (u64, u64, usize, usize), moved2: Option<f64>) -> bool {
+    pub fn current(&self, stamp: NearStamp, moved2: Option<f64>) -> bool {
         let lim = 0.5 * self.skin;
         self.skin > 0.0
             && self.skin == self.skin_at_build
@@ -593,25 +604,12 @@ impl<D: Dim> NearList<D> {
 
     /// Records a near build from `grains` under `stamp`.
     /// `verlet`: the Verlet list's build positions, when they match the store.
-    pub fn built(
-        &mut self,
-        grains: &Grains<D>,
-        stamp: (u64, u64, usize, usize),
-        verlet: Option<&[D::V]>,
-    ) {
+    pub fn built(&mut self, grains: &Grains<D>, stamp: NearStamp, verlet: Option<&[D::V]>) {
         self.pos_at_build.clone_from(&grains.pos);
         self.stamp = Some(stamp);
         self.skin_at_build = self.skin;
         self.builds += 1;
-        let n0 = grains.n_static;
-        self.drift = verlet.map(|at| {
-            grains.pos[n0..]
-                .iter()
-                .zip(&at[n0..])
-                .map(|(p, q)| (*p - *q).norm2())
-                .fold(0.0, f64::max)
-                .sqrt()
-        });
+        self.drift = verlet.map(|at| max_moved2(&grains.pos, at, grains.n_static).sqrt());
     }
 
     /// A bound on the largest displacement of a free grain since the Verlet build
@@ -626,27 +624,19 @@ impl<D: Dim> NearList<D> {
     /// Whether [`Self::verlet_bound2`] will give a bound for the Verlet build
     /// `verlet_builds`.
     pub fn bounds_verlet(&self, verlet_builds: u64) -> bool {
-        self.skin > 0.0 && self.drift.is_some() && self.stamp.is_some_and(|s| s.0 == verlet_builds)
+        self.skin > 0.0 && self.verlet_bound2(verlet_builds, 0.0).is_some()
     }
 
     /// Follows a removal of the grains flagged in `remove` when the near pairs were
     /// current under the old store: the build positions are compacted as the store is,
     /// and the pairs (re-indexed by the caller) are current under `stamp`.
-    pub fn after_removal(&mut self, remove: &[bool], stamp: (u64, u64, usize, usize)) {
-        let from = remove.iter().position(|&r| r).unwrap_or(remove.len());
-        let mut row = from;
-        for (i, &r) in remove.iter().enumerate().skip(from) {
-            if !r {
-                self.pos_at_build[row] = self.pos_at_build[i];
-                row += 1;
-            }
-        }
-        self.pos_at_build.truncate(row);
+    pub fn after_removal(&mut self, remove: &[bool], stamp: NearStamp) {
+        super::grains::compact_flagged(&mut self.pos_at_build, remove);
         self.stamp = Some(stamp);
     }
 
     /// The stamp the near pairs were last taken under.
-    pub fn stamp(&self) -> Option<(u64, u64, usize, usize)> {
+    pub fn stamp(&self) -> Option<NearStamp> {
         self.stamp
     }
 
@@ -654,13 +644,6 @@ impl<D: Dim> NearList<D> {
     /// when the store still has its size.
     pub fn max_displacement2(&self, grains: &Grains<D>) -> Option<f64> {
         let at = self.build_positions(grains.len())?;
-        let n0 = grains.n_static;
-        Some(
-            grains.pos[n0..]
-                .iter()
-                .zip(&at[n0..])
-                .map(|(p, q)| (*p - *q).norm2())
-                .fold(0.0, f64::max),
-        )
+        Some(max_moved2(&grains.pos, at, grains.n_static))
     }
 }

@@ -164,8 +164,8 @@ enum Near {
     /// The block's near pairs, still current.
     Use,
     /// Every pair, keeping those within `skin` [d] as the new near pairs (`margin` [d]:
-    /// the drive's reach, added for the base's rows, which are measured from its rest
-    /// position).
+    /// the drive's reach, added for static partners, which are measured from their rest
+    /// positions).
     Rebuild { skin: f64, margin: f64 },
 }
 
@@ -240,38 +240,11 @@ impl<D: Dim> Sweep<'_, D> {
                     *torque.add(i) = D::W::zero();
                 }
             }
-            // Keeps the block's pairs whose gap is below `gap` [d], or that may carry
-            // history, in `out` from index 0: their count. A static partner (the base,
-            // which moves every step by at most `margin` [d]) is measured from its rest
-            // position with `margin` added, so that only the free grains' moves count.
-            // The grain is kept with the pair: finding it again from the pair is a
-            // data-dependent loop (2D bench: forces 1.72 s against 1.22 s).
-            let filter_rows = |gap: f64, margin: f64, out: &mut [(u32, u32)]| {
-                let mut n = 0usize;
-                for i in b0..b1 {
-                    let (k0, k1) = (self.first[i] as usize, self.first[i + 1] as usize);
-                    let (pi, ri) = (pos[i], radius[i] + gap);
-                    for k in k0..k1 {
-                        let j = *self.partner.get_unchecked(k) as usize;
-                        let fixed = j < self.n_static;
-                        let pj = if fixed {
-                            *self.home.get_unchecked(j)
-                        } else {
-                            *pos.get_unchecked(j)
-                        };
-                        let rs = ri + *radius.get_unchecked(j) + if fixed { margin } else { 0.0 };
-                        let d2 = (pi - pj).norm2();
-                        let look = (d2 < rs * rs) | (*live.add(k) != 0);
-                        *out.get_unchecked_mut(n) = (i as u32, k as u32);
-                        n += usize::from(look);
-                    }
-                }
-                n
-            };
             let nc = match self.near {
-                Near::Off => touching_rows(self, b0..b1, cand),
+                // The whole list as it stands: static partners where they are.
+                Near::Off => filter_rows(self, b0..b1, 0.0, 0.0, pos, cand),
                 Near::Rebuild { skin, margin } => {
-                    let nn = filter_rows(skin, margin, near);
+                    let nn = filter_rows(self, b0..b1, skin, margin, self.home, near);
                     near.truncate(nn);
                     touching(self, near, cand)
                 }
@@ -293,10 +266,12 @@ impl<D: Dim> Sweep<'_, D> {
                 }
                 let mut input = [PairIn::<D>::apart(); LANES];
                 let mut u = [D::V::zero(); LANES];
+                let mut js = [0usize; LANES];
                 for (l, &(i, k)) in batch.iter().enumerate() {
                     let (i, k) = (i as usize, k as usize);
                     let j = *self.partner.get_unchecked(k) as usize;
                     debug_assert!(j < self.n);
+                    js[l] = j;
                     input[l] = PairIn {
                         dx: pos[i] - *pos.get_unchecked(j),
                         dv: vel[i] - *vel.get_unchecked(j),
@@ -309,8 +284,7 @@ impl<D: Dim> Sweep<'_, D> {
                 }
                 let out = evaluate_lanes::<D, LANES>(&self.law, &input, &mut u, self.dt);
                 for (l, &(i, k)) in batch.iter().enumerate() {
-                    let (i, k) = (i as usize, k as usize);
-                    let j = *self.partner.get_unchecked(k) as usize;
+                    let (i, k, j) = (i as usize, k as usize, js[l]);
                     let pf: &PairForce<D> = &out[l];
                     *history.add(k) = u[l];
                     *live.add(k) = u8::from(pf.touching);
@@ -338,26 +312,41 @@ impl<D: Dim> Sweep<'_, D> {
     }
 }
 
-/// Keeps the pairs of rows `rows` that touch or may carry history, in `out` from index
-/// 0: their count.
+/// Keeps the pairs of rows `rows` whose gap is below `gap` [d], or that may carry
+/// history, in `out` from index 0: their count. A static partner is measured from
+/// `statics` with `margin` [d] added: from the base's rest position with the drive's
+/// reach when taking the near pairs (the base moves every step, by at most its reach, so
+/// that only the free grains' moves then count), from where it is otherwise. The grain
+/// is kept with the pair: finding it again from the pair is a data-dependent loop (2D
+/// bench: forces 1.72 s against 1.22 s).
 ///
-/// SAFETY: the rows are rows of the sweep's list, `out` holds at least their pairs.
+/// SAFETY: the rows are rows of the sweep's list, `out` holds at least their pairs,
+/// `statics` at least the static grains.
 #[inline(always)]
-unsafe fn touching_rows<D: Dim>(
+unsafe fn filter_rows<D: Dim>(
     s: &Sweep<'_, D>,
     rows: std::ops::Range<usize>,
+    gap: f64,
+    margin: f64,
+    statics: &[D::V],
     out: &mut [(u32, u32)],
 ) -> usize {
     let (pos, radius, live) = (s.pos, s.radius, s.live.0);
     let mut n = 0usize;
     for i in rows {
-        let (pi, ri) = (pos[i], radius[i]);
+        let (pi, ri) = (pos[i], radius[i] + gap);
         for k in s.first[i] as usize..s.first[i + 1] as usize {
             // SAFETY: as the caller promises.
             unsafe {
                 let j = *s.partner.get_unchecked(k) as usize;
-                let rs = ri + *radius.get_unchecked(j);
-                let d2 = (pi - *pos.get_unchecked(j)).norm2();
+                let fixed = j < s.n_static;
+                let pj = if fixed {
+                    *statics.get_unchecked(j)
+                } else {
+                    *pos.get_unchecked(j)
+                };
+                let rs = ri + *radius.get_unchecked(j) + if fixed { margin } else { 0.0 };
+                let d2 = (pi - pj).norm2();
                 let look = (d2 < rs * rs) | (*live.add(k) != 0);
                 *out.get_unchecked_mut(n) = (i as u32, k as u32);
                 n += usize::from(look);

@@ -6,6 +6,7 @@
 
 use crate::dem::dim::Dim;
 use crate::dem::layout;
+use crate::dem::neighbours::NearStamp;
 use crate::dem::world::World;
 
 /// Checks displacements (those the half-step measured, when it could) and rebuilds the
@@ -33,7 +34,7 @@ pub fn update<D: Dim>(w: &mut World<D>, sort: bool) {
 }
 
 /// What the near pairs depend on besides positions (see [`crate::dem::neighbours::NearList`]).
-pub(crate) fn near_stamp<D: Dim>(w: &World<D>) -> (u64, u64, usize, usize) {
+pub(crate) fn near_stamp<D: Dim>(w: &World<D>) -> NearStamp {
     (
         w.nlist.builds,
         w.grains.layout,
