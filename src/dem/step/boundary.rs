@@ -16,10 +16,17 @@ pub(crate) fn exits<D: Dim>(w: &World<D>) -> Option<(f64, f64)> {
         .map(|edge| (edge * edge, -1.0 - w.drive.reach() - 1.0))
 }
 
+/// Whether a free grain at `p` has left, for the edge and floor of [`exits`]. Without
+/// branches: the half-step folds it over every grain.
+#[inline(always)]
+pub(crate) fn past<D: Dim>(p: &D::V, (edge2, floor): (f64, f64)) -> bool {
+    (D::radial2(p) > edge2) | (D::z(p) < floor)
+}
+
 /// Removes the grains past the edge, which the half-step flagged it saw. The neighbour
 /// list and the near pairs drop theirs and stay valid (no rebuild for a removal).
 pub fn apply<D: Dim>(w: &mut World<D>) {
-    let Some((edge2, floor)) = exits(w) else {
+    let Some(limits) = exits(w) else {
         return;
     };
     if !std::mem::take(&mut w.leaving) {
@@ -27,7 +34,7 @@ pub fn apply<D: Dim>(w: &mut World<D>) {
     }
     let g = &w.grains;
     let n0 = g.n_static;
-    let gone = |p: &D::V| D::radial2(p) > edge2 || D::z(p) < floor;
+    let gone = |p: &D::V| past::<D>(p, limits);
     let flags: Vec<bool> = (0..g.len()).map(|i| i >= n0 && gone(&g.pos[i])).collect();
     for (i, &f) in flags.iter().enumerate() {
         if f {

@@ -63,7 +63,7 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
     // as it is and is not integrated.
     let rotation = w.law.mu != 0.0;
     // No edge: nothing is ever past it.
-    let (edge2, floor) = super::boundary::exits(w).unwrap_or((f64::INFINITY, f64::NEG_INFINITY));
+    let limits = super::boundary::exits(w).unwrap_or((f64::INFINITY, f64::NEG_INFINITY));
     let gravity = w.gravity;
     let g = &mut w.grains;
     let n0 = g.n_static;
@@ -132,7 +132,7 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
             }
             let (mut gone, mut lost) = (false, false);
             for p in x.iter() {
-                gone |= (D::radial2(p) > edge2) | (D::z(p) < floor);
+                gone |= super::boundary::past::<D>(p, limits);
                 lost |= !p.is_finite();
             }
             let moved_from = |at: Option<&[D::V]>| match at {
