@@ -117,7 +117,8 @@ fn grain_falling_below_the_3d_base_is_removed() {
     assert_eq!(w.removed[0].0, 1000);
 }
 
-/// 1 and 2 threads give the same state to the last bit (no order-dependent sums).
+/// 1, 2 and 3 threads give the same state to the last bit (no order-dependent sums, and
+/// no dependence on which thread of the team ran which block).
 #[test]
 fn thread_count_does_not_change_results() {
     fn run<D: Dim>(threads: usize) -> World<D> {
@@ -140,23 +141,20 @@ fn thread_count_does_not_change_results() {
             w
         })
     }
-    let (a, b) = (run::<Dim3>(1), run::<Dim3>(2));
-    assert_eq!(a.grains.id, b.grains.id);
-    assert!(a.grains.pos.iter().zip(&b.grains.pos).all(|(p, q)| p == q));
-    assert!(
-        a.grains
-            .omega
-            .iter()
-            .zip(&b.grains.omega)
-            .all(|(p, q)| p == q)
-    );
-    assert!(
-        a.nlist
-            .history
-            .iter()
-            .zip(&b.nlist.history)
-            .all(|(p, q)| p == q)
-    );
+    let a = run::<Dim3>(1);
+    for threads in [2, 3] {
+        let b = run::<Dim3>(threads);
+        assert_eq!(a.grains.id, b.grains.id, "{threads} threads");
+        let same = |x: &[_], y: &[_]| x.iter().zip(y).all(|(p, q)| p == q);
+        assert!(same(&a.grains.pos, &b.grains.pos), "{threads} threads");
+        assert!(same(&a.grains.vel, &b.grains.vel), "{threads} threads");
+        assert!(same(&a.grains.omega, &b.grains.omega), "{threads} threads");
+        assert!(
+            same(&a.nlist.history, &b.nlist.history),
+            "{threads} threads"
+        );
+        assert_eq!(a.energy_input.to_bits(), b.energy_input.to_bits());
+    }
     let moved: f64 = a.grains.vel.iter().map(|v| v.norm2()).sum();
     assert!(moved > 0.0);
 }

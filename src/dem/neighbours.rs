@@ -14,7 +14,6 @@
 
 use super::dim::{Dim, Quantity};
 use super::grains::Grains;
-use rayon::prelude::*;
 
 /// Grains per parallel task when building; fixed so the output order is deterministic.
 const BUILD_CHUNK: usize = 512;
@@ -60,6 +59,9 @@ pub struct NeighbourList<D: Dim> {
     scratch_pair: Vec<u32>,
     /// Of the last removal: the first row that moved (the first removed grain).
     removal_from: usize,
+    /// The list before the last build (rows, partners, history, live flags), kept for
+    /// re-attaching the history row by row and reused as the next build's storage.
+    prev: (Vec<u32>, Vec<u32>, Vec<D::V>, Vec<u8>),
 }
 
 /// Where a removal moved the grains and pairs (see [`NeighbourList::remove_flagged`]).
@@ -76,7 +78,11 @@ impl RemovalMaps<'_> {
     /// The new index of old grain `i` (`u32::MAX`: removed).
     #[inline]
     pub fn grain(&self, i: u32) -> u32 {
-        self.grain[i as usize]
+        if (i as usize) < self.first_row {
+            i
+        } else {
+            self.grain[i as usize]
+        }
     }
 
     /// The new index of old pair `k` (`u32::MAX`: removed).
@@ -116,6 +122,7 @@ impl<D: Dim> NeighbourList<D> {
             scratch_index: Vec::new(),
             scratch_pair: Vec::new(),
             removal_from: 0,
+            prev: Default::default(),
         }
     }
 
@@ -189,13 +196,20 @@ impl<D: Dim> NeighbourList<D> {
 
     /// Largest squared displacement of a free grain since the last build [d^2].
     fn max_displacement2(&self, grains: &Grains<D>, per_task: usize) -> f64 {
-        let n0 = grains.n_static;
-        grains.pos[n0..]
-            .par_iter()
-            .zip(self.pos_at_build[n0..].par_iter())
-            .with_min_len(per_task)
-            .map(|(p, q)| (*p - *q).norm2())
-            .reduce(|| 0.0, f64::max)
+        let (n0, n) = (grains.n_static, grains.len());
+        let per_task = per_task.max(1);
+        super::team::fold_blocks(
+            (n - n0).div_ceil(per_task),
+            |b| {
+                let r = n0 + b * per_task..(n0 + (b + 1) * per_task).min(n);
+                grains.pos[r.clone()]
+                    .iter()
+                    .zip(&self.pos_at_build[r])
+                    .fold(0.0f64, |m, (p, q)| m.max((*p - *q).norm2()))
+            },
+            0.0,
+            f64::max,
+        )
     }
 
     /// Rebuilds when the list is invalid or a grain moved more than skin/2. Returns true
@@ -275,19 +289,20 @@ impl<D: Dim> NeighbourList<D> {
         // allocated (a removal happens every few steps in 3D; fresh arrays of the list's
         // size would cost page faults each time). Only the rows from the first removed
         // grain on move; those before keep their place, partners and history.
+        // Every pair of a removed grain is in its row or a later one (partners are
+        // lower), and rows before the first removed grain keep their partners. Grains
+        // before it keep their index too; only the later ones are mapped.
+        let r0 = remove.iter().position(|&r| r).unwrap_or(n);
         let mut new_index = std::mem::take(&mut self.scratch_index);
         new_index.clear();
         new_index.resize(n, u32::MAX);
-        let mut kept = 0u32;
-        for (i, &r) in remove.iter().enumerate() {
+        let mut kept = r0 as u32;
+        for (i, &r) in remove.iter().enumerate().skip(r0) {
             if !r {
                 new_index[i] = kept;
                 kept += 1;
             }
         }
-        // Every pair of a removed grain is in its row or a later one (partners are
-        // lower), and rows before the first removed grain keep their partners.
-        let r0 = remove.iter().position(|&r| r).unwrap_or(n);
         let p0 = self.first[r0] as usize;
         let mut pair_index = std::mem::take(&mut self.scratch_pair);
         pair_index.resize(self.partner.len(), u32::MAX);
@@ -301,7 +316,7 @@ impl<D: Dim> NeighbourList<D> {
                     // The map is increasing, so each row stays sorted by partner.
                     if !remove[j] {
                         *slot = w as u32;
-                        self.partner[w] = new_index[j];
+                        self.partner[w] = if j < r0 { j as u32 } else { new_index[j] };
                         self.history[w] = self.history[k];
                         self.live[w] = self.live[k];
                         w += 1;
@@ -335,11 +350,64 @@ impl<D: Dim> NeighbourList<D> {
         }
     }
 
+    /// Copies the history of the old list's rows (`prev`, over the same grains) into
+    /// the new list's `history` and `live` (zeroed): a contact keeps its history where
+    /// its pair is still listed. Both rows are sorted by partner, so each row is one
+    /// merge; rows are taken in chunks over the team.
+    fn reattach_rows(&self, history: &mut [D::V], live: &mut [u8]) {
+        let (pf, pp, ph, pl) = (&self.prev.0, &self.prev.1, &self.prev.2, &self.prev.3);
+        let (first, partner) = (&self.first, &self.partner);
+        let n = first.len() - 1;
+        debug_assert_eq!(pf.len(), n + 1);
+        let (hist, liv) = (
+            super::team::Disjoint::new(history),
+            super::team::Disjoint::new(live),
+        );
+        super::team::for_blocks(n.div_ceil(BUILD_CHUNK), |c| {
+            for i in c * BUILD_CHUNK..((c + 1) * BUILD_CHUNK).min(n) {
+                let (b1, mut kb) = (first[i + 1] as usize, first[i] as usize);
+                for ka in pf[i] as usize..pf[i + 1] as usize {
+                    // Only a pair flagged live can have a history (see `live`).
+                    if pl[ka] == 0 || ph[ka].norm2() == 0.0 {
+                        continue;
+                    }
+                    let j = pp[ka];
+                    while kb < b1 && partner[kb] < j {
+                        kb += 1;
+                    }
+                    if kb < b1 && partner[kb] == j {
+                        // SAFETY: kb is a pair of row i, which only this chunk writes,
+                        // and within the arrays (np long).
+                        unsafe {
+                            *hist.at(kb) = ph[ka];
+                            *liv.at(kb) = 1;
+                        }
+                    }
+                }
+            }
+        });
+    }
+
     /// Builds the list from scratch, re-attaching the contact history by id.
     pub fn build(&mut self, grains: &Grains<D>) {
-        let old = self.extract_history(grains);
-        self.pending = None;
         let n = grains.len();
+        // On the same store (a rebuild for displacement) the grains kept their indices:
+        // the old list's rows are re-attached to the new ones directly. Otherwise the
+        // history goes by id.
+        let same_store = self.valid
+            && self.pending.is_none()
+            && self.first.len() == n + 1
+            && self.pos_at_build.len() == n;
+        let old = if same_store {
+            Vec::new()
+        } else {
+            self.extract_history(grains)
+        };
+        std::mem::swap(&mut self.first, &mut self.prev.0);
+        std::mem::swap(&mut self.partner, &mut self.prev.1);
+        std::mem::swap(&mut self.history, &mut self.prev.2);
+        std::mem::swap(&mut self.live, &mut self.prev.3);
+        self.pending = None;
         let n_static = grains.n_static;
         let rmax = grains.max_radius();
         let reach = 2.0 * rmax + self.skin + self.base_margin;
@@ -348,16 +416,33 @@ impl<D: Dim> NeighbourList<D> {
         // Bounding box and cell grid. The grid is capped in size so that a few grains
         // flying far away cannot make it huge: they land in clamped edge cells, which is
         // still correct since every candidate is distance-checked.
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for i in 0..n {
-            let p = Self::search_pos(grains, i);
-            for k in 0..D::D {
-                let c = D::comp(&p, k);
-                lo[k] = lo[k].min(c);
-                hi[k] = hi[k].max(c);
-            }
-        }
+        // (The passes over the grains below run in chunks over the team: on one thread
+        // they took about a fifth of a rebuild, a share two threads could not split.)
+        let chunks = n.div_ceil(BUILD_CHUNK);
+        let rows = |c: usize| c * BUILD_CHUNK..((c + 1) * BUILD_CHUNK).min(n);
+        let (lo, hi) = super::team::fold_blocks(
+            chunks,
+            |c| {
+                let mut lo = [f64::INFINITY; 3];
+                let mut hi = [f64::NEG_INFINITY; 3];
+                for i in rows(c) {
+                    let p = Self::search_pos(grains, i);
+                    for k in 0..D::D {
+                        let c = D::comp(&p, k);
+                        lo[k] = lo[k].min(c);
+                        hi[k] = hi[k].max(c);
+                    }
+                }
+                (lo, hi)
+            },
+            ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]),
+            |(lo, hi), (l, h)| {
+                (
+                    std::array::from_fn(|k| lo[k].min(l[k])),
+                    std::array::from_fn(|k| hi[k].max(h[k])),
+                )
+            },
+        );
         let mut dims = [1usize; 3];
         let mut cell_size = [cell; 3];
         let max_cells = (4 * n).max(64);
@@ -391,9 +476,12 @@ impl<D: Dim> NeighbourList<D> {
         let flat = |c: [usize; 3]| c[0] + dims[0] * (c[1] + dims[1] * c[2]);
 
         // Counting sort of grain indices by cell (indices stay increasing in a cell).
-        let cells: Vec<usize> = (0..n)
-            .map(|i| flat(cell_of(&Self::search_pos(grains, i))))
-            .collect();
+        let mut cells = vec![0usize; n];
+        super::team::for_chunks_mut(&mut cells, BUILD_CHUNK, |c, out| {
+            for (o, i) in out.iter_mut().zip(rows(c)) {
+                *o = flat(cell_of(&Self::search_pos(grains, i)));
+            }
+        });
         let mut cell_start = vec![0u32; ncell + 1];
         for &c in &cells {
             cell_start[c + 1] += 1;
@@ -418,86 +506,107 @@ impl<D: Dim> NeighbourList<D> {
             radius[j] + if driven { margin } else { 0.0 }
         };
         // Cell-ordered copies, so that a cell's grains are read from consecutive memory.
-        let cell_pos: Vec<D::V> = cell_items
-            .iter()
-            .map(|&j| Self::search_pos(grains, j as usize))
-            .collect();
-        let cell_ext: Vec<f64> = cell_items.iter().map(|&j| ext(j as usize)).collect();
-        let chunks: Vec<(Vec<u32>, Vec<u32>)> = (0..n)
-            .into_par_iter()
-            .step_by(BUILD_CHUNK)
-            .map(|start| {
-                let end = (start + BUILD_CHUNK).min(n);
-                let mut counts = Vec::with_capacity(end - start);
-                let mut js = Vec::new();
-                let mut scratch: Vec<u32> = Vec::new();
-                for i in start..end {
-                    let pi = Self::search_pos(grains, i);
-                    let ci = cell_of(&pi);
-                    let i_static = i < n_static;
-                    let ext_i = ext(i);
-                    let lo_c = |k: usize| ci[k].saturating_sub(1);
-                    let hi_c = |k: usize| {
-                        if k < D::D {
-                            (ci[k] + 1).min(dims[k] - 1)
-                        } else {
-                            0
-                        }
-                    };
-                    let mut nn = 0usize;
-                    for cz in lo_c(2)..=hi_c(2) {
-                        for cy in lo_c(1)..=hi_c(1) {
-                            for cx in lo_c(0)..=hi_c(0) {
-                                let c = flat([cx, cy, cz]);
-                                let (a, b) = (cell_start[c] as usize, cell_start[c + 1] as usize);
-                                if scratch.len() < nn + (b - a) {
-                                    scratch.resize(nn + (b - a), 0);
-                                }
-                                // Without branches: which candidates are kept is data.
-                                for s in a..b {
-                                    let j = cell_items[s] as usize;
-                                    let cut = ext_i + cell_ext[s] + skin;
-                                    let d2 = (pi - cell_pos[s]).norm2();
-                                    let keep =
-                                        (j < i) & !(i_static & (j < n_static)) & (d2 < cut * cut);
-                                    scratch[nn] = j as u32;
-                                    nn += usize::from(keep);
-                                }
+        let mut cell_pos = vec![D::V::zero(); n];
+        super::team::for_chunks_mut(&mut cell_pos, BUILD_CHUNK, |c, out| {
+            for (o, s) in out.iter_mut().zip(rows(c)) {
+                *o = Self::search_pos(grains, cell_items[s] as usize);
+            }
+        });
+        let mut cell_ext = vec![0.0; n];
+        super::team::for_chunks_mut(&mut cell_ext, BUILD_CHUNK, |c, out| {
+            for (o, s) in out.iter_mut().zip(rows(c)) {
+                *o = ext(cell_items[s] as usize);
+            }
+        });
+        let found: Vec<(Vec<u32>, Vec<u32>)> = super::team::map_blocks(chunks, |c| {
+            let (start, end) = (rows(c).start, rows(c).end);
+            let mut counts = Vec::with_capacity(end - start);
+            let mut js = Vec::new();
+            let mut scratch: Vec<u32> = Vec::new();
+            for i in start..end {
+                let pi = Self::search_pos(grains, i);
+                let ci = cell_of(&pi);
+                let i_static = i < n_static;
+                let ext_i = ext(i);
+                let lo_c = |k: usize| ci[k].saturating_sub(1);
+                let hi_c = |k: usize| {
+                    if k < D::D {
+                        (ci[k] + 1).min(dims[k] - 1)
+                    } else {
+                        0
+                    }
+                };
+                let mut nn = 0usize;
+                for cz in lo_c(2)..=hi_c(2) {
+                    for cy in lo_c(1)..=hi_c(1) {
+                        for cx in lo_c(0)..=hi_c(0) {
+                            let c = flat([cx, cy, cz]);
+                            let (a, b) = (cell_start[c] as usize, cell_start[c + 1] as usize);
+                            if scratch.len() < nn + (b - a) {
+                                scratch.resize(nn + (b - a), 0);
+                            }
+                            // Without branches: which candidates are kept is data.
+                            for s in a..b {
+                                let j = cell_items[s] as usize;
+                                let cut = ext_i + cell_ext[s] + skin;
+                                let d2 = (pi - cell_pos[s]).norm2();
+                                let keep =
+                                    (j < i) & !(i_static & (j < n_static)) & (d2 < cut * cut);
+                                scratch[nn] = j as u32;
+                                nn += usize::from(keep);
                             }
                         }
                     }
-                    let row = &mut scratch[..nn];
-                    row.sort_unstable();
-                    counts.push(nn as u32);
-                    js.extend_from_slice(row);
                 }
-                (counts, js)
-            })
-            .collect();
-
-        self.first.clear();
-        self.first.push(0);
-        self.partner.clear();
-        for (counts, js) in chunks {
-            for c in counts {
-                let last = *self.first.last().unwrap();
-                self.first.push(last + c);
+                let row = &mut scratch[..nn];
+                row.sort_unstable();
+                counts.push(nn as u32);
+                js.extend_from_slice(row);
             }
-            self.partner.extend_from_slice(&js);
+            (counts, js)
+        });
+
+        // The chunks' rows, put end to end.
+        let mut at = Vec::with_capacity(chunks + 1);
+        at.push(0usize);
+        for (_, js) in &found {
+            at.push(at.last().unwrap() + js.len());
         }
+        let np = at[chunks];
+        self.first.clear();
+        self.first.resize(n + 1, 0);
+        self.first[n] = np as u32;
+        self.partner.clear();
+        self.partner.resize(np, 0);
+        let (first, partner) = (
+            super::team::Disjoint::new(&mut self.first),
+            super::team::Disjoint::new(&mut self.partner),
+        );
+        super::team::for_blocks(chunks, |c| {
+            let (counts, js) = &found[c];
+            // SAFETY: chunk c writes its own rows of `first` and its own pairs.
+            let (f, p) = unsafe { (first.slice(rows(c)), partner.slice(at[c]..at[c + 1])) };
+            let mut k = at[c] as u32;
+            for (f, &m) in f.iter_mut().zip(counts) {
+                *f = k;
+                k += m;
+            }
+            p.copy_from_slice(js);
+        });
 
         // Re-attach the history by id: each saved contact finds its pair in the row of
         // its higher-index grain (rows are sorted by partner). A contact whose pair is
         // not listed any more has parted; one whose grains have just parted is cleared
         // by the next force pass, as it would have been without the rebuild.
-        let np = self.partner.len();
         let mut history = std::mem::take(&mut self.history);
-        history.clear();
         history.resize(np, D::V::zero());
+        super::team::for_chunks_mut(&mut history, 16 * BUILD_CHUNK, |_, h| h.fill(D::V::zero()));
         let mut live = std::mem::take(&mut self.live);
-        live.clear();
         live.resize(np, 0);
-        if !old.is_empty() {
+        super::team::for_chunks_mut(&mut live, 16 * BUILD_CHUNK, |_, l| l.fill(0));
+        if same_store {
+            self.reattach_rows(&mut history, &mut live);
+        } else if !old.is_empty() {
             let max_id = grains.id.iter().copied().max().unwrap_or(0) as usize;
             let mut index = vec![u32::MAX; max_id + 1];
             for (i, &id) in grains.id.iter().enumerate() {
@@ -602,14 +711,21 @@ impl<D: Dim> NearList<D> {
             && moved2.is_some_and(|m| m <= lim * lim)
     }
 
-    /// Records a near build from `grains` under `stamp`.
-    /// `verlet`: the Verlet list's build positions, when they match the store.
-    pub fn built(&mut self, grains: &Grains<D>, stamp: NearStamp, verlet: Option<&[D::V]>) {
-        self.pos_at_build.clone_from(&grains.pos);
+    /// Where a near build over `n` grains records their positions (the force stage's
+    /// blocks copy theirs in as they take their pairs); then [`Self::built`].
+    pub fn positions_for_build(&mut self, n: usize) -> &mut [D::V] {
+        self.pos_at_build.resize(n, D::V::zero());
+        &mut self.pos_at_build
+    }
+
+    /// Records a near build under `stamp`, whose positions were written into
+    /// [`Self::positions_for_build`]. `drift2`: the largest squared displacement of a
+    /// free grain between the Verlet build and this one [d^2], when known.
+    pub fn built(&mut self, stamp: NearStamp, drift2: Option<f64>) {
         self.stamp = Some(stamp);
         self.skin_at_build = self.skin;
         self.builds += 1;
-        self.drift = verlet.map(|at| max_moved2(&grains.pos, at, grains.n_static).sqrt());
+        self.drift = drift2.map(f64::sqrt);
     }
 
     /// A bound on the largest displacement of a free grain since the Verlet build

@@ -107,16 +107,15 @@ impl Default for CheckLimits {
     }
 }
 
-/// How finely the per-grain stages split their work over threads. Results never depend
-/// on it (every reduction there is a maximum or an `or`); only speed does. Waking a
-/// second thread costs a few microseconds, about a thousand grains' work, hence tasks
-/// of a few thousand grains; tasks much larger leave a thread idle at the end of a
-/// stage (40 000 spheres in tasks of 16 384 split 2:1 over two threads). The force
-/// stage's blocks are not a thread setting: they fix its order of summation
-/// ([`World::force_block`]).
+/// How finely the per-grain passes outside the force blocks split their work over
+/// threads (the neighbour list's displacement check when the half-step did not measure
+/// it, the search for a grain that broke a check). Results never depend on it (every
+/// reduction there is a maximum or a first index); only speed does. The integration and
+/// force stages run in the force blocks ([`World::force_block`]), which are not a thread
+/// setting: they fix the force stage's order of summation.
 #[derive(Clone, Copy, Debug)]
 pub struct Parallelism {
-    /// Grains per parallel task in the per-grain stages (integration, checks).
+    /// Grains per parallel task in those passes.
     pub grains_per_task: usize,
 }
 
@@ -142,8 +141,13 @@ pub struct Aside<D: Dim> {
 /// Reused scratch of one force block.
 #[derive(Clone, Debug)]
 pub struct BlockScratch<D: Dim> {
-    /// Shares for partners in earlier blocks.
+    /// Shares for partners in earlier blocks, grouped by the partner's block (in pair
+    /// order within a group).
     pub aside: Vec<Aside<D>>,
+    /// `aside[aside_first[c]..aside_first[c + 1]]` are the shares for block c.
+    pub aside_first: Vec<u32>,
+    /// The shares in pair order, before grouping (capacity reused).
+    pub aside_unsorted: Vec<Aside<D>>,
     /// (grain, pair) of the pairs that touch or may carry history (capacity reused).
     pub cand: Vec<(u32, u32)>,
     /// (grain, pair) of the block's pairs within the near list's thin skin, in list
@@ -155,6 +159,8 @@ impl<D: Dim> Default for BlockScratch<D> {
     fn default() -> Self {
         BlockScratch {
             aside: Vec::new(),
+            aside_first: Vec::new(),
+            aside_unsorted: Vec::new(),
             cand: Vec::new(),
             near: Vec::new(),
         }
@@ -204,8 +210,9 @@ pub struct World<D: Dim> {
     pub timers: StageTimers,
     /// Work splitting over threads.
     pub par: Parallelism,
-    /// Grains per block of the force stage, which runs its blocks in parallel. Part of
-    /// the order of summation, like the time step part of the trajectory: results are
+    /// Grains per block of the force stage, which runs its blocks in parallel (the
+    /// integration runs in the same blocks, so that a thread moves the grains whose
+    /// forces it computed). Part of the order of summation, like the time step part of the trajectory: results are
     /// the same for any thread count, and change (by rounding) with this.
     pub force_block: usize,
     /// Steps between spatial re-sorts of the free grains (0: never). Re-sorting on a
@@ -222,6 +229,9 @@ pub struct World<D: Dim> {
     /// Power the base delivered at the end of the last step [m g d / sqrt(d/g)] (the
     /// balance integrates it by the trapezoidal rule, second order as the integrator).
     pub(crate) base_power: f64,
+    /// The base's power at the end of this step, as the final half-step summed it over
+    /// the base's grains (in force-block order) [m g d / sqrt(d/g)].
+    pub(crate) base_power_now: f64,
     /// Per force block, its scratch.
     pub(crate) blocks: Vec<BlockScratch<D>>,
     /// Reused scratch for re-splitting the near pairs after a removal.
@@ -273,6 +283,7 @@ impl<D: Dim> World<D> {
             energy_ref: None,
             energy_input: 0.0,
             base_power: 0.0,
+            base_power_now: 0.0,
             blocks: Vec::new(),
             near_scratch: Vec::new(),
             primed: false,

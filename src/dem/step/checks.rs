@@ -49,12 +49,9 @@ pub fn after_step<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
         });
     }
 
-    // The energy balance: the base's power at the end of this step (forces on the base
-    // grains, less their own weight, against their velocity), integrated over the step.
-    let gravity = w.gravity;
-    let power: f64 = (0..n0)
-        .map(|i| -(g.force[i] - gravity * g.mass[i]).dot(&g.vel[i]))
-        .sum();
+    // The energy balance: the base's power at the end of this step (the final half-step
+    // summed it), integrated over the step.
+    let power = w.base_power_now;
     w.energy_input += 0.5 * (power + w.base_power) * w.dt;
     w.base_power = power;
 

@@ -14,16 +14,8 @@
 
 use crate::dem::contact::{PairForce, PairIn, evaluate_lanes};
 use crate::dem::dim::{Dim, Quantity};
+use crate::dem::team::{self, Disjoint};
 use crate::dem::world::{Aside, BlockScratch, BlowUp, BlowUpKind, World};
-use rayon::prelude::*;
-
-/// Raw view of an array whose disjoint ranges the blocks write.
-#[derive(Clone, Copy)]
-struct Ptr<T>(*mut T);
-// SAFETY: each block dereferences only the indices of its own grains and pairs, which
-// no other block touches, and the arrays outlive the sweep.
-unsafe impl<T> Send for Ptr<T> {}
-unsafe impl<T> Sync for Ptr<T> {}
 
 /// Computes `grains.force` and `grains.torque` for the current positions and advances
 /// the contact history. Fails when an overlap exceeds the limit.
@@ -48,7 +40,25 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
         Near::Use
     };
     w.blocks.resize_with(nb, BlockScratch::default);
+    // A near build records the positions it was taken at, and how far the free grains
+    // had moved since the Verlet build, block by block.
+    let (history, live) = (
+        Disjoint::new(&mut w.nlist.history),
+        Disjoint::new(&mut w.nlist.live),
+    );
+    let verlet_at = w.nlist.build_positions(n);
+    let rebuilding = matches!(near, Near::Rebuild { .. });
+    let near_at = Disjoint::new(if rebuilding {
+        w.near.positions_for_build(n)
+    } else {
+        &mut []
+    });
+    // The shares kept aside are added by each block for its grains when the blocks run
+    // in parallel, which needs them grouped by block; on one thread, in one pass. The
+    // sums are the same either way.
+    let group_asides = nb >= PARALLEL_BLOCKS && rayon::current_num_threads() > 1;
     let sweep = Sweep {
+        group_asides,
         reset: std::mem::take(&mut w.forces_reset),
         near,
         n_static: w.grains.n_static,
@@ -65,47 +75,87 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
         omega: &w.grains.omega,
         radius: &w.grains.radius,
         mass: &w.grains.mass,
-        history: Ptr(w.nlist.history.as_mut_ptr()),
-        live: Ptr(w.nlist.live.as_mut_ptr()),
-        force: Ptr(w.grains.force.as_mut_ptr()),
-        torque: Ptr(w.grains.torque.as_mut_ptr()),
+        near_at,
+        verlet_at,
+        history,
+        live,
+        force: Disjoint::new(&mut w.grains.force),
+        torque: Disjoint::new(&mut w.grains.torque),
     };
-    let pick = |a: (f64, usize), b: (f64, usize)| {
-        if b.0 > a.0 || (b.0 == a.0 && b.1 < a.1) {
-            b
+    let pick = |a: BlockOut, b: BlockOut| {
+        let worst = if b.worst.0 > a.worst.0 || (b.worst.0 == a.worst.0 && b.worst.1 < a.worst.1) {
+            b.worst
         } else {
-            a
+            a.worst
+        };
+        BlockOut {
+            worst,
+            drift2: a.drift2.max(b.drift2),
         }
     };
+    let none = BlockOut {
+        worst: (0.0, usize::MAX),
+        drift2: 0.0,
+    };
     let blocks = &mut w.blocks[..nb];
-    let worst = if nb < PARALLEL_BLOCKS || rayon::current_num_threads() == 1 {
+    let work = super::block_work(w.grains.n_static, n, block);
+    let verlet_known = verlet_at.is_some();
+    let out = if nb < PARALLEL_BLOCKS {
         blocks
             .iter_mut()
             .enumerate()
             .map(|(b, out)| sweep.block(b, out))
-            .fold((0.0, usize::MAX), pick)
+            .fold(none, pick)
     } else {
-        blocks
-            .par_iter_mut()
-            .enumerate()
-            .map(|(b, out)| sweep.block(b, out))
-            .reduce(|| (0.0, usize::MAX), pick)
+        let scratch = Disjoint::new(blocks);
+        team::fold_blocks_by(
+            nb,
+            Some(&work),
+            // SAFETY: block b takes scratch b only, and each block runs once.
+            |b| sweep.block(b, unsafe { scratch.at(b) }),
+            none,
+            pick,
+        )
     };
-    // The shares kept aside, in block order and, within a block, pair order.
-    let (force, torque) = (&mut w.grains.force, &mut w.grains.torque);
-    for out in blocks.iter() {
-        for a in &out.aside {
-            force[a.j as usize] -= a.force;
-            torque[a.j as usize] += a.torque;
+    // The shares kept aside, per grain in block order and, within a block, pair order;
+    // each block gathers the shares for its grains from the later blocks.
+    let (force, torque) = (
+        Disjoint::new(&mut w.grains.force),
+        Disjoint::new(&mut w.grains.torque),
+    );
+    let blocks = &w.blocks[..nb];
+    let gather = |c: usize| {
+        for out in &blocks[c + 1..] {
+            let r = out.aside_first[c] as usize..out.aside_first[c + 1] as usize;
+            for a in &out.aside[r] {
+                // SAFETY: a share for block c is for one of its grains, which only this
+                // task writes.
+                unsafe {
+                    *force.at(a.j as usize) -= a.force;
+                    *torque.at(a.j as usize) += a.torque;
+                }
+            }
+        }
+    };
+    if group_asides {
+        team::for_blocks_by(nb, Some(&work), gather);
+    } else {
+        for out in blocks {
+            for a in &out.aside {
+                // SAFETY: the only writer now.
+                unsafe {
+                    *force.at(a.j as usize) -= a.force;
+                    *torque.at(a.j as usize) += a.torque;
+                }
+            }
         }
     }
-    if let Near::Rebuild { .. } = near {
+    if rebuilding {
         let stamp = super::neighbour::near_stamp(w);
-        let verlet = w.nlist.build_positions(w.grains.len());
-        w.near.built(&w.grains, stamp, verlet);
+        w.near.built(stamp, verlet_known.then_some(out.drift2));
         w.near_stale = false;
     }
-    finish(w, worst.0, worst.1)
+    finish(w, out.worst.0, out.worst.1)
 }
 
 /// Re-indexes the blocks' near pairs after the neighbour list dropped the grains flagged
@@ -178,6 +228,8 @@ struct Sweep<'a, D: Dim> {
     /// The forces already stand at gravity and the torques at zero (the half-step left
     /// them so).
     reset: bool,
+    /// Group the shares kept aside by the partner's block (see `compute`).
+    group_asides: bool,
     near: Near,
     n_static: usize,
     home: &'a [D::V],
@@ -193,13 +245,27 @@ struct Sweep<'a, D: Dim> {
     omega: &'a [D::W],
     radius: &'a [f64],
     mass: &'a [f64],
-    history: Ptr<D::V>,
-    live: Ptr<u8>,
-    force: Ptr<D::V>,
-    torque: Ptr<D::W>,
+    history: Disjoint<D::V>,
+    live: Disjoint<u8>,
+    force: Disjoint<D::V>,
+    torque: Disjoint<D::W>,
+    /// Where a near build records the positions it is taken at (empty otherwise).
+    near_at: Disjoint<D::V>,
+    /// The Verlet list's build positions, when they match the store.
+    verlet_at: Option<&'a [D::V]>,
 }
 
-// SAFETY: see `Ptr`; the shared slices are only read.
+/// What a block reports.
+#[derive(Clone, Copy)]
+struct BlockOut {
+    /// The largest overlap [d] and its pair.
+    worst: (f64, usize),
+    /// On a near build, the largest squared displacement of a free grain of the block
+    /// since the Verlet build [d^2].
+    drift2: f64,
+}
+
+// SAFETY: see `Disjoint`; the shared slices are only read.
 unsafe impl<D: Dim> Sync for Sweep<'_, D> {}
 
 impl<D: Dim> Sweep<'_, D> {
@@ -211,14 +277,21 @@ impl<D: Dim> Sweep<'_, D> {
     /// The pairs are swept twice: first without branches, for those that touch or still
     /// carry history (a few in ten; a branch per pair would be mispredicted at random),
     /// then the contact law for those only, back to back.
-    fn block(&self, b: usize, scratch: &mut BlockScratch<D>) -> (f64, usize) {
+    fn block(&self, b: usize, scratch: &mut BlockScratch<D>) -> BlockOut {
         let (b0, b1) = (b * self.block, ((b + 1) * self.block).min(self.n));
         let (pos, vel, omega, radius) = (self.pos, self.vel, self.omega, self.radius);
-        let (force, torque) = (self.force.0, self.torque.0);
-        let (history, live) = (self.history.0, self.live.0);
+        let (force, torque) = (self.force.base(), self.torque.base());
+        let (history, live) = (self.history.base(), self.live.base());
         let (p0, p1) = (self.first[b0] as usize, self.first[b1] as usize);
-        let BlockScratch { aside, cand, near } = scratch;
-        aside.clear();
+        let BlockScratch {
+            aside,
+            aside_first,
+            aside_unsorted,
+            cand,
+            near,
+        } = scratch;
+        let unsorted = aside_unsorted;
+        unsorted.clear();
         if cand.len() < p1 - p0 {
             cand.resize(p1 - p0, (0, 0));
         }
@@ -228,9 +301,11 @@ impl<D: Dim> Sweep<'_, D> {
             near.resize(p1 - p0, (0, 0));
         }
         let mut worst = (0.0f64, usize::MAX);
+        let mut drift2 = 0.0f64;
         // SAFETY (all raw accesses below): force and torque are written at indices
         // b0..b1 only (i in the block; j < i < b1 in a half list, and checked against
-        // b0), history and live at the block's pairs p0..p1 only, cand and near below
+        // b0), the near build's positions (n long when rebuilding) at b0..b1 only,
+        // history and live at the block's pairs p0..p1 only, cand and near below
         // their length p1 - p0; the list is built over this store (checked in
         // `compute`), so every j < n, and home is read below n_static only.
         unsafe {
@@ -246,6 +321,14 @@ impl<D: Dim> Sweep<'_, D> {
                 Near::Rebuild { skin, margin } => {
                     let nn = filter_rows(self, b0..b1, skin, margin, self.home, near);
                     near.truncate(nn);
+                    self.near_at.slice(b0..b1).copy_from_slice(&pos[b0..b1]);
+                    if let Some(at) = self.verlet_at {
+                        let f0 = b0.max(self.n_static);
+                        drift2 = pos[f0..b1.max(f0)]
+                            .iter()
+                            .zip(&at[f0..b1.max(f0)])
+                            .fold(0.0, |m, (p, q)| m.max((*p - *q).norm2()));
+                    }
                     touching(self, near, cand)
                 }
                 Near::Use => touching(self, near, cand),
@@ -295,7 +378,7 @@ impl<D: Dim> Sweep<'_, D> {
                             *force.add(j) -= pf.force;
                             *torque.add(j) += pf.torque_j;
                         } else {
-                            aside.push(Aside {
+                            unsorted.push(Aside {
                                 j: j as u32,
                                 force: pf.force,
                                 torque: pf.torque_j,
@@ -308,8 +391,48 @@ impl<D: Dim> Sweep<'_, D> {
                 }
             }
         }
-        worst
+        if self.group_asides {
+            group_by_block(unsorted, self.block, b, aside, aside_first);
+        } else {
+            std::mem::swap(aside, unsorted);
+        }
+        BlockOut { worst, drift2 }
     }
+}
+
+/// Groups the shares `from` (for grains of blocks `0..b` of `block` grains) by block
+/// into `to`, keeping their order within a block; `first` gets the groups' bounds.
+fn group_by_block<D: Dim>(
+    from: &[Aside<D>],
+    block: usize,
+    b: usize,
+    to: &mut Vec<Aside<D>>,
+    first: &mut Vec<u32>,
+) {
+    first.clear();
+    first.resize(b + 2, 0);
+    for a in from {
+        first[a.j as usize / block + 2] += 1;
+    }
+    for c in 2..first.len() {
+        first[c] += first[c - 1];
+    }
+    // first[c + 1] is now where block c's group starts; filling moves it to the end.
+    to.clear();
+    to.resize(
+        from.len(),
+        from.first().copied().unwrap_or(Aside {
+            j: 0,
+            force: D::V::zero(),
+            torque: D::W::zero(),
+        }),
+    );
+    for a in from {
+        let c = a.j as usize / block + 1;
+        to[first[c] as usize] = *a;
+        first[c] += 1;
+    }
+    first.truncate(b + 1);
 }
 
 /// Keeps the pairs of rows `rows` whose gap is below `gap` [d], or that may carry
@@ -331,7 +454,7 @@ unsafe fn filter_rows<D: Dim>(
     statics: &[D::V],
     out: &mut [(u32, u32)],
 ) -> usize {
-    let (pos, radius, live) = (s.pos, s.radius, s.live.0);
+    let (pos, radius, live) = (s.pos, s.radius, s.live.base());
     let mut n = 0usize;
     for i in rows {
         let (pi, ri) = (pos[i], radius[i] + gap);
@@ -362,7 +485,7 @@ unsafe fn filter_rows<D: Dim>(
 /// SAFETY: every pair of `from` is a pair of the sweep's list, `out` is at least as long.
 #[inline(always)]
 unsafe fn touching<D: Dim>(s: &Sweep<'_, D>, from: &[(u32, u32)], out: &mut [(u32, u32)]) -> usize {
-    let (pos, radius, live) = (s.pos, s.radius, s.live.0);
+    let (pos, radius, live) = (s.pos, s.radius, s.live.base());
     let mut n = 0usize;
     for &(i, k) in from {
         // SAFETY: as the caller promises.

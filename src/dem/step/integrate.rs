@@ -10,12 +10,15 @@
 
 use crate::dem::dim::{Dim, Quantity};
 use crate::dem::grains::Kind;
+use crate::dem::team::{self, Disjoint};
 use crate::dem::world::World;
-use rayon::prelude::*;
 
-/// Splits `0..n` into blocks of `block` and folds `f` over them with `reduce`, in
-/// parallel when there is more than one block.
+/// Folds `f` with `reduce` over the grains `0..n` (the first `n0` static) in the force
+/// stage's blocks of `block` grains (block b: grains `b * block..(b + 1) * block`), over
+/// the team ([`crate::dem::team`]) cut as the force stage cuts it, in block order. With the force stage's blocks, a thread of the
+/// team moves the grains whose forces it has just computed, still in its cache.
 fn over_blocks<T: Send + Copy + Sync>(
+    n0: usize,
     n: usize,
     block: usize,
     f: impl Fn(std::ops::Range<usize>) -> T + Sync,
@@ -26,27 +29,24 @@ fn over_blocks<T: Send + Copy + Sync>(
     if n <= block {
         return f(0..n);
     }
-    (0..n.div_ceil(block))
-        .into_par_iter()
-        .map(|b| f(b * block..((b + 1) * block).min(n)))
-        .reduce(|| identity, &reduce)
+    team::fold_blocks_by(
+        n.div_ceil(block),
+        Some(&super::block_work(n0, n, block)),
+        |b| f(b * block..((b + 1) * block).min(n)),
+        identity,
+        reduce,
+    )
 }
 
-/// Raw views of the per-grain arrays, so that the blocks of [`over_blocks`] can each
-/// take their own disjoint range.
-#[derive(Clone, Copy)]
-struct Ptr<T>(*mut T);
-// SAFETY: the blocks touch disjoint index ranges of the arrays behind the pointers, and
-// the arrays outlive the parallel sweep that uses them.
-unsafe impl<T> Send for Ptr<T> {}
-unsafe impl<T> Sync for Ptr<T> {}
-impl<T> Ptr<T> {
-    /// The elements `r` of the array.
-    /// SAFETY: `r` is in bounds and no other live reference covers it.
-    #[allow(clippy::mut_from_ref)]
-    unsafe fn slice(&self, r: &std::ops::Range<usize>) -> &mut [T] {
-        unsafe { std::slice::from_raw_parts_mut(self.0.add(r.start), r.len()) }
-    }
+/// The static grains `0..n0` of `r` and its free grains.
+fn split(
+    r: &std::ops::Range<usize>,
+    n0: usize,
+) -> (std::ops::Range<usize>, std::ops::Range<usize>) {
+    (
+        r.start.min(n0)..r.end.min(n0),
+        r.start.max(n0)..r.end.max(n0),
+    )
 }
 
 /// v += dt/2 F/m, x += dt v, w += dt/2 T/I; base grains to z_b(t + dt). Advances time.
@@ -58,7 +58,7 @@ impl<T> Ptr<T> {
 pub fn half_step<D: Dim>(w: &mut World<D>) {
     let dt = w.dt;
     let h = 0.5 * dt;
-    let block = w.par.grains_per_task;
+    let block = w.force_block;
     // Without friction no torque acts (the contact law gives none), so rotation stays
     // as it is and is not integrated.
     let rotation = w.law.mu != 0.0;
@@ -70,46 +70,54 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
     let t_new = w.time + dt;
     let zb = w.drive.displacement(t_new);
     let vb = w.drive.velocity(t_new);
-    for i in 0..n0 {
-        if g.static_kind[i] == Kind::Base {
-            g.pos[i] = g.home[i] + D::up() * zb;
-            g.vel[i] = D::up() * vb;
-        }
-        g.force[i] = gravity * g.mass[i];
-        g.torque[i] = D::W::zero();
-    }
     let n = g.len();
-    let nf = n - n0;
     let (pos, vel, omega) = (
-        Ptr(g.pos[n0..].as_mut_ptr()),
-        Ptr(g.vel[n0..].as_mut_ptr()),
-        Ptr(g.omega[n0..].as_mut_ptr()),
+        Disjoint::new(&mut g.pos),
+        Disjoint::new(&mut g.vel),
+        Disjoint::new(&mut g.omega),
     );
-    let (force, torque) = (
-        Ptr(g.force[n0..].as_mut_ptr()),
-        Ptr(g.torque[n0..].as_mut_ptr()),
-    );
-    let (im, ii, mass) = (&g.inv_mass[n0..], &g.inv_inertia[n0..], &g.mass[n0..]);
+    let (force, torque) = (Disjoint::new(&mut g.force), Disjoint::new(&mut g.torque));
+    let (im, ii, mass) = (&g.inv_mass[..], &g.inv_inertia[..], &g.mass[..]);
+    let (home, kind) = (&g.home[..], &g.static_kind[..]);
     // While the near positions were taken after the Verlet build, the Verlet check is
     // bounded from the near displacement alone (see `NearList::verlet_bound2`).
     let at_build = if w.near.bounds_verlet(w.nlist.builds) {
         None
     } else {
-        w.nlist.build_positions(n).map(|p| &p[n0..])
+        w.nlist.build_positions(n)
     };
-    let at_near = w.near.build_positions(n).map(|p| &p[n0..]);
+    let at_near = w.near.build_positions(n);
     let (moved2, near_moved2, leaving, lost) = over_blocks(
-        nf,
+        n0,
+        n,
         block,
         |r| {
-            // SAFETY: blocks are disjoint ranges of 0..nf, within the free grains.
+            let (st, r) = split(&r, n0);
+            // SAFETY: blocks are disjoint ranges of 0..n.
+            let (x, v, f, t) = unsafe {
+                (
+                    pos.slice(st.clone()),
+                    vel.slice(st.clone()),
+                    force.slice(st.clone()),
+                    torque.slice(st.clone()),
+                )
+            };
+            for (k, i) in st.clone().enumerate() {
+                if kind[i] == Kind::Base {
+                    x[k] = home[i] + D::up() * zb;
+                    v[k] = D::up() * vb;
+                }
+                f[k] = gravity * mass[i];
+                t[k] = D::W::zero();
+            }
+            // SAFETY: as above.
             let (x, v, om, f, t) = unsafe {
                 (
-                    pos.slice(&r),
-                    vel.slice(&r),
-                    omega.slice(&r),
-                    force.slice(&r),
-                    torque.slice(&r),
+                    pos.slice(r.clone()),
+                    vel.slice(r.clone()),
+                    omega.slice(r.clone()),
+                    force.slice(r.clone()),
+                    torque.slice(r.clone()),
                 )
             };
             let (im, ii, m) = (&im[r.clone()], &ii[r.clone()], &mass[r.clone()]);
@@ -165,24 +173,32 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
 /// the checks stage to find and report it (the half-step flagged non-finite positions).
 pub fn final_step<D: Dim>(w: &mut World<D>) {
     let h = 0.5 * w.dt;
-    let block = w.par.grains_per_task;
+    let block = w.force_block;
     let vmax2 = w.limits.max_speed * w.limits.max_speed;
     let rotation = w.law.mu != 0.0;
+    let gravity = w.gravity;
     let g = &mut w.grains;
     let n0 = g.n_static;
-    let nf = g.len() - n0;
-    let (vel, omega) = (
-        Ptr(g.vel[n0..].as_mut_ptr()),
-        Ptr(g.omega[n0..].as_mut_ptr()),
-    );
-    let (force, torque) = (&g.force[n0..], &g.torque[n0..]);
-    let (im, ii) = (&g.inv_mass[n0..], &g.inv_inertia[n0..]);
-    w.suspect |= over_blocks(
-        nf,
+    let n = g.len();
+    let (vel, omega) = (Disjoint::new(&mut g.vel), Disjoint::new(&mut g.omega));
+    let (force, torque, mass) = (&g.force[..], &g.torque[..], &g.mass[..]);
+    let (im, ii) = (&g.inv_mass[..], &g.inv_inertia[..]);
+    let (bad, power) = over_blocks(
+        n0,
+        n,
         block,
         |r| {
-            // SAFETY: blocks are disjoint ranges of 0..nf, within the free grains.
-            let (v, om) = unsafe { (vel.slice(&r), omega.slice(&r)) };
+            let (st, r) = split(&r, n0);
+            // The base's power on the grains: the forces on its grains, less their own
+            // weight, against their velocity (for the energy balance of the checks).
+            let mut power = 0.0;
+            for i in st {
+                // SAFETY: a static grain of this block, which no other block reads.
+                let v = unsafe { *vel.at(i) };
+                power -= (force[i] - gravity * mass[i]).dot(&v);
+            }
+            // SAFETY: blocks are disjoint ranges of 0..n.
+            let (v, om) = unsafe { (vel.slice(r.clone()), omega.slice(r.clone())) };
             let (f, t, im, ii) = (
                 &force[r.clone()],
                 &torque[r.clone()],
@@ -201,9 +217,11 @@ pub fn final_step<D: Dim>(w: &mut World<D>) {
                     bad |= !om[k].is_finite();
                 }
             }
-            bad
+            (bad, power)
         },
-        |a, b| a | b,
-        false,
+        |a, b| (a.0 | b.0, a.1 + b.1),
+        (false, 0.0),
     );
+    w.suspect |= bad;
+    w.base_power_now = power;
 }

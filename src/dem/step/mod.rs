@@ -25,6 +25,18 @@ macro_rules! timed {
     }};
 }
 
+/// The work of force block `b` (of `block` grains, over a store of `n` grains whose first
+/// `n0` are static) in the per-block stages, for cutting the team's runs
+/// ([`crate::dem::team::for_blocks_by`]): a free grain is integrated and has its
+/// contacts computed; a static grain is only moved with the base, and has no row.
+pub(crate) fn block_work(n0: usize, n: usize, block: usize) -> impl Fn(usize) -> usize {
+    move |b| {
+        let (lo, hi) = ((b * block).min(n), ((b + 1) * block).min(n));
+        let statics = hi.min(n0) - lo.min(n0);
+        (hi - lo - statics) * 8 + statics
+    }
+}
+
 /// Makes the forces of the current state available (before the first step, after a
 /// load); the first half-step needs them.
 pub fn prime<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
