@@ -712,11 +712,30 @@ impl<D: Dim> Simulation<D> {
             self.start();
             return Ok(self.outputs_due());
         }
+        let r = self.advance_steps();
+        // Whatever ends the run of steps, the velocities are whole again before anyone
+        // sees the state.
+        let synced = self.world.sync_kick();
+        let out = r?;
+        synced.map_err(|b| self.blowup(&b))?;
+        Ok(out)
+    }
+
+    /// The steps of [`Self::advance`]. Between outputs nothing reads the free grains'
+    /// velocities unless the velocity profiles are being measured or the grains are
+    /// published, so then each step's final kick is left to the next step's first sweep
+    /// ([`crate::dem::World::step_deferring_kick`]: the same numbers, one sweep over the
+    /// grains less).
+    fn advance_steps(&mut self) -> Result<Vec<Output>, SimError> {
         while !self.finished() {
-            self.world.step().map_err(|b| {
-                let t0 = self.world.drive.start.unwrap_or(0.0);
-                SimError::BlowUp(describe_blowup::<D>(&b, &self.units, t0))
-            })?;
+            let velocities_read =
+                (self.velocity.is_some() && self.velocity_active) || self.grains.is_some();
+            let stepped = if velocities_read {
+                self.world.step()
+            } else {
+                self.world.step_deferring_kick()
+            };
+            stepped.map_err(|b| self.blowup(&b))?;
             if let Some(v) = &mut self.velocity
                 && self.velocity_active
             {
@@ -730,6 +749,12 @@ impl<D: Dim> Simulation<D> {
             }
         }
         Ok(Vec::new())
+    }
+
+    /// A blow-up in the user's units, with the time from the start of the vibration.
+    fn blowup(&self, b: &crate::dem::BlowUp) -> SimError {
+        let t0 = self.world.drive.start.unwrap_or(0.0);
+        SimError::BlowUp(describe_blowup::<D>(b, &self.units, t0))
     }
 
     /// Outputs whose nominal time is at most half a step from now.

@@ -330,3 +330,106 @@ fn blowup_checks_stop_the_run_and_name_the_grain() {
     assert!(b.grain == Some(7) || b.grain == Some(8), "{b:?}");
     assert_eq!(b.step, 2);
 }
+
+/// Leaving each step's final kick to the next step's first sweep
+/// (`World::step_deferring_kick`, which `heapflow sim` and `bench` use between outputs)
+/// must give the trajectory of plain steps to the last bit: positions, velocities, spins,
+/// contact history, removals and the energy balance (checked every 7 steps here, where
+/// the deferral stops), on two threads so that the team's blocks do the deferred kicks.
+#[test]
+fn deferred_kicks_give_the_trajectory_of_plain_steps() {
+    fn run<D: Dim>(defer: bool) -> World<D> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut w = collapsing_pile::<D>(10.0, 0.3, 11);
+            w.start_drive(0.05, (3.0f64 / 0.05).sqrt(), 0.5);
+            w.force_block = 64;
+            w.limits.energy_every = 7;
+            for s in 0..6_000 {
+                if defer && s % 500 != 499 {
+                    w.step_deferring_kick().unwrap();
+                } else {
+                    w.step().unwrap();
+                }
+                // A sync at odd places leaves nothing behind either.
+                if defer && s % 1_234 == 1_000 {
+                    w.sync_kick().unwrap();
+                }
+            }
+            w.sync_kick().unwrap();
+            assert!(!w.kick_pending());
+            w
+        })
+    }
+    fn same<D: Dim>() {
+        let (plain, deferred) = (run::<D>(false), run::<D>(true));
+        let bits = |x: &[D::V], y: &[D::V]| x.iter().zip(y).all(|(p, q)| p == q);
+        assert!(!plain.removed.is_empty(), "the test needs removals");
+        assert_eq!(plain.removed, deferred.removed, "{}D", D::D);
+        assert_eq!(plain.grains.id, deferred.grains.id, "{}D", D::D);
+        assert!(bits(&plain.grains.pos, &deferred.grains.pos), "{}D", D::D);
+        assert!(bits(&plain.grains.vel, &deferred.grains.vel), "{}D", D::D);
+        assert!(
+            plain
+                .grains
+                .omega
+                .iter()
+                .zip(&deferred.grains.omega)
+                .all(|(p, q)| p == q),
+            "{}D",
+            D::D
+        );
+        assert!(
+            bits(&plain.nlist.history, &deferred.nlist.history),
+            "{}D",
+            D::D
+        );
+        assert_eq!(
+            plain.energy_input.to_bits(),
+            deferred.energy_input.to_bits()
+        );
+    }
+    same::<Dim2>();
+    same::<Dim3>();
+}
+
+/// With the final kick deferred, a grain that breaks the speed limit is still reported,
+/// the same grain, at most one step later than plain steps report it.
+#[test]
+fn deferred_kicks_still_report_a_runaway_grain() {
+    fn first_error(defer: bool) -> heapflow::dem::BlowUp {
+        let mut w = collapsing_pile::<Dim3>(8.0, 0.3, 5);
+        // Falling grains pass this speed within a few hundred steps.
+        w.limits.max_speed = 0.3;
+        for _ in 0..100_000 {
+            let r = if defer {
+                w.step_deferring_kick()
+            } else {
+                w.step()
+            };
+            if let Err(b) = r {
+                return b;
+            }
+        }
+        panic!("no grain broke the limit");
+    }
+    let (plain, deferred) = (first_error(false), first_error(true));
+    assert!(matches!(
+        plain.kind,
+        heapflow::dem::BlowUpKind::Runaway { .. }
+    ));
+    assert!(matches!(
+        deferred.kind,
+        heapflow::dem::BlowUpKind::Runaway { .. }
+    ));
+    assert_eq!(plain.grain, deferred.grain);
+    assert!(
+        deferred.step == plain.step || deferred.step == plain.step + 1,
+        "plain at step {}, deferred at {}",
+        plain.step,
+        deferred.step
+    );
+}

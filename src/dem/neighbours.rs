@@ -294,8 +294,8 @@ impl<D: Dim> NeighbourList<D> {
         // before it keep their index too; only the later ones are mapped.
         let r0 = remove.iter().position(|&r| r).unwrap_or(n);
         let mut new_index = std::mem::take(&mut self.scratch_index);
-        new_index.clear();
         new_index.resize(n, u32::MAX);
+        new_index[r0..].fill(u32::MAX);
         let mut kept = r0 as u32;
         for (i, &r) in remove.iter().enumerate().skip(r0) {
             if !r {

@@ -143,6 +143,11 @@ pub fn save<D: Dim>(
     w: &World<D>,
     fingerprint: &[(String, String)],
 ) -> Result<(), SnapshotError> {
+    // A deferred kick would save velocities half a step behind.
+    assert!(
+        !w.kick_pending(),
+        "a world is saved with its velocities whole (World::sync_kick)"
+    );
     let g = &w.grains;
     let mut o = Out(Vec::new());
     o.0.extend_from_slice(MAGIC);

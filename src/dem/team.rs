@@ -429,6 +429,54 @@ pub fn fold_blocks_by<T: Send>(
         .fold(identity, reduce)
 }
 
+/// What each block of one loop cost the last times it ran [ns, smoothed], for cutting
+/// the threads' runs of the next loop of that kind ([`fold_blocks_costed`]). Which
+/// blocks are dear shifts slowly (the pile's dense bottom, its sparse rim), so the cut
+/// follows it; it decides only which thread runs a block, never what the block computes.
+#[derive(Clone, Debug, Default)]
+pub struct Costs(Vec<u64>);
+
+/// As [`fold_blocks`], the threads' runs cut to equal shares of what the blocks cost the
+/// last times (`costs`, updated here), when more than one thread runs them.
+pub fn fold_blocks_costed<T: Send>(
+    blocks: usize,
+    costs: &mut Costs,
+    f: impl Fn(usize) -> T + Sync,
+    identity: T,
+    reduce: impl Fn(T, T) -> T,
+) -> T {
+    if rayon::current_num_threads() < 2 || blocks < 2 || BUSY.with(|b| b.get()) {
+        return (0..blocks).map(f).fold(identity, reduce);
+    }
+    if costs.0.len() != blocks {
+        costs.0.clear();
+        costs.0.resize(blocks, 1);
+    }
+    let last = costs.0.clone();
+    let weight = |b: usize| last[b] as usize;
+    let slots = Disjoint::new(&mut costs.0);
+    fold_blocks_by(
+        blocks,
+        Some(&weight),
+        |b| {
+            let t0 = Instant::now();
+            let r = f(b);
+            let ns = t0.elapsed().as_nanos().min(u64::MAX as u128) as u64;
+            // SAFETY: block b writes its own slot only, and runs once.
+            let c = unsafe { slots.at(b) };
+            *c = (*c + ns).div_ceil(2);
+            r
+        },
+        identity,
+        reduce,
+    )
+}
+
+/// As [`for_blocks`], cut as [`fold_blocks_costed`].
+pub fn for_blocks_costed(blocks: usize, costs: &mut Costs, body: impl Fn(usize) + Sync) {
+    fold_blocks_costed(blocks, costs, body, (), |(), ()| ())
+}
+
 /// Runs `f(c, chunk)` for every chunk `c` of `chunk` elements of `out`, over the team.
 pub fn for_chunks_mut<T: Send>(out: &mut [T], chunk: usize, f: impl Fn(usize, &mut [T]) + Sync) {
     let chunk = chunk.max(1);

@@ -127,6 +127,19 @@ impl Default for Parallelism {
     }
 }
 
+/// Block costs of the parallel stages (see [`World::costs`]).
+#[derive(Clone, Debug, Default)]
+pub struct StageCosts {
+    /// The first half-step.
+    pub(crate) half: crate::dem::team::Costs,
+    /// The force blocks' sweep.
+    pub(crate) force: crate::dem::team::Costs,
+    /// The gathering of the shares kept aside.
+    pub(crate) gather: crate::dem::team::Costs,
+    /// The final half-step.
+    pub(crate) last: crate::dem::team::Costs,
+}
+
 /// A pair's share for a partner in an earlier force block, added after the blocks ran.
 #[derive(Clone, Copy, Debug)]
 pub struct Aside<D: Dim> {
@@ -229,8 +242,8 @@ pub struct World<D: Dim> {
     /// Power the base delivered at the end of the last step [m g d / sqrt(d/g)] (the
     /// balance integrates it by the trapezoidal rule, second order as the integrator).
     pub(crate) base_power: f64,
-    /// The base's power at the end of this step, as the final half-step summed it over
-    /// the base's grains (in force-block order) [m g d / sqrt(d/g)].
+    /// The base's power at the end of this step, as the force stage summed it over the
+    /// base's grains (in force-block order) [m g d / sqrt(d/g)].
     pub(crate) base_power_now: f64,
     /// Per force block, its scratch.
     pub(crate) blocks: Vec<BlockScratch<D>>,
@@ -249,12 +262,22 @@ pub struct World<D: Dim> {
     /// Set by the final half-step when some grain is non-finite or too fast, so the
     /// checks only search for it then.
     pub(crate) suspect: bool,
+    /// Set when the last step left out its final half-step (see
+    /// [`World::step_deferring_kick`]): the free grains' velocities still lack the kick
+    /// of the current forces, which the next step's first half-step gives them.
+    pub(crate) kick_pending: bool,
+    /// What the blocks of each parallel stage cost the last times, for cutting the
+    /// team's runs (speed only: see [`crate::dem::team::Costs`]).
+    pub(crate) costs: StageCosts,
+    /// The first free grain whose velocity failed the final half-step's check when the
+    /// next half-step gave the deferred kick, for the checks to report.
+    pub(crate) synced_bad: Option<usize>,
     /// Set by the half-step, which leaves the forces at gravity and the torques at zero
     /// once it has used them, so the force stage need not start them again.
     pub(crate) forces_reset: bool,
-    /// Set by the half-step when some free grain is past the edge or below the base,
-    /// so the boundary stage only searches for them then.
-    pub(crate) leaving: bool,
+    /// Set by the half-step to the first free grain past the edge or below the base, so
+    /// that the boundary stage searches for them only then, and only from there.
+    pub(crate) leaving: Option<usize>,
 }
 
 impl<D: Dim> World<D> {
@@ -284,6 +307,9 @@ impl<D: Dim> World<D> {
             energy_input: 0.0,
             base_power: 0.0,
             base_power_now: 0.0,
+            kick_pending: false,
+            costs: StageCosts::default(),
+            synced_bad: None,
             blocks: Vec::new(),
             near_scratch: Vec::new(),
             primed: false,
@@ -292,7 +318,7 @@ impl<D: Dim> World<D> {
             near_stale: true,
             suspect: false,
             forces_reset: false,
-            leaving: false,
+            leaving: None,
         }
     }
 
@@ -325,7 +351,33 @@ impl<D: Dim> World<D> {
 
     /// Advances one step (see [`super::step`]).
     pub fn step(&mut self) -> Result<(), BlowUp> {
-        super::step::run(self)
+        super::step::run(self, false)
+    }
+
+    /// Advances one step but leaves out its final half-step (the kick of the new
+    /// forces), which the next step's first half-step then gives in the same sweep over
+    /// the grains as its own: one sweep less per step, the same numbers to the last bit.
+    /// Until then the free grains' velocities lag half a step: call [`Self::sync_kick`]
+    /// (or [`Self::step`] for the last step) before anything reads them. A step on which
+    /// the energy balance is checked gives its final half-step anyway.
+    pub fn step_deferring_kick(&mut self) -> Result<(), BlowUp> {
+        super::step::run(self, true)
+    }
+
+    /// Gives a deferred final half-step now ([`Self::step_deferring_kick`]), and checks
+    /// the velocities as that half-step's checks would have.
+    pub fn sync_kick(&mut self) -> Result<(), BlowUp> {
+        if !self.kick_pending {
+            return Ok(());
+        }
+        self.kick_pending = false;
+        super::step::integrate::final_step(self);
+        super::step::checks::velocities(self)
+    }
+
+    /// Whether the velocities lack a deferred kick ([`Self::step_deferring_kick`]).
+    pub fn kick_pending(&self) -> bool {
+        self.kick_pending
     }
 
     /// Mechanical energy: kinetic + gravitational + elastic [m g d].

@@ -29,13 +29,14 @@ pub fn apply<D: Dim>(w: &mut World<D>) {
     let Some(limits) = exits(w) else {
         return;
     };
-    if !std::mem::take(&mut w.leaving) {
+    let Some(from) = w.leaving.take() else {
         return;
-    }
+    };
     let g = &w.grains;
-    let n0 = g.n_static;
-    let gone = |p: &D::V| past::<D>(p, limits);
-    let flags: Vec<bool> = (0..g.len()).map(|i| i >= n0 && gone(&g.pos[i])).collect();
+    let mut flags = vec![false; g.len()];
+    for (f, p) in flags[from..].iter_mut().zip(&g.pos[from..]) {
+        *f = past::<D>(p, limits);
+    }
     for (i, &f) in flags.iter().enumerate() {
         if f {
             w.removed.push((g.id[i], w.time));

@@ -8,54 +8,24 @@ use crate::dem::dim::{Dim, Quantity};
 use crate::dem::world::{BlowUp, BlowUpKind, World};
 use rayon::prelude::*;
 
+/// Whether the energy balance is checked at the end of step number `step`.
+pub(crate) fn energy_due<D: Dim>(w: &World<D>, step: u64) -> bool {
+    w.limits.energy_every > 0 && step.is_multiple_of(w.limits.energy_every) && w.nlist.valid
+}
+
 /// Runs the checks due after a step.
 pub fn after_step<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
+    velocities(w)?;
     let g = &w.grains;
     let n0 = g.n_static;
-    let vmax2 = w.limits.max_speed * w.limits.max_speed;
-    let bad_at = |i: usize| {
-        let v2 = g.vel[i].norm2();
-        v2.is_nan() || v2 > vmax2 || !g.pos[i].is_finite() || !g.omega[i].is_finite()
-    };
-    // The first offending grain by index, so the report does not depend on threads;
-    // searched for only when the final half-step saw one.
-    let per_task = w.par.grains_per_task;
-    let bad = if !w.suspect {
-        None
-    } else if g.len() - n0 < 4 * per_task {
-        (n0..g.len()).find(|&i| bad_at(i))
-    } else {
-        (n0..g.len())
-            .into_par_iter()
-            .with_min_len(per_task)
-            .find_first(|&i| bad_at(i))
-    };
-    if let Some(i) = bad {
-        let v2 = g.vel[i].norm2();
-        let kind = if g.pos[i].is_finite() && v2.is_finite() && g.omega[i].is_finite() {
-            BlowUpKind::Runaway {
-                speed: v2.sqrt(),
-                limit: w.limits.max_speed,
-            }
-        } else {
-            BlowUpKind::NonFinite
-        };
-        return Err(BlowUp {
-            step: w.steps,
-            time: w.time,
-            grain: Some(g.id[i]),
-            position: Some(D::xyz(&g.pos[i])),
-            kind,
-        });
-    }
 
-    // The energy balance: the base's power at the end of this step (the final half-step
+    // The energy balance: the base's power at the end of this step (the force stage
     // summed it), integrated over the step.
     let power = w.base_power_now;
     w.energy_input += 0.5 * (power + w.base_power) * w.dt;
     w.base_power = power;
 
-    if w.limits.energy_every > 0 && w.steps.is_multiple_of(w.limits.energy_every) && w.nlist.valid {
+    if energy_due(w, w.steps) {
         // (Right after a removal the list is stale and the elastic energy cannot be
         // counted; the check waits for the rebuild.)
         let e = w.mechanical_energy();
@@ -92,6 +62,53 @@ pub fn after_step<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
                 }
             }
         }
+    }
+    Ok(())
+}
+
+/// The check of the final half-step's velocities (and of the half-step's positions):
+/// reports the first free grain, by index, that is non-finite or faster than the limit,
+/// when the integrator flagged one.
+pub(crate) fn velocities<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
+    let g = &w.grains;
+    let n0 = g.n_static;
+    let vmax2 = w.limits.max_speed * w.limits.max_speed;
+    let bad_at = |i: usize| {
+        let v2 = g.vel[i].norm2();
+        v2.is_nan() || v2 > vmax2 || !g.pos[i].is_finite() || !g.omega[i].is_finite()
+    };
+    // The first offending grain by index, so the report does not depend on threads;
+    // searched for only when the final half-step saw one.
+    let per_task = w.par.grains_per_task;
+    let bad = if !w.suspect {
+        None
+    } else if g.len() - n0 < 4 * per_task {
+        (n0..g.len()).find(|&i| bad_at(i))
+    } else {
+        (n0..g.len())
+            .into_par_iter()
+            .with_min_len(per_task)
+            .find_first(|&i| bad_at(i))
+    };
+    // A grain that failed when the next half-step gave a deferred final kick is reported
+    // as it is now, half a step on, if nothing else fails now.
+    if let Some(i) = bad.or(w.synced_bad.filter(|_| w.suspect)) {
+        let v2 = g.vel[i].norm2();
+        let kind = if g.pos[i].is_finite() && v2.is_finite() && g.omega[i].is_finite() {
+            BlowUpKind::Runaway {
+                speed: v2.sqrt(),
+                limit: w.limits.max_speed,
+            }
+        } else {
+            BlowUpKind::NonFinite
+        };
+        return Err(BlowUp {
+            step: w.steps,
+            time: w.time,
+            grain: Some(g.id[i]),
+            position: Some(D::xyz(&g.pos[i])),
+            kind,
+        });
     }
     Ok(())
 }

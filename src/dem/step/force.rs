@@ -98,7 +98,6 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
         drift2: 0.0,
     };
     let blocks = &mut w.blocks[..nb];
-    let work = super::block_work(w.grains.n_static, n, block);
     let verlet_known = verlet_at.is_some();
     let out = if nb < PARALLEL_BLOCKS {
         blocks
@@ -108,9 +107,9 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
             .fold(none, pick)
     } else {
         let scratch = Disjoint::new(blocks);
-        team::fold_blocks_by(
+        team::fold_blocks_costed(
             nb,
-            Some(&work),
+            &mut w.costs.force,
             // SAFETY: block b takes scratch b only, and each block runs once.
             |b| sweep.block(b, unsafe { scratch.at(b) }),
             none,
@@ -118,38 +117,51 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
         )
     };
     // The shares kept aside, per grain in block order and, within a block, pair order;
-    // each block gathers the shares for its grains from the later blocks.
+    // each block gathers the shares for its grains from the later blocks. Then the
+    // forces on the base are whole, and the base's power on the grains (its grains'
+    // forces, less their own weight, against their velocity) is summed block by block
+    // for the energy balance of the checks.
     let (force, torque) = (
         Disjoint::new(&mut w.grains.force),
         Disjoint::new(&mut w.grains.torque),
     );
+    let (n0, gravity) = (w.grains.n_static, w.gravity);
+    let (mass, vel) = (&w.grains.mass, &w.grains.vel);
     let blocks = &w.blocks[..nb];
-    let gather = |c: usize| {
-        for out in &blocks[c + 1..] {
-            let r = out.aside_first[c] as usize..out.aside_first[c + 1] as usize;
-            for a in &out.aside[r] {
-                // SAFETY: a share for block c is for one of its grains, which only this
-                // task writes.
-                unsafe {
-                    *force.at(a.j as usize) -= a.force;
-                    *torque.at(a.j as usize) += a.torque;
-                }
-            }
+    let add = |a: &Aside<D>| {
+        // SAFETY: a share is for a grain of an earlier block, which only the task of
+        // that block writes (or the only task, on one thread).
+        unsafe {
+            *force.at(a.j as usize) -= a.force;
+            *torque.at(a.j as usize) += a.torque;
         }
     };
-    if group_asides {
-        team::for_blocks_by(nb, Some(&work), gather);
-    } else {
-        for out in blocks {
-            for a in &out.aside {
-                // SAFETY: the only writer now.
-                unsafe {
-                    *force.at(a.j as usize) -= a.force;
-                    *torque.at(a.j as usize) += a.torque;
-                }
-            }
+    let power = |c: usize| {
+        let mut p = 0.0;
+        for i in c * block..((c + 1) * block).min(n0) {
+            // SAFETY: block c's grains, which no other task writes now.
+            p -= (unsafe { *force.at(i) } - gravity * mass[i]).dot(&vel[i]);
         }
-    }
+        p
+    };
+    w.base_power_now = if group_asides {
+        team::fold_blocks_costed(
+            nb,
+            &mut w.costs.gather,
+            |c| {
+                for out in &blocks[c + 1..] {
+                    let r = out.aside_first[c] as usize..out.aside_first[c + 1] as usize;
+                    out.aside[r].iter().for_each(add);
+                }
+                power(c)
+            },
+            0.0,
+            |a, b| a + b,
+        )
+    } else {
+        blocks.iter().flat_map(|out| &out.aside).for_each(add);
+        (0..nb).map(power).fold(0.0, |a, b| a + b)
+    };
     if rebuilding {
         let stamp = super::neighbour::near_stamp(w);
         w.near.built(stamp, verlet_known.then_some(out.drift2));

@@ -1,26 +1,31 @@
 //! Stage 1 and 5: velocity-Verlet integration (as LAMMPS's nve/sphere). The first half
 //! kicks velocities by half a step and drifts positions by a whole one, and moves the
 //! base to its prescribed position at the new time; the second half completes the kick
-//! with the new forces.
+//! with the new forces. When nothing reads the velocities between two steps, the second
+//! half is left to the next step's first sweep, which gives both kicks of the same
+//! forces one after the other (`World::step_deferring_kick`): one sweep over the grains
+//! less per step, the same numbers.
 //!
-//! Both halves sweep the free grains in fixed blocks of `grains_per_task` (in parallel
-//! when there are several), each block a plain loop over slices that the compiler can
-//! keep in registers; the side results (largest displacement, the suspect flag) are a
-//! maximum and an `or`, which no order of reduction can change.
+//! Both halves sweep the grains in the force stage's blocks, over the team (so that a
+//! thread moves the grains whose forces it computed), each block a plain loop over
+//! slices that the compiler can keep in registers; the side results (largest
+//! displacement, first grain past the edge, the suspect flags) are maxima, minima and
+//! `or`s, which no order of reduction can change.
 
 use crate::dem::dim::{Dim, Quantity};
 use crate::dem::grains::Kind;
 use crate::dem::team::{self, Disjoint};
 use crate::dem::world::World;
 
-/// Folds `f` with `reduce` over the grains `0..n` (the first `n0` static) in the force
-/// stage's blocks of `block` grains (block b: grains `b * block..(b + 1) * block`), over
-/// the team ([`crate::dem::team`]) cut as the force stage cuts it, in block order. With the force stage's blocks, a thread of the
-/// team moves the grains whose forces it has just computed, still in its cache.
+/// Folds `f` with `reduce` over the grains `0..n` in the force stage's blocks of `block`
+/// grains (block b: grains `b * block..(b + 1) * block`), over the team
+/// ([`crate::dem::team`]), in block order. With the force stage's blocks, a thread of
+/// the team mostly moves the grains whose forces it has just computed, still in its
+/// cache. `costs`: this stage's block costs.
 fn over_blocks<T: Send + Copy + Sync>(
-    n0: usize,
     n: usize,
     block: usize,
+    costs: &mut team::Costs,
     f: impl Fn(std::ops::Range<usize>) -> T + Sync,
     reduce: impl Fn(T, T) -> T + Sync + Send,
     identity: T,
@@ -29,9 +34,9 @@ fn over_blocks<T: Send + Copy + Sync>(
     if n <= block {
         return f(0..n);
     }
-    team::fold_blocks_by(
+    team::fold_blocks_costed(
         n.div_ceil(block),
-        Some(&super::block_work(n0, n, block)),
+        costs,
         |b| f(b * block..((b + 1) * block).min(n)),
         identity,
         reduce,
@@ -59,6 +64,8 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
     let dt = w.dt;
     let h = 0.5 * dt;
     let block = w.force_block;
+    let pending = w.kick_pending;
+    let vmax2 = w.limits.max_speed * w.limits.max_speed;
     // Without friction no torque acts (the contact law gives none), so rotation stays
     // as it is and is not integrated.
     let rotation = w.law.mu != 0.0;
@@ -87,10 +94,10 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
         w.nlist.build_positions(n)
     };
     let at_near = w.near.build_positions(n);
-    let (moved2, near_moved2, leaving, lost) = over_blocks(
-        n0,
+    let (moved2, near_moved2, leaving, lost, first_bad) = over_blocks(
         n,
         block,
+        &mut w.costs.half,
         |r| {
             let (st, r) = split(&r, n0);
             // SAFETY: blocks are disjoint ranges of 0..n.
@@ -125,22 +132,49 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
             // doing all of it did not (2D bench: integration 0.44 s against 0.35 s).
             // The force, once used, is reset to gravity here, where its line is in
             // cache, for the force stage to add the contacts to.
-            for k in 0..x.len() {
-                v[k] += f[k] * (h * im[k]);
-                x[k] += v[k] * dt;
-                f[k] = gravity * m[k];
+            // With the last step's final kick deferred (`World::kick_pending`), it is
+            // done here first, with the same forces and the same arithmetic as the
+            // final half-step would have done: (v + dv) + dv, not v + 2 dv. Its check
+            // (the final half-step's) keeps the first grain that fails it.
+            let mut first_bad = usize::MAX;
+            if pending {
+                for k in 0..x.len() {
+                    let dv = f[k] * (h * im[k]);
+                    let synced = v[k] + dv;
+                    let v2 = synced.norm2();
+                    let bad = v2.is_nan() | (v2 > vmax2);
+                    first_bad = first_bad.min(if bad { r.start + k } else { usize::MAX });
+                    v[k] = synced + dv;
+                    x[k] += v[k] * dt;
+                    f[k] = gravity * m[k];
+                }
+            } else {
+                for k in 0..x.len() {
+                    v[k] += f[k] * (h * im[k]);
+                    x[k] += v[k] * dt;
+                    f[k] = gravity * m[k];
+                }
             }
             if rotation {
                 for k in 0..x.len() {
-                    om[k] += t[k] * (h * ii[k]);
+                    let dw = t[k] * (h * ii[k]);
+                    if pending {
+                        let synced = om[k] + dw;
+                        let bad = !synced.is_finite();
+                        first_bad = first_bad.min(if bad { r.start + k } else { usize::MAX });
+                        om[k] = synced + dw;
+                    } else {
+                        om[k] += dw;
+                    }
                     t[k] = D::W::zero();
                 }
             } else {
                 t.fill(D::W::zero());
             }
-            let (mut gone, mut lost) = (false, false);
-            for p in x.iter() {
-                gone |= super::boundary::past::<D>(p, limits);
+            let (mut gone, mut lost) = (usize::MAX, false);
+            for (k, p) in x.iter().enumerate() {
+                let past = super::boundary::past::<D>(p, limits);
+                gone = gone.min(if past { r.start + k } else { usize::MAX });
                 lost |= !p.is_finite();
             }
             let moved_from = |at: Option<&[D::V]>| match at {
@@ -154,17 +188,33 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
                 }
                 None => 0.0,
             };
-            (moved_from(at_build), moved_from(at_near), gone, lost)
+            (
+                moved_from(at_build),
+                moved_from(at_near),
+                gone,
+                lost,
+                first_bad,
+            )
         },
-        |a, b| (a.0.max(b.0), a.1.max(b.1), a.2 | b.2, a.3 | b.3),
-        (0.0, 0.0, false, false),
+        |a, b| {
+            (
+                a.0.max(b.0),
+                a.1.max(b.1),
+                a.2.min(b.2),
+                a.3 | b.3,
+                a.4.min(b.4),
+            )
+        },
+        (0.0, 0.0, usize::MAX, false, usize::MAX),
     );
     // The positions are final for the step: the final half-step adds to this.
-    w.suspect = lost;
+    w.kick_pending = false;
+    w.synced_bad = (first_bad != usize::MAX).then_some(first_bad);
+    w.suspect = lost | w.synced_bad.is_some();
     w.forces_reset = true;
     w.moved2 = at_build.is_some().then_some(moved2);
     w.near_moved2 = at_near.is_some().then_some(near_moved2);
-    w.leaving = leaving;
+    w.leaving = (leaving != usize::MAX).then_some(leaving);
     w.time = t_new;
 }
 
@@ -176,27 +226,18 @@ pub fn final_step<D: Dim>(w: &mut World<D>) {
     let block = w.force_block;
     let vmax2 = w.limits.max_speed * w.limits.max_speed;
     let rotation = w.law.mu != 0.0;
-    let gravity = w.gravity;
     let g = &mut w.grains;
     let n0 = g.n_static;
     let n = g.len();
     let (vel, omega) = (Disjoint::new(&mut g.vel), Disjoint::new(&mut g.omega));
-    let (force, torque, mass) = (&g.force[..], &g.torque[..], &g.mass[..]);
+    let (force, torque) = (&g.force[..], &g.torque[..]);
     let (im, ii) = (&g.inv_mass[..], &g.inv_inertia[..]);
-    let (bad, power) = over_blocks(
-        n0,
+    let bad = over_blocks(
         n,
         block,
+        &mut w.costs.last,
         |r| {
-            let (st, r) = split(&r, n0);
-            // The base's power on the grains: the forces on its grains, less their own
-            // weight, against their velocity (for the energy balance of the checks).
-            let mut power = 0.0;
-            for i in st {
-                // SAFETY: a static grain of this block, which no other block reads.
-                let v = unsafe { *vel.at(i) };
-                power -= (force[i] - gravity * mass[i]).dot(&v);
-            }
+            let (_, r) = split(&r, n0);
             // SAFETY: blocks are disjoint ranges of 0..n.
             let (v, om) = unsafe { (vel.slice(r.clone()), omega.slice(r.clone())) };
             let (f, t, im, ii) = (
@@ -217,11 +258,10 @@ pub fn final_step<D: Dim>(w: &mut World<D>) {
                     bad |= !om[k].is_finite();
                 }
             }
-            (bad, power)
+            bad
         },
-        |a, b| (a.0 | b.0, a.1 + b.1),
-        (false, 0.0),
+        |a, b| a | b,
+        false,
     );
     w.suspect |= bad;
-    w.base_power_now = power;
 }

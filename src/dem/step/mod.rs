@@ -3,7 +3,9 @@
 //! integrate second half -> checks. Outputs are taken by the caller between steps.
 //!
 //! The stages are free functions over a [`World`]; the pipeline keeps no state of its
-//! own, so a checkpoint of the world is a checkpoint of the run.
+//! own, so a checkpoint of the world is a checkpoint of the run (taken with the
+//! velocities whole: [`World::sync_kick`]). Their parallel loops run over the blocks of
+//! the force stage on the calling thread's team ([`crate::dem::team`]).
 
 pub mod boundary;
 pub mod checks;
@@ -25,18 +27,6 @@ macro_rules! timed {
     }};
 }
 
-/// The work of force block `b` (of `block` grains, over a store of `n` grains whose first
-/// `n0` are static) in the per-block stages, for cutting the team's runs
-/// ([`crate::dem::team::for_blocks_by`]): a free grain is integrated and has its
-/// contacts computed; a static grain is only moved with the base, and has no row.
-pub(crate) fn block_work(n0: usize, n: usize, block: usize) -> impl Fn(usize) -> usize {
-    move |b| {
-        let (lo, hi) = ((b * block).min(n), ((b + 1) * block).min(n));
-        let statics = hi.min(n0) - lo.min(n0);
-        (hi - lo - statics) * 8 + statics
-    }
-}
-
 /// Makes the forces of the current state available (before the first step, after a
 /// load); the first half-step needs them.
 pub fn prime<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
@@ -46,8 +36,10 @@ pub fn prime<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
     Ok(())
 }
 
-/// One velocity-Verlet step of `w.dt`.
-pub fn run<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
+/// One velocity-Verlet step of `w.dt`. `defer`: leave the final half-step to the next
+/// step's first (see [`World::step_deferring_kick`]), unless the energy balance is
+/// checked at the end of this one.
+pub fn run<D: Dim>(w: &mut World<D>, defer: bool) -> Result<(), BlowUp> {
     if !w.primed {
         prime(w)?;
     }
@@ -55,7 +47,11 @@ pub fn run<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
     timed!(w, neighbours, neighbour::update(w, true));
     timed!(w, forces, force::compute(w))?;
     timed!(w, boundary, boundary::apply(w));
-    timed!(w, integrate, integrate::final_step(w));
+    if defer && !checks::energy_due(w, w.steps + 1) {
+        w.kick_pending = true;
+    } else {
+        timed!(w, integrate, integrate::final_step(w));
+    }
     w.steps += 1;
     timed!(w, checks, checks::after_step(w))
 }
