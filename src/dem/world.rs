@@ -269,9 +269,9 @@ pub struct World<D: Dim> {
     /// What the blocks of each parallel stage cost the last times, for cutting the
     /// team's runs (speed only: see [`crate::dem::team::Costs`]).
     pub(crate) costs: StageCosts,
-    /// The first free grain whose velocity failed the final half-step's check when the
-    /// next half-step gave the deferred kick, for the checks to report.
-    pub(crate) synced_bad: Option<usize>,
+    /// Set when a free grain's velocity failed the final half-step's check as the next
+    /// half-step gave the deferred kick, for the checks to report.
+    pub(crate) synced_bad: bool,
     /// Set by the half-step, which leaves the forces at gravity and the torques at zero
     /// once it has used them, so the force stage need not start them again.
     pub(crate) forces_reset: bool,
@@ -309,7 +309,7 @@ impl<D: Dim> World<D> {
             base_power_now: 0.0,
             kick_pending: false,
             costs: StageCosts::default(),
-            synced_bad: None,
+            synced_bad: false,
             blocks: Vec::new(),
             near_scratch: Vec::new(),
             primed: false,

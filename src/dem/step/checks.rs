@@ -90,9 +90,17 @@ pub(crate) fn velocities<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
             .with_min_len(per_task)
             .find_first(|&i| bad_at(i))
     };
-    // A grain that failed when the next half-step gave a deferred final kick is reported
-    // as it is now, half a step on, if nothing else fails now.
-    if let Some(i) = bad.or(w.synced_bad.filter(|_| w.suspect)) {
+    // A grain that failed as the next half-step gave a deferred final kick is found as
+    // it is now, half a step on; should it have slowed below the limit meanwhile, the
+    // fastest grain is the one reported.
+    let fastest = || {
+        (n0..g.len())
+            .map(|i| (i, g.vel[i].norm2()))
+            .fold((usize::MAX, -1.0), |a, b| if b.1 > a.1 { b } else { a })
+            .0
+    };
+    let bad = bad.or_else(|| (w.suspect && w.synced_bad && g.len() > n0).then(fastest));
+    if let Some(i) = bad {
         let v2 = g.vel[i].norm2();
         let kind = if g.pos[i].is_finite() && v2.is_finite() && g.omega[i].is_finite() {
             BlowUpKind::Runaway {

@@ -56,7 +56,7 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
     // The shares kept aside are added by each block for its grains when the blocks run
     // in parallel, which needs them grouped by block; on one thread, in one pass. The
     // sums are the same either way.
-    let group_asides = nb >= PARALLEL_BLOCKS && rayon::current_num_threads() > 1;
+    let group_asides = nb >= super::PARALLEL_BLOCKS && rayon::current_num_threads() > 1;
     let sweep = Sweep {
         group_asides,
         reset: std::mem::take(&mut w.forces_reset),
@@ -99,7 +99,7 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
     };
     let blocks = &mut w.blocks[..nb];
     let verlet_known = verlet_at.is_some();
-    let out = if nb < PARALLEL_BLOCKS {
+    let out = if nb < super::PARALLEL_BLOCKS {
         blocks
             .iter_mut()
             .enumerate()
@@ -230,10 +230,6 @@ enum Near {
     /// positions).
     Rebuild { skin: f64, margin: f64 },
 }
-
-/// Below this many blocks the stage runs on one thread (the blocks, and so the results,
-/// are the same; two small blocks are not worth waking a second thread).
-const PARALLEL_BLOCKS: usize = 4;
 
 /// What every block reads, and the arrays whose own ranges it writes.
 struct Sweep<'a, D: Dim> {

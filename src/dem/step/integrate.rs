@@ -31,8 +31,11 @@ fn over_blocks<T: Send + Copy + Sync>(
     identity: T,
 ) -> T {
     let block = block.max(1);
-    if n <= block {
-        return f(0..n);
+    let nb = n.div_ceil(block);
+    if nb < super::PARALLEL_BLOCKS {
+        return (0..nb)
+            .map(|b| f(b * block..((b + 1) * block).min(n)))
+            .fold(identity, reduce);
     }
     team::fold_blocks_costed(
         n.div_ceil(block),
@@ -94,7 +97,7 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
         w.nlist.build_positions(n)
     };
     let at_near = w.near.build_positions(n);
-    let (moved2, near_moved2, leaving, lost, first_bad) = over_blocks(
+    let (moved2, near_moved2, leaving, lost, synced_bad) = over_blocks(
         n,
         block,
         &mut w.costs.half,
@@ -134,16 +137,15 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
             // cache, for the force stage to add the contacts to.
             // With the last step's final kick deferred (`World::kick_pending`), it is
             // done here first, with the same forces and the same arithmetic as the
-            // final half-step would have done: (v + dv) + dv, not v + 2 dv. Its check
-            // (the final half-step's) keeps the first grain that fails it.
-            let mut first_bad = usize::MAX;
+            // final half-step would have done: (v + dv) + dv, not v + 2 dv, and with
+            // its check.
+            let mut bad = false;
             if pending {
                 for k in 0..x.len() {
                     let dv = f[k] * (h * im[k]);
                     let synced = v[k] + dv;
                     let v2 = synced.norm2();
-                    let bad = v2.is_nan() | (v2 > vmax2);
-                    first_bad = first_bad.min(if bad { r.start + k } else { usize::MAX });
+                    bad |= v2.is_nan() | (v2 > vmax2);
                     v[k] = synced + dv;
                     x[k] += v[k] * dt;
                     f[k] = gravity * m[k];
@@ -155,17 +157,17 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
                     f[k] = gravity * m[k];
                 }
             }
-            if rotation {
+            if rotation && pending {
                 for k in 0..x.len() {
                     let dw = t[k] * (h * ii[k]);
-                    if pending {
-                        let synced = om[k] + dw;
-                        let bad = !synced.is_finite();
-                        first_bad = first_bad.min(if bad { r.start + k } else { usize::MAX });
-                        om[k] = synced + dw;
-                    } else {
-                        om[k] += dw;
-                    }
+                    let synced = om[k] + dw;
+                    bad |= !synced.is_finite();
+                    om[k] = synced + dw;
+                    t[k] = D::W::zero();
+                }
+            } else if rotation {
+                for k in 0..x.len() {
+                    om[k] += t[k] * (h * ii[k]);
                     t[k] = D::W::zero();
                 }
             } else {
@@ -188,13 +190,7 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
                 }
                 None => 0.0,
             };
-            (
-                moved_from(at_build),
-                moved_from(at_near),
-                gone,
-                lost,
-                first_bad,
-            )
+            (moved_from(at_build), moved_from(at_near), gone, lost, bad)
         },
         |a, b| {
             (
@@ -202,15 +198,15 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
                 a.1.max(b.1),
                 a.2.min(b.2),
                 a.3 | b.3,
-                a.4.min(b.4),
+                a.4 | b.4,
             )
         },
-        (0.0, 0.0, usize::MAX, false, usize::MAX),
+        (0.0, 0.0, usize::MAX, false, false),
     );
     // The positions are final for the step: the final half-step adds to this.
     w.kick_pending = false;
-    w.synced_bad = (first_bad != usize::MAX).then_some(first_bad);
-    w.suspect = lost | w.synced_bad.is_some();
+    w.synced_bad = synced_bad;
+    w.suspect = lost | synced_bad;
     w.forces_reset = true;
     w.moved2 = at_build.is_some().then_some(moved2);
     w.near_moved2 = at_near.is_some().then_some(near_moved2);

@@ -27,6 +27,13 @@ macro_rules! timed {
     }};
 }
 
+/// Below this many force blocks the per-block stages run on one thread (the blocks, and
+/// so the results, are the same). A few small blocks are not worth a second thread: it
+/// would take half the grains to move right after the first computed all their forces,
+/// and the lines would cross between the cores every step (the 2D bench pile, two
+/// blocks: 2 threads ran at 0.73 of 1 thread's speed).
+pub(crate) const PARALLEL_BLOCKS: usize = 4;
+
 /// Makes the forces of the current state available (before the first step, after a
 /// load); the first half-step needs them.
 pub fn prime<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
