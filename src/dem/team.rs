@@ -1,21 +1,22 @@
 //! A team of threads that stays awake through a step's stages.
 //!
-//! A step runs three or four short parallel loops (the half-step, the forces, the final
-//! half-step, now and then the neighbour rebuild) separated by short serial parts. Under
+//! A step runs three or four short parallel loops (the half-step, the forces, the
+//! gathering of the forces between blocks, the final half-step unless it is deferred,
+//! now and then the neighbour rebuild's passes) separated by short serial parts. Under
 //! rayon the second thread fell asleep in those gaps and had to be woken by the kernel
 //! for every loop: on the 3D bench pile at two threads, waking and sleeping took about a
 //! tenth of the time (`perf`: `try_to_wake_up`, `futex_wait`). The team's workers wait
 //! for the next loop by spinning, then yielding, and sleep only after a quiet spell
 //! ([`YIELD_FOR`]), as MPI ranks and OpenMP's active wait policy do.
 //!
-//! A loop is a number of blocks. Each thread of the team owns an equal run of them, the
-//! same run in every loop of that many blocks, so that a thread finds in its own cache
-//! the grains it moved, and computed the forces of, the stage before; a thread done with
-//! its run takes the blocks left at the far end of the others', so that the blocks a
-//! thread owns stay mostly its own. Which thread runs a block depends on
-//! timing, but what a block computes does not. Results that depend only on the blocks (every
-//! caller here: per-block outputs, reductions in block order) are the same for any number
-//! of threads.
+//! A loop is a number of blocks. Each thread of the team owns a run of them, cut by what
+//! the blocks cost the last times ([`Costs`]) or evenly, the same run in every loop of
+//! that kind, so that a thread finds in its own cache the grains it moved, and computed
+//! the forces of, the stage before; a thread done with its run takes the blocks left at
+//! the far end of the others', so that the blocks a thread owns stay mostly its own.
+//! Which thread runs a block depends on timing, but what a block computes does not.
+//! Results that depend only on the blocks (every caller here: per-block outputs,
+//! reductions in block order) are the same for any number of threads.
 //!
 //! Each thread that drives a simulation gets its own team, sized to rayon's current
 //! thread count (`--threads`), so a step inside `pool.install` keeps the pool's size.
@@ -582,36 +583,33 @@ mod tests {
         assert_eq!(f, 1000 - (0..50).sum::<i64>());
     }
 
-    #[test]
-    fn workers_take_part() {
-        // With two threads, blocks long enough that the worker is awake for them run on
-        // more than one thread.
+    /// How many threads ran the blocks of `loops` loops of `blocks` blocks of `work`
+    /// each, on a team of two, after a pause of `idle` before each loop.
+    fn threads_used(loops: usize, blocks: usize, work: Duration, idle: Duration) -> usize {
         let ids = Mutex::new(std::collections::HashSet::new());
         in_pool(2, || {
-            for _ in 0..20 {
-                for_blocks(8, |_| {
-                    std::thread::sleep(Duration::from_millis(1));
+            for _ in 0..loops {
+                std::thread::sleep(idle);
+                for_blocks(blocks, |_| {
+                    std::thread::sleep(work);
                     ids.lock().unwrap().insert(std::thread::current().id());
                 });
             }
         });
-        assert!(ids.lock().unwrap().len() >= 2);
+        ids.into_inner().unwrap().len()
+    }
+
+    #[test]
+    fn workers_take_part() {
+        // Blocks long enough that the worker is awake for them.
+        assert!(threads_used(20, 8, Duration::from_millis(1), Duration::ZERO) >= 2);
     }
 
     #[test]
     fn a_sleeping_worker_wakes_for_the_next_loop() {
-        in_pool(2, || {
-            let ids = Mutex::new(std::collections::HashSet::new());
-            for _ in 0..5 {
-                // Long enough for the worker to have gone to sleep.
-                std::thread::sleep(SPIN_FOR + YIELD_FOR + Duration::from_millis(5));
-                for_blocks(4, |_| {
-                    std::thread::sleep(Duration::from_millis(2));
-                    ids.lock().unwrap().insert(std::thread::current().id());
-                });
-            }
-            assert!(ids.lock().unwrap().len() >= 2);
-        });
+        // Long enough between loops for the worker to have gone to sleep.
+        let idle = SPIN_FOR + YIELD_FOR + Duration::from_millis(5);
+        assert!(threads_used(5, 4, Duration::from_millis(2), idle) >= 2);
     }
 
     #[test]
