@@ -842,7 +842,7 @@ fn one_grain_on_the_vibrating_base_bounces_and_stays_on_the_disk_2d_and_3d() {
 }
 
 #[test]
-#[ignore = "1e5 grains: 36 s wall on 2 cores (release)"]
+#[ignore = "1e5 grains: 8 s wall on 2 cores (release)"]
 fn hundred_thousand_grains_vibrate_clean() {
     // A 2D hexagonal trapezoid: 50 rows from 2 100 grains down to 2 051 (103 775 grains)
     // on a 525.5 mm disk, 0.01 s ramp + 0.02 s of vibration.
