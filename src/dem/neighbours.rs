@@ -59,9 +59,18 @@ pub struct NeighbourList<D: Dim> {
     scratch_pair: Vec<u32>,
     /// Of the last removal: the first row that moved (the first removed grain).
     removal_from: usize,
-    /// The list before the last build (rows, partners, history, live flags), kept for
-    /// re-attaching the history row by row and reused as the next build's storage.
-    prev: (Vec<u32>, Vec<u32>, Vec<D::V>, Vec<u8>),
+    /// The list before the last build, kept for re-attaching the history row by row and
+    /// reused as the next build's storage.
+    prev: Rows<D>,
+}
+
+/// A list's per-row and per-pair arrays, as [`NeighbourList`] holds them.
+#[derive(Clone, Debug)]
+struct Rows<D: Dim> {
+    first: Vec<u32>,
+    partner: Vec<u32>,
+    history: Vec<D::V>,
+    live: Vec<u8>,
 }
 
 /// Where a removal moved the grains and pairs (see [`NeighbourList::remove_flagged`]).
@@ -122,7 +131,12 @@ impl<D: Dim> NeighbourList<D> {
             scratch_index: Vec::new(),
             scratch_pair: Vec::new(),
             removal_from: 0,
-            prev: Default::default(),
+            prev: Rows {
+                first: Vec::new(),
+                partner: Vec::new(),
+                history: Vec::new(),
+                live: Vec::new(),
+            },
         }
     }
 
@@ -202,10 +216,7 @@ impl<D: Dim> NeighbourList<D> {
             (n - n0).div_ceil(per_task),
             |b| {
                 let r = n0 + b * per_task..(n0 + (b + 1) * per_task).min(n);
-                grains.pos[r.clone()]
-                    .iter()
-                    .zip(&self.pos_at_build[r])
-                    .fold(0.0f64, |m, (p, q)| m.max((*p - *q).norm2()))
+                max_moved2(&grains.pos[r.clone()], &self.pos_at_build[r])
             },
             0.0,
             f64::max,
@@ -355,7 +366,12 @@ impl<D: Dim> NeighbourList<D> {
     /// its pair is still listed. Both rows are sorted by partner, so each row is one
     /// merge; rows are taken in chunks over the team.
     fn reattach_rows(&self, history: &mut [D::V], live: &mut [u8]) {
-        let (pf, pp, ph, pl) = (&self.prev.0, &self.prev.1, &self.prev.2, &self.prev.3);
+        let Rows {
+            first: pf,
+            partner: pp,
+            history: ph,
+            live: pl,
+        } = &self.prev;
         let (first, partner) = (&self.first, &self.partner);
         let n = first.len() - 1;
         debug_assert_eq!(pf.len(), n + 1);
@@ -403,10 +419,10 @@ impl<D: Dim> NeighbourList<D> {
         } else {
             self.extract_history(grains)
         };
-        std::mem::swap(&mut self.first, &mut self.prev.0);
-        std::mem::swap(&mut self.partner, &mut self.prev.1);
-        std::mem::swap(&mut self.history, &mut self.prev.2);
-        std::mem::swap(&mut self.live, &mut self.prev.3);
+        std::mem::swap(&mut self.first, &mut self.prev.first);
+        std::mem::swap(&mut self.partner, &mut self.prev.partner);
+        std::mem::swap(&mut self.history, &mut self.prev.history);
+        std::mem::swap(&mut self.live, &mut self.prev.live);
         self.pending = None;
         let n_static = grains.n_static;
         let rmax = grains.max_radius();
@@ -519,11 +535,10 @@ impl<D: Dim> NeighbourList<D> {
             }
         });
         let found: Vec<(Vec<u32>, Vec<u32>)> = super::team::map_blocks(chunks, |c| {
-            let (start, end) = (rows(c).start, rows(c).end);
-            let mut counts = Vec::with_capacity(end - start);
+            let mut counts = Vec::with_capacity(rows(c).len());
             let mut js = Vec::new();
             let mut scratch: Vec<u32> = Vec::new();
-            for i in start..end {
+            for i in rows(c) {
                 let pi = Self::search_pos(grains, i);
                 let ci = cell_of(&pi);
                 let i_static = i < n_static;
@@ -641,14 +656,18 @@ impl<D: Dim> NeighbourList<D> {
 /// grains, force block).
 pub type NearStamp = (u64, u64, usize, usize);
 
-/// Largest squared distance [d^2] between the free grains (from `n0` on) of `pos` and
-/// of `at`.
-fn max_moved2<V: Quantity>(pos: &[V], at: &[V], n0: usize) -> f64 {
-    pos[n0..]
-        .iter()
-        .zip(&at[n0..])
-        .map(|(p, q)| (*p - *q).norm2())
-        .fold(0.0, f64::max)
+/// Largest squared distance [d^2] between the positions `pos` and `at` of the same
+/// grains (0 for none).
+#[inline(always)]
+pub(crate) fn max_moved2<V: Quantity>(pos: &[V], at: &[V]) -> f64 {
+    // An indexed loop: in the half-step's sweep a zip and fold ran slower (3D bench,
+    // integration 1.33-1.37 s against 1.16 s for 3 145 steps).
+    let at = &at[..pos.len()];
+    let mut m = 0.0f64;
+    for k in 0..pos.len() {
+        m = m.max((pos[k] - at[k]).norm2());
+    }
+    m
 }
 
 /// The pairs of the Verlet list closer than a second, thinner skin: the force stage
@@ -760,6 +779,7 @@ impl<D: Dim> NearList<D> {
     /// when the store still has its size.
     pub fn max_displacement2(&self, grains: &Grains<D>) -> Option<f64> {
         let at = self.build_positions(grains.len())?;
-        Some(max_moved2(&grains.pos, at, grains.n_static))
+        let n0 = grains.n_static;
+        Some(max_moved2(&grains.pos[n0..], &at[n0..]))
     }
 }

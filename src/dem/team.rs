@@ -157,12 +157,7 @@ impl Team {
     /// have run. A panic in a block is re-raised here after the other blocks stopped.
     /// `weight`: the work of each block, for cutting the threads' runs (equal numbers of
     /// blocks without it).
-    pub fn run(
-        &self,
-        blocks: usize,
-        weight: Option<&dyn Fn(usize) -> usize>,
-        body: &(dyn Fn(usize) + Sync),
-    ) {
+    pub fn run(&self, blocks: usize, weight: Option<&[u64]>, body: &(dyn Fn(usize) + Sync)) {
         if self.workers.is_empty() || blocks < 2 {
             (0..blocks).for_each(body);
             return;
@@ -193,14 +188,14 @@ impl Team {
             Some(weight) => {
                 // Thread t's run starts at the first block whose preceding work reaches
                 // t/threads of the total.
-                let total: usize = (0..blocks).map(weight).sum();
-                let (mut t, mut done, mut start) = (1, 0usize, 0);
-                for b in 0..blocks {
-                    while t < threads && done * threads >= t * total {
+                let total: u64 = weight.iter().sum();
+                let (mut t, mut done, mut start) = (1, 0u64, 0);
+                for (b, &w) in weight.iter().enumerate().take(blocks) {
+                    while t < threads && done * threads as u64 >= t as u64 * total {
                         s.next[t - 1].set(start..b);
                         (start, t) = (b, t + 1);
                     }
-                    done += weight(b);
+                    done += w;
                 }
                 for r in &s.next[t - 1..] {
                     r.set(start..blocks);
@@ -220,8 +215,6 @@ impl Team {
         if let Some(p) = s.panic.lock().unwrap_or_else(|p| p.into_inner()).take() {
             resume_unwind(p);
         }
-        // (When the leader's own block panicked, `Close` still waited for the workers;
-        // a worker's panic of that loop is then dropped below, at the next loop.)
     }
 }
 
@@ -357,16 +350,12 @@ pub fn for_blocks(blocks: usize, body: impl Fn(usize) + Sync) {
 
 /// As [`for_blocks`], the threads' runs cut to equal shares of `weight` (the work of
 /// each block; equal numbers of blocks when `None`).
-pub fn for_blocks_by(
-    blocks: usize,
-    weight: Option<&dyn Fn(usize) -> usize>,
-    body: impl Fn(usize) + Sync,
-) {
-    let threads = rayon::current_num_threads();
-    if threads < 2 || blocks < 2 || BUSY.with(|b| b.get()) {
+fn for_blocks_by(blocks: usize, weight: Option<&[u64]>, body: impl Fn(usize) + Sync) {
+    if !shared(blocks) {
         (0..blocks).for_each(body);
         return;
     }
+    let threads = rayon::current_num_threads();
     TEAM.with(|t| {
         let mut t = t.borrow_mut();
         if t.as_ref().is_none_or(|t| t.threads() != threads) {
@@ -386,15 +375,20 @@ pub fn for_blocks_by(
     });
 }
 
+/// Whether a loop of `blocks` blocks started here would be shared by threads.
+fn shared(blocks: usize) -> bool {
+    rayon::current_num_threads() > 1 && blocks > 1 && !BUSY.with(|b| b.get())
+}
+
 /// `f(b)` for every block `b` in `0..blocks`, over the team, in block order.
 pub fn map_blocks<T: Send>(blocks: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
     map_blocks_by(blocks, None, f)
 }
 
 /// As [`map_blocks`], cut as [`for_blocks_by`].
-pub fn map_blocks_by<T: Send>(
+fn map_blocks_by<T: Send>(
     blocks: usize,
-    weight: Option<&dyn Fn(usize) -> usize>,
+    weight: Option<&[u64]>,
     f: impl Fn(usize) -> T + Sync,
 ) -> Vec<T> {
     let mut out: Vec<Option<T>> = (0..blocks).map(|_| None).collect();
@@ -414,20 +408,7 @@ pub fn fold_blocks<T: Send>(
     identity: T,
     reduce: impl Fn(T, T) -> T,
 ) -> T {
-    fold_blocks_by(blocks, None, f, identity, reduce)
-}
-
-/// As [`fold_blocks`], cut as [`for_blocks_by`].
-pub fn fold_blocks_by<T: Send>(
-    blocks: usize,
-    weight: Option<&dyn Fn(usize) -> usize>,
-    f: impl Fn(usize) -> T + Sync,
-    identity: T,
-    reduce: impl Fn(T, T) -> T,
-) -> T {
-    map_blocks_by(blocks, weight, f)
-        .into_iter()
-        .fold(identity, reduce)
+    map_blocks(blocks, f).into_iter().fold(identity, reduce)
 }
 
 /// What each block of one loop cost the last times it ran [ns, smoothed], for cutting
@@ -435,7 +416,12 @@ pub fn fold_blocks_by<T: Send>(
 /// blocks are dear shifts slowly (the pile's dense bottom, its sparse rim), so the cut
 /// follows it; it decides only which thread runs a block, never what the block computes.
 #[derive(Clone, Debug, Default)]
-pub struct Costs(Vec<u64>);
+pub struct Costs {
+    /// The smoothed costs the runs are cut by.
+    smoothed: Vec<u64>,
+    /// What each block took in the loop now running.
+    now: Vec<u64>,
+}
 
 /// As [`fold_blocks`], the threads' runs cut to equal shares of what the blocks cost the
 /// last times (`costs`, updated here), when more than one thread runs them.
@@ -446,36 +432,27 @@ pub fn fold_blocks_costed<T: Send>(
     identity: T,
     reduce: impl Fn(T, T) -> T,
 ) -> T {
-    if rayon::current_num_threads() < 2 || blocks < 2 || BUSY.with(|b| b.get()) {
+    if !shared(blocks) {
         return (0..blocks).map(f).fold(identity, reduce);
     }
-    if costs.0.len() != blocks {
-        costs.0.clear();
-        costs.0.resize(blocks, 1);
+    let Costs { smoothed, now } = costs;
+    if smoothed.len() != blocks {
+        smoothed.clear();
+        smoothed.resize(blocks, 1);
     }
-    let last = costs.0.clone();
-    let weight = |b: usize| last[b] as usize;
-    let slots = Disjoint::new(&mut costs.0);
-    fold_blocks_by(
-        blocks,
-        Some(&weight),
-        |b| {
-            let t0 = Instant::now();
-            let r = f(b);
-            let ns = t0.elapsed().as_nanos().min(u64::MAX as u128) as u64;
-            // SAFETY: block b writes its own slot only, and runs once.
-            let c = unsafe { slots.at(b) };
-            *c = (*c + ns).div_ceil(2);
-            r
-        },
-        identity,
-        reduce,
-    )
-}
-
-/// As [`for_blocks`], cut as [`fold_blocks_costed`].
-pub fn for_blocks_costed(blocks: usize, costs: &mut Costs, body: impl Fn(usize) + Sync) {
-    fold_blocks_costed(blocks, costs, body, (), |(), ()| ())
+    now.resize(blocks, 0);
+    let took = Disjoint::new(now);
+    let r = map_blocks_by(blocks, Some(smoothed), |b| {
+        let t0 = Instant::now();
+        let r = f(b);
+        // SAFETY: block b writes its own slot only, and runs once.
+        *unsafe { took.at(b) } = t0.elapsed().as_nanos().min(u64::MAX as u128) as u64;
+        r
+    });
+    for (c, &ns) in smoothed.iter_mut().zip(now.iter()) {
+        *c = (*c + ns).div_ceil(2);
+    }
+    r.into_iter().fold(identity, reduce)
 }
 
 /// Runs `f(c, chunk)` for every chunk `c` of `chunk` elements of `out`, over the team.
@@ -555,10 +532,11 @@ mod tests {
                     // Many loops back to back, as steps are: a worker late for one loop
                     // must not run blocks of the next twice or miss them.
                     // Runs cut evenly, by uneven work, and by no work at all.
-                    let uneven = |b: usize| b % 3 * 100 + usize::from(b.is_multiple_of(7));
-                    let nothing = |_: usize| 0;
-                    let cuts: [Option<&dyn Fn(usize) -> usize>; 3] =
-                        [None, Some(&uneven), Some(&nothing)];
+                    let uneven: Vec<u64> = (0..blocks)
+                        .map(|b: usize| b as u64 % 3 * 100 + u64::from(b.is_multiple_of(7)))
+                        .collect();
+                    let nothing = vec![0u64; blocks];
+                    let cuts = [None, Some(&uneven[..]), Some(&nothing[..])];
                     for (round, cut) in (0..300).zip(cuts.iter().cycle()) {
                         let hits: Vec<AtomicU32> = (0..blocks).map(|_| AtomicU32::new(0)).collect();
                         for_blocks_by(blocks, *cut, |b| {

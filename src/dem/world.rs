@@ -137,7 +137,7 @@ pub struct StageCosts {
     /// The gathering of the shares kept aside.
     pub(crate) gather: crate::dem::team::Costs,
     /// The final half-step.
-    pub(crate) last: crate::dem::team::Costs,
+    pub(crate) final_kick: crate::dem::team::Costs,
 }
 
 /// A pair's share for a partner in an earlier force block, added after the blocks ran.

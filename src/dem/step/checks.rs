@@ -5,6 +5,7 @@
 //! vibrating base did on the grains, since collisions and friction only dissipate.
 
 use crate::dem::dim::{Dim, Quantity};
+use crate::dem::grains::Grains;
 use crate::dem::world::{BlowUp, BlowUpKind, World};
 use rayon::prelude::*;
 
@@ -17,7 +18,6 @@ pub(crate) fn energy_due<D: Dim>(w: &World<D>, step: u64) -> bool {
 pub fn after_step<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
     velocities(w)?;
     let g = &w.grains;
-    let n0 = g.n_static;
 
     // The energy balance: the base's power at the end of this step (the force stage
     // summed it), integrated over the step.
@@ -40,14 +40,12 @@ pub fn after_step<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
                 // of m g d per grain so a pile at rest is not flagged for round-off.
                 let scale = e_ref.abs() + w.energy_input.abs() + g.n_free() as f64;
                 if e > allowed + w.limits.energy_tolerance * scale {
-                    let (i, _) = (n0..g.len())
-                        .map(|i| (i, g.vel[i].norm2()))
-                        .fold((usize::MAX, -1.0), |a, b| if b.1 > a.1 { b } else { a });
+                    let i = fastest(g);
                     return Err(BlowUp {
                         step: w.steps,
                         time: w.time,
-                        grain: (i != usize::MAX).then(|| g.id[i]),
-                        position: (i != usize::MAX).then(|| D::xyz(&g.pos[i])),
+                        grain: i.map(|i| g.id[i]),
+                        position: i.map(|i| D::xyz(&g.pos[i])),
                         kind: BlowUpKind::EnergyGrowth {
                             reference: e_ref,
                             input: w.energy_input,
@@ -69,7 +67,7 @@ pub fn after_step<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
 /// The check of the final half-step's velocities (and of the half-step's positions):
 /// reports the first free grain, by index, that is non-finite or faster than the limit,
 /// when the integrator flagged one.
-pub(crate) fn velocities<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
+pub(crate) fn velocities<D: Dim>(w: &World<D>) -> Result<(), BlowUp> {
     let g = &w.grains;
     let n0 = g.n_static;
     let vmax2 = w.limits.max_speed * w.limits.max_speed;
@@ -93,13 +91,7 @@ pub(crate) fn velocities<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
     // A grain that failed as the next half-step gave a deferred final kick is found as
     // it is now, half a step on; should it have slowed below the limit meanwhile, the
     // fastest grain is the one reported.
-    let fastest = || {
-        (n0..g.len())
-            .map(|i| (i, g.vel[i].norm2()))
-            .fold((usize::MAX, -1.0), |a, b| if b.1 > a.1 { b } else { a })
-            .0
-    };
-    let bad = bad.or_else(|| (w.suspect && w.synced_bad && g.len() > n0).then(fastest));
+    let bad = bad.or_else(|| w.synced_bad.then(|| fastest(g)).flatten());
     if let Some(i) = bad {
         let v2 = g.vel[i].norm2();
         let kind = if g.pos[i].is_finite() && v2.is_finite() && g.omega[i].is_finite() {
@@ -119,4 +111,12 @@ pub(crate) fn velocities<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
         });
     }
     Ok(())
+}
+
+/// The fastest free grain, if there is one.
+fn fastest<D: Dim>(g: &Grains<D>) -> Option<usize> {
+    let (i, _) = (g.n_static..g.len())
+        .map(|i| (i, g.vel[i].norm2()))
+        .fold((usize::MAX, -1.0), |a, b| if b.1 > a.1 { b } else { a });
+    (i != usize::MAX).then_some(i)
 }

@@ -14,7 +14,8 @@
 
 use crate::dem::contact::{PairForce, PairIn, evaluate_lanes};
 use crate::dem::dim::{Dim, Quantity};
-use crate::dem::team::{self, Disjoint};
+use crate::dem::neighbours::max_moved2;
+use crate::dem::team::Disjoint;
 use crate::dem::world::{Aside, BlockScratch, BlowUp, BlowUpKind, World};
 
 /// Computes `grains.force` and `grains.torque` for the current positions and advances
@@ -40,12 +41,12 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
         Near::Use
     };
     w.blocks.resize_with(nb, BlockScratch::default);
-    // A near build records the positions it was taken at, and how far the free grains
-    // had moved since the Verlet build, block by block.
     let (history, live) = (
         Disjoint::new(&mut w.nlist.history),
         Disjoint::new(&mut w.nlist.live),
     );
+    // A near build records the positions it was taken at, and how far the free grains
+    // had moved since the Verlet build, block by block.
     let verlet_at = w.nlist.build_positions(n);
     let rebuilding = matches!(near, Near::Rebuild { .. });
     let near_at = Disjoint::new(if rebuilding {
@@ -56,7 +57,7 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
     // The shares kept aside are added by each block for its grains when the blocks run
     // in parallel, which needs them grouped by block; on one thread, in one pass. The
     // sums are the same either way.
-    let group_asides = nb >= super::PARALLEL_BLOCKS && rayon::current_num_threads() > 1;
+    let group_asides = super::shares_blocks(nb);
     let sweep = Sweep {
         group_asides,
         reset: std::mem::take(&mut w.forces_reset),
@@ -99,23 +100,15 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
     };
     let blocks = &mut w.blocks[..nb];
     let verlet_known = verlet_at.is_some();
-    let out = if nb < super::PARALLEL_BLOCKS {
-        blocks
-            .iter_mut()
-            .enumerate()
-            .map(|(b, out)| sweep.block(b, out))
-            .fold(none, pick)
-    } else {
-        let scratch = Disjoint::new(blocks);
-        team::fold_blocks_costed(
-            nb,
-            &mut w.costs.force,
-            // SAFETY: block b takes scratch b only, and each block runs once.
-            |b| sweep.block(b, unsafe { scratch.at(b) }),
-            none,
-            pick,
-        )
-    };
+    let scratch = Disjoint::new(blocks);
+    let out = super::over_force_blocks(
+        nb,
+        &mut w.costs.force,
+        // SAFETY: block b takes scratch b only, and each block runs once.
+        |b| sweep.block(b, unsafe { scratch.at(b) }),
+        none,
+        pick,
+    );
     // The shares kept aside, per grain in block order and, within a block, pair order;
     // each block gathers the shares for its grains from the later blocks. Then the
     // forces on the base are whole, and the base's power on the grains (its grains'
@@ -145,7 +138,7 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
         p
     };
     w.base_power_now = if group_asides {
-        team::fold_blocks_costed(
+        super::over_force_blocks(
             nb,
             &mut w.costs.gather,
             |c| {
@@ -331,11 +324,8 @@ impl<D: Dim> Sweep<'_, D> {
                     near.truncate(nn);
                     self.near_at.slice(b0..b1).copy_from_slice(&pos[b0..b1]);
                     if let Some(at) = self.verlet_at {
-                        let f0 = b0.max(self.n_static);
-                        drift2 = pos[f0..b1.max(f0)]
-                            .iter()
-                            .zip(&at[f0..b1.max(f0)])
-                            .fold(0.0, |m, (p, q)| m.max((*p - *q).norm2()));
+                        let free = b0.max(self.n_static)..b1.max(self.n_static);
+                        drift2 = max_moved2(&pos[free.clone()], &at[free]);
                     }
                     touching(self, near, cand)
                 }

@@ -14,12 +14,13 @@
 
 use crate::dem::dim::{Dim, Quantity};
 use crate::dem::grains::Kind;
+use crate::dem::neighbours::max_moved2;
 use crate::dem::team::{self, Disjoint};
 use crate::dem::world::World;
 
 /// Folds `f` with `reduce` over the grains `0..n` in the force stage's blocks of `block`
 /// grains (block b: grains `b * block..(b + 1) * block`), over the team
-/// ([`crate::dem::team`]), in block order. With the force stage's blocks, a thread of
+/// ([`super::over_force_blocks`]), in block order. With the force stage's blocks, a thread of
 /// the team mostly moves the grains whose forces it has just computed, still in its
 /// cache. `costs`: this stage's block costs.
 fn over_blocks<T: Send + Copy + Sync>(
@@ -31,13 +32,7 @@ fn over_blocks<T: Send + Copy + Sync>(
     identity: T,
 ) -> T {
     let block = block.max(1);
-    let nb = n.div_ceil(block);
-    if nb < super::PARALLEL_BLOCKS {
-        return (0..nb)
-            .map(|b| f(b * block..((b + 1) * block).min(n)))
-            .fold(identity, reduce);
-    }
-    team::fold_blocks_costed(
+    super::over_force_blocks(
         n.div_ceil(block),
         costs,
         |b| f(b * block..((b + 1) * block).min(n)),
@@ -179,17 +174,7 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
                 gone = gone.min(if past { r.start + k } else { usize::MAX });
                 lost |= !p.is_finite();
             }
-            let moved_from = |at: Option<&[D::V]>| match at {
-                Some(p) => {
-                    let p = &p[r.clone()];
-                    let mut m = 0.0f64;
-                    for k in 0..x.len() {
-                        m = m.max((x[k] - p[k]).norm2());
-                    }
-                    m
-                }
-                None => 0.0,
-            };
+            let moved_from = |at: Option<&[D::V]>| at.map_or(0.0, |p| max_moved2(x, &p[r.clone()]));
             (moved_from(at_build), moved_from(at_near), gone, lost, bad)
         },
         |a, b| {
@@ -231,7 +216,7 @@ pub fn final_step<D: Dim>(w: &mut World<D>) {
     let bad = over_blocks(
         n,
         block,
-        &mut w.costs.last,
+        &mut w.costs.final_kick,
         |r| {
             let (_, r) = split(&r, n0);
             // SAFETY: blocks are disjoint ranges of 0..n.

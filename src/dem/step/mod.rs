@@ -34,6 +34,28 @@ macro_rules! timed {
 /// blocks: 2 threads ran at 0.73 of 1 thread's speed).
 pub(crate) const PARALLEL_BLOCKS: usize = 4;
 
+/// Whether the per-block stages share `nb` force blocks between threads.
+pub(crate) fn shares_blocks(nb: usize) -> bool {
+    nb >= PARALLEL_BLOCKS && rayon::current_num_threads() > 1
+}
+
+/// Folds `f` over the `nb` force blocks in block order: over the team, its runs cut by
+/// this stage's `costs`, from [`PARALLEL_BLOCKS`] blocks on; on this thread below.
+#[inline(always)]
+pub(crate) fn over_force_blocks<T: Send>(
+    nb: usize,
+    costs: &mut crate::dem::team::Costs,
+    f: impl Fn(usize) -> T + Sync,
+    identity: T,
+    reduce: impl Fn(T, T) -> T,
+) -> T {
+    if nb < PARALLEL_BLOCKS {
+        (0..nb).map(f).fold(identity, reduce)
+    } else {
+        crate::dem::team::fold_blocks_costed(nb, costs, f, identity, reduce)
+    }
+}
+
 /// Makes the forces of the current state available (before the first step, after a
 /// load); the first half-step needs them.
 pub fn prime<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
