@@ -1,7 +1,8 @@
 //! Criterion micro-benchmarks of the two hot kernels: the contact law (Eq. 2-8, one
 //! pair, 2D and 3D, sliding and sticking) and the neighbour-list rebuild (cell list plus
-//! Verlet skin) of a packed 2D and 3D block. `cargo bench --bench kernels`; figures
-//! go in docs/performance.md.
+//! Verlet skin) of a packed 2D and 3D block; and the NDT fit (Eq. 16) of 5 000 points,
+//! the analysis node's refit. `cargo bench --bench kernels`; figures go in
+//! docs/performance.md.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use heapflow::dem::contact::{ContactLaw, eta_for_restitution, evaluate};
@@ -92,5 +93,20 @@ fn contacts(c: &mut Criterion) {
     contact::<Dim3>(c, "3d");
 }
 
-criterion_group!(benches, contacts, rebuild);
+/// The NDT fit with mu free over 5 000 points of Eq. (16) with 2 % scatter.
+fn ndt_fit(c: &mut Criterion) {
+    use heapflow::analysis::{MuMode, fit_ndt, ndt_velocity};
+    let pts: Vec<(f64, f64)> = (0..5000)
+        .map(|k| {
+            let s = 0.05 + 0.27 * (k as f64 / 5000.0);
+            let scatter = 1.0 + 0.02 * ((k * 7919 % 13) as f64 - 6.0) / 6.0;
+            (s, ndt_velocity(s, 0.068, 0.35, 0.05) * scatter)
+        })
+        .collect();
+    c.bench_function("ndt_fit/5000_points_mu_free", |b| {
+        b.iter(|| fit_ndt(black_box(&pts), 0.05, MuMode::Free).unwrap())
+    });
+}
+
+criterion_group!(benches, contacts, rebuild, ndt_fit);
 criterion_main!(benches);

@@ -569,11 +569,10 @@ fn analysis_node(file: Option<&Path>) -> Result<()> {
     }
     node.poll()?;
     node.flush()?;
-    // Let the last messages reach their readers before leaving the graph.
-    std::thread::sleep(std::time::Duration::from_millis(300));
     eprintln!(
-        "[heapflow_analysis] analysed {} profiles ({} refused), published {} /ndt_fit",
-        node.analysed, node.rejected, node.fits_published
+        "[heapflow_analysis] received {} profiles, analysed {} ({} refused), published {} \
+         /ndt_fit",
+        node.received, node.analysed, node.rejected, node.fits_published
     );
     node.shutdown();
     Ok(())

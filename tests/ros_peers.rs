@@ -26,21 +26,28 @@ const RAMP_MS: u64 = 250;
 const SCRIPT_LIMIT: Duration = Duration::from_secs(240);
 
 /// Shell functions every script below starts with: `peer ARGS` runs ros2_peer.py;
-/// `wait_file F` waits (up to 60 s) for a peer's ready file; `finish PID NAME [S]`
-/// waits up to S (default 15) seconds for a background job, stops it (SIGTERM: a peer
-/// still writes its summary) if it is still running, and prints `NAME=<status>`. Once
-/// the publisher has ended, a subscriber has no reason to wait out its own timeout.
+/// `wait_file F` waits (up to 60 s) for a peer's ready file; `wait_line F TEXT` waits
+/// (up to 60 s) for a line containing TEXT in the log F; `stop PID NAME` ends a node
+/// that runs until stopped (SIGINT, as Ctrl-C), waits for it and prints
+/// `NAME=<status>`.
+///
+/// Nothing here races the machine's speed: a node that must be alive for a sequence of
+/// calls runs until the script stops it, publishers wait for their readers'
+/// acknowledgements, and a reader is matched (`--matched-file`, a node's "subscriber(s)
+/// matched" line) before anything it must receive is published. The 60 s and 120 s
+/// bounds are for hangs only.
 const HELPERS: &str = r#"
 peer() { "$PEER_PY" "$REPO/tests/peers/ros2_peer.py" "$@"; }
 wait_file() {
     for _ in $(seq 1200); do [ -e "$1" ] && return 0; sleep 0.05; done
     echo "waited 60 s for $1" >&2; return 1
 }
-finish() {
-    local pid=$1 name=$2 grace=${3:-15}
-    for _ in $(seq $((grace * 20))); do kill -0 "$pid" 2>/dev/null || break; sleep 0.05; done
-    kill -0 "$pid" 2>/dev/null && { echo "stopping $name after ${grace} s" >&2; kill "$pid"; }
-    wait "$pid"; echo "$name=$?"
+wait_line() {
+    for _ in $(seq 1200); do grep -q -- "$2" "$1" 2>/dev/null && return 0; sleep 0.05; done
+    echo "waited 60 s for '$2' in $1" >&2; return 1
+}
+stop() {
+    kill -INT "$1" 2>/dev/null; wait "$1"; echo "$2=$?"
 }
 "#;
 
@@ -188,8 +195,10 @@ fn netns_has_only_loopback_with_multicast() {
         &[("MARK", marker.to_str().unwrap())],
     );
     assert!(!out.status.success(), "{}", describe(&out));
+    // Killed at the 1 s limit, not after the script's 60 s (a bound far from both,
+    // so a loaded machine does not fail it).
     assert!(
-        t0.elapsed() < Duration::from_secs(3),
+        t0.elapsed() < Duration::from_secs(30),
         "took {:?}",
         t0.elapsed()
     );
@@ -206,11 +215,13 @@ fn cyclone_peer_round_trip() {
     let out = run_in_netns(
         dir.path(),
         r#"
-        peer echo /profile heapflow_msgs/msg/ProfileScan --count 25 --timeout 60 \
-            --summary "$DIR/echo.json" --ready-file "$DIR/ready" & E=$!
+        peer echo /profile heapflow_msgs/msg/ProfileScan --count 25 --timeout 120 \
+            --summary "$DIR/echo.json" --ready-file "$DIR/ready" \
+            --matched-file "$DIR/matched" & E=$!
         wait_file "$DIR/ready"
-        peer publish-profile --count 25 --rate 200 --summary "$DIR/pub.json"; echo pub=$?
-        finish $E echo
+        peer publish-profile --count 25 --rate 200 --wait 60 --start-file "$DIR/matched" \
+            --summary "$DIR/pub.json"; echo pub=$?
+        wait $E; echo echo=$?
         "#,
     );
     assert_eq!(rc(&out, "pub"), 0, "{}", describe(&out));
@@ -244,9 +255,11 @@ fn cyclone_echo_receives_profiles_from_sim_node() {
         peer echo /profile heapflow_msgs/msg/ProfileScan --count 20 --timeout 120 \
             --summary "$DIR/profile.json" --ready-file "$DIR/ready" & E=$!
         wait_file "$DIR/ready"
-        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 1 --quiet \
-            > "$DIR/sim.log" 2>&1; echo sim=$?
-        finish $E echo
+        # Runs until stopped, however long the echo takes to match and count.
+        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 3600 --quiet \
+            > "$DIR/sim.log" 2>&1 & S=$!
+        wait $E; echo echo=$?
+        stop $S sim
         "#,
     );
     let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
@@ -296,10 +309,11 @@ fn cyclone_echo_receives_clock_and_vibration() {
             --qos best_effort --series frequency --series amplitude \
             --summary "$DIR/vibration.json" --ready-file "$DIR/ready_vib" & V=$!
         wait_file "$DIR/ready_clock"; wait_file "$DIR/ready_vib"
-        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 0.5 --quiet \
-            > "$DIR/sim.log" 2>&1; echo sim=$?
-        finish $C clock
-        finish $V vibration
+        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 3600 --quiet \
+            > "$DIR/sim.log" 2>&1 & S=$!
+        wait $C; echo clock=$?
+        wait $V; echo vibration=$?
+        stop $S sim
         "#,
     );
     let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
@@ -351,16 +365,18 @@ fn velocity_profiles_are_made_only_while_subscribed() {
         peer echo /profile heapflow_msgs/msg/ProfileScan --count 10 --timeout 120 \
             --summary "$DIR/profile.json" --ready-file "$DIR/ready_p" & P=$!
         wait_file "$DIR/ready_p"
-        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 0.3 \
-            > "$DIR/sim_unasked.log" 2>&1; echo unasked=$?
-        finish $P profile
+        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 3600 \
+            > "$DIR/sim_unasked.log" 2>&1 & S=$!
+        wait $P; echo profile=$?
+        stop $S unasked
         peer echo /velocity_profile heapflow_msgs/msg/VelocityProfile --count 10 \
             --timeout 120 --series steps --summary "$DIR/vp.json" \
             --ready-file "$DIR/ready_v" & V=$!
         wait_file "$DIR/ready_v"
-        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 0.3 \
-            > "$DIR/sim_asked.log" 2>&1; echo asked=$?
-        finish $V vp
+        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 3600 \
+            > "$DIR/sim_asked.log" 2>&1 & S=$!
+        wait $V; echo vp=$?
+        stop $S asked
         "#,
     );
     let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
@@ -413,17 +429,16 @@ fn ros_domain_id_separates_two_sim_nodes() {
             eval "E$d=\$!"
         done
         wait_file "$DIR/ready17"; wait_file "$DIR/ready23"
-        # A bystander on domain 5 for the first seconds of both runs.
-        peer nodes --domain 5 --timeout 4 --summary "$DIR/nodes5.json" & N5=$!
-        ROS_DOMAIN_ID=17 "$HEAPFLOW" sim-node "$SCENE17" --duration 0.5 --quiet \
+        ROS_DOMAIN_ID=17 "$HEAPFLOW" sim-node "$SCENE17" --duration 3600 --quiet \
             > "$DIR/sim17.log" 2>&1 & S17=$!
-        ROS_DOMAIN_ID=23 "$HEAPFLOW" sim-node "$SCENE23" --duration 0.5 --quiet \
+        ROS_DOMAIN_ID=23 "$HEAPFLOW" sim-node "$SCENE23" --duration 3600 --quiet \
             > "$DIR/sim23.log" 2>&1 & S23=$!
-        wait $S17; echo sim17=$?
-        wait $S23; echo sim23=$?
-        finish $E17 echo17
-        finish $E23 echo23
-        finish $N5 nodes5
+        wait $E17; echo echo17=$?
+        wait $E23; echo echo23=$?
+        # A bystander on domain 5 for 4 s while both nodes still publish.
+        peer nodes --domain 5 --timeout 4 --summary "$DIR/nodes5.json"; echo nodes5=$?
+        stop $S17 sim17
+        stop $S23 sim23
         "#
         ),
         SCRIPT_LIMIT,
@@ -584,15 +599,20 @@ fn analysis_node_analyses_cyclone_profiles() {
         "$HEAPFLOW" analysis-node > "$DIR/analysis.log" 2>&1 & A=$!
         peer echo /flow heapflow_msgs/msg/FlowEstimate --count 30 --timeout 120 \
             --series r --series slope --series height --series valid --series flux \
-            --series flux_valid --summary "$DIR/flow.json" --ready-file "$DIR/ready" & E=$!
+            --series flux_valid --summary "$DIR/flow.json" --ready-file "$DIR/ready" \
+            --matched-file "$DIR/matched" & E=$!
         wait_file "$DIR/ready"
-        peer nodes --until heapflow_analysis --timeout 30 > /dev/null; echo nodes=$?
-        peer publish-profile --count 30 --rate 50 --wait 20 --summary "$DIR/pub.json"
+        peer nodes --until heapflow_analysis --timeout 60 > /dev/null; echo nodes=$?
+        # /flow matched on both sides (the echo's reader, the node's writer) before the
+        # first estimate is published.
+        wait_file "$DIR/matched"; wait_line "$DIR/analysis.log" "/flow: 1 subscriber"
+        # Returns once the node has acknowledged every scan.
+        peer publish-profile --count 30 --rate 50 --wait 60 --summary "$DIR/pub.json"
         echo pub=$?
         # The last estimates wait for later profiles; at the end of the stream (Ctrl-C)
-        # the node publishes them too.
-        sleep 1; kill -INT $A; finish $A analysis
-        finish $E echo
+        # the node publishes them too, and waits for the echo to acknowledge them.
+        stop $A analysis
+        wait $E; echo echo=$?
         "#,
     );
     let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
@@ -674,18 +694,20 @@ fn parameters_set_from_cyclone_change_the_vibration() {
     let out = run_in_netns(
         dir.path(),
         r#"
-        peer echo /vibration heapflow_msgs/msg/VibrationState --count 100 --idle 1.5 \
+        # Collects /vibration from its first message until the last change (0.05 mm) has
+        # ramped in.
+        peer echo /vibration heapflow_msgs/msg/VibrationState --until amplitude=5e-05 \
             --timeout 120 --qos best_effort --series amplitude \
-            --summary "$DIR/vibration.json" --ready-file "$DIR/ready" & E=$!
+            --summary "$DIR/vibration.json" --ready-file "$DIR/ready" \
+            --first-file "$DIR/first" & E=$!
         wait_file "$DIR/ready"
-        # 8 s of paced vibration: on a loaded machine each peer call takes a second or
-        # more, and the last change still needs its 0.25 s ramp before the run ends.
-        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 8 --realtime \
+        # Paced vibration until the script stops it, however long the peer calls take.
+        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 3600 --realtime \
             --quiet > "$DIR/sim.log" 2>&1 & S=$!
         peer nodes --until heapflow_sim --timeout 60 > /dev/null
-        # Vibrating (the pile has settled): from here on /vibration shows each change.
-        peer echo /vibration heapflow_msgs/msg/VibrationState --count 1 --timeout 60 \
-            --qos best_effort > /dev/null
+        # Vibrating (the pile has settled), and the echo has its first state: from here
+        # on it shows each change.
+        wait_file "$DIR/first"
         peer param-set heapflow_sim vibration.amplitude_mm 0.06 --summary "$DIR/set_cyclone.json" > /dev/null
         echo set_cyclone=$?
         peer param-set heapflow_sim vibration.amplitude_mm -1.0 --summary "$DIR/set_invalid.json" > /dev/null
@@ -694,12 +716,14 @@ fn parameters_set_from_cyclone_change_the_vibration() {
         echo set_dimension=$?
         peer param-get heapflow_sim vibration.amplitude_mm --summary "$DIR/get.json" > /dev/null
         echo get=$?
-        sleep 0.5
+        # 0.06 mm has ramped in before the next change.
+        peer echo /vibration heapflow_msgs/msg/VibrationState --until amplitude=6e-05 \
+            --timeout 60 --qos best_effort > /dev/null; echo ramped=$?
         peer param-set heapflow_sim vibration.amplitude_mm 0.05 --framing basic \
             --summary "$DIR/set_basic.json" > /dev/null
         echo set_basic=$?
-        wait $S; echo sim=$?
-        finish $E echo
+        wait $E; echo echo=$?
+        stop $S sim
         "#,
     );
     let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
@@ -708,6 +732,7 @@ fn parameters_set_from_cyclone_change_the_vibration() {
         "set_invalid",
         "set_dimension",
         "get",
+        "ramped",
         "set_basic",
         "sim",
         "echo",
@@ -805,7 +830,8 @@ fn parameters_are_listed_for_both_framings() {
     let out = run_in_netns(
         dir.path(),
         r#"
-        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 6 --realtime \
+        # Runs until the script stops it, after the last call.
+        "$HEAPFLOW" sim-node "$REPO/launch_configs/default.yaml" --duration 3600 --realtime \
             --quiet > "$DIR/sim.log" 2>&1 & S=$!
         peer nodes --until heapflow_sim --timeout 60 > /dev/null
         # Vibrating: the node's loop (which answers rmw_cyclonedds framing) is running.
@@ -818,7 +844,7 @@ fn parameters_are_listed_for_both_framings() {
             no.such_key --summary "$DIR/describe.json" > /dev/null; echo describe=$?
         peer param-types heapflow_sim vibration.amplitude_mm seed base.enabled no.such_key \
             --summary "$DIR/types.json" > /dev/null; echo types=$?
-        kill -INT $S; wait $S; echo sim=$?
+        stop $S sim
         "#,
     );
     let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
@@ -887,8 +913,8 @@ fn recorder_records_foreign_topics_named_on_its_command_line() {
         peer publish-reading /lab/fast --count 15 --rate 10 --reliability best_effort $M \
             --summary "$DIR/pub2.json" > /dev/null
         echo pub2=$?
-        sleep 1
-        kill -INT $R; wait $R; echo record=$?
+        # Both publishers returned once the recorder had acknowledged every reading.
+        stop $R record
         "$HEAPFLOW" record --bag-dir "$DIR/bad" --topic /x:lab_msgs/msg/Missing \
             --msg-path "$REPO/tests/peers" > "$DIR/bad.log" 2>&1; echo bad=$?
         "#,
@@ -1004,32 +1030,34 @@ fn play_feeds_a_recorded_run_to_the_analysis_node() {
             --out "$DIR/src" > "$DIR/sim.log" 2>&1; echo sim=$?
         "$HEAPFLOW" record --bag-dir "$DIR/rec" > "$DIR/record.log" 2>&1 & R=$!
         "$HEAPFLOW" analysis-node "$REPO/launch_configs/default.yaml" > "$DIR/analysis.log" 2>&1 & A=$!
-        peer nodes --until heapflow_analysis --timeout 30 > /dev/null; echo nodes=$?
-        sleep 1
+        peer nodes --until heapflow_analysis --timeout 60 > /dev/null; echo nodes=$?
+        # The analysis node's /flow writer has matched the recorder: every /flow will
+        # reach the bag. play waits for the two /profile readers itself.
+        wait_line "$DIR/analysis.log" "/flow: 1 subscriber"
         t0=$(date +%s.%N)
         "$HEAPFLOW" play "$DIR/src" --rate 2 --wait-for-subscribers 2 \
             --topics /profile,/vibration,/clock > "$DIR/play.log" 2>&1; echo play=$?
         t1=$(date +%s.%N)
         awk "BEGIN { print $t1 - $t0 }" > "$DIR/wall"
-        sleep 1; kill -INT $A; wait $A; echo analysis=$?
-        sleep 1; kill -INT $R; wait $R; echo record=$?
+        # play returned once both readers had acknowledged every message; the analysis
+        # node, stopped, publishes its last estimates and waits for the recorder's
+        # acknowledgements before it exits.
+        stop $A analysis
+        stop $R record
         "#,
     );
     let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
     for name in ["sim", "nodes", "play", "analysis", "record"] {
         assert_eq!(rc(&out, name), 0, "{name}\n{}", ctx());
     }
-    // 0.75 s of bag (ramp + 0.5 s) at twice the speed: at least 0.37 s of wall time.
+    // 0.75 s of bag (ramp + 0.5 s) at twice the speed: at least 0.37 s of wall time
+    // (no upper bound: a loaded machine may take longer).
     let wall: f64 = std::fs::read_to_string(dir.path().join("wall"))
         .unwrap()
         .trim()
         .parse()
         .unwrap();
-    assert!(
-        (0.37..10.0).contains(&wall),
-        "played in {wall} s\n{}",
-        ctx()
-    );
+    assert!(wall >= 0.37, "played in {wall} s\n{}", ctx());
     let (ok, printed, v) = common::bag_readers(&dir.path().join("rec"), &dir.path().join("r.json"));
     assert!(ok, "{printed}");
     let profiles = 1 + (RAMP_MS + 500) * 50 / 1000;

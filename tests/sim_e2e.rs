@@ -313,37 +313,78 @@ fn assert_same_bag(a: &Path, b: &Path, what: &str) {
     );
 }
 
+/// A pile of at least `PARALLEL_BLOCKS` force blocks, so that two threads really share
+/// each step (below that the step runs on one thread whatever `--threads` says): 2D,
+/// R = 58 mm (about 9 000 disks); 3D, R = 11 mm (about 11 000 spheres). The pile is
+/// not settled (`settle_ke` at its maximum): the grains fall and collide while the base
+/// ramps up and vibrates, 0.04 s in all, which exercises every stage.
+fn thread_scene(w: &Path, dimension: u32) -> PathBuf {
+    let radius = if dimension == 2 { 58.0 } else { 11.0 };
+    write_scene(
+        w,
+        &format!("threads_{dimension}d.yaml"),
+        &format!(
+            "    dimension: {dimension}\n    seed: 1\n    duration_s: 0.02\n    \
+             base: {{enabled: true, radius_mm: {radius}}}\n    \
+             pile: {{fill_slope: 0.6, settle_ke: 1.0, min_settle_s: 0.0}}\n    \
+             vibration: {{amplitude_mm: 0.04, frequency_hz: 200.0, ramp_s: 0.02}}\n"
+        ),
+    )
+}
+
 /// b. With a fixed seed the bag does not depend on the number of threads, in 2D and
-/// 3D; another seed gives another bag (so the comparison can fail).
+/// 3D, for piles large enough that two threads share the step's blocks; another seed
+/// gives another bag (so the comparison can fail).
 #[test]
 fn one_and_two_threads_write_identical_bags() {
+    use heapflow::dem::step::PARALLEL_BLOCKS;
+    use heapflow::dem::world::FORCE_BLOCK;
     let work = ScratchDir::new("e2e_threads");
     let w = work.path();
+    for dim in [2, 3] {
+        let scene = thread_scene(w, dim);
+        let one = run_into(w, &format!("{dim}d_t1"), &scene, &["--threads", "1"]);
+        let two = w.join(format!("{dim}d_t2")).join("bag");
+        std::fs::create_dir_all(two.parent().unwrap()).unwrap();
+        // Not quiet: the summary line gives the number of grains.
+        let run = heapflow(
+            w,
+            &[
+                "sim".as_ref(),
+                scene.as_os_str(),
+                "--threads".as_ref(),
+                "2".as_ref(),
+                "--out".as_ref(),
+                two.as_os_str(),
+            ],
+        )
+        .expect_ok()
+        .stderr();
+        let grains: usize = run
+            .split_once(" grains settled")
+            .and_then(|(head, _)| head.rsplit(' ').next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("no grain count in the summary:\n{run}"));
+        assert!(
+            grains >= PARALLEL_BLOCKS * FORCE_BLOCK,
+            "{dim}D: {grains} grains, fewer than {PARALLEL_BLOCKS} blocks of {FORCE_BLOCK}: \
+             the step would run on one thread"
+        );
+        assert_same_bag(
+            &one,
+            &two,
+            &format!("{dim}D, {grains} grains, 1 vs 2 threads"),
+        );
+    }
+
+    // Another seed, another bag: the comparison sees a difference when there is one.
     let d2 = launch_config("default.yaml");
     let short = ["--duration", "0.1"];
-    let one = run_into(w, "2d_t1", &d2, &[&short[..], &["--threads", "1"]].concat());
-    let two = run_into(w, "2d_t2", &d2, &[&short[..], &["--threads", "2"]].concat());
-    assert_same_bag(&one, &two, "2D, 1 vs 2 threads");
+    let one = run_into(w, "2d_seed1", &d2, &short);
     let other = run_into(w, "2d_seed2", &d2, &[&short[..], &["--seed", "2"]].concat());
     assert!(
         read_bytes(&mcap_of(&one)) != read_bytes(&mcap_of(&other)),
         "2D: --seed 2 gave the same bag as seed 1"
-    );
-
-    // A small cone of spheres (about 180 on a disk of R = 3 mm).
-    let d3 = write_scene(
-        w,
-        "small_3d.yaml",
-        "    dimension: 3\n    duration_s: 0.1\n    base: {radius_mm: 3.0}\n    \
-         pile: {fill_slope: 0.6}\n",
-    );
-    let one = run_into(w, "3d_t1", &d3, &["--threads", "1"]);
-    let two = run_into(w, "3d_t2", &d3, &["--threads", "2"]);
-    assert_same_bag(&one, &two, "3D, 1 vs 2 threads");
-    let other = run_into(w, "3d_seed2", &d3, &["--seed", "2"]);
-    assert!(
-        read_bytes(&mcap_of(&one)) != read_bytes(&mcap_of(&other)),
-        "3D: --seed 2 gave the same bag as seed 1"
     );
     let v = peer_check(&one, w);
     assert_eq!(peer_count(&v, "/profile"), 1 + (RAMP_MS + 100) * 50 / 1000);

@@ -295,7 +295,7 @@ mod tests {
     }
 
     #[test]
-    fn thousands_of_points_fit_in_milliseconds() {
+    fn thousands_of_points_recover_mu() {
         let pts: Vec<(f64, f64)> = (0..5000)
             .map(|k| {
                 let s = 0.05 + 0.27 * (k as f64 / 5000.0);
@@ -306,11 +306,8 @@ mod tests {
                 )
             })
             .collect();
-        let t = std::time::Instant::now();
+        // No clock here: benches/kernels.rs (ndt_fit) measures the speed.
         let f = fit_ndt(&pts, 0.05, MuMode::Free).unwrap();
-        let el = t.elapsed();
         assert!((f.mu / 0.35 - 1.0).abs() < 0.01, "{f:?}");
-        // Generous for an unoptimised debug build on a loaded machine.
-        assert!(el.as_secs_f64() < 0.5, "{el:?}");
     }
 }

@@ -561,33 +561,46 @@ mod tests {
         assert_eq!(f, 1000 - (0..50).sum::<i64>());
     }
 
-    /// How many threads ran the blocks of `loops` loops of `blocks` blocks of `work`
-    /// each, on a team of two, after a pause of `idle` before each loop.
-    fn threads_used(loops: usize, blocks: usize, work: Duration, idle: Duration) -> usize {
-        let ids = Mutex::new(std::collections::HashSet::new());
+    /// Runs a loop of two blocks on a team of two, after a pause of `idle`, in which
+    /// block 0 waits for block 1 to have started: it can only end when the worker takes
+    /// block 1 while the caller is still in block 0. Returns whether it did (the wait is
+    /// bounded at 60 s, for a team that never wakes; it is no measure of speed).
+    fn the_worker_takes_a_block(idle: Duration) -> bool {
+        let started = std::sync::atomic::AtomicBool::new(false);
+        let seen = std::sync::atomic::AtomicBool::new(false);
         in_pool(2, || {
-            for _ in 0..loops {
-                std::thread::sleep(idle);
-                for_blocks(blocks, |_| {
-                    std::thread::sleep(work);
-                    ids.lock().unwrap().insert(std::thread::current().id());
-                });
-            }
+            // Warm the team up, then leave it idle.
+            for_blocks(4, |_| {});
+            std::thread::sleep(idle);
+            for_blocks(2, |b| {
+                if b == 1 {
+                    started.store(true, Ordering::Release);
+                    return;
+                }
+                let t0 = std::time::Instant::now();
+                while !started.load(Ordering::Acquire) {
+                    if t0.elapsed() > Duration::from_secs(60) {
+                        return;
+                    }
+                    std::thread::yield_now();
+                }
+                seen.store(true, Ordering::Release);
+            });
         });
-        ids.into_inner().unwrap().len()
+        seen.load(Ordering::Acquire)
     }
 
     #[test]
     fn workers_take_part() {
-        // Blocks long enough that the worker is awake for them.
-        assert!(threads_used(20, 8, Duration::from_millis(1), Duration::ZERO) >= 2);
+        assert!(the_worker_takes_a_block(Duration::ZERO));
     }
 
     #[test]
     fn a_sleeping_worker_wakes_for_the_next_loop() {
-        // Long enough between loops for the worker to have gone to sleep.
+        // Past the spin and yield phases, the worker has gone to sleep (on a machine
+        // slow to schedule it, it may still be yielding: the check holds either way).
         let idle = SPIN_FOR + YIELD_FOR + Duration::from_millis(5);
-        assert!(threads_used(5, 4, Duration::from_millis(2), idle) >= 2);
+        assert!(the_worker_takes_a_block(idle));
     }
 
     #[test]

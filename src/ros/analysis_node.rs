@@ -217,6 +217,10 @@ pub struct AnalysisNode {
     /// Profile stamp [s] of the last fit.
     last_fit_stamp: Option<f64>,
     warned_no_vvib: bool,
+    /// Readers matched to `/flow` at the last look, and when that was: each change is
+    /// logged, so that a user (or a test) sees when a recorder will get every /flow.
+    flow_readers: usize,
+    readers_checked: Option<std::time::Instant>,
 }
 
 impl AnalysisNode {
@@ -267,6 +271,8 @@ impl AnalysisNode {
             fits_published: 0,
             last_fit_stamp: None,
             warned_no_vvib: false,
+            flow_readers: 0,
+            readers_checked: None,
         })
     }
 
@@ -331,9 +337,29 @@ impl AnalysisNode {
         Ok(())
     }
 
+    /// Logs the number of `/flow` readers when it changed (looked at every 0.1 s).
+    fn log_flow_readers(&mut self) {
+        if self
+            .readers_checked
+            .is_some_and(|t| t.elapsed() < std::time::Duration::from_millis(100))
+        {
+            return;
+        }
+        self.readers_checked = Some(std::time::Instant::now());
+        let n = self.flow.get_subscription_count(&self.node);
+        if n != self.flow_readers {
+            self.flow_readers = n;
+            self.log(
+                LogLevel::Info,
+                &format!("{FLOW_TOPIC}: {n} subscriber(s) matched"),
+            );
+        }
+    }
+
     /// Takes every profile waiting and publishes the `/flow` that became complete;
     /// returns how many profiles were taken.
     pub fn poll(&mut self) -> Result<u64> {
+        self.log_flow_readers();
         while let Some((v, _)) = self
             .vibration
             .take()
@@ -454,7 +480,17 @@ impl AnalysisNode {
             std::thread::sleep(std::time::Duration::from_millis(5));
         }
         let stamp = self.last_fit_stamp.unwrap_or(0.0);
-        self.publish_fit(stamp)
+        self.publish_fit(stamp)?;
+        // Nothing published may leave with the node: its readers acknowledge first.
+        let unacked = super::await_acks(&[
+            (FLOW_TOPIC, &self.flow),
+            (NDT_FIT_TOPIC, &self.ndt_fit),
+            (SHEAR_BAND_TOPIC, &self.shear_band),
+        ]);
+        if let Some(w) = super::unacked_warning(&unacked) {
+            self.log(LogLevel::Warn, &w);
+        }
+        Ok(())
     }
 
     /// Stops the spinner and leaves the graph.

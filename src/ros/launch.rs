@@ -349,7 +349,7 @@ impl Nodes {
             a.poll()?;
             a.flush()?;
         }
-        std::thread::sleep(Duration::from_millis(200));
+        // flush() waited for the recorder's acknowledgements: it holds everything.
         self.poll_all()
     }
 

@@ -92,6 +92,50 @@ pub fn log(node: &Node, name: &str, level: ros2_client::ros2::LogLevel, quiet: b
     }
 }
 
+/// The longest a node leaving the graph waits for its reliable readers to acknowledge
+/// what it published: a bound for a reader that stopped answering, not a pause (readers
+/// that keep up acknowledge within milliseconds).
+pub const ACK_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// A publisher whose readers' acknowledgements can be awaited.
+pub trait Acked {
+    /// Whether every matched reliable reader acknowledged all published, within `max_wait`.
+    fn acked_within(&self, max_wait: Duration) -> bool;
+}
+
+impl<T: serde::Serialize> Acked for Publisher<T> {
+    fn acked_within(&self, max_wait: Duration) -> bool {
+        self.wait_for_acknowledgments(max_wait).unwrap_or(false)
+    }
+}
+
+/// Waits until the reliable readers of every publisher in `pubs` (topic name, publisher)
+/// have acknowledged everything published on it, [`ACK_TIMEOUT`] at most in all, so that
+/// a node that leaves the graph does not take its last messages with it. Returns the
+/// topics whose readers did not acknowledge in time.
+pub fn await_acks(pubs: &[(&str, &dyn Acked)]) -> Vec<String> {
+    let deadline = std::time::Instant::now() + ACK_TIMEOUT;
+    pubs.iter()
+        .filter(|(_, p)| {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            !p.acked_within(left)
+        })
+        .map(|(name, _)| name.to_string())
+        .collect()
+}
+
+/// The warning for the topics [`await_acks`] returned, or `None` when there are none.
+pub fn unacked_warning(topics: &[String]) -> Option<String> {
+    (!topics.is_empty()).then(|| {
+        format!(
+            "readers of {} did not acknowledge the last messages within {} s; they may not \
+             have received them",
+            topics.join(", "),
+            ACK_TIMEOUT.as_secs()
+        )
+    })
+}
+
 /// Runs a node's spinner (parameter services, graph information, rosout) on its own
 /// thread until [`ros2_client::Node::stop_spinner`] is called.
 pub fn spawn_spinner(node: &mut ros2_client::Node) -> anyhow::Result<std::thread::JoinHandle<()>> {

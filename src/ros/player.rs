@@ -64,6 +64,19 @@ impl AnyPub {
         }
     }
 
+    fn as_acked(&self) -> &dyn super::Acked {
+        match self {
+            AnyPub::Profile(p) => p,
+            AnyPub::Vibration(p) => p,
+            AnyPub::Clock(p) => p,
+            AnyPub::Grains(p) => p,
+            AnyPub::Flow(p) => p,
+            AnyPub::NdtFit(p) => p,
+            AnyPub::VelocityProfile(p) => p,
+            AnyPub::ShearBand(p) => p,
+        }
+    }
+
     fn subscribers(&self, node: &Node) -> usize {
         match self {
             AnyPub::Profile(p) => p.get_subscription_count(node),
@@ -175,6 +188,18 @@ pub fn play(ctx: &Context, bag: &Path, opts: &PlayOptions, stop: &AtomicBool) ->
             .map_err(|e| anyhow::anyhow!("publishing /clock: {e:?}"))?;
         }
         n += 1;
+    }
+    // The last messages reach their readers before the publishers go.
+    let mut acked: Vec<(&str, &dyn super::Acked)> = pubs
+        .iter()
+        .map(|(name, p)| (name.as_str(), p.as_acked()))
+        .collect();
+    if let Some(c) = &synth_clock {
+        acked.push((crate::run::topics::CLOCK, c));
+    }
+    let unacked = super::await_acks(&acked);
+    if let Some(w) = super::unacked_warning(&unacked) {
+        eprintln!("[{NODE_NAME}] warning: {w}");
     }
     node.stop_spinner();
     let _ = spinner.join();

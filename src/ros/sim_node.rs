@@ -437,8 +437,23 @@ impl SimNode {
         Ok(())
     }
 
-    /// Stops the spinner and leaves the graph cleanly.
+    /// Waits for the readers to acknowledge what was published ([`super::await_acks`]),
+    /// stops the spinner and leaves the graph cleanly.
     pub fn shutdown(mut self) {
+        let mut pubs: Vec<(&str, &dyn super::Acked)> = vec![
+            (topics::PROFILE, &self.pubs.profile),
+            (topics::VIBRATION, &self.pubs.vibration),
+            (topics::CLOCK, &self.pubs.clock),
+        ];
+        if let Some(p) = &self.pubs.grains {
+            pubs.push((topics::GRAINS, p));
+        }
+        if let Some(p) = &self.pubs.velocity_profile {
+            pubs.push((topics::VELOCITY_PROFILE, p));
+        }
+        if let Some(w) = super::unacked_warning(&super::await_acks(&pubs)) {
+            self.log(LogLevel::Warn, false, &w);
+        }
         self.node.stop_spinner();
         if let Some(h) = self.spinner.take() {
             let _ = h.join();

@@ -209,8 +209,17 @@ def cmd_echo(a, reg):
     first_at = None
     writers = {}
     last_at = None
+    until = None
+    if a.until:
+        field, _, want = a.until.partition("=")
+        until = (field, float(want))
+    reached = until is None
+    matched_written = False
     while time.time() < deadline and not STOP:
-        if n >= a.count and a.idle is None:
+        if a.matched_file and not matched_written and reader.get_matched_publications():
+            touch(a.matched_file)
+            matched_written = True
+        if n >= a.count and a.idle is None and reached:
             break
         if a.idle is not None and last_at is not None and time.time() - last_at > a.idle:
             break
@@ -221,6 +230,7 @@ def cmd_echo(a, reg):
             plain = rosidl.to_plain(s)
             if first is None:
                 first, first_at = plain, time.time() - t0
+                touch(a.first_file)
             last = plain
             st = stamp_ns(plain)
             if st is not None:
@@ -235,7 +245,13 @@ def cmd_echo(a, reg):
                     series[f].append(None)
             if a.print:
                 print(json.dumps(finite(shortened(plain))), flush=True)
-            if n >= a.count and a.idle is None:
+            if until is not None and not reached:
+                try:
+                    v = float(dotted(plain, until[0]))
+                    reached = abs(v - until[1]) <= 1e-9 * max(abs(until[1]), 1e-300)
+                except (KeyError, IndexError, ValueError, TypeError):
+                    pass
+            if n >= a.count and a.idle is None and reached:
                 break
         graph.poll()
         offered_qos(reader, writers)
@@ -246,7 +262,8 @@ def cmd_echo(a, reg):
     summary = {
         "topic": a.topic, "type": a.type, "domain": a.domain,
         "qos": {"reliability": a.qos, "durability": a.durability, "depth": a.depth},
-        "count": n, "wanted": a.count, "timed_out": n < a.count,
+        "count": n, "wanted": a.count, "timed_out": n < a.count or not reached,
+        "until": a.until, "until_reached": reached,
         "stopped_by_signal": bool(STOP),
         "stamps": [s / NS for s in stamps], "stamps_ns": stamps, "gaps_ns": gaps,
         "gap_min": min(gaps) / NS if gaps else None, "gap_max": max(gaps) / NS if gaps else None,
@@ -262,9 +279,10 @@ def cmd_echo(a, reg):
     text = write_json(a.summary, summary)
     if not a.summary:
         print(text)
-    if n < a.count:
+    if n < a.count or not reached:
         why = "stopped by a signal" if STOP else f"timed out after {a.timeout} s"
-        log(f"{why} with {n} of {a.count} messages on {a.topic}")
+        log(f"{why} with {n} of {a.count} messages on {a.topic}"
+            + ("" if reached else f", {a.until} never seen"))
         return 1
     return 0
 
@@ -341,7 +359,16 @@ def cmd_publish_profile(a, reg):
             return 1
     else:
         log(f"{matched} reader(s) of {a.topic} matched after {time.time() - t0:.2f} s")
-        time.sleep(a.settle)  # let the reader's side of discovery finish too
+    if a.start_file:
+        # The reader's side of discovery: a Cyclone DDS volatile reader that matches a
+        # writer late skips what the writer sent before, so the reader says when.
+        while not os.path.exists(a.start_file) and time.time() - t0 < a.wait:
+            time.sleep(0.02)
+        if not os.path.exists(a.start_file):
+            log(f"no start file {a.start_file} within {a.wait} s")
+            return 1
+    if a.settle:
+        time.sleep(a.settle)
     step_ns = round(a.stamp_step * NS)
     t0_ns = round(a.t0 * NS)
     period = 1.0 / a.rate if a.rate > 0 else 0.0
@@ -373,6 +400,9 @@ def cmd_publish_profile(a, reg):
     text = write_json(a.summary, summary)
     if not a.summary:
         print(text)
+    if matched and not acked:
+        log(f"the readers of {a.topic} did not acknowledge within {a.linger} s")
+        return 1
     return 0
 
 
@@ -393,7 +423,6 @@ def cmd_publish_reading(a, reg):
     if matched < 1:
         log(f"no reader of {a.topic} matched within {a.wait} s")
         return 1
-    time.sleep(0.3)
     for i in range(a.count):
         st = i * NS // 10
         writer.write(reading_t(
@@ -402,8 +431,12 @@ def cmd_publish_reading(a, reg):
             channels=[channel_t(name="a", value=float(i)), channel_t(name="b", value=-1.0)],
             note=f"reading {i}"))
         time.sleep(1.0 / a.rate)
-    writer.wait_for_acks(duration(seconds=3))
-    print(write_json(a.summary, {"topic": a.topic, "published": a.count, "matched": matched}))
+    acked = writer.wait_for_acks(duration(seconds=a.linger))
+    print(write_json(a.summary, {"topic": a.topic, "published": a.count, "matched": matched,
+                                 "acked": bool(acked)}))
+    if a.reliability == "reliable" and not acked:
+        log(f"the readers of {a.topic} did not acknowledge within {a.linger} s")
+        return 1
     return 0
 
 
@@ -658,6 +691,12 @@ def main(argv=None):
     e.add_argument("--full", action="store_true", help="first/last messages with whole arrays")
     e.add_argument("--print", action="store_true", help="print every message as a JSON line")
     e.add_argument("--ready-file", help="written once the readers exist")
+    e.add_argument("--matched-file",
+                   help="written once the reader has matched a writer (from then on it "
+                        "gets everything that writer publishes)")
+    e.add_argument("--first-file", help="written once the first message has arrived")
+    e.add_argument("--until", metavar="FIELD=VALUE",
+                   help="also collect until a message's (dotted) FIELD equals VALUE")
     e.add_argument("--idle", type=float,
                    help="instead of stopping at --count, collect until no message came for "
                         "this many seconds (after the first); still exit 1 below --count")
@@ -687,9 +726,11 @@ def main(argv=None):
     pp.add_argument("--clock", action="store_true", help="also publish /clock with each scan")
     pp.add_argument("--wait", type=float, default=5.0, help="seconds to wait for a matched reader")
     pp.add_argument("--min-readers", type=int, default=1)
-    pp.add_argument("--settle", type=float, default=0.5, help="seconds between match and first scan")
+    pp.add_argument("--settle", type=float, default=0.0, help="seconds between match and first scan")
+    pp.add_argument("--start-file", help="publish only once this file exists (see echo --matched-file)")
     pp.add_argument("--publish-anyway", action="store_true", help="publish even if no reader matched")
-    pp.add_argument("--linger", type=float, default=3.0, help="seconds to wait for acks at the end")
+    pp.add_argument("--linger", type=float, default=60.0,
+                    help="seconds to wait for acks at the end (exit 1 without them)")
     pp.add_argument("--summary")
     pp.add_argument("--domain", type=int, default=argparse.SUPPRESS)
     pp.add_argument("--msg-dir", action="append", default=argparse.SUPPRESS)
@@ -700,6 +741,8 @@ def main(argv=None):
     pr.add_argument("--rate", type=float, default=20.0, help="Hz")
     pr.add_argument("--wait", type=float, default=20.0, help="seconds to wait for a reader")
     pr.add_argument("--reliability", choices=["reliable", "best_effort"], default="reliable")
+    pr.add_argument("--linger", type=float, default=60.0,
+                    help="seconds to wait for acks at the end (exit 1 without them)")
     common(pr, 10.0)
 
     for verb, helptext in (("param-set", "set one parameter (rcl_interfaces/srv/SetParameters)"),

@@ -32,7 +32,7 @@ macro_rules! timed {
 /// would take half the grains to move right after the first computed all their forces,
 /// and the lines would cross between the cores every step (the 2D bench pile, two
 /// blocks: 2 threads ran at 0.73 of 1 thread's speed).
-pub(crate) const PARALLEL_BLOCKS: usize = 4;
+pub const PARALLEL_BLOCKS: usize = 4;
 
 /// Whether the per-block stages share `nb` force blocks between threads.
 pub(crate) fn shares_blocks(nb: usize) -> bool {
