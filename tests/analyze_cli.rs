@@ -269,7 +269,15 @@ fn a_heapflow_bag_is_analysed_with_its_scene_and_velocity_profiles() {
         serde_json::json!([0.0025, 0.005, 0.0075]),
         "{f}"
     );
-    assert!(f["c"].as_f64().unwrap().is_finite(), "{f}");
+    // The fit is made, with mu held as asked, from the bag's (slope, velocity) points.
+    // Its c is not checked: the default pile drains off its 10 mm disk within a second
+    // (some 70 of 270 grains are left), and c comes out consistent with zero (seen:
+    // -0.0005 +- 0.001); the paper's c is checked on its own pile (issue 14's campaign).
+    assert_eq!(f["mu_fixed"], true, "{f}");
+    assert_eq!(f["mu"], 0.35, "{f}");
+    assert!(f["n_points"].as_u64().unwrap() >= 30, "{f}");
+    let c_err = f["c_err"].as_f64().unwrap();
+    assert!(c_err.is_finite() && c_err > 0.0, "{f}");
     assert!(
         f.get("n_profiles").is_some(),
         "the bag's velocity profiles were used: {f}"

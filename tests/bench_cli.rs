@@ -61,6 +61,8 @@ fn bench_reports_json_and_caches_the_pile() {
     let dt = j["dt_s"].as_f64().unwrap();
     let rtf = j["wall_s_per_sim_s"].as_f64().unwrap();
     assert!((rtf - wall / (steps as f64 * dt)).abs() < 1e-9 * rtf, "{j}");
+    // Every stage runs in every step, and the stages are parts of the wall time.
+    let mut staged = 0.0;
     for stage in [
         "neighbours",
         "forces",
@@ -69,8 +71,11 @@ fn bench_reports_json_and_caches_the_pile() {
         "checks",
         "output",
     ] {
-        assert!(j["stages"][stage].as_f64().unwrap() >= 0.0, "{stage}: {j}");
+        let s = j["stages"][stage].as_f64().unwrap();
+        assert!(s > 0.0, "{stage}: {j}");
+        staged += s;
     }
+    assert!(staged <= wall, "stages {staged} s > wall {wall} s: {j}");
     // Same pile: cached.
     let (ok, out, err) = bench(&[&[scene][..], &args[..]].concat());
     assert!(ok, "{err}");

@@ -680,15 +680,23 @@ fn gamma_1_pile_barely_moves_and_the_user_is_told_it_will_not_fluidise() {
 
 #[test]
 fn gamma_in_the_papers_range_gives_no_warning() {
-    for g in [2.0, 6.4, 10.0] {
+    // Both ends just inside the range (A a millionth inside), and the default.
+    for (g, inside) in [(2.0, 1.000_001), (6.4, 1.0), (10.0, 0.999_999)] {
         let s = small_scene(&[(
             "vibration.amplitude_mm",
-            &format!("{}", amplitude_mm(g, 200.0) * 0.999_999),
+            &format!("{}", amplitude_mm(g, 200.0) * inside),
         )]);
-        assert_eq!(
-            heapflow::sim::gamma_warning(&s).filter(|_| g > 2.0),
-            None,
-            "Γ = {g}"
+        assert_eq!(heapflow::sim::gamma_warning(&s), None, "Γ = {g}");
+    }
+    // And just outside, each end warns.
+    for (g, outside) in [(2.0, 0.999_999), (10.0, 1.000_001)] {
+        let s = small_scene(&[(
+            "vibration.amplitude_mm",
+            &format!("{}", amplitude_mm(g, 200.0) * outside),
+        )]);
+        assert!(
+            heapflow::sim::gamma_warning(&s).is_some(),
+            "Γ just past {g}"
         );
     }
     let w = pile_run(&[]);
@@ -1004,21 +1012,19 @@ fn all_grains_leaving_the_disk_end_the_run_cleanly_with_valid_outputs() {
     };
     let r = run_to_bag(&s, &bag, &opts).unwrap();
     assert_eq!((r.grains_at_start, r.grains_at_end), (6, 0));
-    match heapflow::analyze::analyze(
+    // An empty disk has no flow to fit: refused, saying how many points it had from
+    // how many scans.
+    let e = heapflow::analyze::analyze(
         &bag,
         &work.path().join("analysis"),
         &heapflow::analyze::AnalyzeOptions::default(),
-    ) {
-        Ok(a) => {
-            eprintln!("analysis of an empty disk: {a:?}");
-            assert!(a.scans >= 15);
-        }
-        Err(e) => {
-            let t = format!("{e:#}");
-            eprintln!("analysis of an empty disk refused: {t}");
-            assert!(t.len() > 20, "{t}");
-        }
-    }
+    )
+    .expect_err("an analysis of an empty disk has nothing to fit");
+    let t = format!("{e:#}");
+    assert!(
+        t.contains("cannot be fitted") && t.contains("0 valid") && t.contains("scans"),
+        "{t}"
+    );
 }
 
 #[test]

@@ -24,5 +24,8 @@ fn settled_paper_2d_pile_has_the_angle_of_repose() {
         "settled: {n} grains, tan theta = {slope:.4}, settling {:?}",
         sim.settled
     );
-    assert!((slope - 0.35).abs() <= 0.05, "tan theta = {slope}");
+    // The seeds of this scene scatter by about 5 % in repose (docs/tradeoff.md,
+    // 18.0-19.0 deg); 0.03 in tan theta is that spread around the paper's 0.35, and
+    // leaves out the 0.30 that docs/tradeoff.md calls far beyond it.
+    assert!((slope - 0.35).abs() <= 0.03, "tan theta = {slope}");
 }

@@ -694,10 +694,11 @@ fn parameters_set_from_cyclone_change_the_vibration() {
     let out = run_in_netns(
         dir.path(),
         r#"
-        # Collects /vibration from its first message until the last change (0.05 mm) has
-        # ramped in.
-        peer echo /vibration heapflow_msgs/msg/VibrationState --until amplitude=5e-05 \
-            --timeout 120 --qos best_effort --series amplitude \
+        # Collects /vibration from its first message until 0.06 mm, then the last
+        # change (0.05 mm), have ramped in.
+        peer echo /vibration heapflow_msgs/msg/VibrationState --until amplitude=6e-05 \
+            --until amplitude=5e-05 \
+            --timeout 120 --qos best_effort --depth 5000 --series amplitude \
             --summary "$DIR/vibration.json" --ready-file "$DIR/ready" \
             --first-file "$DIR/first" & E=$!
         wait_file "$DIR/ready"

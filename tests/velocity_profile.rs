@@ -237,20 +237,12 @@ fn default_scene_bag_carries_velocity_profiles_that_flow_outward() {
     }
 }
 
-/// The paper's Eq. (19) on its 2D pile: settles the pile of launch_configs/paper_2d.yaml
-/// (or loads the one named by HEAPFLOW_PAPER_2D_PILE, saved by `heapflow pile`),
-/// vibrates it for the scene's 5 s, fits Eq. (18) to every profile and Eq. (19) over
-/// all, with |grad h| from /profile at each position (least squares over r +- 5 mm, as
-/// the analysis does). Paper: a = 2.41. Takes some 5-10 minutes on 2 cores (settling
-/// ~2-3 min of it).
-#[test]
-#[ignore]
-fn paper_2d_pile_gives_the_shear_band_scaling() {
-    let scene = Scene::from_file("launch_configs/paper_2d.yaml".as_ref()).unwrap();
-    let pile = std::env::var_os("HEAPFLOW_PAPER_2D_PILE");
-    let start = Start::from_pile(pile.as_deref().map(std::path::Path::new));
+/// Eq. (19) over a whole run of `scene` from `start`: Eq. (18) fitted to every velocity
+/// profile and Eq. (19) over all, with |grad h| from /profile at each position (least
+/// squares over r +- 5 mm, as the analysis does). Prints its progress every 50 profiles.
+fn eq19_over_run(scene: &Scene, start: Start) -> heapflow::analysis::shear_band::OriginFit {
     let t0 = std::time::Instant::now();
-    let mut sim = Simulation::<Dim2>::prepare(&scene, start, &mut Quiet).unwrap();
+    let mut sim = Simulation::<Dim2>::prepare(scene, start, &mut Quiet).unwrap();
     eprintln!("pile ready in {:.0} s wall", t0.elapsed().as_secs_f64());
     let mut sb = ShearBandAnalysis::new(scene.grain.diameter_mm * 1e-3).unwrap();
     let mut last_scan: Option<ProfileScan> = None;
@@ -298,6 +290,58 @@ fn paper_2d_pile_gives_the_shear_band_scaling() {
         f.n,
         t0.elapsed().as_secs_f64()
     );
+    f
+}
+
+/// The short version of the Eq. (19) check, in the default suite: the paper's 2D scene
+/// on a disk of R = 20 mm (about 1 000 disks) vibrated for 1 s. A pile this small
+/// drains off its disk as it relaxes (some 450 of 1 000 disks are left after 1.75 s)
+/// and gives a lower a than the paper's pile (here 1.81 +- 0.08 over 110 profiles;
+/// `heapflow analyze` of 1.5 s runs gave 1.82 and 1.57 for seeds 1 and 2, and 2.25 and
+/// 1.80 on R = 25 mm), so this checks the pipeline, not the paper's value: Eq. (18)
+/// fits enough profiles, h_s/h grows with |grad h| with a well-defined slope, and a
+/// lies in 1.2-2.9 (the paper's 2.41 within 20 % above; a broken inclusion rule gave
+/// 3.51, a lost sign or unit would give a < 0 or far off).
+#[test]
+fn small_paper_2d_pile_gives_a_shear_band_slope() {
+    let text = std::fs::read_to_string("launch_configs/paper_2d.yaml").unwrap();
+    assert!(text.contains("radius_mm: 40.0}") && text.contains("duration_s: 5.0 "));
+    let text = text
+        .replace("radius_mm: 40.0}", "radius_mm: 20.0}")
+        .replace("duration_s: 5.0 ", "duration_s: 1.0 ");
+    let scene = Scene::from_yaml_str(&text, "paper_2d.yaml, R = 20 mm, 1 s").unwrap();
+    let f = eq19_over_run(&scene, Start::Build);
+    assert!(f.n >= 40, "{} valid profiles", f.n);
+    assert!(
+        (1.2..2.9).contains(&f.a) && f.a_err < 0.15 * f.a,
+        "a = {} +- {} over {} profiles",
+        f.a,
+        f.a_err,
+        f.n
+    );
+}
+
+/// The paper's Eq. (19) on its 2D pile: settles the pile of launch_configs/paper_2d.yaml
+/// (or loads the one named by HEAPFLOW_PAPER_2D_PILE, saved by `heapflow pile`),
+/// vibrates it for the scene's 5 s and fits Eq. (19) over all its profiles
+/// ([`eq19_over_run`]). Paper: a = 2.41. Takes some 5-10 minutes on 2 cores (settling
+/// ~2-3 min of it).
+#[test]
+#[ignore]
+fn paper_2d_pile_gives_the_shear_band_scaling() {
+    let scene = Scene::from_file("launch_configs/paper_2d.yaml".as_ref()).unwrap();
+    let pile = std::env::var_os("HEAPFLOW_PAPER_2D_PILE");
+    let start = Start::from_pile(pile.as_deref().map(std::path::Path::new));
+    let f = eq19_over_run(&scene, start);
     assert!(f.n > 100, "{} valid profiles", f.n);
-    assert!((f.a - 2.41).abs() < 0.5 * 2.41, "a = {} (paper 2.41)", f.a);
+    // Within 20 % of the paper's 2.41 (1.93-2.89), with a standard error under a tenth
+    // of a: heapflow's runs of this scene gave 2.12 +- 0.05 and 2.07 (docs/analysis.md,
+    // issue 14), 12-14 % low; the 3.51 of the old rule that fitted unresolved profiles
+    // too (docs/analysis.md) fails, which the old +-50 % (1.21-3.61) let through.
+    assert!(
+        (f.a - 2.41).abs() < 0.2 * 2.41 && f.a_err < 0.1 * f.a,
+        "a = {} +- {} (paper 2.41)",
+        f.a,
+        f.a_err
+    );
 }

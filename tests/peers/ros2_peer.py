@@ -209,11 +209,13 @@ def cmd_echo(a, reg):
     first_at = None
     writers = {}
     last_at = None
-    until = None
-    if a.until:
-        field, _, want = a.until.partition("=")
-        until = (field, float(want))
-    reached = until is None
+    # Conditions met in the order given; `reached` once the last one is.
+    until = []
+    for u in a.until:
+        field, _, want = u.partition("=")
+        until.append((field, float(want)))
+    met = 0
+    reached = not until
     matched_written = False
     while time.time() < deadline and not STOP:
         if a.matched_file and not matched_written and reader.get_matched_publications():
@@ -245,10 +247,13 @@ def cmd_echo(a, reg):
                     series[f].append(None)
             if a.print:
                 print(json.dumps(finite(shortened(plain))), flush=True)
-            if until is not None and not reached:
+            if not reached:
+                field, want = until[met]
                 try:
-                    v = float(dotted(plain, until[0]))
-                    reached = abs(v - until[1]) <= 1e-9 * max(abs(until[1]), 1e-300)
+                    v = float(dotted(plain, field))
+                    if abs(v - want) <= 1e-9 * max(abs(want), 1e-300):
+                        met += 1
+                        reached = met == len(until)
                 except (KeyError, IndexError, ValueError, TypeError):
                     pass
             if n >= a.count and a.idle is None and reached:
@@ -282,7 +287,7 @@ def cmd_echo(a, reg):
     if n < a.count or not reached:
         why = "stopped by a signal" if STOP else f"timed out after {a.timeout} s"
         log(f"{why} with {n} of {a.count} messages on {a.topic}"
-            + ("" if reached else f", {a.until} never seen"))
+            + ("" if reached else f", {a.until[met]} never seen"))
         return 1
     return 0
 
@@ -695,8 +700,9 @@ def main(argv=None):
                    help="written once the reader has matched a writer (from then on it "
                         "gets everything that writer publishes)")
     e.add_argument("--first-file", help="written once the first message has arrived")
-    e.add_argument("--until", metavar="FIELD=VALUE",
-                   help="also collect until a message's (dotted) FIELD equals VALUE")
+    e.add_argument("--until", metavar="FIELD=VALUE", action="append", default=[],
+                   help="also collect until a message's (dotted) FIELD equals VALUE; "
+                        "repeated, the conditions are met one after the other")
     e.add_argument("--idle", type=float,
                    help="instead of stopping at --count, collect until no message came for "
                         "this many seconds (after the first); still exit 1 below --count")
