@@ -9,23 +9,8 @@ use common::ScratchDir;
 use common::netns::{describe, netns_script_with_env};
 use heapflow::bag::BagReader;
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
-
-/// The bag folder a launch wrote into `dir`: `dir` itself or its single sub-folder.
-fn bag_in(dir: &Path) -> PathBuf {
-    if dir.join("metadata.yaml").is_file() {
-        return dir.to_path_buf();
-    }
-    let subs: Vec<PathBuf> = std::fs::read_dir(dir)
-        .unwrap_or_else(|e| panic!("no bag directory {} ({e})", dir.display()))
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| p.join("metadata.yaml").is_file())
-        .collect();
-    assert_eq!(subs.len(), 1, "{}: {subs:?}", dir.display());
-    subs[0].clone()
-}
 
 /// Per topic, the messages in order: (log time [ns], CDR bytes).
 fn messages(bag: &Path) -> BTreeMap<String, Vec<(u64, Vec<u8>)>> {
@@ -71,7 +56,7 @@ fn a_launch_bag_holds_the_messages_of_heapflow_sim_byte_for_byte() {
         ],
     );
     assert!(ok, "{err}");
-    let launched = messages(&bag_in(&d.join("launch")));
+    let launched = messages(&common::bag_in(&d.join("launch")));
     let simulated = messages(&d.join("sim"));
     assert_eq!(
         simulated.keys().collect::<Vec<_>>(),
@@ -127,7 +112,7 @@ fn sigterm_mid_run_leaves_a_complete_finalized_bag() {
         "{}\n{log}",
         describe(&out)
     );
-    let bag = bag_in(&d.join("bag"));
+    let bag = common::bag_in(&d.join("bag"));
     let (ok, printed, v) = common::bag_readers(&bag, &d.join("readers.json"));
     assert!(ok && v["ok"] == true, "{printed}");
     for (topic, t) in v["topics"].as_object().unwrap() {

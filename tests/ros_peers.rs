@@ -487,27 +487,6 @@ fn ros_domain_id_separates_two_sim_nodes() {
     assert_eq!(rc(&out, "nodes5"), 1, "{n5}");
 }
 
-/// The bag folder a launch wrote: `dir` itself (rosbag2's layout, metadata.yaml inside),
-/// or its single sub-folder holding a metadata.yaml.
-fn bag_in(dir: &Path) -> PathBuf {
-    if dir.join("metadata.yaml").is_file() {
-        return dir.to_path_buf();
-    }
-    let subs: Vec<PathBuf> = std::fs::read_dir(dir)
-        .unwrap_or_else(|e| panic!("no bag directory {} ({e})", dir.display()))
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| p.join("metadata.yaml").is_file())
-        .collect();
-    assert_eq!(
-        subs.len(),
-        1,
-        "{} holds no (single) bag: {subs:?}",
-        dir.display()
-    );
-    subs[0].clone()
-}
-
 /// Runs `heapflow launch` on the default scene for `duration_ms` of vibration and opens
 /// the bag with the third-party readers; returns a per-topic count (asserting that both
 /// readers and metadata.yaml agree), the readers' summary and their printed output.
@@ -523,7 +502,7 @@ fn launch_and_count(name: &str, duration_ms: u64) -> (impl Fn(&str) -> u64, Valu
     let out = run_in_netns(dir.path(), &script);
     let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
     assert_eq!(rc(&out, "launch"), 0, "launch failed\n{}", ctx());
-    let bag = bag_in(&dir.path().join("bag"));
+    let bag = common::bag_in(&dir.path().join("bag"));
     let (ok, printed, v) = common::bag_readers(&bag, &dir.path().join("readers.json"));
     assert!(ok, "the bag readers disagree or fail:\n{printed}");
     let (vv, pp) = (v.clone(), printed.clone());

@@ -274,3 +274,24 @@ pub fn heapflow(subcommand: &str, args: &[&str]) -> (bool, String, String) {
         String::from_utf8_lossy(&o.stderr).into_owned(),
     )
 }
+
+/// The bag folder a launch or recorder wrote: `dir` itself (rosbag2's layout,
+/// metadata.yaml inside), or its single sub-folder holding a metadata.yaml.
+pub fn bag_in(dir: &Path) -> PathBuf {
+    if dir.join("metadata.yaml").is_file() {
+        return dir.to_path_buf();
+    }
+    let subs: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap_or_else(|e| panic!("no bag directory {} ({e})", dir.display()))
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.join("metadata.yaml").is_file())
+        .collect();
+    assert_eq!(
+        subs.len(),
+        1,
+        "{} holds no (single) bag: {subs:?}",
+        dir.display()
+    );
+    subs[0].clone()
+}
