@@ -571,8 +571,8 @@ fn analysis_node(file: Option<&Path>) -> Result<()> {
     node.flush()?;
     eprintln!(
         "[heapflow_analysis] received {} profiles, analysed {} ({} refused), published {} \
-         /ndt_fit",
-        node.received, node.analysed, node.rejected, node.fits_published
+         /ndt_fit; {} input samples did not decode",
+        node.received, node.analysed, node.rejected, node.fits_published, node.undecodable.count
     );
     node.shutdown();
     Ok(())

@@ -1061,3 +1061,62 @@ fn play_feeds_a_recorded_run_to_the_analysis_node() {
         "--topics left it out: {printed}"
     );
 }
+
+/// What broke (issue 16): any participant can publish bytes under a topic's type name,
+/// and one sample that did not decode stopped `analysis-node` and `record` ("error:
+/// reading /profile: Deserialization"). Now each such sample is counted, logged once per
+/// burst, and dropped: after three malformed /profile samples both nodes go on, the
+/// analysis publishes a /flow for each of the 10 good scans that follow, the bag holds
+/// them, and both exit 0.
+#[test]
+fn malformed_samples_are_dropped_and_the_nodes_go_on() {
+    let dir = ScratchDir::new("ros_malformed");
+    let out = run_in_netns(
+        dir.path(),
+        r#"
+        "$HEAPFLOW" record --bag-dir "$DIR/bag" > "$DIR/record.log" 2>&1 & R=$!
+        "$HEAPFLOW" analysis-node > "$DIR/analysis.log" 2>&1 & A=$!
+        peer echo /flow heapflow_msgs/msg/FlowEstimate --count 10 --timeout 120 \
+            --summary "$DIR/flow.json" --ready-file "$DIR/ready" \
+            --matched-file "$DIR/matched" & E=$!
+        wait_file "$DIR/ready"
+        peer nodes --until heapflow_analysis --until heapflow_recorder --timeout 60 \
+            > /dev/null; echo nodes=$?
+        wait_file "$DIR/matched"; wait_line "$DIR/analysis.log" "/flow: 2 subscriber"
+        peer publish-bad /profile heapflow_msgs/msg/ProfileScan --count 3 \
+            --min-readers 2 > /dev/null; echo bad=$?
+        peer publish-profile --count 10 --rate 50 --wait 60 --min-readers 2 \
+            --summary "$DIR/pub.json"; echo pub=$?
+        stop $A analysis
+        wait $E; echo echo=$?
+        stop $R record
+        "#,
+    );
+    let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
+    for name in ["nodes", "bad", "pub", "analysis", "echo", "record"] {
+        assert_eq!(rc(&out, name), 0, "{name}\n{}", ctx());
+    }
+    let analysis = std::fs::read_to_string(dir.path().join("analysis.log")).unwrap();
+    assert_eq!(
+        analysis
+            .matches("does not decode as heapflow_msgs/msg/ProfileScan")
+            .count(),
+        1,
+        "one line for the burst\n{}",
+        ctx()
+    );
+    assert!(
+        analysis.contains("received 10 profiles")
+            && analysis.contains("3 input samples did not decode"),
+        "{}",
+        ctx()
+    );
+    let record = std::fs::read_to_string(dir.path().join("record.log")).unwrap();
+    assert!(record.contains("does not decode"), "{}", ctx());
+    let s = read_json(&dir.path().join("flow.json"), &out);
+    assert_eq!(s["count"], 10, "{s}");
+    let (ok, printed, v) = common::bag_readers(&dir.path().join("bag"), &dir.path().join("r.json"));
+    assert!(ok, "{printed}");
+    assert_eq!(v["topics"]["/profile"]["mcap"]["count"], 10, "{printed}");
+    assert_eq!(v["topics"]["/flow"]["mcap"]["count"], 10, "{printed}");
+}

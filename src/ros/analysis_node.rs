@@ -221,6 +221,8 @@ pub struct AnalysisNode {
     /// logged, so that a user (or a test) sees when a recorder will get every /flow.
     flow_readers: usize,
     readers_checked: Option<std::time::Instant>,
+    /// Input samples that did not decode (dropped, the node goes on).
+    pub undecodable: super::Undecodable,
 }
 
 impl AnalysisNode {
@@ -273,6 +275,7 @@ impl AnalysisNode {
             warned_no_vvib: false,
             flow_readers: 0,
             readers_checked: None,
+            undecodable: super::Undecodable::default(),
         })
     }
 
@@ -360,11 +363,14 @@ impl AnalysisNode {
     /// returns how many profiles were taken.
     pub fn poll(&mut self) -> Result<u64> {
         self.log_flow_readers();
-        while let Some((v, _)) = self
-            .vibration
-            .take()
-            .map_err(|e| anyhow::anyhow!("reading /vibration: {e:?}"))?
-        {
+        let node = &self.node;
+        let warn = |l: &str| super::log(node, NODE_NAME, LogLevel::Warn, false, l);
+        while let Some(v) = super::take_decodable(
+            &self.vibration,
+            crate::run::topics::VIBRATION,
+            &mut self.undecodable,
+            warn,
+        )? {
             self.last_vibration = Some(v);
         }
         let mut n = 0;
@@ -372,18 +378,23 @@ impl AnalysisNode {
         // topics arrive on separate readers, and a long batch of one would push the
         // other's partners out of `recent`.
         loop {
-            while let Some((vp, _)) = self
-                .velocity_profiles
-                .take()
-                .map_err(|e| anyhow::anyhow!("reading /velocity_profile: {e:?}"))?
-            {
+            let node = &self.node;
+            let warn = |l: &str| super::log(node, NODE_NAME, LogLevel::Warn, false, l);
+            while let Some(vp) = super::take_decodable(
+                &self.velocity_profiles,
+                crate::run::topics::VELOCITY_PROFILE,
+                &mut self.undecodable,
+                warn,
+            )? {
                 self.velocity_profiles_received += 1;
                 self.pending_vp.push_back(vp);
             }
-            let Some((scan, _)) = self
-                .profiles
-                .take()
-                .map_err(|e| anyhow::anyhow!("reading /profile: {e:?}"))?
+            let Some(scan) = super::take_decodable(
+                &self.profiles,
+                crate::run::topics::PROFILE,
+                &mut self.undecodable,
+                warn,
+            )?
             else {
                 break;
             };

@@ -136,6 +136,57 @@ pub fn unacked_warning(topics: &[String]) -> Option<String> {
     })
 }
 
+/// Samples of one reader that could not be decoded. Any participant on the domain can
+/// publish bytes under a topic's type name; such a sample is counted, logged (the first
+/// of a burst: again only after a second without one) and dropped, and the node goes on.
+#[derive(Debug, Default)]
+pub struct Undecodable {
+    /// Samples dropped so far.
+    pub count: u64,
+    /// When the latest one came.
+    last: Option<std::time::Instant>,
+}
+
+impl Undecodable {
+    /// Counts one; returns the line to log when it starts a burst.
+    fn note(&mut self, topic: &str, type_name: &str, reason: &str) -> Option<String> {
+        self.count += 1;
+        let new_burst = self
+            .last
+            .is_none_or(|t| t.elapsed() > Duration::from_secs(1));
+        self.last = Some(std::time::Instant::now());
+        new_burst.then(|| {
+            format!(
+                "{topic}: dropped a sample that does not decode as {type_name} ({reason}); \
+                 {} so far",
+                self.count
+            )
+        })
+    }
+}
+
+/// The next sample of `sub` (topic `topic`) that decodes, passing over those that do
+/// not: each is counted in `bad`, and `log` gets a line for the first of each burst.
+/// Other read errors are returned.
+pub fn take_decodable<T: RosMessage + serde::de::DeserializeOwned + 'static>(
+    sub: &Subscription<T>,
+    topic: &str,
+    bad: &mut Undecodable,
+    mut log: impl FnMut(&str),
+) -> anyhow::Result<Option<T>> {
+    loop {
+        match sub.take() {
+            Ok(s) => return Ok(s.map(|(m, _)| m)),
+            Err(ros2_client::error::ReadError::Deserialization { reason }) => {
+                if let Some(line) = bad.note(topic, T::TYPE_NAME, &reason) {
+                    log(&line);
+                }
+            }
+            Err(e) => return Err(anyhow::anyhow!("reading {topic}: {e}")),
+        }
+    }
+}
+
 /// Runs a node's spinner (parameter services, graph information, rosout) on its own
 /// thread until [`ros2_client::Node::stop_spinner`] is called.
 pub fn spawn_spinner(node: &mut ros2_client::Node) -> anyhow::Result<std::thread::JoinHandle<()>> {

@@ -21,6 +21,7 @@ use crate::msgs::{
 use crate::ros::sim_node::Published;
 use crate::run::topics;
 use anyhow::{Context as _, Result, bail};
+use ros2_client::ros2::LogLevel;
 use ros2_client::{Context, Node, NodeName, NodeOptions, Subscription};
 use rustdds::no_key::DataReader;
 use rustdds::policy::{Durability, History, Reliability};
@@ -35,6 +36,8 @@ pub const NODE_NAME: &str = "heapflow_recorder";
 struct Channel<T: RosMessage> {
     topic: &'static str,
     sub: Subscription<T>,
+    /// Samples that did not decode (dropped, the recorder goes on).
+    bad: super::Undecodable,
     handle: Option<TopicHandle<T>>,
     count: u64,
     /// Log time of the latest message [ns].
@@ -45,6 +48,7 @@ fn channel<T: RosMessage + 'static>(node: &mut Node, topic: &'static str) -> Res
     Ok(Channel {
         topic,
         sub: subscription::<T>(node, topic)?,
+        bad: super::Undecodable::default(),
         handle: None,
         count: 0,
         last_ns: 0,
@@ -54,13 +58,15 @@ fn channel<T: RosMessage + 'static>(node: &mut Node, topic: &'static str) -> Res
 impl<T: RosMessage + 'static> Channel<T> {
     /// Takes everything waiting and writes it; the bag topic is added on the first
     /// message, so topics nobody publishes do not appear in the bag.
-    fn drain(&mut self, bag: &mut BagWriter, stamp: impl Fn(&T) -> u64) -> Result<u64> {
+    fn drain(
+        &mut self,
+        bag: &mut BagWriter,
+        node: &Node,
+        stamp: impl Fn(&T) -> u64,
+    ) -> Result<u64> {
         let mut n = 0;
-        while let Some((msg, _info)) = self
-            .sub
-            .take()
-            .map_err(|e| anyhow::anyhow!("reading {}: {e:?}", self.topic))?
-        {
+        let warn = |l: &str| super::log(node, NODE_NAME, LogLevel::Warn, false, l);
+        while let Some(msg) = super::take_decodable(&self.sub, self.topic, &mut self.bad, warn)? {
             let h = match self.handle {
                 Some(h) => h,
                 None => {
@@ -214,15 +220,17 @@ impl Recorder {
         {
             self.discover()?;
         }
-        let b = &mut self.bag;
-        let mut n = self.profile.drain(b, |m| ns(&m.header.stamp))?
-            + self.vibration.drain(b, |m| ns(&m.header.stamp))?
-            + self.clock.drain(b, |m| ns(&m.clock))?
-            + self.grains.drain(b, |m| ns(&m.header.stamp))?
-            + self.flow.drain(b, |m| ns(&m.header.stamp))?
-            + self.ndt_fit.drain(b, |m| ns(&m.header.stamp))?
-            + self.velocity_profile.drain(b, |m| ns(&m.header.stamp))?
-            + self.shear_band.drain(b, |m| ns(&m.header.stamp))?;
+        let (b, node) = (&mut self.bag, &self.node);
+        let mut n = self.profile.drain(b, node, |m| ns(&m.header.stamp))?
+            + self.vibration.drain(b, node, |m| ns(&m.header.stamp))?
+            + self.clock.drain(b, node, |m| ns(&m.clock))?
+            + self.grains.drain(b, node, |m| ns(&m.header.stamp))?
+            + self.flow.drain(b, node, |m| ns(&m.header.stamp))?
+            + self.ndt_fit.drain(b, node, |m| ns(&m.header.stamp))?
+            + self
+                .velocity_profile
+                .drain(b, node, |m| ns(&m.header.stamp))?
+            + self.shear_band.drain(b, node, |m| ns(&m.header.stamp))?;
         // Raw messages have no stamp we can read. As `ros2 bag record --use-sim-time`
         // does, they are logged at the latest /clock when there is one, so they line up
         // with the simulation's topics; else at their source (wall-clock) timestamp.

@@ -411,6 +411,33 @@ def cmd_publish_profile(a, reg):
     return 0
 
 
+def cmd_publish_bad(a, reg):
+    """Publishes samples that carry a topic's type name but not its layout: a single
+    int8, far too short for any heapflow message. A reader must drop them and go on."""
+    import cyclonedds.idl.types as it
+    pkg, _, name = a.type.partition("/msg/")
+    typename = f"{pkg}::msg::dds_::{name}_"
+    bad = rosidl._new_struct("Bad", typename, {"junk": it.int8})
+    dp = participant(a)
+    writer = DataWriter(dp, Topic(dp, rosidl.dds_topic(a.topic), bad),
+                        qos=qos("reliable", "volatile", 10))
+    t0 = time.time()
+    while len(writer.get_matched_subscriptions()) < a.min_readers and time.time() - t0 < a.wait:
+        time.sleep(0.02)
+    if len(writer.get_matched_subscriptions()) < a.min_readers:
+        log(f"fewer than {a.min_readers} readers of {a.topic} matched within {a.wait} s")
+        return 1
+    for i in range(a.count):
+        writer.write(bad(junk=i))
+    acked = writer.wait_for_acks(duration(seconds=a.linger))
+    print(write_json(a.summary, {"topic": a.topic, "type": typename, "published": a.count,
+                                 "acked": bool(acked)}))
+    if not acked:
+        log(f"the readers of {a.topic} did not acknowledge within {a.linger} s")
+        return 1
+    return 0
+
+
 def cmd_publish_reading(a, reg):
     """Publishes lab_msgs/msg/Reading (a type heapflow does not know): reading i has
     index i, temperature 290 + 0.5 i K, two channels and a note, stamped i * 0.1 s."""
@@ -741,6 +768,16 @@ def main(argv=None):
     pp.add_argument("--domain", type=int, default=argparse.SUPPRESS)
     pp.add_argument("--msg-dir", action="append", default=argparse.SUPPRESS)
 
+    pb = sub.add_parser("publish-bad", help="publish samples under TYPE's name that do not "
+                                            "decode as TYPE (a one-byte struct)")
+    pb.add_argument("topic")
+    pb.add_argument("type", help="e.g. heapflow_msgs/msg/ProfileScan")
+    pb.add_argument("--count", type=int, default=3)
+    pb.add_argument("--wait", type=float, default=60.0, help="seconds to wait for the readers")
+    pb.add_argument("--min-readers", type=int, default=1)
+    pb.add_argument("--linger", type=float, default=60.0, help="seconds to wait for acks")
+    common(pb, 10.0)
+
     pr = sub.add_parser("publish-reading", help="publish lab_msgs/msg/Reading messages")
     pr.add_argument("topic")
     pr.add_argument("--count", type=int, default=10)
@@ -779,7 +816,7 @@ def main(argv=None):
     reg = rosidl.Registry(a.msg_dir or [DEFAULT_MSG_DIR])
     cmd = {"echo": cmd_echo, "nodes": cmd_nodes, "publish-profile": cmd_publish_profile,
            "param-set": cmd_param_set, "param-get": cmd_param_get,
-           "publish-reading": cmd_publish_reading,
+           "publish-reading": cmd_publish_reading, "publish-bad": cmd_publish_bad,
            "param-list": cmd_param_list, "param-describe": cmd_param_describe,
            "param-types": cmd_param_types}[a.cmd]
     return cmd(a, reg)
