@@ -5,10 +5,17 @@ rmw_cyclonedds_cpp (Jazzy) would.  Not heapflow code: a yardstick for the tests.
 
   ros2_peer.py echo /profile heapflow_msgs/msg/ProfileScan --count 20 --summary s.json
   ros2_peer.py nodes --timeout 5 --summary n.json [--until heapflow_sim ...]
-  ros2_peer.py publish-profile --count 100 --rate 50
+  ros2_peer.py publish-profile --count 100 --rate 50 [--start-file F]
+  ros2_peer.py publish-bad /profile heapflow_msgs/msg/ProfileScan --count 3
   ros2_peer.py param-set heapflow_sim vibration.amplitude_mm 0.05
   ros2_peer.py param-get heapflow_sim vibration.amplitude_mm
   ros2_peer.py param-list heapflow_sim
+
+For tests that must not race the machine's speed: `echo --matched-file F` is written
+once the reader has matched a writer (a Cyclone DDS volatile reader that matches late
+skips what was sent before), `--first-file F` once a first message came, `--until
+FIELD=VALUE` (repeatable, met in order) keeps collecting until those values showed;
+the publishers wait for every acknowledgement and exit 1 without them.
 
 Types are built at run time from the project's msg/ folder (--msg-dir, default the
 repository's msg/) and the standard interfaces in rosidl.py.  ROS_DOMAIN_ID (or
