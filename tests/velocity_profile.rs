@@ -335,9 +335,10 @@ fn paper_2d_pile_gives_the_shear_band_scaling() {
     let f = eq19_over_run(&scene, start);
     assert!(f.n > 100, "{} valid profiles", f.n);
     // Within 20 % of the paper's 2.41 (1.93-2.89), with a standard error under a tenth
-    // of a: heapflow's runs of this scene gave 2.12 +- 0.05 and 2.07 (docs/analysis.md,
-    // issue 14), 12-14 % low; the 3.51 of the old rule that fitted unresolved profiles
-    // too (docs/analysis.md) fails, which the old +-50 % (1.21-3.61) let through.
+    // of a: earlier runs of this scene gave 2.12 +- 0.05 and 2.07 (docs/analysis.md,
+    // issue 14); at 642b36d, 1.942 +- 0.045 over 481 profiles (411 s with settling),
+    // 19.4 % low and just inside. The 3.51 of the old rule that fitted unresolved
+    // profiles too (docs/analysis.md) fails, which the old +-50 % (1.21-3.61) let through.
     assert!(
         (f.a - 2.41).abs() < 0.2 * 2.41 && f.a_err < 0.1 * f.a,
         "a = {} +- {} (paper 2.41)",
