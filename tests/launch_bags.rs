@@ -113,18 +113,7 @@ fn sigterm_mid_run_leaves_a_complete_finalized_bag() {
         describe(&out)
     );
     let bag = common::bag_in(&d.join("bag"));
-    let (ok, printed, v) = common::bag_readers(&bag, &d.join("readers.json"));
-    assert!(ok && v["ok"] == true, "{printed}");
-    for (topic, t) in v["topics"].as_object().unwrap() {
-        assert_eq!(
-            t["rosbags"]["count"], t["mcap"]["count"],
-            "{topic}\n{printed}"
-        );
-        assert_eq!(
-            t["count_metadata"], t["mcap"]["count"],
-            "{topic}\n{printed}"
-        );
-    }
+    let (v, printed) = common::bag_readers_agree(&bag, &d.join("readers.json"));
     let profiles = v["topics"]["/profile"]["mcap"]["count"].as_u64().unwrap();
     assert!(profiles >= 5, "{profiles} profiles\n{printed}");
     // A /flow for every profile recorded: the analysis was drained too.

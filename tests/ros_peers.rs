@@ -503,21 +503,9 @@ fn launch_and_count(name: &str, duration_ms: u64) -> (impl Fn(&str) -> u64, Valu
     let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
     assert_eq!(rc(&out, "launch"), 0, "launch failed\n{}", ctx());
     let bag = common::bag_in(&dir.path().join("bag"));
-    let (ok, printed, v) = common::bag_readers(&bag, &dir.path().join("readers.json"));
-    assert!(ok, "the bag readers disagree or fail:\n{printed}");
-    let (vv, pp) = (v.clone(), printed.clone());
-    let count = move |topic: &str| {
-        let t = &vv["topics"][topic];
-        assert_eq!(
-            t["rosbags"]["count"], t["mcap"]["count"],
-            "{topic}: rosbags vs mcap\n{pp}"
-        );
-        assert_eq!(
-            t["count_metadata"], t["mcap"]["count"],
-            "{topic}: metadata.yaml\n{pp}"
-        );
-        t["mcap"]["count"].as_u64().unwrap_or(0)
-    };
+    let (v, printed) = common::bag_readers_agree(&bag, &dir.path().join("readers.json"));
+    let vv = v.clone();
+    let count = move |topic: &str| vv["topics"][topic]["mcap"]["count"].as_u64().unwrap_or(0);
     (count, v, printed)
 }
 

@@ -111,18 +111,7 @@ fn peer_check(bag: &Path, work: &Path) -> Value {
         "{}.peer.json",
         bag.file_name().unwrap().to_string_lossy()
     ));
-    let (ok, printed, v) = common::bag_readers(bag, &json);
-    assert!(
-        ok && v["ok"] == true,
-        "third-party readers rejected {}:\n{printed}",
-        bag.display()
-    );
-    for (topic, t) in v["topics"].as_object().unwrap() {
-        let (r, m) = (&t["rosbags"]["count"], &t["mcap"]["count"]);
-        assert_eq!(r, m, "{topic}: rosbags and mcap counts\n{printed}");
-        assert_eq!(&t["count_metadata"], m, "{topic}: metadata.yaml count");
-    }
-    v
+    common::bag_readers_agree(bag, &json).0
 }
 
 fn peer_count(summary: &Value, topic: &str) -> u64 {

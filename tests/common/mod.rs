@@ -243,6 +243,27 @@ pub fn bag_readers(bag: &Path, json: &Path) -> (bool, String, serde_json::Value)
     (out.status.success(), printed, v)
 }
 
+/// [`bag_readers`], insisting that both readers decode every message of `bag` and
+/// agree with each other and with metadata.yaml on every topic's count; returns the
+/// summary and the readers' printed output.
+pub fn bag_readers_agree(bag: &Path, json: &Path) -> (serde_json::Value, String) {
+    let (ok, printed, v) = bag_readers(bag, json);
+    assert!(
+        ok && v["ok"] == true,
+        "third-party readers rejected {}:\n{printed}",
+        bag.display()
+    );
+    for (topic, t) in v["topics"].as_object().unwrap() {
+        let (r, m) = (&t["rosbags"]["count"], &t["mcap"]["count"]);
+        assert_eq!(r, m, "{topic}: rosbags and mcap counts\n{printed}");
+        assert_eq!(
+            &t["count_metadata"], m,
+            "{topic}: metadata.yaml count\n{printed}"
+        );
+    }
+    (v, printed)
+}
+
 /// A small 2D pile (R = 8 mm, about 180 disks, 0.05 s ramp) for command tests that
 /// settle and vibrate a real pile in seconds.
 #[allow(dead_code)]
