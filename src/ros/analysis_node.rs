@@ -363,13 +363,11 @@ impl AnalysisNode {
     /// returns how many profiles were taken.
     pub fn poll(&mut self) -> Result<u64> {
         self.log_flow_readers();
-        let node = &self.node;
-        let warn = |l: &str| super::log(node, NODE_NAME, LogLevel::Warn, false, l);
         while let Some(v) = super::take_decodable(
             &self.vibration,
             crate::run::topics::VIBRATION,
             &mut self.undecodable,
-            warn,
+            (&self.node, NODE_NAME),
         )? {
             self.last_vibration = Some(v);
         }
@@ -378,13 +376,11 @@ impl AnalysisNode {
         // topics arrive on separate readers, and a long batch of one would push the
         // other's partners out of `recent`.
         loop {
-            let node = &self.node;
-            let warn = |l: &str| super::log(node, NODE_NAME, LogLevel::Warn, false, l);
             while let Some(vp) = super::take_decodable(
                 &self.velocity_profiles,
                 crate::run::topics::VELOCITY_PROFILE,
                 &mut self.undecodable,
-                warn,
+                (&self.node, NODE_NAME),
             )? {
                 self.velocity_profiles_received += 1;
                 self.pending_vp.push_back(vp);
@@ -393,7 +389,7 @@ impl AnalysisNode {
                 &self.profiles,
                 crate::run::topics::PROFILE,
                 &mut self.undecodable,
-                warn,
+                (&self.node, NODE_NAME),
             )?
             else {
                 break;
@@ -493,12 +489,11 @@ impl AnalysisNode {
         let stamp = self.last_fit_stamp.unwrap_or(0.0);
         self.publish_fit(stamp)?;
         // Nothing published may leave with the node: its readers acknowledge first.
-        let unacked = super::await_acks(&[
+        if let Some(w) = super::await_acks(&[
             (FLOW_TOPIC, &self.flow),
             (NDT_FIT_TOPIC, &self.ndt_fit),
             (SHEAR_BAND_TOPIC, &self.shear_band),
-        ]);
-        if let Some(w) = super::unacked_warning(&unacked) {
+        ]) {
             self.log(LogLevel::Warn, &w);
         }
         Ok(())

@@ -97,54 +97,56 @@ pub fn log(node: &Node, name: &str, level: ros2_client::ros2::LogLevel, quiet: b
 /// that keep up acknowledge within milliseconds).
 pub const ACK_TIMEOUT: Duration = Duration::from_secs(10);
 
-/// A publisher whose readers' acknowledgements can be awaited.
-pub trait Acked {
+/// A publisher of any message type, as the nodes that hold several see it.
+pub trait AnyPublisher {
     /// Whether every matched reliable reader acknowledged all published, within `max_wait`.
     fn acked_within(&self, max_wait: Duration) -> bool;
+    /// Readers matched now (`node`: the node that made the publisher).
+    fn subscriptions(&self, node: &Node) -> usize;
 }
 
-impl<T: serde::Serialize> Acked for Publisher<T> {
+impl<T: serde::Serialize> AnyPublisher for Publisher<T> {
     fn acked_within(&self, max_wait: Duration) -> bool {
         self.wait_for_acknowledgments(max_wait).unwrap_or(false)
+    }
+    fn subscriptions(&self, node: &Node) -> usize {
+        self.get_subscription_count(node)
     }
 }
 
 /// Waits until the reliable readers of every publisher in `pubs` (topic name, publisher)
 /// have acknowledged everything published on it, [`ACK_TIMEOUT`] at most in all, so that
 /// a node that leaves the graph does not take its last messages with it. Returns the
-/// topics whose readers did not acknowledge in time.
-pub fn await_acks(pubs: &[(&str, &dyn Acked)]) -> Vec<String> {
+/// warning to log when some did not, naming their topics.
+pub fn await_acks(pubs: &[(&str, &dyn AnyPublisher)]) -> Option<String> {
     let deadline = std::time::Instant::now() + ACK_TIMEOUT;
-    pubs.iter()
+    let unacked: Vec<&str> = pubs
+        .iter()
         .filter(|(_, p)| {
-            let left = deadline.saturating_duration_since(std::time::Instant::now());
-            !p.acked_within(left)
+            !p.acked_within(deadline.saturating_duration_since(std::time::Instant::now()))
         })
-        .map(|(name, _)| name.to_string())
-        .collect()
-}
-
-/// The warning for the topics [`await_acks`] returned, or `None` when there are none.
-pub fn unacked_warning(topics: &[String]) -> Option<String> {
-    (!topics.is_empty()).then(|| {
+        .map(|(name, _)| *name)
+        .collect();
+    (!unacked.is_empty()).then(|| {
         format!(
             "readers of {} did not acknowledge the last messages within {} s; they may not \
              have received them",
-            topics.join(", "),
+            unacked.join(", "),
             ACK_TIMEOUT.as_secs()
         )
     })
 }
 
-/// Samples of one reader that could not be decoded. Any participant on the domain can
-/// publish bytes under a topic's type name; such a sample is counted, logged (the first
-/// of a burst: again only after a second without one) and dropped, and the node goes on.
+/// Samples that could not be decoded, on the readers of one node. Any participant on the
+/// domain can publish bytes under a topic's type name; such a sample is counted, logged
+/// (the first of a burst: again after a second without one, or on another topic) and
+/// dropped, and the node goes on.
 #[derive(Debug, Default)]
 pub struct Undecodable {
     /// Samples dropped so far.
     pub count: u64,
-    /// When the latest one came.
-    last: Option<std::time::Instant>,
+    /// The topic of the latest one, and when it came.
+    last: Option<(String, std::time::Instant)>,
 }
 
 impl Undecodable {
@@ -153,8 +155,9 @@ impl Undecodable {
         self.count += 1;
         let new_burst = self
             .last
-            .is_none_or(|t| t.elapsed() > Duration::from_secs(1));
-        self.last = Some(std::time::Instant::now());
+            .as_ref()
+            .is_none_or(|(t, at)| t != topic || at.elapsed() > Duration::from_secs(1));
+        self.last = Some((topic.to_string(), std::time::Instant::now()));
         new_burst.then(|| {
             format!(
                 "{topic}: dropped a sample that does not decode as {type_name} ({reason}); \
@@ -166,20 +169,20 @@ impl Undecodable {
 }
 
 /// The next sample of `sub` (topic `topic`) that decodes, passing over those that do
-/// not: each is counted in `bad`, and `log` gets a line for the first of each burst.
-/// Other read errors are returned.
+/// not: each is counted in `bad`, and the first of each burst is logged as a warning of
+/// node `name` (`node`, see [`log`]). Other read errors are returned.
 pub fn take_decodable<T: RosMessage + serde::de::DeserializeOwned + 'static>(
     sub: &Subscription<T>,
     topic: &str,
     bad: &mut Undecodable,
-    mut log: impl FnMut(&str),
+    (node, name): (&Node, &str),
 ) -> anyhow::Result<Option<T>> {
     loop {
         match sub.take() {
             Ok(s) => return Ok(s.map(|(m, _)| m)),
             Err(ros2_client::error::ReadError::Deserialization { reason }) => {
                 if let Some(line) = bad.note(topic, T::TYPE_NAME, &reason) {
-                    log(&line);
+                    log(node, name, ros2_client::ros2::LogLevel::Warn, false, &line);
                 }
             }
             Err(e) => return Err(anyhow::anyhow!("reading {topic}: {e}")),

@@ -64,7 +64,7 @@ impl AnyPub {
         }
     }
 
-    fn as_acked(&self) -> &dyn super::Acked {
+    fn as_any(&self) -> &dyn super::AnyPublisher {
         match self {
             AnyPub::Profile(p) => p,
             AnyPub::Vibration(p) => p,
@@ -74,19 +74,6 @@ impl AnyPub {
             AnyPub::NdtFit(p) => p,
             AnyPub::VelocityProfile(p) => p,
             AnyPub::ShearBand(p) => p,
-        }
-    }
-
-    fn subscribers(&self, node: &Node) -> usize {
-        match self {
-            AnyPub::Profile(p) => p.get_subscription_count(node),
-            AnyPub::Vibration(p) => p.get_subscription_count(node),
-            AnyPub::Clock(p) => p.get_subscription_count(node),
-            AnyPub::Grains(p) => p.get_subscription_count(node),
-            AnyPub::Flow(p) => p.get_subscription_count(node),
-            AnyPub::NdtFit(p) => p.get_subscription_count(node),
-            AnyPub::VelocityProfile(p) => p.get_subscription_count(node),
-            AnyPub::ShearBand(p) => p.get_subscription_count(node),
         }
     }
 }
@@ -151,7 +138,7 @@ pub fn play(ctx: &Context, bag: &Path, opts: &PlayOptions, stop: &AtomicBool) ->
         let Some(profile) = profile else {
             bail!("{} has no /profile to wait on", bag.display())
         };
-        while profile.subscribers(&node) < opts.wait_for_subscribers {
+        while profile.as_any().subscriptions(&node) < opts.wait_for_subscribers {
             if t0.elapsed() > Duration::from_secs(10) {
                 bail!("no subscriber for /profile within 10 s");
             }
@@ -190,15 +177,14 @@ pub fn play(ctx: &Context, bag: &Path, opts: &PlayOptions, stop: &AtomicBool) ->
         n += 1;
     }
     // The last messages reach their readers before the publishers go.
-    let mut acked: Vec<(&str, &dyn super::Acked)> = pubs
+    let mut acked: Vec<(&str, &dyn super::AnyPublisher)> = pubs
         .iter()
-        .map(|(name, p)| (name.as_str(), p.as_acked()))
+        .map(|(name, p)| (name.as_str(), p.as_any()))
         .collect();
     if let Some(c) = &synth_clock {
         acked.push((crate::run::topics::CLOCK, c));
     }
-    let unacked = super::await_acks(&acked);
-    if let Some(w) = super::unacked_warning(&unacked) {
+    if let Some(w) = super::await_acks(&acked) {
         eprintln!("[{NODE_NAME}] warning: {w}");
     }
     node.stop_spinner();

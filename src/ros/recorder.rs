@@ -21,7 +21,6 @@ use crate::msgs::{
 use crate::ros::sim_node::Published;
 use crate::run::topics;
 use anyhow::{Context as _, Result, bail};
-use ros2_client::ros2::LogLevel;
 use ros2_client::{Context, Node, NodeName, NodeOptions, Subscription};
 use rustdds::no_key::DataReader;
 use rustdds::policy::{Durability, History, Reliability};
@@ -65,8 +64,9 @@ impl<T: RosMessage + 'static> Channel<T> {
         stamp: impl Fn(&T) -> u64,
     ) -> Result<u64> {
         let mut n = 0;
-        let warn = |l: &str| super::log(node, NODE_NAME, LogLevel::Warn, false, l);
-        while let Some(msg) = super::take_decodable(&self.sub, self.topic, &mut self.bad, warn)? {
+        while let Some(msg) =
+            super::take_decodable(&self.sub, self.topic, &mut self.bad, (node, NODE_NAME))?
+        {
             let h = match self.handle {
                 Some(h) => h,
                 None => {

@@ -440,7 +440,7 @@ impl SimNode {
     /// Waits for the readers to acknowledge what was published ([`super::await_acks`]),
     /// stops the spinner and leaves the graph cleanly.
     pub fn shutdown(mut self) {
-        let mut pubs: Vec<(&str, &dyn super::Acked)> = vec![
+        let mut pubs: Vec<(&str, &dyn super::AnyPublisher)> = vec![
             (topics::PROFILE, &self.pubs.profile),
             (topics::VIBRATION, &self.pubs.vibration),
             (topics::CLOCK, &self.pubs.clock),
@@ -451,7 +451,7 @@ impl SimNode {
         if let Some(p) = &self.pubs.velocity_profile {
             pubs.push((topics::VELOCITY_PROFILE, p));
         }
-        if let Some(w) = super::unacked_warning(&super::await_acks(&pubs)) {
+        if let Some(w) = super::await_acks(&pubs) {
             self.log(LogLevel::Warn, false, &w);
         }
         self.node.stop_spinner();

@@ -215,7 +215,6 @@ def cmd_echo(a, reg):
     deadline = t0 + a.timeout
     first_at = None
     writers = {}
-    last_at = None
     # Conditions met in the order given; `reached` once the last one is.
     until = []
     for u in a.until:
@@ -228,14 +227,11 @@ def cmd_echo(a, reg):
         if a.matched_file and not matched_written and reader.get_matched_publications():
             touch(a.matched_file)
             matched_written = True
-        if n >= a.count and a.idle is None and reached:
-            break
-        if a.idle is not None and last_at is not None and time.time() - last_at > a.idle:
+        if n >= a.count and reached:
             break
         ws.wait(duration(milliseconds=50))
         for s in valid(reader.take(N=256)):
             n += 1
-            last_at = time.time()
             plain = rosidl.to_plain(s)
             if first is None:
                 first, first_at = plain, time.time() - t0
@@ -263,7 +259,7 @@ def cmd_echo(a, reg):
                         reached = met == len(until)
                 except (KeyError, IndexError, ValueError, TypeError):
                     pass
-            if n >= a.count and a.idle is None and reached:
+            if n >= a.count and reached:
                 break
         graph.poll()
         offered_qos(reader, writers)
@@ -344,6 +340,27 @@ def load_heights(path):
     return rows
 
 
+def matched_readers(writer, topic, wanted, wait):
+    """Waits up to `wait` s for `wanted` readers of `writer`; the number matched, logged
+    when short."""
+    t0 = time.time()
+    while len(writer.get_matched_subscriptions()) < wanted and time.time() - t0 < wait:
+        time.sleep(0.02)
+    matched = len(writer.get_matched_subscriptions())
+    if matched < wanted:
+        log(f"{matched} of {wanted} readers of {topic} matched within {wait} s")
+    return matched
+
+
+def acknowledged(writer, topic, linger):
+    """Waits up to `linger` s for every reader's acknowledgement; whether they came,
+    logged when not."""
+    acked = bool(writer.wait_for_acks(duration(seconds=linger)))
+    if not acked:
+        log(f"the readers of {topic} did not acknowledge within {linger} s")
+    return acked
+
+
 def cmd_publish_profile(a, reg):
     scan_t = reg.msg("heapflow_msgs/msg/ProfileScan")
     header_t = reg.msg("std_msgs/Header")
@@ -362,15 +379,9 @@ def cmd_publish_profile(a, reg):
         clock_t = reg.msg("rosgraph_msgs/msg/Clock")
         clock_w = DataWriter(dp, Topic(dp, "rt/clock", clock_t), qos=qos("best_effort", "volatile", 1))
     t0 = time.time()
-    while len(writer.get_matched_subscriptions()) < a.min_readers and time.time() - t0 < a.wait:
-        time.sleep(0.02)
-    matched = len(writer.get_matched_subscriptions())
-    if matched < a.min_readers:
-        log(f"no reader of {a.topic} matched within {a.wait} s ({matched} < {a.min_readers})")
-        if not a.publish_anyway:
-            return 1
-    else:
-        log(f"{matched} reader(s) of {a.topic} matched after {time.time() - t0:.2f} s")
+    matched = matched_readers(writer, a.topic, a.min_readers, a.wait)
+    if matched < a.min_readers and not a.publish_anyway:
+        return 1
     if a.start_file:
         # The reader's side of discovery: a Cyclone DDS volatile reader that matches a
         # writer late skips what the writer sent before, so the reader says when.
@@ -379,8 +390,6 @@ def cmd_publish_profile(a, reg):
         if not os.path.exists(a.start_file):
             log(f"no start file {a.start_file} within {a.wait} s")
             return 1
-    if a.settle:
-        time.sleep(a.settle)
     step_ns = round(a.stamp_step * NS)
     t0_ns = round(a.t0 * NS)
     period = 1.0 / a.rate if a.rate > 0 else 0.0
@@ -403,7 +412,7 @@ def cmd_publish_profile(a, reg):
             clock_w.write(clock_t(clock=stamp))
         writer.write(msg)
         sent.append(st)
-    acked = writer.wait_for_acks(duration(seconds=a.linger))
+    acked = acknowledged(writer, a.topic, a.linger) if matched else False
     summary = {"topic": a.topic, "published": len(sent), "matched_readers": matched,
                "first_stamp": sent[0] / NS if sent else None,
                "last_stamp": sent[-1] / NS if sent else None,
@@ -412,37 +421,26 @@ def cmd_publish_profile(a, reg):
     text = write_json(a.summary, summary)
     if not a.summary:
         print(text)
-    if matched and not acked:
-        log(f"the readers of {a.topic} did not acknowledge within {a.linger} s")
-        return 1
-    return 0
+    return 1 if matched and not acked else 0
 
 
 def cmd_publish_bad(a, reg):
     """Publishes samples that carry a topic's type name but not its layout: a single
     int8, far too short for any heapflow message. A reader must drop them and go on."""
     import cyclonedds.idl.types as it
-    pkg, _, name = a.type.partition("/msg/")
-    typename = f"{pkg}::msg::dds_::{name}_"
+    typename = rosidl.dds_type_name(a.type)
     bad = rosidl._new_struct("Bad", typename, {"junk": it.int8})
     dp = participant(a)
     writer = DataWriter(dp, Topic(dp, rosidl.dds_topic(a.topic), bad),
                         qos=qos("reliable", "volatile", 10))
-    t0 = time.time()
-    while len(writer.get_matched_subscriptions()) < a.min_readers and time.time() - t0 < a.wait:
-        time.sleep(0.02)
-    if len(writer.get_matched_subscriptions()) < a.min_readers:
-        log(f"fewer than {a.min_readers} readers of {a.topic} matched within {a.wait} s")
+    if matched_readers(writer, a.topic, a.min_readers, a.wait) < a.min_readers:
         return 1
     for i in range(a.count):
         writer.write(bad(junk=i))
-    acked = writer.wait_for_acks(duration(seconds=a.linger))
+    acked = acknowledged(writer, a.topic, a.linger)
     print(write_json(a.summary, {"topic": a.topic, "type": typename, "published": a.count,
-                                 "acked": bool(acked)}))
-    if not acked:
-        log(f"the readers of {a.topic} did not acknowledge within {a.linger} s")
-        return 1
-    return 0
+                                 "acked": acked}))
+    return 0 if acked else 1
 
 
 def cmd_publish_reading(a, reg):
@@ -455,12 +453,8 @@ def cmd_publish_reading(a, reg):
     dp = participant(a)
     writer = DataWriter(dp, Topic(dp, rosidl.dds_topic(a.topic), reading_t),
                         qos=qos(a.reliability, "volatile", 10))
-    t0 = time.time()
-    while len(writer.get_matched_subscriptions()) < 1 and time.time() - t0 < a.wait:
-        time.sleep(0.02)
-    matched = len(writer.get_matched_subscriptions())
+    matched = matched_readers(writer, a.topic, 1, a.wait)
     if matched < 1:
-        log(f"no reader of {a.topic} matched within {a.wait} s")
         return 1
     for i in range(a.count):
         st = i * NS // 10
@@ -470,13 +464,10 @@ def cmd_publish_reading(a, reg):
             channels=[channel_t(name="a", value=float(i)), channel_t(name="b", value=-1.0)],
             note=f"reading {i}"))
         time.sleep(1.0 / a.rate)
-    acked = writer.wait_for_acks(duration(seconds=a.linger))
+    acked = acknowledged(writer, a.topic, a.linger)
     print(write_json(a.summary, {"topic": a.topic, "published": a.count, "matched": matched,
-                                 "acked": bool(acked)}))
-    if a.reliability == "reliable" and not acked:
-        log(f"the readers of {a.topic} did not acknowledge within {a.linger} s")
-        return 1
-    return 0
+                                 "acked": acked}))
+    return 1 if a.reliability == "reliable" and not acked else 0
 
 
 # ------------------------------------------------------------------ param services
@@ -737,9 +728,6 @@ def main(argv=None):
     e.add_argument("--until", metavar="FIELD=VALUE", action="append", default=[],
                    help="also collect until a message's (dotted) FIELD equals VALUE; "
                         "repeated, the conditions are met one after the other")
-    e.add_argument("--idle", type=float,
-                   help="instead of stopping at --count, collect until no message came for "
-                        "this many seconds (after the first); still exit 1 below --count")
 
     n = sub.add_parser("nodes", help="the ROS node names seen on ros_discovery_info")
     common(n, 5.0)
@@ -766,7 +754,6 @@ def main(argv=None):
     pp.add_argument("--clock", action="store_true", help="also publish /clock with each scan")
     pp.add_argument("--wait", type=float, default=5.0, help="seconds to wait for a matched reader")
     pp.add_argument("--min-readers", type=int, default=1)
-    pp.add_argument("--settle", type=float, default=0.0, help="seconds between match and first scan")
     pp.add_argument("--start-file", help="publish only once this file exists (see echo --matched-file)")
     pp.add_argument("--publish-anyway", action="store_true", help="publish even if no reader matched")
     pp.add_argument("--linger", type=float, default=60.0,

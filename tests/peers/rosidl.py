@@ -172,7 +172,7 @@ class Registry:
             if text is None:
                 raise KeyError(f"no definition of {pkg}/msg/{base}; known: "
                                f"{sorted(self.msg_text)}")
-            self._built[key] = _new_struct(base, f"{pkg}::msg::dds_::{base}_",
+            self._built[key] = _new_struct(base, dds_type_name(f"{pkg}/msg/{base}"),
                                            self._annotations(pkg, text))
         return self._built[key]
 
@@ -236,6 +236,12 @@ def package_name(folder):
         if m:
             return m.group(1)
     return os.path.basename(os.path.abspath(folder))
+
+
+def dds_type_name(ros_type):
+    """ROS message type -> DDS type name (`pkg/msg/T` -> `pkg::msg::dds_::T_`)."""
+    pkg, _, name = ros_type.partition("/msg/")
+    return f"{pkg}::msg::dds_::{name}_"
 
 
 def dds_topic(ros_topic):
