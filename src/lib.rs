@@ -23,19 +23,13 @@
 //!   the CLI in `main.rs` is a thin adapter.
 
 pub mod analysis;
-pub mod analyze;
-pub mod bag;
-pub mod bench;
-pub mod cdr;
-pub mod continuum;
 pub mod dem;
-pub mod msgs;
-pub mod plots;
-pub mod profiler;
+pub mod instruments;
+pub mod io;
+pub mod par;
 pub mod ros;
 pub mod run;
 pub mod scene;
-pub mod sim;
-pub mod tiers;
-pub mod tradeoff;
-pub mod velprofile;
+pub mod studies;
+pub mod tier;
+pub mod units;

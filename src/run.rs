@@ -2,44 +2,19 @@
 //! every output into a rosbag2 MCAP bag. A run that fails (blow-up) still finalizes the
 //! bag with everything written before the failure, so it stays readable.
 
-use crate::bag::{BagSummary, BagWriter, Qos, TopicHandle};
-use crate::continuum::ContinuumSim;
 use crate::dem::dim::{Dim, Dim2, Dim3};
-use crate::msgs::{Clock, PointCloud2, ProfileScan, VelocityProfile, VibrationState};
+use crate::io::bag::{BagSummary, BagWriter, TopicHandle};
+use crate::io::msgs::{Clock, PointCloud2, ProfileScan, VelocityProfile, VibrationState};
+use crate::io::topics;
+use crate::io::topics::SCENE_CUSTOM_DATA_KEY;
+use crate::io::topics::TOPIC_QOS;
 use crate::scene::{Model, Scene};
-use crate::sim::{Output, Progress, SimError, Simulation, Start, Tier};
+use crate::tier::core::{Output, Progress, SimError, Start, Tier};
+use crate::tier::dem::Simulation;
+use crate::tier::ndt::ContinuumSim;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-
-/// Topic names, as ROS 2 users see them.
-pub mod topics {
-    /// Laser profiler scans.
-    pub const PROFILE: &str = "/profile";
-    /// Base vibration state.
-    pub const VIBRATION: &str = "/vibration";
-    /// Simulated time.
-    pub const CLOCK: &str = "/clock";
-    /// Grain positions and velocities.
-    pub const GRAINS: &str = "/grains";
-    /// Flow estimates of the analysis node.
-    pub const FLOW: &str = "/flow";
-    /// NDT model fits (heapflow_analysis).
-    pub const NDT_FIT: &str = "/ndt_fit";
-    /// Time-averaged internal velocity profiles of the DEM pile.
-    pub const VELOCITY_PROFILE: &str = "/velocity_profile";
-    /// Shear band fits (Eq. 18, 19) of the analysis node.
-    pub const SHEAR_BAND: &str = "/shear_band";
-}
-
-/// The bag `custom_data` key under which `heapflow sim` stores the scene it ran, in
-/// [`Scene::to_yaml`] form, so that offline analysis knows the geometry (2D planar or
-/// 3D axisymmetric), the disk radius and the grain size without the scene file.
-pub const SCENE_CUSTOM_DATA_KEY: &str = "heapflow_scene";
-
-/// QoS every heapflow topic is offered with: reliable, volatile, keep-last 10, which
-/// `ros2 topic echo` and `ros2 bag record` match with their defaults.
-pub const TOPIC_QOS: Qos = Qos::reliable_volatile(10);
 
 /// Options of a run.
 #[derive(Clone, Debug, Default)]
@@ -83,7 +58,7 @@ pub struct RunReport {
     pub bag: BagSummary,
     /// Stage timers of the whole run (settling included).
     pub timers: crate::dem::world::StageTimers,
-    /// The warnings printed before the run ([`crate::sim::scene_warnings`]).
+    /// The warnings printed before the run ([`crate::tier::warnings::scene_warnings`]).
     pub warnings: Vec<String>,
     /// The continuum tier's account, for `model: ndt` (then the grain, step and timer
     /// fields above are 0: there are no grains and no DEM steps).
@@ -141,7 +116,7 @@ pub enum RunError {
     },
     /// Writing the bag failed.
     #[error(transparent)]
-    Bag(#[from] crate::bag::BagError),
+    Bag(#[from] crate::io::bag::BagError),
     /// Thread pool could not be built.
     #[error("thread pool: {0}")]
     Threads(String),
@@ -362,7 +337,7 @@ fn record(
         if outs.is_empty() && sim.finished() {
             break Ok(());
         }
-        let mut w = || -> Result<(), crate::bag::BagError> {
+        let mut w = || -> Result<(), crate::io::bag::BagError> {
             for o in &outs {
                 match o {
                     Output::Profile(m) => {

@@ -9,8 +9,8 @@ use common::ScratchDir;
 use heapflow::analysis::io::{
     Geometry, Input, InputError, InputPath, read_bag, read_profile_csv, write_profile_csv,
 };
-use heapflow::bag::{BagReader, BagWriter, Qos};
-use heapflow::msgs::{Header, ProfileScan, Time, VibrationState};
+use heapflow::io::bag::{BagReader, BagWriter, Qos};
+use heapflow::io::msgs::{Header, ProfileScan, Time, VibrationState};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

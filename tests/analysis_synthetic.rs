@@ -7,7 +7,7 @@
 
 use heapflow::analysis::synthetic::{NdtPile, Profiler, RoughSurface};
 use heapflow::analysis::{FlowAnalyzer, FlowConfig, FluxForm, Geometry, MuMode, NdtAccumulator};
-use heapflow::msgs::{FlowEstimate, NdtFit, ProfileScan};
+use heapflow::io::msgs::{FlowEstimate, NdtFit, ProfileScan};
 
 const C: f64 = 0.068;
 const MU: f64 = 0.35;

@@ -287,7 +287,7 @@ fn a_heapflow_bag_is_analysed_with_its_scene_and_velocity_profiles() {
     }
     // A bag without /profile.
     let empty = dir.path().join("empty_bag");
-    heapflow::bag::BagWriter::create(&empty)
+    heapflow::io::bag::BagWriter::create(&empty)
         .unwrap()
         .finish()
         .unwrap();

@@ -6,8 +6,8 @@
 
 mod common;
 
-use heapflow::bag::{BagWriter, Qos};
-use heapflow::msgs::{
+use heapflow::io::bag::{BagWriter, Qos};
+use heapflow::io::msgs::{
     Clock, GrainPoint, Header, PointCloud2, PointField, ProfileScan, ShearBand, Time,
     VelocityProfile, VibrationState, grains_cloud,
 };

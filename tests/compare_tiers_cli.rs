@@ -53,7 +53,7 @@ fn compare_tiers_writes_the_comparison() {
     let text = std::fs::read_to_string(out.join("compare.csv")).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    assert_eq!(header, heapflow::tiers::COMPARE_COLUMNS);
+    assert_eq!(header, heapflow::studies::compare_tiers::COMPARE_COLUMNS);
     let rows: Vec<Vec<f64>> = lines
         .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
         .collect();

@@ -7,11 +7,13 @@
 mod common;
 
 use common::ScratchDir;
-use heapflow::analyze::{AnalyzeOptions, analyze};
-use heapflow::bag::BagReader;
-use heapflow::continuum::{ContinuumSim, MEASURED_FITS, PAPER_C, PAPER_MU, solver::RELAX_MARGIN};
-use heapflow::msgs::{Clock, ProfileScan, VibrationState};
+use heapflow::io::bag::BagReader;
+use heapflow::io::msgs::{Clock, ProfileScan, VibrationState};
+use heapflow::scene::ndt_defaults::{MEASURED_FITS, PAPER_C, PAPER_MU};
 use heapflow::scene::{ParamValue, Scene};
+use heapflow::studies::analyze::{AnalyzeOptions, analyze};
+use heapflow::tier::ndt::ContinuumSim;
+use heapflow::tier::ndt::solver::RELAX_MARGIN;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -48,9 +50,9 @@ fn run_to_end(sim: &mut ContinuumSim) -> (usize, usize, usize) {
         }
         for o in out {
             match o {
-                heapflow::sim::Output::Profile(_) => n.0 += 1,
-                heapflow::sim::Output::Vibration(_) => n.1 += 1,
-                heapflow::sim::Output::Clock(_) => n.2 += 1,
+                heapflow::tier::core::Output::Profile(_) => n.0 += 1,
+                heapflow::tier::core::Output::Vibration(_) => n.1 += 1,
+                heapflow::tier::core::Output::Clock(_) => n.2 += 1,
                 other => panic!("model: ndt published {other:?}"),
             }
         }
@@ -316,10 +318,10 @@ fn scene_errors_name_the_key() {
         .unwrap_err();
     assert!(e.to_string().contains("grains_topic_rate_hz"), "{e}");
     // The DEM refuses to run an ndt scene rather than ignoring the model.
-    let e = heapflow::sim::Simulation::<heapflow::dem::dim::Dim2>::prepare(
+    let e = heapflow::tier::dem::Simulation::<heapflow::dem::dim::Dim2>::prepare(
         &ndt_2d(),
-        heapflow::sim::Start::Build,
-        &mut heapflow::sim::Quiet,
+        heapflow::tier::core::Start::Build,
+        &mut heapflow::tier::core::Quiet,
     )
     .err()
     .unwrap();

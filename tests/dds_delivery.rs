@@ -6,7 +6,7 @@
 mod common;
 
 use common::netns::{describe, netns_script_with_env};
-use heapflow::msgs::ProfileScan;
+use heapflow::io::msgs::ProfileScan;
 use heapflow::ros::{publisher, spawn_spinner, subscription};
 use ros2_client::{Context, ContextOptions, Node, NodeName, NodeOptions};
 use std::time::{Duration, Instant};

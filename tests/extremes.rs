@@ -30,7 +30,8 @@ mod common;
 use heapflow::dem::dim::{Dim, Dim2, Dim3, Quantity};
 use heapflow::run::{RunOptions, run_to_bag};
 use heapflow::scene::{GrainSpec, Scene};
-use heapflow::sim::{Output, Quiet, SimError, Simulation, Start};
+use heapflow::tier::core::{Output, Quiet, SimError, Start};
+use heapflow::tier::dem::Simulation;
 use std::f64::consts::PI;
 use std::time::Instant;
 
@@ -321,7 +322,9 @@ fn run_checked<D: Dim>(scene: &Scene, all_pairs: bool) -> Result<Watch, SimError
     let mut p_prev = 0.0;
     while !sim.finished() {
         sim.world.step().map_err(|b| {
-            SimError::BlowUp(heapflow::sim::describe_blowup::<D>(&b, &sim.units, 0.0))
+            SimError::BlowUp(heapflow::tier::dem::describe_blowup::<D>(
+                &b, &sim.units, 0.0,
+            ))
         })?;
         let p = base_power(&sim);
         w.work += 0.5 * (p + p_prev) * dt;
@@ -469,7 +472,7 @@ fn k_n_table_end_1e2_pile_stops_in_words_but_a_single_layer_runs() {
     // than 10 % of d into each other: heapflow stops while settling and says why; the
     // prepare-time warning would have said so for the drive as well.
     let s = small_scene(&[("contact.k_n", "1e2")]);
-    assert!(heapflow::sim::impact_warning(&s).is_some());
+    assert!(heapflow::tier::warnings::impact_warning(&s).is_some());
     let e = Simulation::<Dim2>::prepare(&s, Start::Build, &mut Quiet)
         .err()
         .expect("a k_n = 1e2 pile cannot settle")
@@ -491,9 +494,9 @@ fn k_n_table_end_1e2_pile_stops_in_words_but_a_single_layer_runs() {
 
 #[test]
 fn k_n_1e7_heap_vibrates_clean_with_a_step_scaled_to_its_collision_time() {
-    let soft = heapflow::sim::time_step(&heap_scene(&[])).unwrap();
+    let soft = heapflow::tier::time_step::time_step(&heap_scene(&[])).unwrap();
     let stiff_scene = heap_scene(&[("contact.k_n", "1e7")]);
-    let stiff = heapflow::sim::time_step(&stiff_scene).unwrap();
+    let stiff = heapflow::tier::time_step::time_step(&stiff_scene).unwrap();
     // t_col ~ 1/sqrt(k_n) (the damping factor depends on e only).
     let ratio = soft.dt / stiff.dt;
     assert!(
@@ -611,7 +614,7 @@ fn dt_of_half_t_col_in_a_dense_heap_is_stopped_by_the_energy_balance() {
             ),
             "{ratio}: {b:?}"
         );
-        let msg = heapflow::sim::describe_blowup::<Dim2>(&b, &sim.units, 0.0);
+        let msg = heapflow::tier::dem::describe_blowup::<Dim2>(&b, &sim.units, 0.0);
         eprintln!("dt = {ratio} t_col: {msg}");
         assert!(
             msg.contains("creating energy") && msg.contains("integrator.dt_over_tcol"),
@@ -686,7 +689,7 @@ fn gamma_in_the_papers_range_gives_no_warning() {
             "vibration.amplitude_mm",
             &format!("{}", amplitude_mm(g, 200.0) * inside),
         )]);
-        assert_eq!(heapflow::sim::gamma_warning(&s), None, "Γ = {g}");
+        assert_eq!(heapflow::tier::warnings::gamma_warning(&s), None, "Γ = {g}");
     }
     // And just outside, each end warns.
     for (g, outside) in [(2.0, 0.999_999), (10.0, 1.000_001)] {
@@ -695,7 +698,7 @@ fn gamma_in_the_papers_range_gives_no_warning() {
             &format!("{}", amplitude_mm(g, 200.0) * outside),
         )]);
         assert!(
-            heapflow::sim::gamma_warning(&s).is_some(),
+            heapflow::tier::warnings::gamma_warning(&s).is_some(),
             "Γ just past {g}"
         );
     }
@@ -801,7 +804,7 @@ fn a_table_end_10_mm_at_20_hz_with_stiff_springs_throws_grains_off_without_losin
         ("duration_s", "0.05"),
     ];
     let s = small_scene(&o);
-    assert!(heapflow::sim::impact_warning(&s).is_none());
+    assert!(heapflow::tier::warnings::impact_warning(&s).is_none());
     let w = run_checked::<Dim2>(&s, true).unwrap();
     assert!(w.top_max > w.top0 + 10.0, "{w:?}");
 }
@@ -1014,10 +1017,10 @@ fn all_grains_leaving_the_disk_end_the_run_cleanly_with_valid_outputs() {
     assert_eq!((r.grains_at_start, r.grains_at_end), (6, 0));
     // An empty disk has no flow to fit: refused, saying how many points it had from
     // how many scans.
-    let e = heapflow::analyze::analyze(
+    let e = heapflow::studies::analyze::analyze(
         &bag,
         &work.path().join("analysis"),
-        &heapflow::analyze::AnalyzeOptions::default(),
+        &heapflow::studies::analyze::AnalyzeOptions::default(),
     )
     .expect_err("an analysis of an empty disk has nothing to fit");
     let t = format!("{e:#}");

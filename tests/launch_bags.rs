@@ -7,7 +7,7 @@ mod common;
 
 use common::ScratchDir;
 use common::netns::{describe, netns_script_with_env};
-use heapflow::bag::BagReader;
+use heapflow::io::bag::BagReader;
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Duration;

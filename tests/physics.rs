@@ -257,8 +257,8 @@ fn grain_on_incline_sticks_below_friction_angle_and_slides_above() {
 /// /grains before and after the collision give e = 0.8.
 #[test]
 fn collision_scene_bag_shows_the_restitution() {
-    use heapflow::bag::BagReader;
-    use heapflow::msgs::PointCloud2;
+    use heapflow::io::bag::BagReader;
+    use heapflow::io::msgs::PointCloud2;
     use heapflow::run::{RunOptions, run_to_bag};
     use heapflow::scene::Scene;
     let scene = Scene::from_file("launch_configs/collision.yaml".as_ref()).unwrap();

@@ -3,9 +3,10 @@
 //! mu_m = 0.8, Sec. II B 2; LAMMPS on the same deck gives 0.32-0.34).
 
 use heapflow::dem::Dim2;
-use heapflow::profiler::fit_slope;
+use heapflow::instruments::laser::fit_slope;
 use heapflow::scene::Scene;
-use heapflow::sim::{Quiet, Simulation, Start};
+use heapflow::tier::core::{Quiet, Start};
+use heapflow::tier::dem::Simulation;
 
 #[test]
 fn settled_paper_2d_pile_has_the_angle_of_repose() {

@@ -1,4 +1,4 @@
-//! The figures of `heapflow::plots`: every function writes a PNG that decodes to the
+//! The figures of `heapflow::studies::plots`: every function writes a PNG that decodes to the
 //! promised size and is not blank, and a well-formed SVG whose text holds the legend,
 //! axis and fit labels; empty, NaN-ridden and degenerate data give a figure (with a
 //! "no data" note where nothing is left), never an error or a panic.
@@ -6,7 +6,7 @@
 mod common;
 
 use common::ScratchDir;
-use heapflow::plots::{
+use heapflow::studies::plots::{
     HEIGHT, NdtCurve, PlotFiles, PointSet, VelocitySlopeFigure, WIDTH, collapsed_velocity_profiles,
     height_profiles, shear_band_thickness, velocity_vs_slope,
 };

@@ -56,7 +56,7 @@ fn launch_configs_say_what_they_promise() {
     // The LAMMPS comparison scenes take the decks' step: t_col / 50 of two largest
     // grains, 4.454e-4 sqrt(d/g) (../shared/peers/lammps/common_params.lmp).
     for name in ["bench_2d.yaml", "bench_3d.yaml"] {
-        let ts = heapflow::sim::time_step(&load(name)).unwrap();
+        let ts = heapflow::tier::time_step::time_step(&load(name)).unwrap();
         assert!(
             (ts.dt / (ts.t_col_largest / 50.0) - 1.0).abs() < 1e-3,
             "{name}: dt {} vs t_col(largest)/50 {}",

@@ -9,8 +9,8 @@
 mod common;
 
 use common::ScratchDir;
-use heapflow::bag::BagReader;
-use heapflow::msgs::{Clock, PointCloud2, ProfileScan, VibrationState};
+use heapflow::io::bag::BagReader;
+use heapflow::io::msgs::{Clock, PointCloud2, ProfileScan, VibrationState};
 use serde_json::Value;
 use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
@@ -131,7 +131,7 @@ fn peer_topics(summary: &Value) -> Vec<String> {
     t
 }
 
-fn stamp_ns(t: heapflow::msgs::Time) -> u64 {
+fn stamp_ns(t: heapflow::io::msgs::Time) -> u64 {
     u64::try_from(t.to_nanos()).expect("stamps are never negative")
 }
 

@@ -85,7 +85,7 @@ fn tradeoff_writes_csv_plot_and_summary() {
     assert_eq!(&png[1..4], b"PNG");
 
     let (header, rows) = read_csv(&out.join("tradeoff.csv"));
-    assert_eq!(header, heapflow::tradeoff::CSV_COLUMNS);
+    assert_eq!(header, heapflow::studies::tradeoff::CSV_COLUMNS);
     let col = |name: &str| header.iter().position(|h| h == name).unwrap();
     let knobs: Vec<(&str, &str)> = rows
         .iter()

@@ -9,11 +9,12 @@ mod common;
 use common::ScratchDir;
 use heapflow::analysis::shear_band::ShearBandAnalysis;
 use heapflow::analysis::{HALF_WINDOW_M, local_fit};
-use heapflow::bag::BagReader;
 use heapflow::dem::Dim2;
-use heapflow::msgs::{ProfileScan, VelocityProfile};
+use heapflow::io::bag::BagReader;
+use heapflow::io::msgs::{ProfileScan, VelocityProfile};
 use heapflow::scene::Scene;
-use heapflow::sim::{Output, Quiet, Simulation, Start, Tier};
+use heapflow::tier::core::{Output, Quiet, Start, Tier};
+use heapflow::tier::dem::Simulation;
 use std::process::Command;
 
 /// Runs `sim` to its end, handing every output to `each` in order.

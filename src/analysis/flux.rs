@@ -57,8 +57,8 @@ impl Geometry {
     /// The `geometry` code of `FlowEstimate`.
     pub fn code(self) -> u8 {
         match self {
-            Geometry::Planar => crate::msgs::FlowEstimate::GEOMETRY_PLANAR,
-            Geometry::Axisymmetric => crate::msgs::FlowEstimate::GEOMETRY_AXISYMMETRIC,
+            Geometry::Planar => crate::io::msgs::FlowEstimate::GEOMETRY_PLANAR,
+            Geometry::Axisymmetric => crate::io::msgs::FlowEstimate::GEOMETRY_AXISYMMETRIC,
         }
     }
 }

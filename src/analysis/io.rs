@@ -39,14 +39,15 @@
 //! present). The bag's clock starts at the start of the vibration ramp; the paper's
 //! t = 0 is the end of the ramp, which `/vibration` tells ([`Vibration::t0_s`]). The
 //! geometry (2D planar or 3D axisymmetric) is not carried by any topic: `heapflow sim`
-//! stores its scene in the bag's `custom_data` ([`crate::run::SCENE_CUSTOM_DATA_KEY`])
+//! stores its scene in the bag's `custom_data` ([`crate::io::topics::SCENE_CUSTOM_DATA_KEY`])
 //! and [`BagInput::geometry`] comes from there; bags without it (older bags, bags
 //! recorded from the ROS graph) have `None`, and the caller must ask for the geometry.
 
-use crate::bag::{BagError, BagReader, RawMessage};
-use crate::cdr;
-use crate::msgs::{Header, ProfileScan, RosMessage, Time, VelocityProfile, VibrationState};
-use crate::run::{SCENE_CUSTOM_DATA_KEY, topics};
+use crate::io::bag::{BagError, BagReader, RawMessage};
+use crate::io::cdr;
+use crate::io::msgs::{Header, ProfileScan, RosMessage, Time, VelocityProfile, VibrationState};
+use crate::io::topics;
+use crate::io::topics::SCENE_CUSTOM_DATA_KEY;
 use crate::scene::Scene;
 use std::fs::File;
 use std::io::{self, BufRead, BufReader, BufWriter, Write};
@@ -948,7 +949,7 @@ impl InputPath {
             .file_name()
             .map(|n| n.to_string_lossy().to_ascii_lowercase())
             .unwrap_or_default();
-        if name == crate::bag::METADATA_FILE
+        if name == crate::io::bag::METADATA_FILE
             && let Some(dir) = path.parent()
         {
             let dir = if dir.as_os_str().is_empty() {

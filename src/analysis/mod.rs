@@ -29,7 +29,7 @@ pub use slope::{
 pub use stream::{FlowAnalyzer, FlowConfig, NdtAccumulator, NdtPoint, StreamStats};
 pub use surface::TABLE_II;
 
-use crate::msgs::ProfileScan;
+use crate::io::msgs::ProfileScan;
 
 /// What the analysis refuses, and where.
 #[derive(Debug, thiserror::Error, PartialEq)]

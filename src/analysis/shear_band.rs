@@ -23,7 +23,7 @@
 //! least-squares method"; a = sum(x y) / sum(x^2), its standard error
 //! sqrt(sum (y - a x)^2 / (n - 1) / sum(x^2)).
 
-use crate::msgs::{ShearBand, VelocityProfile};
+use crate::io::msgs::{ShearBand, VelocityProfile};
 
 /// Profiles thinner than this many grain diameters are not fitted (paper: h > 5 d).
 pub const MIN_THICKNESS_D: f64 = 5.0;
@@ -494,7 +494,7 @@ impl ShearBandAnalysis {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::msgs::{Header, Time};
+    use crate::io::msgs::{Header, Time};
     use rand::SeedableRng;
     use rand_distr::{Distribution, Normal};
     use rand_pcg::Pcg64;

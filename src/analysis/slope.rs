@@ -2,7 +2,7 @@
 //! linear least squares over r +- 5 mm. The slope-only [`flow_estimate`] predates the
 //! streaming [`super::FlowAnalyzer`], which fills the flux and surface velocity as well.
 
-use crate::msgs::{FlowEstimate, ProfileScan};
+use crate::io::msgs::{FlowEstimate, ProfileScan};
 
 /// Analysis positions for DEM piles [m] (paper Sec. IV A).
 pub const DEM_POSITIONS_M: [f64; 3] = [0.010, 0.020, 0.030];

@@ -17,7 +17,7 @@ use super::ndt::{MuMode, NdtFitError, fit_ndt};
 use super::slope::{DEM_POSITIONS_M, HALF_WINDOW_M, LocalFit, local_fit};
 use super::surface::{self, TABLE_II};
 use super::{AnalysisError, Grid};
-use crate::msgs::{FlowEstimate, Header, NdtFit, ProfileScan};
+use crate::io::msgs::{FlowEstimate, Header, NdtFit, ProfileScan};
 use std::collections::VecDeque;
 
 /// Settings of the analysis; [`Default`] gives the paper's values for DEM piles.
@@ -705,7 +705,7 @@ mod tests {
             Err(AnalysisError::OutOfOrder { .. })
         ));
         let mut other = s[1].clone();
-        other.header.stamp = crate::msgs::Time::from_secs_f64(1.0).unwrap();
+        other.header.stamp = crate::io::msgs::Time::from_secs_f64(1.0).unwrap();
         other.x_increment = 1e-4;
         let e = a.push(&other).unwrap_err();
         assert!(e.to_string().contains("pixel grid"), "{e}");

@@ -3,13 +3,13 @@
 //! surfaces translating at a given speed, sampled like the KEYENCE profiler (800 pixels,
 //! 50 µm, 50 Hz, f32 heights in m, optional Gaussian noise and dropouts).
 //!
-//! [`NdtPile`] is the continuum tier's solver ([`crate::continuum::solver`], re-exported
+//! [`NdtPile`] is the continuum tier's solver ([`crate::tier::ndt::solver`], re-exported
 //! here): dh/dt = -div(h v) with v = V(s) down-slope, V from Eq. (1), by conservative
 //! finite volumes with backward-Euler steps, so the flux across any face over a step
 //! equals minus the change of volume inside it, the relation the flux estimator inverts.
 
-pub use crate::continuum::solver::{NdtPile, SynthError};
-use crate::msgs::{Header, ProfileScan, Time};
+use crate::io::msgs::{Header, ProfileScan, Time};
+pub use crate::tier::ndt::solver::{NdtPile, SynthError};
 use rand::{RngExt, SeedableRng};
 use rand_distr::{Distribution, Normal};
 use rand_pcg::Pcg64;

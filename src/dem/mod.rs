@@ -12,7 +12,6 @@ pub mod neighbours;
 pub mod pile;
 pub mod snapshot;
 pub mod step;
-pub mod team;
 pub mod world;
 
 pub use dim::{Dim, Dim2, Dim3};

@@ -212,7 +212,7 @@ impl<D: Dim> NeighbourList<D> {
     fn max_displacement2(&self, grains: &Grains<D>, per_task: usize) -> f64 {
         let (n0, n) = (grains.n_static, grains.len());
         let per_task = per_task.max(1);
-        super::team::fold_blocks(
+        crate::par::team::fold_blocks(
             (n - n0).div_ceil(per_task),
             |b| {
                 let r = n0 + b * per_task..(n0 + (b + 1) * per_task).min(n);
@@ -376,10 +376,10 @@ impl<D: Dim> NeighbourList<D> {
         let n = first.len() - 1;
         debug_assert_eq!(pf.len(), n + 1);
         let (hist, liv) = (
-            super::team::Disjoint::new(history),
-            super::team::Disjoint::new(live),
+            crate::par::team::Disjoint::new(history),
+            crate::par::team::Disjoint::new(live),
         );
-        super::team::for_blocks(n.div_ceil(BUILD_CHUNK), |c| {
+        crate::par::team::for_blocks(n.div_ceil(BUILD_CHUNK), |c| {
             for i in c * BUILD_CHUNK..((c + 1) * BUILD_CHUNK).min(n) {
                 let (b1, mut kb) = (first[i + 1] as usize, first[i] as usize);
                 for ka in pf[i] as usize..pf[i + 1] as usize {
@@ -436,7 +436,7 @@ impl<D: Dim> NeighbourList<D> {
         // they took about a fifth of a rebuild, a share two threads could not split.)
         let chunks = n.div_ceil(BUILD_CHUNK);
         let rows = |c: usize| c * BUILD_CHUNK..((c + 1) * BUILD_CHUNK).min(n);
-        let (lo, hi) = super::team::fold_blocks(
+        let (lo, hi) = crate::par::team::fold_blocks(
             chunks,
             |c| {
                 let mut lo = [f64::INFINITY; 3];
@@ -493,7 +493,7 @@ impl<D: Dim> NeighbourList<D> {
 
         // Counting sort of grain indices by cell (indices stay increasing in a cell).
         let mut cells = vec![0usize; n];
-        super::team::for_chunks_mut(&mut cells, BUILD_CHUNK, |c, out| {
+        crate::par::team::for_chunks_mut(&mut cells, BUILD_CHUNK, |c, out| {
             for (o, i) in out.iter_mut().zip(rows(c)) {
                 *o = flat(cell_of(&Self::search_pos(grains, i)));
             }
@@ -523,18 +523,18 @@ impl<D: Dim> NeighbourList<D> {
         };
         // Cell-ordered copies, so that a cell's grains are read from consecutive memory.
         let mut cell_pos = vec![D::V::zero(); n];
-        super::team::for_chunks_mut(&mut cell_pos, BUILD_CHUNK, |c, out| {
+        crate::par::team::for_chunks_mut(&mut cell_pos, BUILD_CHUNK, |c, out| {
             for (o, s) in out.iter_mut().zip(rows(c)) {
                 *o = Self::search_pos(grains, cell_items[s] as usize);
             }
         });
         let mut cell_ext = vec![0.0; n];
-        super::team::for_chunks_mut(&mut cell_ext, BUILD_CHUNK, |c, out| {
+        crate::par::team::for_chunks_mut(&mut cell_ext, BUILD_CHUNK, |c, out| {
             for (o, s) in out.iter_mut().zip(rows(c)) {
                 *o = ext(cell_items[s] as usize);
             }
         });
-        let found: Vec<(Vec<u32>, Vec<u32>)> = super::team::map_blocks(chunks, |c| {
+        let found: Vec<(Vec<u32>, Vec<u32>)> = crate::par::team::map_blocks(chunks, |c| {
             let mut counts = Vec::with_capacity(rows(c).len());
             let mut js = Vec::new();
             let mut scratch: Vec<u32> = Vec::new();
@@ -594,10 +594,10 @@ impl<D: Dim> NeighbourList<D> {
         self.partner.clear();
         self.partner.resize(np, 0);
         let (first, partner) = (
-            super::team::Disjoint::new(&mut self.first),
-            super::team::Disjoint::new(&mut self.partner),
+            crate::par::team::Disjoint::new(&mut self.first),
+            crate::par::team::Disjoint::new(&mut self.partner),
         );
-        super::team::for_blocks(chunks, |c| {
+        crate::par::team::for_blocks(chunks, |c| {
             let (counts, js) = &found[c];
             // SAFETY: chunk c writes its own rows of `first` and its own pairs.
             let (f, p) = unsafe { (first.slice(rows(c)), partner.slice(at[c]..at[c + 1])) };
@@ -615,10 +615,12 @@ impl<D: Dim> NeighbourList<D> {
         // by the next force pass, as it would have been without the rebuild.
         let mut history = std::mem::take(&mut self.history);
         history.resize(np, D::V::zero());
-        super::team::for_chunks_mut(&mut history, 16 * BUILD_CHUNK, |_, h| h.fill(D::V::zero()));
+        crate::par::team::for_chunks_mut(&mut history, 16 * BUILD_CHUNK, |_, h| {
+            h.fill(D::V::zero())
+        });
         let mut live = std::mem::take(&mut self.live);
         live.resize(np, 0);
-        super::team::for_chunks_mut(&mut live, 16 * BUILD_CHUNK, |_, l| l.fill(0));
+        crate::par::team::for_chunks_mut(&mut live, 16 * BUILD_CHUNK, |_, l| l.fill(0));
         if same_store {
             self.reattach_rows(&mut history, &mut live);
         } else if !old.is_empty() {

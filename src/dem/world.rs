@@ -131,13 +131,13 @@ impl Default for Parallelism {
 #[derive(Clone, Debug, Default)]
 pub struct StageCosts {
     /// The first half-step.
-    pub(crate) half: crate::dem::team::Costs,
+    pub(crate) half: crate::par::team::Costs,
     /// The force blocks' sweep.
-    pub(crate) force: crate::dem::team::Costs,
+    pub(crate) force: crate::par::team::Costs,
     /// The gathering of the shares kept aside.
-    pub(crate) gather: crate::dem::team::Costs,
+    pub(crate) gather: crate::par::team::Costs,
     /// The final half-step.
-    pub(crate) final_kick: crate::dem::team::Costs,
+    pub(crate) final_kick: crate::par::team::Costs,
 }
 
 /// A pair's share for a partner in an earlier force block, added after the blocks ran.
@@ -267,7 +267,7 @@ pub struct World<D: Dim> {
     /// of the current forces, which the next step's first half-step gives them.
     pub(crate) kick_pending: bool,
     /// What the blocks of each parallel stage cost the last times, for cutting the
-    /// team's runs (speed only: see [`crate::dem::team::Costs`]).
+    /// team's runs (speed only: see [`crate::par::team::Costs`]).
     pub(crate) costs: StageCosts,
     /// Set when a free grain's velocity failed the final half-step's check as the next
     /// half-step gave the deferred kick, for the checks to report.

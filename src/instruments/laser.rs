@@ -9,9 +9,9 @@
 
 use crate::dem::dim::Dim;
 use crate::dem::grains::Grains;
-use crate::msgs::{Header, ProfileScan};
+use crate::io::msgs::{Header, ProfileScan};
 use crate::scene::Scene;
-use crate::sim::Units;
+use crate::units::Units;
 use rand::{RngExt, SeedableRng};
 use rand_distr::{Distribution, Normal};
 use rand_pcg::Pcg64;

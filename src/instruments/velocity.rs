@@ -51,8 +51,9 @@
 
 use crate::dem::dim::Dim;
 use crate::dem::grains::Grains;
-use crate::msgs::{Header, VelocityProfile};
-use crate::sim::Units;
+use crate::io::msgs::{Header, VelocityProfile};
+use crate::scene::Scene;
+use crate::units::Units;
 
 /// Width of one surface slot [d] (Eq. 13 bins are 1 d wide).
 const SLOT_D: f64 = 1.0;
@@ -733,4 +734,19 @@ mod tests {
         }
         assert_eq!(m.occupancy.iter().sum::<f32>(), 60.0);
     }
+}
+
+/// Disk radius the paper's analysis positions refer to [m]: positions scale with the
+/// scene's R (at R = 80 mm the paper measures at r = 20, 40, 60 mm, Sec. IV C).
+pub const PAPER_RADIUS_M: f64 = 0.040;
+
+/// The positions of `/velocity_profile` for a scene [m]:
+/// [`crate::analysis::DEM_POSITIONS_M`] x R / 40 mm (r = 10, 20, 30 mm on the paper's
+/// R = 40 mm disk).
+pub fn velocity_profile_positions(scene: &Scene) -> Vec<f64> {
+    let scale = scene.base.radius_mm * 1e-3 / PAPER_RADIUS_M;
+    crate::analysis::DEM_POSITIONS_M
+        .iter()
+        .map(|r| r * scale)
+        .collect()
 }

@@ -1,5 +1,5 @@
 //! OMG classic CDR (XCDR1), little-endian, as ROS 2 puts messages on the DDS wire and
-//! into bags: a serde [`to_vec`] and [`from_slice`] for the structs of [`crate::msgs`].
+//! into bags: a serde [`to_vec`] and [`from_slice`] for the structs of [`crate::io::msgs`].
 //!
 //! A payload is the 4-byte encapsulation header `00 01 00 00` (CDR, little-endian,
 //! no options) followed by the body. In the body every primitive is aligned to its own
@@ -146,7 +146,7 @@ pub fn from_slice<'de, T: de::Deserialize<'de>>(bytes: &'de [u8]) -> Result<T, C
     Ok(value)
 }
 
-/// `#[serde(with = "crate::cdr::bytes")]` for `Vec<u8>` fields (`uint8[]`): the same
+/// `#[serde(with = "crate::io::cdr::bytes")]` for `Vec<u8>` fields (`uint8[]`): the same
 /// CDR bytes as the default, but written and read as one block instead of a serde
 /// call per byte.
 pub mod bytes {
@@ -663,7 +663,7 @@ impl<'de> SeqAccess<'de> for Elements<'_, 'de> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::msgs::{Header, PointCloud2, ProfileScan, Time, VibrationState};
+    use crate::io::msgs::{Header, PointCloud2, ProfileScan, Time, VibrationState};
     use serde::{Deserialize, Serialize};
 
     fn header(sec: i32, nanosec: u32, frame: &str) -> Header {
@@ -790,9 +790,9 @@ mod tests {
 
     #[test]
     fn point_cloud_bytes_are_one_counted_block() {
-        let cloud = crate::msgs::grains_cloud(
+        let cloud = crate::io::msgs::grains_cloud(
             header(0, 1, "world"),
-            &[crate::msgs::GrainPoint {
+            &[crate::io::msgs::GrainPoint {
                 x: 1.0,
                 id: 3,
                 ..Default::default()
@@ -837,7 +837,7 @@ mod tests {
 
     #[test]
     fn nested_sequence_errors_name_the_element() {
-        let cloud = crate::msgs::grains_cloud(header(0, 0, "w"), &[]);
+        let cloud = crate::io::msgs::grains_cloud(header(0, 0, "w"), &[]);
         let bytes = to_vec(&cloud).unwrap();
         // Cut inside the 3rd point field's name.
         let cut = 4 + 8 + 4 + 2 + 2 + 4 + 4 + (4 + 2 + 2 + 4 + 1 + 3 + 4) * 2 + 6;

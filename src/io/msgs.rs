@@ -1,7 +1,7 @@
 //! The ROS 2 messages heapflow publishes and records, as plain serde structs.
 //!
 //! Each struct lists its fields in the order of its `.msg` file, because that order
-//! *is* the wire format: [`crate::cdr`] writes fields one after the other with no names
+//! *is* the wire format: [`crate::io::cdr`] writes fields one after the other with no names
 //! or tags. A struct here and its `.msg` text must therefore never drift apart; for
 //! heapflow's own types (`heapflow_msgs`) the text is taken from `msg/msg/*.msg` with
 //! `include_str!`, so the interface package a ROS 2 user builds with colcon and the
@@ -371,7 +371,7 @@ pub struct PointCloud2 {
     /// [bytes] size of one row.
     pub row_step: u32,
     /// The points, `row_step * height` bytes.
-    #[serde(with = "crate::cdr::bytes")]
+    #[serde(with = "crate::io::cdr::bytes")]
     pub data: Vec<u8>,
     /// True if no point has an invalid (NaN/inf) coordinate.
     pub is_dense: bool,
@@ -565,34 +565,34 @@ pub mod defs {
     // heapflow's own types: the interface package's files are the single source.
     pub static PROFILE_SCAN: MsgDef = MsgDef {
         type_name: "heapflow_msgs/msg/ProfileScan",
-        text: include_str!("../msg/msg/ProfileScan.msg"),
+        text: include_str!("../../msg/msg/ProfileScan.msg"),
         deps: &[&HEADER],
     };
     pub static VIBRATION_STATE: MsgDef = MsgDef {
         type_name: "heapflow_msgs/msg/VibrationState",
-        text: include_str!("../msg/msg/VibrationState.msg"),
+        text: include_str!("../../msg/msg/VibrationState.msg"),
         deps: &[&HEADER],
     };
 
     pub static FLOW_ESTIMATE: MsgDef = MsgDef {
         type_name: "heapflow_msgs/msg/FlowEstimate",
-        text: include_str!("../msg/msg/FlowEstimate.msg"),
+        text: include_str!("../../msg/msg/FlowEstimate.msg"),
         deps: &[&HEADER],
     };
 
     pub static NDT_FIT: MsgDef = MsgDef {
         type_name: "heapflow_msgs/msg/NdtFit",
-        text: include_str!("../msg/msg/NdtFit.msg"),
+        text: include_str!("../../msg/msg/NdtFit.msg"),
         deps: &[&HEADER],
     };
     pub static VELOCITY_PROFILE: MsgDef = MsgDef {
         type_name: "heapflow_msgs/msg/VelocityProfile",
-        text: include_str!("../msg/msg/VelocityProfile.msg"),
+        text: include_str!("../../msg/msg/VelocityProfile.msg"),
         deps: &[&HEADER],
     };
     pub static SHEAR_BAND: MsgDef = MsgDef {
         type_name: "heapflow_msgs/msg/ShearBand",
-        text: include_str!("../msg/msg/ShearBand.msg"),
+        text: include_str!("../../msg/msg/ShearBand.msg"),
         deps: &[&HEADER],
     };
 
@@ -693,7 +693,7 @@ mod tests {
         let expected = format!(
             "{}\n{bar}\nMSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n\
              \n{bar}\nMSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n",
-            include_str!("../msg/msg/ProfileScan.msg")
+            include_str!("../../msg/msg/ProfileScan.msg")
         );
         assert_eq!(ProfileScan::definition(), expected);
         assert_eq!(ProfileScan::TYPE_NAME, "heapflow_msgs/msg/ProfileScan");

@@ -16,7 +16,9 @@ use crate::analysis::shear_band::ShearBandAnalysis;
 use crate::analysis::{
     FlowAnalyzer, FlowConfig, FluxForm, Geometry, MuMode, NdtAccumulator, local_fit,
 };
-use crate::msgs::{FlowEstimate, NdtFit, ProfileScan, ShearBand, VelocityProfile, VibrationState};
+use crate::io::msgs::{
+    FlowEstimate, NdtFit, ProfileScan, ShearBand, VelocityProfile, VibrationState,
+};
 use anyhow::{Context as _, Result, bail};
 use ros2_client::ros2::LogLevel;
 use ros2_client::{Context, Node, NodeName, NodeOptions, Publisher, Subscription};
@@ -26,11 +28,11 @@ use std::thread::JoinHandle;
 /// The node's name on the graph.
 pub const NODE_NAME: &str = "heapflow_analysis";
 /// Its output topics.
-pub const FLOW_TOPIC: &str = crate::run::topics::FLOW;
+pub const FLOW_TOPIC: &str = crate::io::topics::FLOW;
 /// The NDT fit topic.
-pub const NDT_FIT_TOPIC: &str = crate::run::topics::NDT_FIT;
+pub const NDT_FIT_TOPIC: &str = crate::io::topics::NDT_FIT;
 /// The shear band topic.
-pub const SHEAR_BAND_TOPIC: &str = crate::run::topics::SHEAR_BAND;
+pub const SHEAR_BAND_TOPIC: &str = crate::io::topics::SHEAR_BAND;
 /// Recent scans kept to give a velocity profile its slopes [1]: 10 s at 50 Hz, so a
 /// simulation far faster than real time, whose profiles and velocity profiles arrive in
 /// large batches on two readers, still finds each pair.
@@ -86,7 +88,7 @@ impl AnalysisConfig {
         let doc: serde_yaml_ng::Value =
             serde_yaml_ng::from_str(text).with_context(|| format!("{origin}: not YAML"))?;
         let mut cfg = AnalysisConfig::default();
-        let sim = super::launch::node_params(&doc, crate::scene::DEFAULT_NODE_NAME, origin)
+        let sim = super::launch_file::node_params(&doc, crate::scene::DEFAULT_NODE_NAME, origin)
             .ok()
             .flatten();
         if sim.is_some()
@@ -104,7 +106,7 @@ impl AnalysisConfig {
                 Geometry::Axisymmetric
             };
         }
-        let Some(map) = super::launch::node_params(&doc, NODE_NAME, origin)? else {
+        let Some(map) = super::launch_file::node_params(&doc, NODE_NAME, origin)? else {
             return Ok(cfg);
         };
         let key = |k: &str| format!("{origin}: `{NODE_NAME}.{k}`");
@@ -236,11 +238,11 @@ impl AnalysisNode {
                 NodeOptions::new().enable_rosout(true),
             )
             .context("creating node heapflow_analysis")?;
-        let profiles = subscription(&mut node, crate::run::topics::PROFILE)?;
-        let vibration = subscription(&mut node, crate::run::topics::VIBRATION)?;
+        let profiles = subscription(&mut node, crate::io::topics::PROFILE)?;
+        let vibration = subscription(&mut node, crate::io::topics::VIBRATION)?;
         let flow = publisher(&mut node, FLOW_TOPIC)?;
         let ndt_fit = publisher(&mut node, NDT_FIT_TOPIC)?;
-        let velocity_profiles = subscription(&mut node, crate::run::topics::VELOCITY_PROFILE)?;
+        let velocity_profiles = subscription(&mut node, crate::io::topics::VELOCITY_PROFILE)?;
         let shear_band = publisher(&mut node, SHEAR_BAND_TOPIC)?;
         let shear = match cfg.grain_diameter {
             Some(d) => Some(ShearBandAnalysis::new(d).map_err(anyhow::Error::msg)?),
@@ -365,7 +367,7 @@ impl AnalysisNode {
         self.log_flow_readers();
         while let Some(v) = super::take_decodable(
             &self.vibration,
-            crate::run::topics::VIBRATION,
+            crate::io::topics::VIBRATION,
             &mut self.undecodable,
             (&self.node, NODE_NAME),
         )? {
@@ -378,7 +380,7 @@ impl AnalysisNode {
         loop {
             while let Some(vp) = super::take_decodable(
                 &self.velocity_profiles,
-                crate::run::topics::VELOCITY_PROFILE,
+                crate::io::topics::VELOCITY_PROFILE,
                 &mut self.undecodable,
                 (&self.node, NODE_NAME),
             )? {
@@ -387,7 +389,7 @@ impl AnalysisNode {
             }
             let Some(scan) = super::take_decodable(
                 &self.profiles,
-                crate::run::topics::PROFILE,
+                crate::io::topics::PROFILE,
                 &mut self.undecodable,
                 (&self.node, NODE_NAME),
             )?

@@ -5,7 +5,7 @@
 //! directories the user names. A type whose definition cannot be found is an error, not
 //! a bag with an empty schema: third-party readers could not decode it.
 
-use crate::msgs::{MsgDef, defs};
+use crate::io::msgs::{MsgDef, defs};
 use anyhow::{Context as _, Result, bail};
 use rustdds::RepresentationIdentifier;
 use rustdds::no_key::{Decode, DefaultDecoder, DeserializerAdapter};

@@ -10,7 +10,7 @@ use super::context::RosEnv;
 use super::foreign::{MsgResolver, TopicRequest};
 use super::recorder::Recorder;
 use super::sim_node::{Published, SimNode, SimNodeOptions};
-use crate::bag::BagSummary;
+use crate::io::bag::BagSummary;
 use crate::scene::Scene;
 use anyhow::{Context as _, Result, bail};
 use serde_yaml_ng::{Mapping, Value};
@@ -206,7 +206,7 @@ pub fn launch(
     };
     // Refuse an unusable scene before anything appears on the graph.
     if let Some(scene) = scene {
-        crate::sim::time_step(scene)?;
+        crate::tier::time_step::time_step(scene)?;
     }
     let env = RosEnv::from_env()?;
     // One DDS participant per node, as if they ran in separate processes: they find

@@ -1,19 +1,19 @@
 //! The ROS 2 face of heapflow, in pure Rust (ros2-client over RustDDS): the simulation
 //! node that publishes the simulated instruments on the DDS graph, and the recorder node
 //! that writes what it receives into a rosbag2 bag. Thin adapters: the physics is in
-//! [`crate::sim`], the bag format in [`crate::bag`].
+//! [`crate::tier::dem`], the bag format in [`crate::io::bag`].
 
 pub mod analysis_node;
 pub mod context;
 pub mod cyclone_params;
 pub mod foreign;
-pub mod launch;
+pub mod launch_file;
 pub mod param_client;
 pub mod player;
 pub mod recorder;
 pub mod sim_node;
 
-use crate::msgs::RosMessage;
+use crate::io::msgs::RosMessage;
 use anyhow::Context as _;
 use ros2_client::qos::{Durability, History, Reliability, WhenFull};
 use ros2_client::{MessageTypeName, Name, Node, Publisher, QosProfile, Subscription};
@@ -21,7 +21,7 @@ use std::time::Duration;
 
 /// The QoS every heapflow topic is published with, in ros2-client's terms: reliable,
 /// volatile, keep-last 10 (what `ros2 topic echo` and `ros2 bag record` match with
-/// their defaults). The same profile is written into bags as [`crate::run::TOPIC_QOS`].
+/// their defaults). The same profile is written into bags as [`crate::io::topics::TOPIC_QOS`].
 pub fn topic_qos() -> QosProfile {
     QosProfile {
         reliability: Reliability::Reliable {

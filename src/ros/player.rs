@@ -4,8 +4,8 @@
 //! `use_sim_time` consumers.
 
 use super::{publisher, spawn_spinner};
-use crate::bag::BagReader;
-use crate::msgs::{
+use crate::io::bag::BagReader;
+use crate::io::msgs::{
     Clock, FlowEstimate, NdtFit, PointCloud2, ProfileScan, RosMessage, ShearBand, Time,
     VelocityProfile, VibrationState,
 };
@@ -48,7 +48,7 @@ impl AnyPub {
 
     fn publish(&self, data: &[u8]) -> Result<()> {
         fn go<T: RosMessage + std::fmt::Debug>(p: &Publisher<T>, data: &[u8]) -> Result<()> {
-            let m: T = crate::cdr::from_slice(data)?;
+            let m: T = crate::io::cdr::from_slice(data)?;
             p.publish(m)
                 .map_err(|e| anyhow::anyhow!("publishing: {e:?}"))
         }
@@ -121,19 +121,19 @@ pub fn play(ctx: &Context, bag: &Path, opts: &PlayOptions, stop: &AtomicBool) ->
     let synth_clock = if reader
         .topics()
         .iter()
-        .any(|t| t.name == crate::run::topics::CLOCK)
+        .any(|t| t.name == crate::io::topics::CLOCK)
     {
         // Recorded (played, or left out on purpose with --topics).
         None
     } else {
-        Some(publisher::<Clock>(&mut node, crate::run::topics::CLOCK)?)
+        Some(publisher::<Clock>(&mut node, crate::io::topics::CLOCK)?)
     };
     let spinner = spawn_spinner(&mut node)?;
     if opts.wait_for_subscribers > 0 {
         let t0 = Instant::now();
         let profile = pubs
             .iter()
-            .find(|(n, _)| n == crate::run::topics::PROFILE)
+            .find(|(n, _)| n == crate::io::topics::PROFILE)
             .map(|(_, p)| p);
         let Some(profile) = profile else {
             bail!("{} has no /profile to wait on", bag.display())
@@ -182,7 +182,7 @@ pub fn play(ctx: &Context, bag: &Path, opts: &PlayOptions, stop: &AtomicBool) ->
         .map(|(name, p)| (name.as_str(), p.as_any()))
         .collect();
     if let Some(c) = &synth_clock {
-        acked.push((crate::run::topics::CLOCK, c));
+        acked.push((crate::io::topics::CLOCK, c));
     }
     if let Some(w) = super::await_acks(&acked) {
         eprintln!("[{NODE_NAME}] warning: {w}");

@@ -13,13 +13,14 @@ use super::foreign::{
     MsgResolver, RawAdapter, RawCdr, TopicRequest, dds_type_from_ros, ros_type_from_dds,
 };
 use super::{READER_DEPTH, spawn_spinner, subscription};
-use crate::bag::{self, BagSummary, BagWriter, TopicHandle, Untyped};
-use crate::msgs::{
+use crate::io::bag;
+use crate::io::bag::{BagSummary, BagWriter, TopicHandle, Untyped};
+use crate::io::msgs::{
     Clock, FlowEstimate, NdtFit, PointCloud2, ProfileScan, RosMessage, ShearBand, VelocityProfile,
     VibrationState,
 };
+use crate::io::topics;
 use crate::ros::sim_node::Published;
-use crate::run::topics;
 use anyhow::{Context as _, Result, bail};
 use ros2_client::{Context, Node, NodeName, NodeOptions, Subscription};
 use rustdds::no_key::DataReader;
@@ -70,7 +71,7 @@ impl<T: RosMessage + 'static> Channel<T> {
             let h = match self.handle {
                 Some(h) => h,
                 None => {
-                    let h = bag.add_topic::<T>(self.topic, crate::run::TOPIC_QOS)?;
+                    let h = bag.add_topic::<T>(self.topic, crate::io::topics::TOPIC_QOS)?;
                     self.handle = Some(h);
                     h
                 }
@@ -111,7 +112,7 @@ fn wall_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
-fn ns(t: &crate::msgs::Time) -> u64 {
+fn ns(t: &crate::io::msgs::Time) -> u64 {
     t.to_nanos().max(0) as u64
 }
 

@@ -6,14 +6,16 @@
 
 use super::cyclone_params::CycloneParams;
 use super::{publisher, spawn_spinner};
-use crate::continuum::ContinuumSim;
 use crate::dem::dim::{Dim, Dim2, Dim3};
-use crate::msgs::{Clock, PointCloud2, ProfileScan, VelocityProfile, VibrationState};
-use crate::run::{Bar, BarProgress, topics};
+use crate::io::msgs::{Clock, PointCloud2, ProfileScan, VelocityProfile, VibrationState};
+use crate::io::topics;
+use crate::run::{Bar, BarProgress};
 use crate::scene::Model;
 use crate::scene::ParamValue;
 use crate::scene::Scene;
-use crate::sim::{Output, Progress, Simulation, Start, Tier};
+use crate::tier::core::{Output, Progress, Start, Tier};
+use crate::tier::dem::Simulation;
+use crate::tier::ndt::ContinuumSim;
 use anyhow::{Context as _, Result, bail};
 use ros2_client::ParameterValue;
 use ros2_client::ros2::LogLevel;
@@ -325,7 +327,7 @@ impl SimNode {
                             ),
                         );
                         if name.starts_with("vibration.")
-                            && let Some(w) = crate::sim::gamma_warning(sim.scene())
+                            && let Some(w) = crate::tier::warnings::gamma_warning(sim.scene())
                         {
                             self.log(LogLevel::Warn, opts.quiet, &w);
                         }

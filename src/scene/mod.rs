@@ -24,6 +24,7 @@
 
 pub mod fidelity;
 mod grains;
+pub mod ndt_defaults;
 mod params;
 mod yaml;
 
@@ -155,7 +156,7 @@ pub enum Model {
     /// The DEM of grains (`model: dem`).
     Dem,
     /// The continuum tier: the pile height evolved by the NDT law (`model: ndt`,
-    /// [`crate::continuum`]).
+    /// [`crate::tier::ndt`]).
     Ndt,
 }
 
@@ -177,7 +178,7 @@ impl Model {
 #[derive(Debug, Clone, PartialEq)]
 pub struct NdtCfg {
     /// Conversion efficiency c of Eq. (1), dimensionless; `None`: the default of
-    /// [`crate::continuum::default_c_mu`]. Read it through [`Scene::ndt_c_mu`].
+    /// [`crate::scene::ndt_defaults::default_c_mu`]. Read it through [`Scene::ndt_c_mu`].
     pub c: Option<f64>,
     /// Friction coefficient mu of Eq. (1), dimensionless; `None`: as for `c`.
     pub mu: Option<f64>,
@@ -503,8 +504,8 @@ impl Scene {
 
     /// The continuum tier's c and mu: the given ones, else the defaults for the scene's
     /// grains, and where each came from.
-    pub fn ndt_c_mu(&self) -> crate::continuum::NdtChoice {
-        crate::continuum::choose_c_mu(self)
+    pub fn ndt_c_mu(&self) -> crate::scene::ndt_defaults::NdtChoice {
+        crate::scene::ndt_defaults::choose_c_mu(self)
     }
 
     /// Re-checks every value and cross-check; for scenes built or edited in code.

@@ -33,7 +33,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 /// DejaVu Sans 2.37 (Debian fonts-dejavu-core), see assets/fonts/LICENSE-DejaVu.txt.
-static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
+static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 /// The family the font is registered as: plotters' default for axis labels, so
 /// every piece of text resolves to the embedded font.
 const FAMILY: &str = "sans-serif";

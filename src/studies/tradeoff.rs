@@ -1,7 +1,7 @@
 //! `heapflow tradeoff`: the price of accuracy, measured. Sweeps the settings a user
 //! trades on (the spring constant k_n, the step dt/t_col, k_t/k_n, 2D against 3D, the
 //! model tier), one knob at a time from the scene's own settings, and for each setting
-//! settles its pile (cached, see [`crate::bench::prepare_cached`]), vibrates it and
+//! settles its pile (cached, see [`crate::io::pile_cache::prepare_cached`]), vibrates it and
 //! measures the cost (wall seconds per simulated second of the vibration phase, and the
 //! settling's wall time apart) and the observables users care about:
 //!
@@ -27,12 +27,19 @@
 //! cost, log-log, one curve per knob, the Pareto front marked) and `summary.txt`.
 
 use crate::analysis::{FlowAnalyzer, MuMode, NdtAccumulator};
-use crate::analyze::{record_plot, write_output};
-use crate::bench::{CachedPile, pile_cache_path_with, prepare_cached};
 use crate::dem::dim::{Dim, Dim2, Dim3};
-use crate::plots::{self, PointSet};
+use crate::io::pile_cache::{CachedPile, prepare_cached};
 use crate::scene::Scene;
-use crate::sim::{MAX_DT_OVER_TCOL, Output, Simulation, Units};
+use crate::studies::common::pile_path;
+use crate::studies::common::process_cpu_s;
+use crate::studies::common::repose_angle_deg;
+use crate::studies::plots;
+use crate::studies::plots::PointSet;
+use crate::studies::report::{record_plot, write_output};
+use crate::tier::core::Output;
+use crate::tier::dem::Simulation;
+use crate::tier::time_step::MAX_DT_OVER_TCOL;
+use crate::units::Units;
 use anyhow::{Context as _, Result, bail};
 use std::collections::HashMap;
 use std::f64::consts::PI;
@@ -69,7 +76,7 @@ pub struct Tier {
 }
 
 /// The tiers that exist on this build: the DEM (the reference) and the continuum NDT
-/// tier ([`crate::continuum`], run by [`measure_ndt`]).
+/// tier ([`crate::tier::ndt`], run by [`measure_ndt`]).
 pub const TIERS: &[Tier] = &[
     Tier {
         name: "dem",
@@ -344,47 +351,6 @@ pub struct TradeoffReport {
     pub files: Vec<PathBuf>,
 }
 
-/// The angle of repose [deg] of a surface profile (r [m], h [m]): the least-squares
-/// line through the points with r in [r_lo, r_hi] and h > 0, atan of its |slope|.
-/// None when fewer than 3 points qualify.
-pub fn repose_angle_deg(profile: &[(f64, f64)], r_lo: f64, r_hi: f64) -> Option<f64> {
-    let pts: Vec<(f64, f64)> = profile
-        .iter()
-        .copied()
-        .filter(|&(r, h)| r >= r_lo && r <= r_hi && h.is_finite() && h > 0.0)
-        .collect();
-    if pts.len() < 3 {
-        return None;
-    }
-    let slope = crate::profiler::fit_slope(&pts, r_lo, r_hi)?;
-    Some(slope.abs().atan().to_degrees())
-}
-
-/// [s] CPU time of this process so far, all threads, from the scheduler's per-thread
-/// counters (`/proc/self/task/*/schedstat`, nanoseconds); NaN where they are missing
-/// (not Linux). Threads that have ended are not counted, which is right for the sweep's
-/// own pool, alive through every measurement.
-pub fn process_cpu_s() -> f64 {
-    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
-        return f64::NAN;
-    };
-    let mut ns = 0u64;
-    for t in tasks.flatten() {
-        let Ok(text) = std::fs::read_to_string(t.path().join("schedstat")) else {
-            return f64::NAN;
-        };
-        match text
-            .split_whitespace()
-            .next()
-            .and_then(|x| x.parse::<u64>().ok())
-        {
-            Some(v) => ns += v,
-            None => return f64::NAN,
-        }
-    }
-    ns as f64 * 1e-9
-}
-
 /// Pareto front of (cost, error) points: true where no other point is at most as
 /// costly and at most as wrong, and strictly better in one. Points with a non-finite
 /// coordinate are never on it.
@@ -402,9 +368,9 @@ pub fn pareto_front(points: &[(f64, f64)]) -> Vec<bool> {
 }
 
 /// RMS difference of `a` from `reference` over the bins where both have a height, and
-/// the reference's mean height there [m] ([`crate::tiers::profile_rms`]).
+/// the reference's mean height there [m] ([`crate::studies::common::profile_rms`]).
 fn profile_rms(a: &[(f64, f64)], reference: &[(f64, f64)]) -> (f64, f64) {
-    let (rms, _, mean_ref) = crate::tiers::profile_rms(a, reference);
+    let (rms, _, mean_ref) = crate::studies::common::profile_rms(a, reference);
     (rms, mean_ref)
 }
 
@@ -594,7 +560,7 @@ pub fn tradeoff(
     out: &Path,
     opts: &TradeoffOptions,
 ) -> Result<TradeoffReport> {
-    crate::analyze::ensure_new_output_dir(out)?;
+    crate::studies::report::ensure_new_output_dir(out)?;
     if scene.grains.is_some() {
         bail!("{origin} places explicit grains (`grains:`); tradeoff needs a pile to settle");
     }
@@ -808,7 +774,7 @@ pub fn tradeoff(
     }
 
     let summary = summary_text(origin, opts, threads, &rows, spread.as_ref(), &notes);
-    let files = crate::analyze::write_dir_atomically(out, |tmp| {
+    let files = crate::studies::report::write_dir_atomically(out, |tmp| {
         write_outputs(tmp, &rows, &summary, opts.vib_s, threads)
     })?;
     Ok(TradeoffReport {
@@ -819,25 +785,11 @@ pub fn tradeoff(
     })
 }
 
-/// The cache file of the scene's settled pile as the sweep (and
-/// [`crate::tiers::compare_tiers`]) keys it: the pile depends on the step it settled
-/// with, so each settling step gets its own.
-pub fn pile_path(scene: &Scene, cache_dir: &Path) -> PathBuf {
-    pile_cache_path_with(
-        scene,
-        cache_dir,
-        &[(
-            "settled with integrator.dt_over_tcol".into(),
-            format!("{}", scene.integrator.dt_over_tcol),
-        )],
-    )
-}
-
 /// c and mu fitted (signed flux, mu free) to the flow estimates of a run whose ramp
 /// lasts `ramp` [s]; NaN and the reason when the fit is not valid.
 fn fit_c_mu(
     scene: &Scene,
-    estimates: &[crate::msgs::FlowEstimate],
+    estimates: &[crate::io::msgs::FlowEstimate],
     ramp: f64,
 ) -> (f64, f64, Option<String>) {
     let mut acc = NdtAccumulator::new().with_time_window(0.0, f64::INFINITY);
@@ -861,10 +813,10 @@ fn fit_c_mu(
     }
 }
 
-/// Runs a `model: ndt` scene through [`crate::continuum::ContinuumSim`] and fills the
+/// Runs a `model: ndt` scene through [`crate::tier::ndt::ContinuumSim`] and fills the
 /// row fields as [`measure`] does for the DEM: the repose angle of the relaxed initial
 /// profile, the profiles (the NDT's h(r) on the DEM's Eq. (13) bins,
-/// [`crate::tiers::ndt_smoothed_profile`]) at the first output stamps at or after half
+/// [`crate::studies::common::ndt_smoothed_profile`]) at the first output stamps at or after half
 /// and all of the vibration (as the DEM's), the flux as the volume fraction of the pile at the start
 /// of the ramp leaving per second after the ramp (no porosity: no mass flux;
 /// `flux_mass_per_s` is NaN), the cost, and c, mu fitted to its own profiles with
@@ -875,14 +827,14 @@ pub fn measure_ndt(scene: &Scene, label: &str, opts: &TradeoffOptions) -> Result
     let (t_mid, t_end) = (ramp + 0.5 * opts.vib_s, ramp + opts.vib_s);
     let mut analyzer = if opts.fit {
         Some(
-            FlowAnalyzer::new(crate::analyze::scene_flow_config(scene))
+            FlowAnalyzer::new(crate::studies::analyze::scene_flow_config(scene))
                 .map_err(|e| anyhow::anyhow!("analysis settings: {e}"))?,
         )
     } else {
         None
     };
     let mut estimates = Vec::new();
-    let track = crate::tiers::ndt_track(
+    let track = crate::studies::common::ndt_track(
         scene,
         label,
         None,
@@ -952,8 +904,8 @@ fn measure<D: Dim>(
         drop(sim);
         Simulation::<D>::prepare(
             scene,
-            crate::sim::Start::Load(&pile),
-            &mut crate::sim::Quiet,
+            crate::tier::core::Start::Load(&pile),
+            &mut crate::tier::core::Quiet,
         )
         .with_context(|| format!("{label}: loading {}", pile.display()))?
     };
@@ -973,7 +925,7 @@ fn measure<D: Dim>(
 
     let mut analyzer = if opts.fit {
         Some(
-            FlowAnalyzer::new(crate::analyze::scene_flow_config(scene))
+            FlowAnalyzer::new(crate::studies::analyze::scene_flow_config(scene))
                 .map_err(|e| anyhow::anyhow!("analysis settings: {e}"))?,
         )
     } else {

@@ -1,391 +1,34 @@
-//! A scene made runnable: converts the scene's physical units to the DEM's
-//! dimensionless ones, builds (or loads) the pile, chooses the time step, and drives the
-//! world through the vibration run, producing the outputs of the simulated instruments
-//! (profiles, vibration state, clock, grains) at their rates.
+//! The DEM tier: a scene made runnable. Converts the scene's physical units to the
+//! DEM's dimensionless ones, builds (or loads) the pile, and drives the world through
+//! the vibration run, producing the outputs of the simulated instruments (profiles,
+//! vibration state, clock, grains, velocity profiles) at their rates.
 //!
-//! This is the one place that knows both the scene and the DEM core; the bag recorder
-//! (and, later, the ROS 2 node) only consume [`Output`]s.
-
-use crate::dem::contact::{ContactLaw, collision_time, eta_for_restitution};
+//! This is the one place that knows both the scene and the DEM core; the bag writer,
+//! the ROS 2 sim node and the studies only consume [`Output`]s.
 use crate::dem::dim::{Dim, Quantity};
 use crate::dem::grains::{GrainInit, Grains, Kind};
 use crate::dem::pile::{FillSpec, PileError, SettleReport, SettleSpec, random_fill, settle};
 use crate::dem::{BlowUp, BlowUpKind, World, base, snapshot};
-use crate::msgs::{
-    Clock, GrainPoint, Header, PointCloud2, ProfileScan, Time, VelocityProfile, VibrationState,
-    grains_cloud,
-};
-use crate::profiler::{self, Profiler};
+use crate::instruments::laser;
+use crate::instruments::laser::Profiler;
+use crate::instruments::velocity::velocity_profile_positions;
+use crate::instruments::velocity::{VelocityProfileSpec, VelocityProfiler};
+use crate::io::msgs::{Clock, GrainPoint, PointCloud2, VibrationState, grains_cloud};
 use crate::scene::{Scene, SceneError};
-use crate::velprofile::{VelocityProfileSpec, VelocityProfiler};
+use crate::tier::core::Output;
+use crate::tier::core::Progress;
+use crate::tier::core::Schedule;
+use crate::tier::core::SimError;
+use crate::tier::core::Start;
+use crate::tier::core::Tier;
+use crate::tier::time_step::TimeStep;
+use crate::tier::time_step::time_step;
+use crate::tier::warnings::scene_warnings;
+use crate::units::Units;
+use crate::units::header;
+use crate::units::stamp;
 use std::f64::consts::PI;
 use std::path::Path;
-
-/// The time step refused without `integrator.allow_large_dt`: t_col / 20 (paper
-/// Sec. II B 1).
-pub const MAX_DT_OVER_TCOL: f64 = 0.05;
-
-/// Γ = A(2πf)²/g above which a scene gets the granular-gas warning: the top of the
-/// paper's range Γ = 2–10 (Sec. II A, V), above which it expects the transition to a
-/// granular gas, where the NDT model no longer holds.
-pub const GAS_GAMMA: f64 = 10.0;
-
-/// Γ below which a scene gets the weak-drive warning: the bottom of the paper's range
-/// (fluidisation sets in somewhere in 1 < Γ_c < 2, depending on f).
-pub const FLUID_GAMMA: f64 = 2.0;
-
-/// Γ = A(2πf)²/g of a scene's drive [1].
-pub fn gamma(scene: &Scene) -> f64 {
-    let v = &scene.vibration;
-    let w = 2.0 * PI * v.frequency_hz;
-    v.amplitude_mm * 1e-3 * w * w / scene.gravity_m_s2
-}
-
-/// What a user should know about a scene's drive, in words, when Γ lies outside the
-/// paper's range 2–10 (none for an undriven scene). Checked at prepare time and after
-/// a live change of the amplitude or frequency.
-pub fn gamma_warning(scene: &Scene) -> Option<String> {
-    let v = &scene.vibration;
-    if v.amplitude_mm <= 0.0 {
-        return None;
-    }
-    let g = gamma(scene);
-    let v_vib = v.amplitude_mm * 2.0 * PI * v.frequency_hz; // mm/s
-    let drive = format!(
-        "Γ = A(2πf)²/g = {g:.3} (A = {} mm, f = {} Hz, v_vib = {v_vib:.1} mm/s)",
-        v.amplitude_mm, v.frequency_hz
-    );
-    if g > GAS_GAMMA {
-        // A grain leaving the base at v_vib rises v_vib²/2g; the base's repeated kicks
-        // (each up to (1 + e) v_vib) throw the top grains higher still.
-        let rise_mm = v_vib * v_vib / (2.0 * scene.gravity_m_s2 * 1e3);
-        Some(format!(
-            "{drive} is far above the paper's range Γ = 2–10: the base accelerates at              {g:.1} g, grains will be thrown off it (each kick alone lifts a grain about              {rise_mm:.2} mm, repeated kicks far higher), and the pile fluidises into a              granular gas; the NDT analysis assumes a dense flow and does not describe it"
-        ))
-    } else if g < 1.0 {
-        Some(format!(
-            "{drive} is below 1: the base never accelerates downwards faster than gravity,              so no grain ever leaves it; the pile does not fluidise and will barely flow              (the paper uses Γ = 2–10)"
-        ))
-    } else if g < FLUID_GAMMA {
-        Some(format!(
-            "{drive} is below the paper's range Γ = 2–10: fluidisation sets in somewhere in              1 < Γ < 2 depending on f, so the pile may fluidise only partly or not at all,              and the NDT analysis (a fluidised pile) may not apply"
-        ))
-    } else {
-        None
-    }
-}
-
-/// Everything a user should be warned of before a scene runs: a step beyond t_col/20
-/// let through by `integrator.allow_large_dt`, Γ outside the paper's range, and a drive
-/// whose impacts the springs cannot take.
-pub fn scene_warnings(scene: &Scene, step: &TimeStep) -> Vec<String> {
-    let mut out = Vec::new();
-    let ratio = scene.integrator.dt_over_tcol;
-    if ratio > MAX_DT_OVER_TCOL {
-        let tau = Units::of(scene).time_s;
-        out.push(format!(
-            "integrator.dt_over_tcol = {ratio} is above the paper's 0.05 (let through by              integrator.allow_large_dt): dt = {:.3e} s resolves the shortest collision              (t_col = {:.3e} s) in only {:.1} steps, so restitution and friction come out              wrong, and hard impacts may overlap grains too far and stop the run",
-            step.dt * tau,
-            step.t_col_min * tau,
-            1.0 / ratio
-        ));
-        if ratio > UNSTABLE_DT_OVER_TCOL {
-            out.push(format!(
-                "integrator.dt_over_tcol = {ratio} is above {UNSTABLE_DT_OVER_TCOL}: in a dense \
-                 packing a grain presses on several neighbours at once and vibrates faster \
-                 than a lone pair collides, so the integrator can go unstable and create \
-                 energy; the energy balance then stops the run"
-            ));
-        }
-    }
-    out.extend(gamma_warning(scene));
-    out.extend(impact_warning(scene));
-    out
-}
-
-/// Warns when the drive is too violent for the springs: a grain falling at v_vib onto
-/// the base rising at v_vib meets it at 2 v_vib, and an undamped spring stops a grain of
-/// mass m (a largest grain, on the base) within an overlap of v sqrt(m / k_n). Above
-/// the blow-up limit of 10 % of d the run will likely stop.
-pub fn impact_warning(scene: &Scene) -> Option<String> {
-    let units = Units::of(scene);
-    let v = &scene.vibration;
-    let v_vib = v.amplitude_mm * 1e-3 * 2.0 * PI * v.frequency_hz / units.velocity_m_s();
-    let limit = crate::dem::world::CheckLimits::default().max_overlap;
-    let overlap = 2.0 * v_vib / scene.contact.k_n.sqrt();
-    (overlap > limit).then(|| {
-        // k_n that brings the estimate to half the limit.
-        let kn_needed = (2.0 * v_vib / (0.5 * limit)).powi(2);
-        format!(
-            "contact.k_n = {} is too soft for this drive: impacts on the base at up to \
-             2 v_vib = {:.0} mm/s would overlap grains by about {:.0} % of d, beyond the {:.0} % \
-             at which the run stops with a blow-up; raise contact.k_n to about {kn_needed:.1e} \
-             (overlaps shrink as 1/sqrt(k_n)) or lower the amplitude",
-            scene.contact.k_n,
-            2.0 * v_vib * units.velocity_m_s() * 1e3,
-            overlap * 100.0,
-            limit * 100.0
-        )
-    })
-}
-
-/// dt / t_col above which a dense packing can make the integrator unstable: a hex
-/// packed 2D heap (up to 6 contacts a grain) gains energy at 0.35 (tests/extremes.rs).
-pub const UNSTABLE_DT_OVER_TCOL: f64 = 0.3;
-
-/// Physical units of the dimensionless model: d = grain.diameter_mm, g = gravity.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Units {
-    /// Length unit d [m].
-    pub length_m: f64,
-    /// Time unit sqrt(d/g) [s].
-    pub time_s: f64,
-    /// Gravity [m/s^2].
-    pub gravity_m_s2: f64,
-}
-
-impl Units {
-    /// The scene's units.
-    pub fn of(scene: &Scene) -> Units {
-        let l = scene.grain.diameter_mm * 1e-3;
-        Units {
-            length_m: l,
-            time_s: (l / scene.gravity_m_s2).sqrt(),
-            gravity_m_s2: scene.gravity_m_s2,
-        }
-    }
-    /// Velocity unit sqrt(g d) [m/s].
-    pub fn velocity_m_s(&self) -> f64 {
-        self.length_m / self.time_s
-    }
-}
-
-/// Collision times and the time step chosen for a scene, dimensionless.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct TimeStep {
-    /// The contact law.
-    pub law: ContactLaw,
-    /// Shortest collision time in the scene [sqrt(d/g)].
-    pub t_col_min: f64,
-    /// Reduced mass of the pair that has it [m].
-    pub m_eff_min: f64,
-    /// Collision time of two largest grains, Eq. (12) [sqrt(d/g)].
-    pub t_col_largest: f64,
-    /// The step before alignment to the output period [sqrt(d/g)].
-    pub dt: f64,
-}
-
-/// Masses of the free grains a scene starts with (or will have, for a pile) and
-/// whether it has static grains: what the shortest collision time depends on.
-fn collision_partners(scene: &Scene, dim_exp: i32) -> (Vec<f64>, bool) {
-    let d = scene.grain.diameter_mm;
-    match &scene.grains {
-        Some(list) => {
-            let mut free: Vec<f64> = list
-                .iter()
-                .filter(|g| !g.fixed)
-                .map(|g| (g.diameter_mm / d).powi(dim_exp))
-                .collect();
-            free.sort_by(f64::total_cmp);
-            (free, scene.base.enabled || list.iter().any(|g| g.fixed))
-        }
-        None => {
-            let m = scene.grain.size_ratio.powi(dim_exp);
-            (vec![m, m], scene.base.enabled)
-        }
-    }
-}
-
-/// The contact law and the time step of a scene; refuses a step above t_col/20 unless
-/// the scene allows it, and says why.
-pub fn time_step(scene: &Scene) -> Result<TimeStep, SceneError> {
-    let c = &scene.contact;
-    let kn = c.k_n;
-    let law = ContactLaw {
-        kn,
-        kt: c.kt_over_kn * kn,
-        eta_n: eta_for_restitution(kn, c.restitution),
-        mu: c.friction,
-    };
-    let exp = if scene.dimension == 2 { 2 } else { 3 };
-    let (free, has_static) = collision_partners(scene, exp);
-    // Candidate pairs: the two lightest free grains, and the lightest against a static
-    // grain (infinite mass: the reduced mass is its own).
-    let mut pairs = Vec::new();
-    if free.len() >= 2 {
-        pairs.push(free[0] * free[1] / (free[0] + free[1]));
-    }
-    if has_static && !free.is_empty() {
-        pairs.push(free[0]);
-    }
-    if pairs.is_empty() {
-        // Nothing can collide; keep the time scale of two such grains anyway.
-        pairs.push(free.first().copied().unwrap_or(1.0) / 2.0);
-    }
-    let mut best = (f64::INFINITY, 0.5);
-    for &m in &pairs {
-        // An overdamped pair has no rebound; its stiffness still sets the time scale.
-        let t = collision_time(kn, law.eta_n, m).unwrap_or(PI * (m / kn).sqrt());
-        if t < best.0 {
-            best = (t, m);
-        }
-    }
-    let t_col_largest = collision_time(kn, law.eta_n, 0.5).unwrap_or(PI * (0.5 / kn).sqrt());
-    let ratio = scene.integrator.dt_over_tcol;
-    let units = Units::of(scene);
-    if ratio > MAX_DT_OVER_TCOL && !scene.integrator.allow_large_dt {
-        return Err(SceneError {
-            key: Some("integrator.dt_over_tcol".into()),
-            message: format!(
-                "{ratio} gives dt = {:.3e} s, above t_col/20 = {:.3e} s: the shortest \
-                 collision time in this scene is t_col = {:.3e} s (reduced mass {:.3} m, \
-                 k_n = {kn}, e = {}), and the paper's results hold only for dt < t_col/20. \
-                 Use a value <= 0.05, or set integrator.allow_large_dt: true to run anyway",
-                ratio * best.0 * units.time_s,
-                MAX_DT_OVER_TCOL * best.0 * units.time_s,
-                best.0 * units.time_s,
-                best.1,
-                c.restitution
-            ),
-            origin: "scene".into(),
-        });
-    }
-    Ok(TimeStep {
-        law,
-        t_col_min: best.0,
-        m_eff_min: best.1,
-        t_col_largest,
-        dt: ratio * best.0,
-    })
-}
-
-/// Why a run stopped early.
-#[derive(Debug, thiserror::Error)]
-pub enum SimError {
-    /// The scene is not usable.
-    #[error(transparent)]
-    Scene(#[from] SceneError),
-    /// The pile could not be built or did not settle.
-    #[error("{0}")]
-    Pile(String),
-    /// The numbers blew up.
-    #[error("{0}")]
-    BlowUp(String),
-    /// A saved pile could not be used.
-    #[error(transparent)]
-    Snapshot(#[from] snapshot::SnapshotError),
-}
-
-/// One output of the simulated instruments, stamped on the bag's clock.
-#[derive(Clone, Debug)]
-pub enum Output {
-    /// `/profile`.
-    Profile(ProfileScan),
-    /// `/vibration`.
-    Vibration(VibrationState),
-    /// `/clock`.
-    Clock(Clock),
-    /// `/grains`.
-    Grains(PointCloud2),
-    /// `/velocity_profile`.
-    VelocityProfile(VelocityProfile),
-}
-
-/// Disk radius the paper's analysis positions refer to [m]: positions scale with the
-/// scene's R (at R = 80 mm the paper measures at r = 20, 40, 60 mm, Sec. IV C).
-pub const PAPER_RADIUS_M: f64 = 0.040;
-
-/// The positions of `/velocity_profile` for a scene [m]:
-/// [`crate::analysis::DEM_POSITIONS_M`] x R / 40 mm (r = 10, 20, 30 mm on the paper's
-/// R = 40 mm disk).
-pub fn velocity_profile_positions(scene: &Scene) -> Vec<f64> {
-    let scale = scene.base.radius_mm * 1e-3 / PAPER_RADIUS_M;
-    crate::analysis::DEM_POSITIONS_M
-        .iter()
-        .map(|r| r * scale)
-        .collect()
-}
-
-/// A periodic output: event k is due at k * period_ns on the bag's clock.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct Schedule {
-    rate_hz: f64,
-    /// Stamp of event 0 [ns]: 0, or the last event before a rate change.
-    origin_ns: u64,
-    next: u64,
-}
-
-impl Schedule {
-    pub(crate) fn new(rate_hz: f64) -> Option<Schedule> {
-        (rate_hz > 0.0).then_some(Schedule {
-            rate_hz,
-            origin_ns: 0,
-            next: 0,
-        })
-    }
-    pub(crate) fn stamp_ns(&self, k: u64) -> u64 {
-        self.origin_ns + (k as f64 * 1e9 / self.rate_hz).round() as u64
-    }
-    /// Stamp of the next event [ns].
-    pub(crate) fn next_ns(&self) -> u64 {
-        self.stamp_ns(self.next)
-    }
-    /// The next event if it is due at `t_ns` or before; counts it as done.
-    pub(crate) fn take_due(&mut self, t_ns: u64) -> Option<u64> {
-        let t = self.next_ns();
-        (t <= t_ns).then(|| {
-            self.next += 1;
-            t
-        })
-    }
-    /// The same stream at a new rate: the next event comes one new period after the
-    /// last one (or now, when the stream was off).
-    pub(crate) fn rerate(old: Option<Schedule>, rate_hz: f64, now_ns: u64) -> Option<Schedule> {
-        if rate_hz <= 0.0 {
-            return None;
-        }
-        Some(match old {
-            Some(s) if s.next > 0 => Schedule {
-                rate_hz,
-                origin_ns: s.stamp_ns(s.next - 1),
-                next: 1,
-            },
-            _ => Schedule {
-                rate_hz,
-                origin_ns: now_ns,
-                next: 0,
-            },
-        })
-    }
-}
-
-/// Where the initial state comes from.
-#[derive(Clone, Copy, Debug)]
-pub enum Start<'a> {
-    /// Build and settle the scene's pile (or place its explicit grains).
-    Build,
-    /// Load a pile saved by [`Simulation::save_pile`].
-    Load(&'a Path),
-}
-
-impl<'a> Start<'a> {
-    /// Load `pile` when there is one, else build.
-    pub fn from_pile(pile: Option<&'a Path>) -> Start<'a> {
-        pile.map_or(Start::Build, Start::Load)
-    }
-}
-
-/// Progress reports while preparing and running.
-pub trait Progress {
-    /// Settling: time settled [s], kinetic energy per grain [m g d], max settling [s].
-    fn settling(&mut self, _t_s: f64, _ke: f64, _max_s: f64) {}
-    /// Running: bag time [s] out of `total` [s].
-    fn running(&mut self, _t_s: f64, _total_s: f64) {}
-}
-
-/// No progress reports.
-pub struct Quiet;
-impl Progress for Quiet {}
 
 /// A scene's simulation from the settled pile to the end of the vibration run.
 pub struct Simulation<D: Dim> {
@@ -420,34 +63,6 @@ pub struct Simulation<D: Dim> {
     /// `velocity_wanted` at each profile frame, so every published profile averages a
     /// whole interval).
     velocity_active: bool,
-}
-
-/// What the callers (the bag recorder, the ROS node, the bench) drive: the DEM
-/// [`Simulation`] or the continuum tier ([`crate::continuum::ContinuumSim`]).
-pub trait Tier {
-    /// Advances to the next output and returns the outputs due then (the first call
-    /// returns those at bag time 0); empty once the run is finished.
-    fn advance(&mut self) -> Result<Vec<Output>, SimError>;
-    /// True when the run is over.
-    fn finished(&self) -> bool;
-    /// Bag time [s]: 0 at the start of the ramp.
-    fn bag_time_s(&self) -> f64;
-    /// Applies a live parameter change.
-    fn set_live(&mut self, key: &str, value: crate::scene::ParamValue) -> Result<(), SceneError>;
-    /// Warnings for the user before the run.
-    fn warnings(&self) -> &[String];
-    /// Information for the user before the run (what was chosen and why).
-    fn notes(&self) -> &[String] {
-        &[]
-    }
-    /// The scene as it is now (live changes included).
-    fn scene(&self) -> &Scene;
-    /// One line saying what is ready to run.
-    fn ready(&self) -> String;
-    /// Asks for `/velocity_profile` (or stops asking): from the next profile frame on
-    /// the profiles are accumulated and published, or no longer (the interval under way
-    /// is completed either way). A tier without velocity profiles ignores it.
-    fn want_velocity_profiles(&mut self, _on: bool) {}
 }
 
 impl<D: Dim> Tier for Simulation<D> {
@@ -893,7 +508,7 @@ impl<D: Dim> Simulation<D> {
         let r_max = self.scene.base.radius_mm / self.scene.grain.diameter_mm;
         let tops =
             (g.n_static..g.len()).map(|i| (D::radial(&g.pos[i]), D::z(&g.pos[i]) + g.radius[i]));
-        profiler::smoothed_profile(tops, r_max)
+        laser::smoothed_profile(tops, r_max)
             .into_iter()
             .enumerate()
             .map(|(k, h)| ((k as f64 + 0.5) * l, h * l))
@@ -965,18 +580,6 @@ fn velocity_profiler(scene: &Scene, units: &Units) -> Result<Option<VelocityProf
             origin: "scene".into(),
         })
     })
-}
-
-/// Stamp from integer nanoseconds on the bag clock (never negative by construction).
-pub(crate) fn stamp(t_ns: u64) -> Time {
-    Time::from_nanos(t_ns).expect("bag stamps fit a ROS time")
-}
-
-pub(crate) fn header(t_ns: u64, frame: &str) -> Header {
-    Header {
-        stamp: stamp(t_ns),
-        frame_id: frame.to_string(),
-    }
 }
 
 fn pile_error(e: PileError) -> SimError {

@@ -15,7 +15,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// The default scene, embedded so the binary runs without the source tree.
-const DEFAULT_SCENE: &str = include_str!("../launch_configs/default.yaml");
+const DEFAULT_SCENE: &str = include_str!("../../../launch_configs/default.yaml");
 
 #[derive(Parser)]
 #[command(
@@ -91,7 +91,7 @@ enum Command {
     /// repeated with --seeds seeds gives the run-to-run spread. Writes tradeoff.csv,
     /// tradeoff.png/.svg (log-log error against cost, Pareto front) and summary.txt
     /// into a new directory. Only f64 exists (knob `precision` says so, no rows); the
-    /// tiers are the table heapflow::tradeoff::TIERS (`dem`, the reference, and the
+    /// tiers are the table heapflow::studies::tradeoff::TIERS (`dem`, the reference, and the
     /// continuum `ndt`).
     Tradeoff {
         /// Scene or launch file.
@@ -125,7 +125,7 @@ enum Command {
         seeds: usize,
         /// Base radius of the dim knob's 2D and 3D runs [mm] (a paper-size 3D pile is
         /// ~4e5 spheres); the default gives roughly 18 000 spheres at d = 0.5 mm.
-        #[arg(long, default_value_t = heapflow::tradeoff::DIM_RADIUS_MM)]
+        #[arg(long, default_value_t = heapflow::studies::tradeoff::DIM_RADIUS_MM)]
         dim_radius_mm: f64,
         /// Start every dt row from the pile settled at the scene's dt (only the
         /// vibration then sees the step, and the repose angle is the same by
@@ -347,7 +347,7 @@ fn load_scene(path: Option<&Path>) -> Result<Scene> {
     }
     // The time-step rule needs the collision time; check it here so the error names
     // the file.
-    heapflow::sim::time_step(&scene).map_err(|mut e| {
+    heapflow::tier::time_step::time_step(&scene).map_err(|mut e| {
         e.origin = origin;
         e
     })?;
@@ -427,7 +427,7 @@ fn node_options(a: &NodeArgs) -> SimNodeOptions {
 }
 
 fn launch(file: Option<&Path>, a: &NodeArgs, bag: Option<PathBuf>) -> Result<()> {
-    use heapflow::ros::launch::LaunchPlan;
+    use heapflow::ros::launch_file::LaunchPlan;
     let (text, origin) = launch_text(file)?;
     let dir = file
         .and_then(|f| f.parent())
@@ -451,7 +451,7 @@ fn launch(file: Option<&Path>, a: &NodeArgs, bag: Option<PathBuf>) -> Result<()>
     if !plan.sim {
         eprintln!("[heapflow] no simulation node in this launch: running until Ctrl-C");
     }
-    let r = heapflow::ros::launch::launch(
+    let r = heapflow::ros::launch_file::launch(
         &plan,
         scene.as_ref(),
         &analysis,
@@ -578,7 +578,7 @@ fn analysis_node(file: Option<&Path>) -> Result<()> {
     Ok(())
 }
 
-fn record(bag: Option<PathBuf>, cfg: &heapflow::ros::launch::RecorderConfig) -> Result<()> {
+fn record(bag: Option<PathBuf>, cfg: &heapflow::ros::launch_file::RecorderConfig) -> Result<()> {
     let resolver = cfg.resolver()?;
     let out = bag_dir(bag)?;
     heapflow::run::check_output_dir(&out)?;
@@ -622,7 +622,7 @@ fn analyze(a: AnalyzeArgs) -> Result<()> {
         fit_start,
     } = a;
     let (input, out) = (input.as_path(), out.as_path());
-    let opts = heapflow::analyze::AnalyzeOptions {
+    let opts = heapflow::studies::analyze::AnalyzeOptions {
         geometry: geometry
             .map(|g| g.parse().map_err(|e| anyhow::anyhow!("--geometry: {e}")))
             .transpose()?,
@@ -652,7 +652,7 @@ fn analyze(a: AnalyzeArgs) -> Result<()> {
             .transpose()?,
         fit_start,
     };
-    let r = heapflow::analyze::analyze(input, out, &opts)?;
+    let r = heapflow::studies::analyze::analyze(input, out, &opts)?;
     let f = &r.fit;
     eprintln!(
         "{} scans, {} flow estimates at r = {:?} mm ({:?})",
@@ -839,7 +839,7 @@ fn run(cli: Cli) -> Result<()> {
             msg_path,
         }) => record(
             bag_dir,
-            &heapflow::ros::launch::RecorderConfig { topics, msg_path },
+            &heapflow::ros::launch_file::RecorderConfig { topics, msg_path },
         ),
         Some(Command::Param {
             action,
@@ -906,19 +906,19 @@ fn run(cli: Cli) -> Result<()> {
             compare,
         }) => {
             let sc = load_scene(Some(&scene))?;
-            let opts = heapflow::bench::BenchOptions {
+            let opts = heapflow::studies::bench::BenchOptions {
                 steps,
                 threads,
-                cache_dir: cache_dir.unwrap_or_else(heapflow::bench::default_cache_dir),
+                cache_dir: cache_dir.unwrap_or_else(heapflow::io::pile_cache::default_cache_dir),
                 after_ramp,
             };
             let origin = scene.display().to_string();
             if !compare.is_empty() {
                 let sets = compare
                     .iter()
-                    .map(|c| heapflow::bench::parse_set(c))
+                    .map(|c| heapflow::studies::bench::parse_set(c))
                     .collect::<anyhow::Result<Vec<_>>>()?;
-                let c = heapflow::bench::compare(&sc, &origin, &opts, &sets)?;
+                let c = heapflow::studies::bench::compare(&sc, &origin, &opts, &sets)?;
                 if json {
                     println!("{}", serde_json::to_string(&c).expect("plain JSON"));
                 } else {
@@ -926,7 +926,7 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 return Ok(());
             }
-            let r = heapflow::bench::bench(&sc, &origin, &opts)?;
+            let r = heapflow::studies::bench::bench(&sc, &origin, &opts)?;
             if json {
                 println!("{}", serde_json::to_string(&r).expect("plain JSON"));
             } else {
@@ -950,10 +950,10 @@ fn run(cli: Cli) -> Result<()> {
             cache_dir,
         }) => {
             let sc = load_scene(Some(&scene))?;
-            let mut opts = heapflow::tradeoff::TradeoffOptions::new(
-                cache_dir.unwrap_or_else(heapflow::bench::default_cache_dir),
+            let mut opts = heapflow::studies::tradeoff::TradeoffOptions::new(
+                cache_dir.unwrap_or_else(heapflow::io::pile_cache::default_cache_dir),
             );
-            opts.knobs = heapflow::tradeoff::Knob::parse_list(&knobs)?;
+            opts.knobs = heapflow::studies::tradeoff::Knob::parse_list(&knobs)?;
             if let Some(v) = kn_values {
                 opts.kn_values = v;
             }
@@ -969,7 +969,12 @@ fn run(cli: Cli) -> Result<()> {
             opts.dim_radius_mm = dim_radius_mm;
             opts.dt_scene_pile = dt_scene_pile;
             opts.threads = threads;
-            let r = heapflow::tradeoff::tradeoff(&sc, &scene.display().to_string(), &out, &opts)?;
+            let r = heapflow::studies::tradeoff::tradeoff(
+                &sc,
+                &scene.display().to_string(),
+                &out,
+                &opts,
+            )?;
             print!("{}", r.summary);
             for f in &r.files {
                 println!("wrote {}", f.display());
@@ -986,14 +991,19 @@ fn run(cli: Cli) -> Result<()> {
             cache_dir,
         }) => {
             let sc = load_scene(Some(&scene))?;
-            let opts = heapflow::tiers::CompareOptions {
+            let opts = heapflow::studies::compare_tiers::CompareOptions {
                 vib_s,
                 every_s,
-                ndt_start: heapflow::tiers::NdtStart::parse(&ndt_start)?,
+                ndt_start: heapflow::studies::compare_tiers::NdtStart::parse(&ndt_start)?,
                 threads,
-                cache_dir: cache_dir.unwrap_or_else(heapflow::bench::default_cache_dir),
+                cache_dir: cache_dir.unwrap_or_else(heapflow::io::pile_cache::default_cache_dir),
             };
-            let r = heapflow::tiers::compare_tiers(&sc, &scene.display().to_string(), &out, &opts)?;
+            let r = heapflow::studies::compare_tiers::compare_tiers(
+                &sc,
+                &scene.display().to_string(),
+                &out,
+                &opts,
+            )?;
             print!("{}", r.summary);
             for f in &r.files {
                 println!("wrote {}", f.display());

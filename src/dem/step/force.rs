@@ -15,8 +15,8 @@
 use crate::dem::contact::{PairForce, PairIn, evaluate_lanes};
 use crate::dem::dim::{Dim, Quantity};
 use crate::dem::neighbours::max_moved2;
-use crate::dem::team::Disjoint;
 use crate::dem::world::{Aside, BlockScratch, BlowUp, BlowUpKind, World};
+use crate::par::team::Disjoint;
 
 /// Computes `grains.force` and `grains.torque` for the current positions and advances
 /// the contact history. Fails when an overlap exceeds the limit.

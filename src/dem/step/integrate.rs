@@ -15,8 +15,9 @@
 use crate::dem::dim::{Dim, Quantity};
 use crate::dem::grains::Kind;
 use crate::dem::neighbours::max_moved2;
-use crate::dem::team::{self, Disjoint};
 use crate::dem::world::World;
+use crate::par::team;
+use crate::par::team::Disjoint;
 
 /// Folds `f` with `reduce` over the grains `0..n` in the force stage's blocks of `block`
 /// grains (block b: grains `b * block..(b + 1) * block`), over the team

@@ -5,7 +5,7 @@
 //! The stages are free functions over a [`World`]; the pipeline keeps no state of its
 //! own, so a checkpoint of the world is a checkpoint of the run (taken with the
 //! velocities whole: [`World::sync_kick`]). Their parallel loops run over the blocks of
-//! the force stage on the calling thread's team ([`crate::dem::team`]).
+//! the force stage on the calling thread's team ([`crate::par::team`]).
 
 pub mod boundary;
 pub mod checks;
@@ -44,7 +44,7 @@ pub(crate) fn shares_blocks(nb: usize) -> bool {
 #[inline(always)]
 pub(crate) fn over_force_blocks<T: Send>(
     nb: usize,
-    costs: &mut crate::dem::team::Costs,
+    costs: &mut crate::par::team::Costs,
     f: impl Fn(usize) -> T + Sync,
     identity: T,
     reduce: impl Fn(T, T) -> T,
@@ -52,7 +52,7 @@ pub(crate) fn over_force_blocks<T: Send>(
     if nb < PARALLEL_BLOCKS {
         (0..nb).map(f).fold(identity, reduce)
     } else {
-        crate::dem::team::fold_blocks_costed(nb, costs, f, identity, reduce)
+        crate::par::team::fold_blocks_costed(nb, costs, f, identity, reduce)
     }
 }
 

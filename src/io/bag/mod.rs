@@ -9,7 +9,7 @@
 //! - MCAP profile `ros2`; per type one schema named `pkg/msg/Type`, encoding `ros2msg`,
 //!   whose data is the full definition text ([`RosMessage::definition`]); per topic one
 //!   channel, message encoding `cdr`, with channel metadata `offered_qos_profiles`.
-//! - Messages are CDR payloads ([`crate::cdr`]); log time = publish time, in ns on the
+//! - Messages are CDR payloads ([`crate::io::cdr`]); log time = publish time, in ns on the
 //!   bag's clock (simulated time).
 //! - Chunks of about 1 MiB, zstd compressed inside the MCAP. That is not rosbag2's
 //!   file or message compression, so `compression_format` and `compression_mode` stay
@@ -20,8 +20,9 @@
 //! `rosbags` silently yields no messages for a topic whose two copies do not parse
 //! equal. Both are therefore rendered from one [`Qos`] value.
 
-use crate::cdr::{self, CdrError};
-use crate::msgs::RosMessage;
+use crate::io::cdr;
+use crate::io::cdr::CdrError;
+use crate::io::msgs::RosMessage;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
 use std::fs::{self, File};
@@ -1039,7 +1040,7 @@ fn mcap_topics(path: &Path, data: &[u8]) -> Result<Vec<TopicInfo>, BagError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::msgs::{Clock, Header, ProfileScan, Time, VibrationState};
+    use crate::io::msgs::{Clock, Header, ProfileScan, Time, VibrationState};
 
     /// A fresh directory under the system temp dir, removed on drop.
     struct TempDir(PathBuf);

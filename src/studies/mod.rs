@@ -1,0 +1,12 @@
+//! Studies: commands that run scenes and report on them. `heapflow analyze`
+//! ([`analyze`]), `bench` ([`bench`]), `tradeoff` ([`tradeoff`]) and `compare-tiers`
+//! ([`compare_tiers`]), with their shared measurements ([`common`]), the one output
+//! writer ([`report`]) and the figures ([`plots`]).
+
+pub mod analyze;
+pub mod bench;
+pub mod common;
+pub mod compare_tiers;
+pub mod plots;
+pub mod report;
+pub mod tradeoff;
