@@ -4,6 +4,10 @@
 
 use crate::io::msgs::{FlowEstimate, ProfileScan};
 
+/// Disk radius the paper's analysis positions refer to [m]: positions scale with the
+/// scene's R (at R = 80 mm the paper measures at r = 20, 40, 60 mm, Sec. IV C).
+pub const PAPER_RADIUS_M: f64 = 0.040;
+
 /// Analysis positions for DEM piles [m] (paper Sec. IV A).
 pub const DEM_POSITIONS_M: [f64; 3] = [0.010, 0.020, 0.030];
 /// Analysis positions for laboratory data [m] (paper Sec. III A).

@@ -403,6 +403,17 @@ fn surface_line(slot_top: &[f64], hw: f64, width: f64) -> Option<(f64, f64)> {
     }
 }
 
+/// The positions of `/velocity_profile` for a scene [m]:
+/// [`crate::analysis::DEM_POSITIONS_M`] x R / 40 mm (r = 10, 20, 30 mm on the paper's
+/// R = 40 mm disk).
+pub fn velocity_profile_positions(scene: &Scene) -> Vec<f64> {
+    let scale = scene.base.radius_mm * 1e-3 / crate::analysis::slope::PAPER_RADIUS_M;
+    crate::analysis::DEM_POSITIONS_M
+        .iter()
+        .map(|r| r * scale)
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -734,19 +745,4 @@ mod tests {
         }
         assert_eq!(m.occupancy.iter().sum::<f32>(), 60.0);
     }
-}
-
-/// Disk radius the paper's analysis positions refer to [m]: positions scale with the
-/// scene's R (at R = 80 mm the paper measures at r = 20, 40, 60 mm, Sec. IV C).
-pub const PAPER_RADIUS_M: f64 = 0.040;
-
-/// The positions of `/velocity_profile` for a scene [m]:
-/// [`crate::analysis::DEM_POSITIONS_M`] x R / 40 mm (r = 10, 20, 30 mm on the paper's
-/// R = 40 mm disk).
-pub fn velocity_profile_positions(scene: &Scene) -> Vec<f64> {
-    let scale = scene.base.radius_mm * 1e-3 / PAPER_RADIUS_M;
-    crate::analysis::DEM_POSITIONS_M
-        .iter()
-        .map(|r| r * scale)
-        .collect()
 }

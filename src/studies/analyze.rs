@@ -24,8 +24,6 @@ use anyhow::{Context as _, Result, bail};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-/// The paper's system size [m]: its analysis positions and windows are for R = 40 mm.
-const PAPER_RADIUS_M: f64 = 0.040;
 /// Fewest scans worth analysing: one surface-velocity estimate needs the scan and
 /// 0.24 s of later ones (Table II's largest Δt_0 plus six lags).
 pub const MIN_SCANS: usize = 15;
@@ -78,7 +76,7 @@ pub struct AnalyzeReport {
 /// The factor [1] a heapflow scene's analysis positions and windows are scaled by:
 /// R / 40 mm, at most 1 (the paper's positions are for R = 40 mm).
 pub fn analysis_scale(scene: &Scene) -> f64 {
-    (scene.base.radius_mm * 1e-3 / PAPER_RADIUS_M).min(1.0)
+    (scene.base.radius_mm * 1e-3 / crate::analysis::slope::PAPER_RADIUS_M).min(1.0)
 }
 
 /// The analysis settings `heapflow analyze` uses for a heapflow run of `scene` with no
