@@ -2,16 +2,18 @@
 //! every output into a rosbag2 MCAP bag. A run that fails (blow-up) still finalizes the
 //! bag with everything written before the failure, so it stays readable.
 
-use crate::dem::dim::{Dim, Dim2, Dim3};
+use crate::dem::dim::Dim;
 use crate::io::bag::{BagSummary, BagWriter, TopicHandle};
 use crate::io::msgs::{Clock, PointCloud2, ProfileScan, VelocityProfile, VibrationState};
 use crate::io::topics;
 use crate::io::topics::SCENE_CUSTOM_DATA_KEY;
 use crate::io::topics::TOPIC_QOS;
+use crate::par::pool::in_pool;
 use crate::scene::{Model, Scene};
 use crate::tier::core::{Output, Progress, SimError, Start, Tier};
 use crate::tier::dem::Simulation;
 use crate::tier::ndt::ContinuumSim;
+use crate::tier::select::{TierJob, tier_for};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -34,6 +36,30 @@ pub struct RunOptions {
 pub struct RunReport {
     /// Dimension.
     pub dimension: u8,
+    /// Wall time of preparing (settling the pile, or relaxing the continuum fill) [s].
+    pub settle_wall_s: f64,
+    /// Wall time of the vibration run [s].
+    pub run_wall_s: f64,
+    /// Bag contents.
+    pub bag: BagSummary,
+    /// The warnings printed before the run ([`crate::tier::warnings::scene_warnings`]).
+    pub warnings: Vec<String>,
+    /// What the tier itself did.
+    pub tier: TierReport,
+}
+
+/// The tier's own account of a run.
+#[derive(Clone, Debug)]
+pub enum TierReport {
+    /// The DEM.
+    Dem(DemReport),
+    /// The continuum tier (`model: ndt`).
+    Ndt(ContinuumReport),
+}
+
+/// What a DEM run did.
+#[derive(Clone, Debug)]
+pub struct DemReport {
     /// Free grains at the start of the vibration run.
     pub grains_at_start: usize,
     /// Free grains at the end.
@@ -48,21 +74,27 @@ pub struct RunReport {
     pub dt_s: f64,
     /// Shortest collision time [s].
     pub t_col_s: f64,
-    /// Wall time of settling [s].
-    pub settle_wall_s: f64,
-    /// Wall time of the vibration run [s].
-    pub run_wall_s: f64,
     /// Particle-steps per second over the vibration run (free grains x steps / wall).
     pub particle_steps_per_s: f64,
-    /// Bag contents.
-    pub bag: BagSummary,
     /// Stage timers of the whole run (settling included).
     pub timers: crate::dem::world::StageTimers,
-    /// The warnings printed before the run ([`crate::tier::warnings::scene_warnings`]).
-    pub warnings: Vec<String>,
-    /// The continuum tier's account, for `model: ndt` (then the grain, step and timer
-    /// fields above are 0: there are no grains and no DEM steps).
-    pub continuum: Option<ContinuumReport>,
+}
+
+impl RunReport {
+    /// The DEM's account, when the run was a DEM run.
+    pub fn dem(&self) -> Option<&DemReport> {
+        match &self.tier {
+            TierReport::Dem(d) => Some(d),
+            TierReport::Ndt(_) => None,
+        }
+    }
+    /// The continuum tier's account, when the run was `model: ndt`.
+    pub fn continuum(&self) -> Option<&ContinuumReport> {
+        match &self.tier {
+            TierReport::Ndt(c) => Some(c),
+            TierReport::Dem(_) => None,
+        }
+    }
 }
 
 /// What a `model: ndt` run did.
@@ -117,9 +149,9 @@ pub enum RunError {
     /// Writing the bag failed.
     #[error(transparent)]
     Bag(#[from] crate::io::bag::BagError),
-    /// Thread pool could not be built.
-    #[error("thread pool: {0}")]
-    Threads(String),
+    /// The thread pool could not be built.
+    #[error(transparent)]
+    Threads(#[from] crate::par::pool::PoolError),
     /// The output directory cannot take a bag.
     #[error("{0}")]
     Output(String),
@@ -214,15 +246,17 @@ impl Progress for BarProgress<'_> {
 
 /// Runs `scene` and writes the bag into `out` (which must not exist or be empty).
 pub fn run_to_bag(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunReport, RunError> {
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(opts.threads)
-        .build()
-        .map_err(|e| RunError::Threads(e.to_string()))?;
-    pool.install(|| match (scene.model(), scene.dimension) {
-        (Model::Ndt, _) => run_ndt(scene, out, opts),
-        (Model::Dem, 2) => run_dim::<Dim2>(scene, out, opts),
-        (Model::Dem, _) => run_dim::<Dim3>(scene, out, opts),
-    })
+    struct Job<'a>(&'a Scene, &'a Path, &'a RunOptions);
+    impl TierJob for Job<'_> {
+        type Output = Result<RunReport, RunError>;
+        fn dem<D: Dim>(self) -> Self::Output {
+            run_dim::<D>(self.0, self.1, self.2)
+        }
+        fn ndt(self) -> Self::Output {
+            run_ndt(self.0, self.1, self.2)
+        }
+    }
+    in_pool(opts.threads, || tier_for(scene, Job(scene, out, opts)))?
 }
 
 struct Topics {
@@ -279,23 +313,24 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
     let settled = sim.settled;
     Ok(RunReport {
         dimension: scene.dimension,
-        grains_at_start,
-        grains_at_end: sim.world.grains.n_free(),
-        steps,
-        settle_steps: settled.map_or(0, |s| s.steps),
-        settle_s: settled.map_or(0.0, |s| s.time * sim.units.time_s),
-        dt_s: sim.world.dt * sim.units.time_s,
-        t_col_s: sim.step.t_col_min * sim.units.time_s,
         settle_wall_s,
         run_wall_s,
-        particle_steps_per_s: (grains_at_start + sim.world.grains.n_free()) as f64
-            * 0.5
-            * steps as f64
-            / run_wall_s.max(1e-9),
         bag: summary,
-        timers: sim.world.timers,
         warnings: sim.warnings.clone(),
-        continuum: None,
+        tier: TierReport::Dem(DemReport {
+            grains_at_start,
+            grains_at_end: sim.world.grains.n_free(),
+            steps,
+            settle_steps: settled.map_or(0, |s| s.steps),
+            settle_s: settled.map_or(0.0, |s| s.time * sim.units.time_s),
+            dt_s: sim.world.dt * sim.units.time_s,
+            t_col_s: sim.step.t_col_min * sim.units.time_s,
+            particle_steps_per_s: (grains_at_start + sim.world.grains.n_free()) as f64
+                * 0.5
+                * steps as f64
+                / run_wall_s.max(1e-9),
+            timers: sim.world.timers,
+        }),
     })
 }
 
@@ -413,20 +448,11 @@ fn run_ndt(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunReport, Ru
     let sim_s = sim.bag_time_s();
     Ok(RunReport {
         dimension: scene.dimension,
-        grains_at_start: 0,
-        grains_at_end: 0,
-        steps: 0,
-        settle_steps: 0,
-        settle_s: 0.0,
-        dt_s: 0.0,
-        t_col_s: 0.0,
         settle_wall_s,
         run_wall_s,
-        particle_steps_per_s: 0.0,
         bag: summary,
-        timers: Default::default(),
         warnings: sim.warnings.clone(),
-        continuum: Some(ContinuumReport {
+        tier: TierReport::Ndt(ContinuumReport {
             c: sim.choice.c,
             mu: sim.choice.mu,
             cells: p.h.len(),
@@ -451,14 +477,22 @@ pub fn build_pile(
     threads: usize,
     quiet: bool,
 ) -> Result<(usize, f64), RunError> {
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|e| RunError::Threads(e.to_string()))?;
-    pool.install(|| match scene.dimension {
-        2 => build_pile_dim::<Dim2>(scene, out, quiet),
-        _ => build_pile_dim::<Dim3>(scene, out, quiet),
-    })
+    struct Job<'a>(&'a Scene, &'a Path, bool);
+    impl TierJob for Job<'_> {
+        type Output = Result<(usize, f64), RunError>;
+        fn dem<D: Dim>(self) -> Self::Output {
+            build_pile_dim::<D>(self.0, self.1, self.2)
+        }
+        fn ndt(self) -> Self::Output {
+            unreachable!("the pile is built on the scene as model: dem")
+        }
+    }
+    // A pile is the DEM's, whatever tier the scene file names: the grains it describes.
+    let mut dem = scene.clone();
+    if dem.model() == Model::Ndt {
+        dem.set_param_str("model", "dem").map_err(SimError::from)?;
+    }
+    in_pool(threads, || tier_for(&dem, Job(&dem, out, quiet)))?
 }
 
 fn build_pile_dim<D: Dim>(

@@ -127,7 +127,7 @@ fn compare_tiers_writes_the_comparison() {
     );
     let (ok, _, stderr) = compare(&[&args[..], &["--ndt-start", "grains"]].concat());
     assert!(
-        !ok && stderr.contains("--ndt-start: `grains` is neither"),
+        !ok && stderr.contains("invalid value 'grains' for '--ndt-start"),
         "{stderr}"
     );
 

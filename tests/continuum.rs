@@ -116,7 +116,7 @@ fn analysing_its_own_bag_gives_back_c_and_mu() {
             ..Default::default()
         };
         let r = heapflow::run::run_to_bag(&scene, &bag, &opts).unwrap();
-        let cr = r.continuum.as_ref().unwrap();
+        let cr = r.continuum().unwrap();
         assert!(cr.balance_drift < 1e-12, "{cr:?}");
         let an = analyze(
             &bag,

@@ -7,6 +7,8 @@
 //! - [`surface`]: surface velocity v_t0 by profile pattern matching, Eqs. (A1)-(A4);
 //! - [`ndt`]: least-squares fits of the NDT model, Eqs. (1) and (16);
 //! - [`stream`]: [`FlowAnalyzer`] (scans in, `FlowEstimate`s out) and [`NdtAccumulator`];
+//! - [`shear_band`]: the shear band of the velocity profiles, Eqs. (18) and (19);
+//! - [`io`]: reading profile scans from bags and CSV files for offline analysis;
 //! - [`synthetic`]: piles that relax exactly by the NDT model and rough surfaces moving
 //!   at a known speed, sampled like the profiler, to validate all of the above.
 //!

@@ -4,7 +4,7 @@
 //! Static grains (the vibrating base and fixed obstacles) come first, at indices
 //! `0..n_static`, and never move in the arrays; free grains follow. Every grain carries a
 //! stable `id` that survives removals and re-orderings, so contact history and outputs
-//! can refer to grains across neighbour-list rebuilds (and, later, across MPI ranks).
+//! can refer to grains across neighbour-list rebuilds and re-orderings.
 //! All quantities are in the model's dimensionless units (d = m = g = 1).
 
 use super::dim::{Dim, Quantity};

@@ -3,7 +3,7 @@
 //! memory: a pair's partner is then mostly in cache, and a run of consecutive grains is
 //! a compact region of space. The force stage relies on the second property (it runs
 //! fixed blocks of consecutive grains in parallel and only pairs between blocks need a
-//! second pass), and so will the MPI domain decomposition (a rank's block of the curve).
+//! second pass).
 //!
 //! The order depends only on the positions and the stable ids (ties), never on the
 //! order the store had before, and the step pipeline re-sorts on a fixed schedule of

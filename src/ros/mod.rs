@@ -13,22 +13,37 @@ pub mod player;
 pub mod recorder;
 pub mod sim_node;
 
+use crate::io::bag::{self, Qos};
 use crate::io::msgs::RosMessage;
+use crate::io::topics::TOPIC_QOS;
 use anyhow::Context as _;
 use ros2_client::qos::{Durability, History, Reliability, WhenFull};
 use ros2_client::{MessageTypeName, Name, Node, Publisher, QosProfile, Subscription};
 use std::time::Duration;
 
-/// The QoS every heapflow topic is published with, in ros2-client's terms: reliable,
-/// volatile, keep-last 10 (what `ros2 topic echo` and `ros2 bag record` match with
-/// their defaults). The same profile is written into bags as [`crate::io::topics::TOPIC_QOS`].
+/// The QoS every heapflow topic is published with: [`crate::io::topics::TOPIC_QOS`]
+/// (the one definition, also written into bags) in ros2-client's terms. A full
+/// reliable writer waits up to 200 ms for its readers.
 pub fn topic_qos() -> QosProfile {
+    dds_qos(&TOPIC_QOS)
+}
+
+/// A bag-form QoS as ros2-client's profile.
+pub fn dds_qos(q: &Qos) -> QosProfile {
     QosProfile {
-        reliability: Reliability::Reliable {
-            when_full: WhenFull::Wait(Duration::from_millis(200)),
+        reliability: match q.reliability {
+            bag::Reliability::Reliable => Reliability::Reliable {
+                when_full: WhenFull::Wait(Duration::from_millis(200)),
+            },
+            bag::Reliability::BestEffort => Reliability::BestEffort,
         },
-        durability: Durability::Volatile,
-        history: History::KeepLast { depth: 10 },
+        durability: match q.durability {
+            bag::Durability::Volatile => Durability::Volatile,
+            bag::Durability::TransientLocal => Durability::TransientLocal,
+        },
+        history: History::KeepLast {
+            depth: q.history_depth as usize,
+        },
         ..QosProfile::publisher_default()
     }
 }

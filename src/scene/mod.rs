@@ -178,7 +178,7 @@ impl Model {
 #[derive(Debug, Clone, PartialEq)]
 pub struct NdtCfg {
     /// Conversion efficiency c of Eq. (1), dimensionless; `None`: the default of
-    /// [`crate::scene::ndt_defaults::default_c_mu`]. Read it through [`Scene::ndt_c_mu`].
+    /// [`crate::scene::ndt_defaults::choose_c_mu`]. Read it through [`Scene::ndt_c_mu`].
     pub c: Option<f64>,
     /// Friction coefficient mu of Eq. (1), dimensionless; `None`: as for `c`.
     pub mu: Option<f64>,
@@ -500,12 +500,6 @@ impl Scene {
         self.velocity_profile
             .enabled
             .unwrap_or(self.model() == Model::Dem)
-    }
-
-    /// The continuum tier's c and mu: the given ones, else the defaults for the scene's
-    /// grains, and where each came from.
-    pub fn ndt_c_mu(&self) -> crate::scene::ndt_defaults::NdtChoice {
-        crate::scene::ndt_defaults::choose_c_mu(self)
     }
 
     /// Re-checks every value and cross-check; for scenes built or edited in code.

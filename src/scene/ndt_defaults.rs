@@ -106,3 +106,11 @@ pub fn choose_c_mu(scene: &Scene) -> NdtChoice {
         why,
     }
 }
+
+impl Scene {
+    /// The continuum tier's c and mu: the given ones, else the defaults for the scene's
+    /// grains, and where each came from.
+    pub fn ndt_c_mu(&self) -> NdtChoice {
+        choose_c_mu(self)
+    }
+}

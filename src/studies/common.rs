@@ -7,7 +7,6 @@ use crate::io::msgs::ProfileScan;
 use crate::io::pile_cache::pile_cache_path_with;
 use crate::io::pile_cache::{CachedPile, prepare_cached};
 use crate::scene::{Model, Scene};
-use crate::studies::tradeoff::REPOSE_RANGE;
 use crate::tier::core::Output;
 use crate::tier::dem::Simulation;
 use crate::tier::ndt::ContinuumSim;
@@ -15,6 +14,10 @@ use anyhow::{Context as _, Result, bail};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+
+/// Repose-angle fit range as fractions of the fill radius: inside 0.2 R the top is
+/// rounded, outside 0.8 R the foot runs out over the rim.
+pub const REPOSE_RANGE: (f64, f64) = (0.2, 0.8);
 
 /// What one tier did over a run, sampled at the output stamps asked for.
 #[derive(Clone, Debug)]
@@ -334,29 +337,17 @@ pub fn repose_angle_deg(profile: &[(f64, f64)], r_lo: f64, r_hi: f64) -> Option<
     Some(slope.abs().atan().to_degrees())
 }
 
-/// [s] CPU time of this process so far, all threads, from the scheduler's per-thread
-/// counters (`/proc/self/task/*/schedstat`, nanoseconds); NaN where they are missing
-/// (not Linux). Threads that have ended are not counted, which is right for the sweep's
-/// own pool, alive through every measurement.
+/// [s] CPU time of this process so far (user + system, all threads, ended ones
+/// included), from getrusage(2).
 pub fn process_cpu_s() -> f64 {
-    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
-        return f64::NAN;
-    };
-    let mut ns = 0u64;
-    for t in tasks.flatten() {
-        let Ok(text) = std::fs::read_to_string(t.path().join("schedstat")) else {
-            return f64::NAN;
-        };
-        match text
-            .split_whitespace()
-            .next()
-            .and_then(|x| x.parse::<u64>().ok())
-        {
-            Some(v) => ns += v,
-            None => return f64::NAN,
+    use nix::sys::resource::{UsageWho, getrusage};
+    match getrusage(UsageWho::RUSAGE_SELF) {
+        Ok(u) => {
+            let tv = |t: nix::sys::time::TimeVal| t.tv_sec() as f64 + t.tv_usec() as f64 * 1e-6;
+            tv(u.user_time()) + tv(u.system_time())
         }
+        Err(_) => f64::NAN,
     }
-    ns as f64 * 1e-9
 }
 
 /// The cache file of the scene's settled pile as the sweep (and
@@ -373,12 +364,12 @@ pub fn pile_path(scene: &Scene, cache_dir: &Path) -> PathBuf {
     )
 }
 
-/// Peak resident memory of this process [MiB], from /proc (Linux).
+/// Peak resident memory of this process [MiB], from getrusage(2) (ru_maxrss, KiB on
+/// Linux).
 pub fn peak_memory_mib() -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib / 1024.0)
+    use nix::sys::resource::{UsageWho, getrusage};
+    let u = getrusage(UsageWho::RUSAGE_SELF).ok()?;
+    Some(u.max_rss() as f64 / 1024.0)
 }
 
 #[cfg(test)]

@@ -62,16 +62,7 @@ pub enum NdtStart {
 }
 
 impl NdtStart {
-    /// `fill` or `dem`.
-    pub fn parse(text: &str) -> Result<NdtStart> {
-        match text {
-            "fill" => Ok(NdtStart::Fill),
-            "dem" => Ok(NdtStart::Dem),
-            _ => bail!("--ndt-start: `{text}` is neither `fill` nor `dem`"),
-        }
-    }
-
-    /// The name [`NdtStart::parse`] reads.
+    /// The name `--ndt-start` takes.
     pub fn name(self) -> &'static str {
         match self {
             NdtStart::Fill => "fill",

@@ -30,6 +30,7 @@ use crate::analysis::{FlowAnalyzer, MuMode, NdtAccumulator};
 use crate::dem::dim::{Dim, Dim2, Dim3};
 use crate::io::pile_cache::{CachedPile, prepare_cached};
 use crate::scene::Scene;
+use crate::studies::common::REPOSE_RANGE;
 use crate::studies::common::pile_path;
 use crate::studies::common::process_cpu_s;
 use crate::studies::common::repose_angle_deg;
@@ -42,7 +43,6 @@ use crate::tier::time_step::MAX_DT_OVER_TCOL;
 use crate::units::Units;
 use anyhow::{Context as _, Result, bail};
 use std::collections::HashMap;
-use std::f64::consts::PI;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -61,14 +61,11 @@ pub const DIM_RADIUS_MM: f64 = 13.0;
 /// Shortest vibration [s] for which `fit` is accepted: the NDT fit needs the
 /// surface to have relaxed over a range of slopes.
 pub const MIN_FIT_S: f64 = 2.0;
-/// Repose-angle fit range as fractions of the fill radius: inside 0.2 R the top is
-/// rounded, outside 0.8 R the foot runs out over the rim.
-pub const REPOSE_RANGE: (f64, f64) = (0.2, 0.8);
 
 /// The model tiers: one entry per tier, with the scene keys that select it. The first
 /// entry is the reference (the finest model).
 #[derive(Clone, Copy, Debug)]
-pub struct Tier {
+pub struct ModelTier {
     /// The value shown in the `tier` rows.
     pub name: &'static str,
     /// (dotted scene key, value) pairs set for this tier.
@@ -77,12 +74,12 @@ pub struct Tier {
 
 /// The tiers that exist on this build: the DEM (the reference) and the continuum NDT
 /// tier ([`crate::tier::ndt`], run by [`measure_ndt`]).
-pub const TIERS: &[Tier] = &[
-    Tier {
+pub const TIERS: &[ModelTier] = &[
+    ModelTier {
         name: "dem",
         keys: &[],
     },
-    Tier {
+    ModelTier {
         name: "ndt",
         keys: &[("model", "ndt")],
     },
@@ -796,8 +793,7 @@ fn fit_c_mu(
     for e in estimates {
         acc.add(e, e.header.stamp.as_secs_f64() - ramp);
     }
-    let v = &scene.vibration;
-    let v_vib = v.amplitude_mm * 1e-3 * 2.0 * PI * v.frequency_hz;
+    let v_vib = crate::units::v_vib_m_s(scene);
     let (fit, why, _) = acc.fit_explained(v_vib, MuMode::Free);
     if fit.valid {
         (fit.c, fit.mu, None)

@@ -24,9 +24,9 @@ use crate::tier::core::Tier;
 use crate::tier::time_step::TimeStep;
 use crate::tier::time_step::time_step;
 use crate::tier::warnings::scene_warnings;
-use crate::units::Units;
 use crate::units::header;
 use crate::units::stamp;
+use crate::units::{Units, max_speed, v_vib_m_s};
 use std::f64::consts::PI;
 use std::path::Path;
 
@@ -215,7 +215,10 @@ impl<D: Dim> Simulation<D> {
                             size_ratio: scene.grain.size_ratio,
                             seed: scene.seed,
                         };
-                        init.extend(random_fill::<D>(&spec, first_free).map_err(pile_error)?);
+                        init.extend(
+                            random_fill::<D>(&spec, first_free)
+                                .map_err(|e| pile_error::<D>(e, &units))?,
+                        );
                         let mut w =
                             World::new(Grains::new(&init), step.law, dt, scene.integrator.skin_d);
                         w.edge = edge;
@@ -233,7 +236,7 @@ impl<D: Dim> Simulation<D> {
                                         "while settling: {}",
                                         describe_blowup::<D>(&b, &units, t0)
                                     )),
-                                    other => pile_error(other),
+                                    other => pile_error::<D>(other, &units),
                                 })?;
                         settled = Some(report);
                         w
@@ -243,11 +246,7 @@ impl<D: Dim> Simulation<D> {
         };
         let mut world = world;
         world.edge = edge;
-        let v_vib = scene.vibration.amplitude_mm * 2.0 * PI * scene.vibration.frequency_hz * 1e-3
-            / units.velocity_m_s();
-        // Nothing in a scene makes a grain faster than free fall from far above the pile
-        // plus many times the base's speed.
-        world.limits.max_speed = 20.0 + 50.0 * v_vib;
+        world.limits.max_speed = max_speed(v_vib_m_s(scene) / units.velocity_m_s());
         let total = scene.vibration.ramp_s + scene.duration_s;
         let total_steps = (total / tau / dt).round() as u64;
         Ok(Simulation {
@@ -433,9 +432,8 @@ impl<D: Dim> Simulation<D> {
             "vibration.amplitude_mm" | "vibration.frequency_hz" if self.vib_started => {
                 let (a, w) = (v.amplitude_mm * 1e-3 / l, 2.0 * PI * v.frequency_hz * tau);
                 self.world.retarget_drive(a, w);
-                let v_vib =
-                    v.amplitude_mm * 2.0 * PI * v.frequency_hz * 1e-3 / self.units.velocity_m_s();
-                self.world.limits.max_speed = self.world.limits.max_speed.max(20.0 + 50.0 * v_vib);
+                let v_vib = v_vib_m_s(&self.scene) / self.units.velocity_m_s();
+                self.world.limits.max_speed = self.world.limits.max_speed.max(max_speed(v_vib));
             }
             "profiler.noise_um" => self.profiler.noise = self.scene.profiler.noise_um * 1e-6,
             "profiler.dropout_prob" => self.profiler.dropout = self.scene.profiler.dropout_prob,
@@ -582,7 +580,7 @@ fn velocity_profiler(scene: &Scene, units: &Units) -> Result<Option<VelocityProf
     })
 }
 
-fn pile_error(e: PileError) -> SimError {
+fn pile_error<D: Dim>(e: PileError, units: &Units) -> SimError {
     SimError::Pile(match e {
         PileError::Jammed {
             packing_fraction,
@@ -600,7 +598,7 @@ fn pile_error(e: PileError) -> SimError {
              {time:.0} time units, threshold `pile.settle_ke` = {threshold:.3e}; raise \
              `pile.max_settle_s` or `pile.settle_ke`"
         ),
-        PileError::BlowUp(b) => format!("{b:?}"),
+        PileError::BlowUp(b) => format!("while filling: {}", describe_blowup::<D>(&b, units, 0.0)),
     })
 }
 

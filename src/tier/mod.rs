@@ -6,5 +6,6 @@
 pub mod core;
 pub mod dem;
 pub mod ndt;
+pub mod select;
 pub mod time_step;
 pub mod warnings;

@@ -5,8 +5,7 @@ use crate::scene::Scene;
 use crate::tier::time_step::MAX_DT_OVER_TCOL;
 use crate::tier::time_step::TimeStep;
 use crate::units::Units;
-use crate::units::gamma;
-use std::f64::consts::PI;
+use crate::units::{gamma, v_vib_m_s};
 
 /// Γ = A(2πf)²/g above which a scene gets the granular-gas warning: the top of the
 /// paper's range Γ = 2–10 (Sec. II A, V), above which it expects the transition to a
@@ -26,7 +25,7 @@ pub fn gamma_warning(scene: &Scene) -> Option<String> {
         return None;
     }
     let g = gamma(scene);
-    let v_vib = v.amplitude_mm * 2.0 * PI * v.frequency_hz; // mm/s
+    let v_vib = v_vib_m_s(scene) * 1e3; // mm/s
     let drive = format!(
         "Γ = A(2πf)²/g = {g:.3} (A = {} mm, f = {} Hz, v_vib = {v_vib:.1} mm/s)",
         v.amplitude_mm, v.frequency_hz
@@ -36,15 +35,22 @@ pub fn gamma_warning(scene: &Scene) -> Option<String> {
         // (each up to (1 + e) v_vib) throw the top grains higher still.
         let rise_mm = v_vib * v_vib / (2.0 * scene.gravity_m_s2 * 1e3);
         Some(format!(
-            "{drive} is far above the paper's range Γ = 2–10: the base accelerates at              {g:.1} g, grains will be thrown off it (each kick alone lifts a grain about              {rise_mm:.2} mm, repeated kicks far higher), and the pile fluidises into a              granular gas; the NDT analysis assumes a dense flow and does not describe it"
+            "{drive} is far above the paper's range Γ = 2–10: the base accelerates at \
+                 {g:.1} g, grains will be thrown off it (each kick alone lifts a grain about \
+                 {rise_mm:.2} mm, repeated kicks far higher), and the pile fluidises into a \
+                 granular gas; the NDT analysis assumes a dense flow and does not describe it"
         ))
     } else if g < 1.0 {
         Some(format!(
-            "{drive} is below 1: the base never accelerates downwards faster than gravity,              so no grain ever leaves it; the pile does not fluidise and will barely flow              (the paper uses Γ = 2–10)"
+            "{drive} is below 1: the base never accelerates downwards faster than gravity, \
+                 so no grain ever leaves it; the pile does not fluidise and will barely flow \
+                 (the paper uses Γ = 2–10)"
         ))
     } else if g < FLUID_GAMMA {
         Some(format!(
-            "{drive} is below the paper's range Γ = 2–10: fluidisation sets in somewhere in              1 < Γ < 2 depending on f, so the pile may fluidise only partly or not at all,              and the NDT analysis (a fluidised pile) may not apply"
+            "{drive} is below the paper's range Γ = 2–10: fluidisation sets in somewhere in \
+                 1 < Γ < 2 depending on f, so the pile may fluidise only partly or not at all, \
+                 and the NDT analysis (a fluidised pile) may not apply"
         ))
     } else {
         None
@@ -60,7 +66,10 @@ pub fn scene_warnings(scene: &Scene, step: &TimeStep) -> Vec<String> {
     if ratio > MAX_DT_OVER_TCOL {
         let tau = Units::of(scene).time_s;
         out.push(format!(
-            "integrator.dt_over_tcol = {ratio} is above the paper's 0.05 (let through by              integrator.allow_large_dt): dt = {:.3e} s resolves the shortest collision              (t_col = {:.3e} s) in only {:.1} steps, so restitution and friction come out              wrong, and hard impacts may overlap grains too far and stop the run",
+            "integrator.dt_over_tcol = {ratio} is above the paper's 0.05 (let through by \
+                 integrator.allow_large_dt): dt = {:.3e} s resolves the shortest collision \
+                 (t_col = {:.3e} s) in only {:.1} steps, so restitution and friction come out \
+                 wrong, and hard impacts may overlap grains too far and stop the run",
             step.dt * tau,
             step.t_col_min * tau,
             1.0 / ratio
@@ -85,8 +94,7 @@ pub fn scene_warnings(scene: &Scene, step: &TimeStep) -> Vec<String> {
 /// the blow-up limit of 10 % of d the run will likely stop.
 pub fn impact_warning(scene: &Scene) -> Option<String> {
     let units = Units::of(scene);
-    let v = &scene.vibration;
-    let v_vib = v.amplitude_mm * 1e-3 * 2.0 * PI * v.frequency_hz / units.velocity_m_s();
+    let v_vib = v_vib_m_s(scene) / units.velocity_m_s();
     let limit = crate::dem::world::CheckLimits::default().max_overlap;
     let overlap = 2.0 * v_vib / scene.contact.k_n.sqrt();
     (overlap > limit).then(|| {
