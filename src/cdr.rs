@@ -1,21 +1,24 @@
 //! OMG classic CDR (XCDR1), little-endian, as ROS 2 puts messages on the DDS wire and
-//! into bags: a serde [`to_vec`] and [`from_slice`] for the structs of [`crate::msgs`].
+//! into bags: [`to_vec`] and [`from_slice`] for the structs of [`crate::msgs`].
 //!
-//! A payload is the 4-byte encapsulation header `00 01 00 00` (CDR, little-endian,
-//! no options) followed by the body. In the body every primitive is aligned to its own
-//! size (1, 2, 4 or 8 bytes), counted from the start of the body, not of the payload;
-//! that is why an `f64` after a 5-byte string starts at body offset 16, not 12.
-//! Strings are a `u32` length that counts the terminating NUL, the bytes, and the NUL.
-//! Sequences (`Vec<T>`) are a `u32` count and the elements; fixed arrays (`[T; N]`)
-//! have no count. `bool` is one byte. Structs are their fields in order, nothing more:
-//! CDR is not self-describing, so field order is the format and the reader must know
-//! the type.
+//! The `cdr-encoding` crate (the one RustDDS and ros2-client use) reads and writes the
+//! body: every primitive aligned to its size counted from the start of the body,
+//! strings as a `u32` count that includes the NUL, then the bytes and the NUL;
+//! sequences as a `u32` count and the elements; fixed arrays with no count; `bool` as
+//! one byte. This module adds what the crate leaves to its caller: the 4-byte
+//! encapsulation header `00 01 00 00`, the checks that the payload is CDR and holds
+//! nothing after the message, and errors that say which field failed and where.
 //!
-//! ROS 2 messages have no optional fields, maps or enums; those serde shapes are
-//! rejected with [`CdrError::Unsupported`] instead of being given an invented layout.
+//! Decoding walks structs and sequences itself (the crate reads each value in them),
+//! so that an error names its field path, a corrupt sequence count is refused before
+//! any allocation, and a string without its NUL is refused (the crate only logs it).
+//! ROS 2 messages have no `Option`, maps, enums or Rust `char`; those take the crate's
+//! layout unchecked (a `u32` tag or count, a `char` as a `u32`).
 
+use byteorder::LittleEndian;
+use cdr_encoding::{CdrDeserializer, CdrSerializer};
+use serde::Serialize;
 use serde::de::{self, DeserializeSeed, SeqAccess, Visitor};
-use serde::ser::{self, Serialize};
 use std::fmt::Display;
 
 /// The encapsulation header of a little-endian classic CDR payload.
@@ -27,13 +30,12 @@ const HEADER_LEN: usize = 4;
 pub enum CdrError {
     /// The payload ended before a value could be read.
     #[error(
-        "CDR payload truncated: {what} at byte {offset} needs {needed} bytes, \
-         but the {len}-byte payload has {available} left"
+        "CDR payload truncated: {what} at byte {offset} runs past the end of the \
+         {len}-byte payload ({available} bytes left)"
     )]
     Truncated {
         what: &'static str,
         offset: usize,
-        needed: usize,
         available: usize,
         len: usize,
     },
@@ -51,12 +53,13 @@ pub enum CdrError {
     /// padding): almost always a payload of another type.
     #[error("{count} bytes left over after the message ended at byte {offset}")]
     TrailingBytes { count: usize, offset: usize },
-    /// A serde shape that ROS 2 messages do not have.
+    /// A serde shape CDR cannot carry.
     #[error("{0} cannot be encoded in ROS 2 CDR")]
     Unsupported(&'static str),
-    /// A string or sequence longer than a u32 count can say.
-    #[error("{0} has {1} elements, more than a CDR u32 count allows")]
-    TooLong(&'static str, usize),
+    /// A body over 4 GiB: the crate writes counts with `as u32`, so one of them may
+    /// have wrapped; refused rather than written wrong.
+    #[error("a {0}-byte message body is more than CDR's u32 counts can address")]
+    TooLong(usize),
     /// An error inside a field or element, with its path, e.g. `header.frame_id`.
     #[error("in {path}: {source}")]
     At { path: String, source: Box<CdrError> },
@@ -84,12 +87,6 @@ impl CdrError {
     }
 }
 
-impl ser::Error for CdrError {
-    fn custom<T: Display>(msg: T) -> Self {
-        CdrError::Custom(msg.to_string())
-    }
-}
-
 impl de::Error for CdrError {
     fn custom<T: Display>(msg: T) -> Self {
         CdrError::Custom(msg.to_string())
@@ -108,7 +105,20 @@ pub fn to_vec<T: Serialize + ?Sized>(value: &T) -> Result<Vec<u8>, CdrError> {
 pub fn to_vec_into<T: Serialize + ?Sized>(value: &T, out: &mut Vec<u8>) -> Result<(), CdrError> {
     out.clear();
     out.extend_from_slice(&ENCAPSULATION_LE);
-    value.serialize(&mut Serializer { out })
+    // A fresh serializer counts from 0, so alignment is counted from the body.
+    value
+        .serialize(&mut CdrSerializer::<_, LittleEndian>::new(&mut *out))
+        .map_err(|e| match e {
+            cdr_encoding::Error::SequenceLengthUnknown => {
+                CdrError::Unsupported("a sequence of unknown length")
+            }
+            e => CdrError::Custom(e.to_string()),
+        })?;
+    let body = out.len() - HEADER_LEN;
+    if u32::try_from(body).is_err() {
+        return Err(CdrError::TooLong(body));
+    }
+    Ok(())
 }
 
 /// Decodes a CDR payload (encapsulation header included) into a `T`.
@@ -121,7 +131,6 @@ pub fn from_slice<'de, T: de::Deserialize<'de>>(bytes: &'de [u8]) -> Result<T, C
         return Err(CdrError::Truncated {
             what: "encapsulation header",
             offset: 0,
-            needed: HEADER_LEN,
             available: bytes.len(),
             len: bytes.len(),
         });
@@ -131,16 +140,15 @@ pub fn from_slice<'de, T: de::Deserialize<'de>>(bytes: &'de [u8]) -> Result<T, C
     if bytes[..2] != ENCAPSULATION_LE[..2] {
         return Err(CdrError::BadHeader(bytes[..HEADER_LEN].to_vec()));
     }
-    let mut d = Deserializer {
-        buf: bytes,
-        pos: HEADER_LEN,
-    };
-    let value = T::deserialize(&mut d)?;
-    let left = bytes.len() - d.pos;
+    let body = &bytes[HEADER_LEN..];
+    let mut de = CdrDeserializer::<LittleEndian>::new(body);
+    let value = T::deserialize(&mut Reader { de: &mut de, body })?;
+    let end = HEADER_LEN + de.bytes_consumed();
+    let left = bytes.len() - end;
     if left > 3 {
         return Err(CdrError::TrailingBytes {
             count: left,
-            offset: d.pos,
+            offset: end,
         });
     }
     Ok(value)
@@ -184,363 +192,117 @@ pub mod bytes {
     }
 }
 
-struct Serializer<'a> {
-    out: &'a mut Vec<u8>,
+/// The crate's deserializer, with heapflow's context and checks around it.
+struct Reader<'a, 'de> {
+    de: &'a mut CdrDeserializer<'de, LittleEndian>,
+    body: &'de [u8],
 }
 
-impl Serializer<'_> {
-    fn align(&mut self, size: usize) {
-        let pos = self.out.len() - HEADER_LEN;
-        let pad = (size - pos % size) % size;
-        self.out.resize(self.out.len() + pad, 0);
-    }
-
-    fn count(&mut self, what: &'static str, n: usize) -> Result<(), CdrError> {
-        let n = u32::try_from(n).map_err(|_| CdrError::TooLong(what, n))?;
-        self.align(4);
-        self.out.extend_from_slice(&n.to_le_bytes());
-        Ok(())
-    }
-}
-
-macro_rules! ser_primitive {
-    ($fn:ident, $t:ty) => {
-        fn $fn(self, v: $t) -> Result<(), CdrError> {
-            self.align(std::mem::size_of::<$t>());
-            self.out.extend_from_slice(&v.to_le_bytes());
-            Ok(())
-        }
-    };
-}
-
-impl ser::Serializer for &mut Serializer<'_> {
-    type Ok = ();
-    type Error = CdrError;
-    type SerializeSeq = Self;
-    type SerializeTuple = Self;
-    type SerializeTupleStruct = Self;
-    type SerializeTupleVariant = ser::Impossible<(), CdrError>;
-    type SerializeMap = ser::Impossible<(), CdrError>;
-    type SerializeStruct = Self;
-    type SerializeStructVariant = ser::Impossible<(), CdrError>;
-
-    fn serialize_bool(self, v: bool) -> Result<(), CdrError> {
-        self.out.push(u8::from(v));
-        Ok(())
-    }
-    ser_primitive!(serialize_i8, i8);
-    ser_primitive!(serialize_u8, u8);
-    ser_primitive!(serialize_i16, i16);
-    ser_primitive!(serialize_u16, u16);
-    ser_primitive!(serialize_i32, i32);
-    ser_primitive!(serialize_u32, u32);
-    ser_primitive!(serialize_i64, i64);
-    ser_primitive!(serialize_u64, u64);
-    ser_primitive!(serialize_f32, f32);
-    ser_primitive!(serialize_f64, f64);
-
-    fn serialize_char(self, v: char) -> Result<(), CdrError> {
-        // ROS 2 `char` is one byte.
-        let b = u8::try_from(v).map_err(|_| CdrError::Unsupported("a char above U+00FF"))?;
-        self.serialize_u8(b)
-    }
-
-    fn serialize_str(self, v: &str) -> Result<(), CdrError> {
-        self.count("string", v.len() + 1)?;
-        self.out.extend_from_slice(v.as_bytes());
-        self.out.push(0);
-        Ok(())
-    }
-
-    fn serialize_bytes(self, v: &[u8]) -> Result<(), CdrError> {
-        self.count("byte sequence", v.len())?;
-        self.out.extend_from_slice(v);
-        Ok(())
-    }
-
-    fn serialize_none(self) -> Result<(), CdrError> {
-        Err(CdrError::Unsupported("an Option"))
-    }
-    fn serialize_some<T: Serialize + ?Sized>(self, _: &T) -> Result<(), CdrError> {
-        Err(CdrError::Unsupported("an Option"))
-    }
-    fn serialize_unit(self) -> Result<(), CdrError> {
-        Ok(())
-    }
-    fn serialize_unit_struct(self, _: &'static str) -> Result<(), CdrError> {
-        Ok(())
-    }
-    fn serialize_unit_variant(
-        self,
-        _: &'static str,
-        _: u32,
-        _: &'static str,
-    ) -> Result<(), CdrError> {
-        Err(CdrError::Unsupported("an enum"))
-    }
-    fn serialize_newtype_struct<T: Serialize + ?Sized>(
-        self,
-        _: &'static str,
-        value: &T,
-    ) -> Result<(), CdrError> {
-        value.serialize(self)
-    }
-    fn serialize_newtype_variant<T: Serialize + ?Sized>(
-        self,
-        _: &'static str,
-        _: u32,
-        _: &'static str,
-        _: &T,
-    ) -> Result<(), CdrError> {
-        Err(CdrError::Unsupported("an enum"))
-    }
-    fn serialize_seq(self, len: Option<usize>) -> Result<Self, CdrError> {
-        let len = len.ok_or(CdrError::Unsupported("a sequence of unknown length"))?;
-        self.count("sequence", len)?;
-        // At least one byte per element; saves most regrowth for numeric arrays.
-        self.out.reserve(len);
-        Ok(self)
-    }
-    fn serialize_tuple(self, _: usize) -> Result<Self, CdrError> {
-        Ok(self)
-    }
-    fn serialize_tuple_struct(self, _: &'static str, _: usize) -> Result<Self, CdrError> {
-        Ok(self)
-    }
-    fn serialize_tuple_variant(
-        self,
-        _: &'static str,
-        _: u32,
-        _: &'static str,
-        _: usize,
-    ) -> Result<Self::SerializeTupleVariant, CdrError> {
-        Err(CdrError::Unsupported("an enum"))
-    }
-    fn serialize_map(self, _: Option<usize>) -> Result<Self::SerializeMap, CdrError> {
-        Err(CdrError::Unsupported("a map"))
-    }
-    fn serialize_struct(self, _: &'static str, _: usize) -> Result<Self, CdrError> {
-        Ok(self)
-    }
-    fn serialize_struct_variant(
-        self,
-        _: &'static str,
-        _: u32,
-        _: &'static str,
-        _: usize,
-    ) -> Result<Self::SerializeStructVariant, CdrError> {
-        Err(CdrError::Unsupported("an enum"))
-    }
-    fn is_human_readable(&self) -> bool {
-        false
-    }
-}
-
-impl ser::SerializeSeq for &mut Serializer<'_> {
-    type Ok = ();
-    type Error = CdrError;
-    fn serialize_element<T: Serialize + ?Sized>(&mut self, value: &T) -> Result<(), CdrError> {
-        value.serialize(&mut **self)
-    }
-    fn end(self) -> Result<(), CdrError> {
-        Ok(())
-    }
-}
-
-impl ser::SerializeTuple for &mut Serializer<'_> {
-    type Ok = ();
-    type Error = CdrError;
-    fn serialize_element<T: Serialize + ?Sized>(&mut self, value: &T) -> Result<(), CdrError> {
-        value.serialize(&mut **self)
-    }
-    fn end(self) -> Result<(), CdrError> {
-        Ok(())
-    }
-}
-
-impl ser::SerializeTupleStruct for &mut Serializer<'_> {
-    type Ok = ();
-    type Error = CdrError;
-    fn serialize_field<T: Serialize + ?Sized>(&mut self, value: &T) -> Result<(), CdrError> {
-        value.serialize(&mut **self)
-    }
-    fn end(self) -> Result<(), CdrError> {
-        Ok(())
-    }
-}
-
-impl ser::SerializeStruct for &mut Serializer<'_> {
-    type Ok = ();
-    type Error = CdrError;
-    fn serialize_field<T: Serialize + ?Sized>(
-        &mut self,
-        key: &'static str,
-        value: &T,
-    ) -> Result<(), CdrError> {
-        value.serialize(&mut **self).map_err(|e| e.within(key))
-    }
-    fn end(self) -> Result<(), CdrError> {
-        Ok(())
-    }
-}
-
-struct Deserializer<'de> {
-    buf: &'de [u8],
-    /// Absolute position in `buf`; the body (and alignment) starts at HEADER_LEN.
-    pos: usize,
-}
-
-impl<'de> Deserializer<'de> {
-    fn take(&mut self, n: usize, what: &'static str) -> Result<&'de [u8], CdrError> {
-        let available = self.buf.len() - self.pos;
-        if n > available {
-            return Err(CdrError::Truncated {
+impl Reader<'_, '_> {
+    /// Maps a crate error for the value `what` that starts at body offset `start`.
+    fn fail(&self, what: &'static str, start: usize, e: cdr_encoding::Error) -> CdrError {
+        use cdr_encoding::Error as E;
+        // The crate consumes nothing on a failed read: this is where it stopped.
+        let stop = self.de.bytes_consumed();
+        let invalid = |detail: String| CdrError::Invalid {
+            what,
+            offset: HEADER_LEN + start,
+            detail,
+        };
+        match e {
+            E::Eof => CdrError::Truncated {
                 what,
-                offset: self.pos,
-                needed: n,
-                available,
-                len: self.buf.len(),
-            });
+                offset: HEADER_LEN + stop,
+                available: self.body.len() - stop,
+                len: HEADER_LEN + self.body.len(),
+            },
+            E::Message(m) => CdrError::Custom(m),
+            E::NotSelfDescribingFormat(_) => {
+                CdrError::Unsupported("decoding without a known type (CDR is not self-describing)")
+            }
+            E::BadBoolean(b) => invalid(format!("byte {b}, expected 0 or 1")),
+            e => invalid(e.to_string()),
         }
-        let s = &self.buf[self.pos..self.pos + n];
-        self.pos += n;
-        Ok(s)
-    }
-
-    fn align(&mut self, size: usize, what: &'static str) -> Result<(), CdrError> {
-        let rel = self.pos - HEADER_LEN;
-        let pad = (size - rel % size) % size;
-        self.take(pad, what).map(|_| ())
-    }
-
-    fn primitive<const N: usize>(&mut self, what: &'static str) -> Result<[u8; N], CdrError> {
-        self.align(N, what)?;
-        let s = self.take(N, what)?;
-        Ok(s.try_into().expect("take returned N bytes"))
-    }
-
-    fn count(&mut self, what: &'static str) -> Result<usize, CdrError> {
-        Ok(u32::from_le_bytes(self.primitive::<4>(what)?) as usize)
     }
 
     /// A sequence count, checked against what is left: every ROS 2 element takes at
     /// least one byte, so a larger count is a corrupt payload, reported before any
     /// allocation sized by it.
-    fn seq_count(&mut self, what: &'static str) -> Result<usize, CdrError> {
-        let offset = self.pos;
-        let n = self.count(what)?;
-        let available = self.buf.len() - self.pos;
-        if n > available {
+    fn seq_count(&mut self) -> Result<usize, CdrError> {
+        let start = self.de.bytes_consumed();
+        let n = <u32 as de::Deserialize>::deserialize(&mut *self.de)
+            .map_err(|e| self.fail("sequence count", start, e))? as usize;
+        let stop = self.de.bytes_consumed();
+        if n > self.body.len() - stop {
             return Err(CdrError::Truncated {
                 what: "sequence elements",
-                offset,
-                needed: n,
-                available,
-                len: self.buf.len(),
+                offset: HEADER_LEN + stop,
+                available: self.body.len() - stop,
+                len: HEADER_LEN + self.body.len(),
             });
         }
         Ok(n)
     }
 }
 
-macro_rules! de_primitive {
-    ($fn:ident, $visit:ident, $t:ty) => {
-        fn $fn<V: Visitor<'de>>(self, visitor: V) -> Result<V::Value, CdrError> {
-            let b = self.primitive::<{ std::mem::size_of::<$t>() }>(stringify!($t))?;
-            visitor.$visit(<$t>::from_le_bytes(b))
+/// Hands a value to the crate's deserializer and maps its error.
+macro_rules! by_crate {
+    ($($method:ident($($arg:ident: $ty:ty),*) $what:literal;)*) => {$(
+        fn $method<V: Visitor<'de>>(self, $($arg: $ty,)* visitor: V) -> Result<V::Value, CdrError> {
+            let start = self.de.bytes_consumed();
+            de::Deserializer::$method(&mut *self.de, $($arg,)* visitor)
+                .map_err(|e| self.fail($what, start, e))
         }
-    };
+    )*};
 }
 
-impl<'de> de::Deserializer<'de> for &mut Deserializer<'de> {
+impl<'de> de::Deserializer<'de> for &mut Reader<'_, 'de> {
     type Error = CdrError;
 
-    fn deserialize_any<V: Visitor<'de>>(self, _: V) -> Result<V::Value, CdrError> {
-        Err(CdrError::Unsupported(
-            "decoding without a known type (CDR is not self-describing)",
-        ))
-    }
-
-    fn deserialize_bool<V: Visitor<'de>>(self, visitor: V) -> Result<V::Value, CdrError> {
-        let offset = self.pos;
-        match self.take(1, "bool")?[0] {
-            0 => visitor.visit_bool(false),
-            1 => visitor.visit_bool(true),
-            b => Err(CdrError::Invalid {
-                what: "bool",
-                offset,
-                detail: format!("byte {b}, expected 0 or 1"),
-            }),
-        }
-    }
-
-    de_primitive!(deserialize_i8, visit_i8, i8);
-    de_primitive!(deserialize_u8, visit_u8, u8);
-    de_primitive!(deserialize_i16, visit_i16, i16);
-    de_primitive!(deserialize_u16, visit_u16, u16);
-    de_primitive!(deserialize_i32, visit_i32, i32);
-    de_primitive!(deserialize_u32, visit_u32, u32);
-    de_primitive!(deserialize_i64, visit_i64, i64);
-    de_primitive!(deserialize_u64, visit_u64, u64);
-    de_primitive!(deserialize_f32, visit_f32, f32);
-    de_primitive!(deserialize_f64, visit_f64, f64);
-
-    fn deserialize_char<V: Visitor<'de>>(self, visitor: V) -> Result<V::Value, CdrError> {
-        let b = self.take(1, "char")?[0];
-        visitor.visit_char(char::from(b))
+    by_crate! {
+        deserialize_any() "value";
+        deserialize_bool() "bool";
+        deserialize_i8() "i8";
+        deserialize_u8() "u8";
+        deserialize_i16() "i16";
+        deserialize_u16() "u16";
+        deserialize_i32() "i32";
+        deserialize_u32() "u32";
+        deserialize_i64() "i64";
+        deserialize_u64() "u64";
+        deserialize_f32() "f32";
+        deserialize_f64() "f64";
+        deserialize_char() "char";
+        deserialize_bytes() "byte sequence";
+        deserialize_byte_buf() "byte sequence";
+        deserialize_option() "option";
+        deserialize_unit() "unit";
+        deserialize_unit_struct(name: &'static str) "unit struct";
+        deserialize_map() "map";
+        deserialize_enum(name: &'static str, variants: &'static [&'static str]) "enum";
+        deserialize_identifier() "identifier";
+        deserialize_ignored_any() "value";
     }
 
     fn deserialize_str<V: Visitor<'de>>(self, visitor: V) -> Result<V::Value, CdrError> {
-        let n = self.count("string length")?;
-        if n == 0 {
-            // Not valid CDR (the NUL is always counted), but some writers emit it for "".
-            return visitor.visit_borrowed_str("");
-        }
-        let offset = self.pos;
-        let s = self.take(n, "string bytes")?;
-        let (text, nul) = s.split_at(n - 1);
-        if nul != [0] {
+        let start = self.de.bytes_consumed();
+        let text = start.next_multiple_of(4) + 4; // after the aligned count
+        let value = de::Deserializer::deserialize_str(&mut *self.de, visitor)
+            .map_err(|e| self.fail("string", text, e))?;
+        // A zero count (some writers' "") has no NUL; any other string must end in one.
+        let end = self.de.bytes_consumed();
+        if end > text && self.body[end - 1] != 0 {
             return Err(CdrError::Invalid {
                 what: "string",
-                offset,
+                offset: HEADER_LEN + text,
                 detail: "not NUL-terminated".into(),
             });
         }
-        let text = std::str::from_utf8(text).map_err(|e| CdrError::Invalid {
-            what: "string",
-            offset,
-            detail: e.to_string(),
-        })?;
-        visitor.visit_borrowed_str(text)
+        Ok(value)
     }
 
     fn deserialize_string<V: Visitor<'de>>(self, visitor: V) -> Result<V::Value, CdrError> {
         self.deserialize_str(visitor)
-    }
-
-    fn deserialize_bytes<V: Visitor<'de>>(self, visitor: V) -> Result<V::Value, CdrError> {
-        let n = self.count("byte sequence count")?;
-        visitor.visit_borrowed_bytes(self.take(n, "byte sequence")?)
-    }
-
-    fn deserialize_byte_buf<V: Visitor<'de>>(self, visitor: V) -> Result<V::Value, CdrError> {
-        self.deserialize_bytes(visitor)
-    }
-
-    fn deserialize_option<V: Visitor<'de>>(self, _: V) -> Result<V::Value, CdrError> {
-        Err(CdrError::Unsupported("an Option"))
-    }
-
-    fn deserialize_unit<V: Visitor<'de>>(self, visitor: V) -> Result<V::Value, CdrError> {
-        visitor.visit_unit()
-    }
-
-    fn deserialize_unit_struct<V: Visitor<'de>>(
-        self,
-        _: &'static str,
-        visitor: V,
-    ) -> Result<V::Value, CdrError> {
-        visitor.visit_unit()
     }
 
     fn deserialize_newtype_struct<V: Visitor<'de>>(
@@ -552,10 +314,10 @@ impl<'de> de::Deserializer<'de> for &mut Deserializer<'de> {
     }
 
     fn deserialize_seq<V: Visitor<'de>>(self, visitor: V) -> Result<V::Value, CdrError> {
-        let n = self.seq_count("sequence count")?;
+        let left = self.seq_count()?;
         visitor.visit_seq(Elements {
             de: self,
-            left: n,
+            left,
             index: 0,
             fields: None,
         })
@@ -583,10 +345,6 @@ impl<'de> de::Deserializer<'de> for &mut Deserializer<'de> {
         self.deserialize_tuple(len, visitor)
     }
 
-    fn deserialize_map<V: Visitor<'de>>(self, _: V) -> Result<V::Value, CdrError> {
-        Err(CdrError::Unsupported("a map"))
-    }
-
     fn deserialize_struct<V: Visitor<'de>>(
         self,
         _: &'static str,
@@ -601,25 +359,6 @@ impl<'de> de::Deserializer<'de> for &mut Deserializer<'de> {
         })
     }
 
-    fn deserialize_enum<V: Visitor<'de>>(
-        self,
-        _: &'static str,
-        _: &'static [&'static str],
-        _: V,
-    ) -> Result<V::Value, CdrError> {
-        Err(CdrError::Unsupported("an enum"))
-    }
-
-    fn deserialize_identifier<V: Visitor<'de>>(self, _: V) -> Result<V::Value, CdrError> {
-        Err(CdrError::Unsupported("a field name (CDR carries none)"))
-    }
-
-    fn deserialize_ignored_any<V: Visitor<'de>>(self, _: V) -> Result<V::Value, CdrError> {
-        Err(CdrError::Unsupported(
-            "skipping a value (CDR is not self-describing)",
-        ))
-    }
-
     fn is_human_readable(&self) -> bool {
         false
     }
@@ -627,14 +366,14 @@ impl<'de> de::Deserializer<'de> for &mut Deserializer<'de> {
 
 /// Sequence elements, tuple members and struct fields: all are values one after the
 /// other; struct fields also name themselves in error paths.
-struct Elements<'a, 'de> {
-    de: &'a mut Deserializer<'de>,
+struct Elements<'r, 'a, 'de> {
+    de: &'r mut Reader<'a, 'de>,
     left: usize,
     index: usize,
     fields: Option<&'static [&'static str]>,
 }
 
-impl<'de> SeqAccess<'de> for Elements<'_, 'de> {
+impl<'de> SeqAccess<'de> for Elements<'_, '_, 'de> {
     type Error = CdrError;
 
     fn next_element_seed<T: DeserializeSeed<'de>>(
@@ -814,7 +553,7 @@ mod tests {
         let err = from_slice::<Header>(&bytes[..bytes.len() - 3]).unwrap_err();
         assert!(
             matches!(&err, CdrError::At { path, source } if path == "frame_id"
-                && matches!(**source, CdrError::Truncated { what: "string bytes", offset: 16, needed: 9, available: 6, .. })),
+                && matches!(**source, CdrError::Truncated { what: "string", offset: 16, available: 6, len: 22 })),
             "{err:?}"
         );
         let msg = err.to_string();
@@ -851,7 +590,11 @@ mod tests {
         let at = bytes.len() - 8; // heights count
         bytes[at..at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
         let err = from_slice::<ProfileScan>(&bytes).unwrap_err();
-        assert!(err.to_string().contains("heights"), "{err}");
+        assert!(
+            matches!(&err, CdrError::At { path, source } if path == "heights"
+                && matches!(**source, CdrError::Truncated { what: "sequence elements", .. })),
+            "{err:?}"
+        );
     }
 
     #[test]
@@ -888,20 +631,50 @@ mod tests {
                 .to_string()
                 .contains("NUL")
         );
-        let bytes = [0, 1, 0, 0, 2];
+        // The same string with its NUL but an invalid UTF-8 byte.
+        bytes[last] = 0;
+        bytes[last - 1] = 0xFF;
+        let err = from_slice::<Header>(&bytes).unwrap_err();
         assert!(
-            from_slice::<bool>(&bytes)
-                .unwrap_err()
-                .to_string()
-                .contains("expected 0 or 1")
+            matches!(&err, CdrError::At { path, source } if path == "frame_id"
+                && matches!(**source, CdrError::Invalid { what: "string", offset: 16, .. })),
+            "{err:?}"
+        );
+        assert!(err.to_string().contains("UTF-8"), "{err}");
+        // After a u8 the count is padded to body offset 4, so the text starts at 8.
+        let mut bytes = to_vec(&(1u8, "ab".to_string())).unwrap();
+        let last = bytes.len() - 1;
+        bytes[last] = b'c';
+        let err = from_slice::<(u8, String)>(&bytes).unwrap_err();
+        assert!(
+            matches!(&err, CdrError::At { path, source } if path == "[1]"
+                && matches!(**source, CdrError::Invalid { what: "string", offset: 12, .. })),
+            "{err:?}"
+        );
+        let bytes = [0, 1, 0, 0, 2];
+        assert_eq!(
+            from_slice::<bool>(&bytes).unwrap_err().to_string(),
+            "invalid bool at byte 4: byte 2, expected 0 or 1"
         );
     }
 
+    /// A sequence that does not say its length up front.
+    struct Unsized;
+    impl Serialize for Unsized {
+        fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            s.collect_seq((0u8..3).filter(|_| true))
+        }
+    }
+
     #[test]
-    fn shapes_ros_does_not_have_are_refused() {
-        assert!(matches!(to_vec(&Some(1u8)), Err(CdrError::Unsupported(_))));
+    fn shapes_ros_does_not_have_take_the_crates_layout_or_are_refused() {
+        // Not in ROS 2 messages: an Option is a u32 tag, a map a u32 count of pairs.
+        let bytes = to_vec(&Some(7u8)).unwrap();
+        assert_eq!(bytes, [0, 1, 0, 0, 1, 0, 0, 0, 7]);
+        assert_eq!(from_slice::<Option<u8>>(&bytes).unwrap(), Some(7));
         let m: std::collections::BTreeMap<u8, u8> = [(1, 2)].into();
-        assert!(matches!(to_vec(&m), Err(CdrError::Unsupported(_))));
+        assert_eq!(to_vec(&m).unwrap(), [0, 1, 0, 0, 1, 0, 0, 0, 1, 2]);
+        assert!(matches!(to_vec(&Unsized), Err(CdrError::Unsupported(_))));
         assert!(matches!(
             from_slice::<serde_json::Value>(&[0, 1, 0, 0, 1]),
             Err(CdrError::Unsupported(_))
