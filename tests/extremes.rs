@@ -22,7 +22,7 @@
 //! it follows from A and f.
 //!
 //! Slow tests are `#[ignore]`d with their measured wall time (2 cores, `--release`)
-//! and listed in README.md; run them with `cargo test --release --test extremes --
+//! and listed in docs/testing.md; run them with `cargo test --release --test extremes --
 //! --ignored`.
 
 mod common;

@@ -1,4 +1,4 @@
-//! What the README claims of `heapflow launch`'s bags, checked: the recorded bag holds
+//! What docs/ros.md claims of `heapflow launch`'s bags, checked: the recorded bag holds
 //! the same messages, byte for byte, as `heapflow sim` writes for the same scene (plus
 //! the analysis topics), and SIGTERM mid-run still leaves a complete, finalized bag
 //! that a third-party reader opens. Every launch runs in a loopback-only namespace.

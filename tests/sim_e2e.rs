@@ -136,7 +136,7 @@ fn stamp_ns(t: heapflow::msgs::Time) -> u64 {
 }
 
 /// a. The default scene through the CLI: a bag both third-party readers decode whole,
-/// with the profiler's geometry and the bag clock the README promises.
+/// with the profiler's geometry and the bag clock docs/bags.md promises.
 #[test]
 fn default_scene_bag_decodes_and_keeps_the_paper_clock() {
     let work = ScratchDir::new("e2e_default");
