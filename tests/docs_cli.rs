@@ -22,7 +22,7 @@ const REGENERATE: &str = "regenerate it with `HEAPFLOW_UPDATE_DOCS=1 cargo test 
 
 /// Files linked before they are written (by another branch). A link to one of these is
 /// accepted while the file is absent; drop the entry once it exists.
-const PENDING: &[&str] = &["docs/architecture.md"];
+const PENDING: &[&str] = &[];
 
 fn repo_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

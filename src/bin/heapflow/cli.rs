@@ -230,7 +230,7 @@ pub enum Command {
 /// Arguments of `heapflow analyze`.
 #[derive(clap::Args)]
 pub struct AnalyzeArgs {
-    /// A bag directory (or .mcap file), or a profile CSV (see README).
+    /// A bag directory (or .mcap file), or a profile CSV (see docs/cli.md).
     pub input: PathBuf,
     /// Output directory to create.
     #[arg(long)]
