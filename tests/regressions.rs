@@ -122,10 +122,7 @@ fn grain_falling_below_the_3d_base_is_removed() {
 #[test]
 fn thread_count_does_not_change_results() {
     fn run<D: Dim>(threads: usize) -> World<D> {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
+        let pool = heapflow::par::pool::pool(threads).unwrap();
         pool.install(|| {
             let mut w = collapsing_pile::<D>(14.0, 0.3, 9);
             // Split the work finely, so two threads really share every stage, and
@@ -339,10 +336,7 @@ fn blowup_checks_stop_the_run_and_name_the_grain() {
 #[test]
 fn deferred_kicks_give_the_trajectory_of_plain_steps() {
     fn run<D: Dim>(defer: bool) -> World<D> {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(2)
-            .build()
-            .unwrap();
+        let pool = heapflow::par::pool::pool(2).unwrap();
         pool.install(|| {
             let mut w = collapsing_pile::<D>(10.0, 0.3, 11);
             w.start_drive(0.05, (3.0f64 / 0.05).sqrt(), 0.5);

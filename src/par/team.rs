@@ -517,11 +517,7 @@ mod tests {
     use std::sync::atomic::AtomicU32;
 
     fn in_pool<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap()
-            .install(f)
+        crate::par::pool::in_pool(threads, f).unwrap()
     }
 
     #[test]

@@ -6,16 +6,17 @@
 
 use super::cyclone_params::CycloneParams;
 use super::{publisher, spawn_spinner};
-use crate::dem::dim::{Dim, Dim2, Dim3};
+use crate::dem::dim::Dim;
 use crate::io::msgs::{Clock, PointCloud2, ProfileScan, VelocityProfile, VibrationState};
 use crate::io::topics;
+use crate::par::pool::in_pool;
 use crate::run::{Bar, BarProgress};
-use crate::scene::Model;
 use crate::scene::ParamValue;
 use crate::scene::Scene;
 use crate::tier::core::{Output, Progress, Start, Tier};
 use crate::tier::dem::Simulation;
 use crate::tier::ndt::ContinuumSim;
+use crate::tier::select::{TierJob, tier_for};
 use anyhow::{Context as _, Result, bail};
 use ros2_client::ParameterValue;
 use ros2_client::ros2::LogLevel;
@@ -233,20 +234,23 @@ impl SimNode {
         opts: &SimNodeOptions,
         stop: &AtomicBool,
     ) -> Result<Published> {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(opts.threads)
-            .build()?;
-        pool.install(|| match (scene.model(), scene.dimension) {
-            (Model::Ndt, _) => {
-                if opts.load_pile.is_some() {
+        struct Job<'a>(&'a SimNode, &'a Scene, &'a SimNodeOptions, &'a AtomicBool);
+        impl TierJob for Job<'_> {
+            type Output = Result<Published>;
+            fn dem<D: Dim>(self) -> Self::Output {
+                self.0.run_dim::<D>(self.1, self.2, self.3)
+            }
+            fn ndt(self) -> Self::Output {
+                if self.2.load_pile.is_some() {
                     bail!("--pile: model: ndt has no grain pile to load");
                 }
-                let mut sim = ContinuumSim::prepare(scene)?;
-                self.run_tier(&mut sim, scene, opts, stop)
+                let mut sim = ContinuumSim::prepare(self.1)?;
+                self.0.run_tier(&mut sim, self.1, self.2, self.3)
             }
-            (Model::Dem, 2) => self.run_dim::<Dim2>(scene, opts, stop),
-            (Model::Dem, _) => self.run_dim::<Dim3>(scene, opts, stop),
-        })
+        }
+        in_pool(opts.threads, || {
+            tier_for(scene, Job(self, scene, opts, stop))
+        })?
     }
 
     fn run_dim<D: Dim>(

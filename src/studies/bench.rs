@@ -5,16 +5,18 @@
 //! fingerprint, so repeated benches (other thread counts, other step counts, other
 //! vibration settings) do not settle again.
 
-use crate::dem::dim::{Dim, Dim2, Dim3};
+use crate::dem::dim::Dim;
 use crate::io::pile_cache::pile_cache_path;
 use crate::io::pile_cache::prepare_cached;
 use crate::io::pile_cache::ramped_cache_path;
 use crate::io::pile_cache::save_atomically;
+use crate::par::pool::in_pool;
 use crate::scene::{Model, Scene};
 use crate::studies::common::peak_memory_mib;
 use crate::tier::core::{Quiet, Start};
 use crate::tier::dem::Simulation;
 use crate::tier::ndt::ContinuumSim;
+use crate::tier::select::{TierJob, tier_for};
 use anyhow::{Context as _, Result, bail};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -112,22 +114,24 @@ pub fn bench(scene: &Scene, origin: &str, opts: &BenchOptions) -> Result<BenchRe
     if opts.steps == 0 {
         bail!("--steps must be at least 1");
     }
-    if scene.model() == Model::Ndt {
-        return bench_ndt(scene, origin, opts);
-    }
-    if scene.grains.is_some() {
+    if scene.model() == Model::Dem && scene.grains.is_some() {
         bail!("{origin} places explicit grains (`grains:`); bench needs a pile to settle");
     }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(opts.threads)
-        .build()
-        .context("starting the worker threads")?;
-    let threads = pool.current_num_threads();
-    pool.install(|| match scene.dimension {
-        2 => bench_dim::<Dim2>(scene, origin, opts, threads),
-        3 => bench_dim::<Dim3>(scene, origin, opts, threads),
-        d => bail!("dimension {d}"),
-    })
+    struct Job<'a>(&'a Scene, &'a str, &'a BenchOptions);
+    impl TierJob for Job<'_> {
+        type Output = Result<BenchReport>;
+        fn dem<D: Dim>(self) -> Self::Output {
+            bench_dim::<D>(self.0, self.1, self.2, rayon::current_num_threads())
+        }
+        fn ndt(self) -> Self::Output {
+            bench_ndt(self.0, self.1, self.2)
+        }
+    }
+    // The NDT tier is single-threaded; it runs on the caller's thread.
+    if scene.model() == Model::Ndt {
+        return tier_for(scene, Job(scene, origin, opts));
+    }
+    in_pool(opts.threads, || tier_for(scene, Job(scene, origin, opts)))?
 }
 
 fn bench_dim<D: Dim>(

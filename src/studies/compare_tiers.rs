@@ -21,7 +21,7 @@
 //! sample), `profiles.csv` (every sampled profile of both tiers), `profiles.png`/`.svg`
 //! and `summary.txt` into a new directory.
 
-use crate::dem::dim::{Dim2, Dim3};
+use crate::dem::dim::Dim;
 use crate::scene::Scene;
 use crate::studies::common::TierTrack;
 use crate::studies::common::dem_track;
@@ -30,6 +30,7 @@ use crate::studies::common::profile_rms;
 use crate::studies::plots;
 use crate::studies::plots::PointSet;
 use crate::studies::report::{record_plot, write_output};
+use crate::tier::select::{TierJob, tier_for};
 use anyhow::{Context as _, Result, bail};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -169,17 +170,21 @@ pub fn compare_tiers(
     times.extend((1..=n).map(|k| ramp + k as f64 * opts.every_s));
     times.push(ramp + opts.vib_s);
 
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(opts.threads)
-        .build()
-        .context("starting the worker threads")?;
     eprintln!("compare-tiers: dem run (settles the pile unless cached)");
     let label = format!("{origin} as model: dem");
-    let dem = pool.install(|| match dem_scene.dimension {
-        2 => dem_track::<Dim2>(&dem_scene, &label, &opts.cache_dir, &times, &mut |_| Ok(())),
-        3 => dem_track::<Dim3>(&dem_scene, &label, &opts.cache_dir, &times, &mut |_| Ok(())),
-        d => bail!("dimension {d}"),
-    })?;
+    struct Job<'a>(&'a Scene, &'a str, &'a Path, &'a [f64]);
+    impl TierJob for Job<'_> {
+        type Output = Result<TierTrack>;
+        fn dem<D: Dim>(self) -> Self::Output {
+            dem_track::<D>(self.0, self.1, self.2, self.3, &mut |_| Ok(()))
+        }
+        fn ndt(self) -> Self::Output {
+            bail!("{}: the DEM track needs model: dem", self.1)
+        }
+    }
+    let job = Job(&dem_scene, &label, &opts.cache_dir, &times);
+    let pool = crate::par::pool::pool(opts.threads)?;
+    let dem = pool.install(|| tier_for(&dem_scene, job))?;
     eprintln!(
         "compare-tiers: dem done in {:.1} s wall; ndt run from the {}",
         dem.wall_s,

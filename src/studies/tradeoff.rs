@@ -27,7 +27,7 @@
 //! cost, log-log, one curve per knob, the Pareto front marked) and `summary.txt`.
 
 use crate::analysis::{FlowAnalyzer, MuMode, NdtAccumulator};
-use crate::dem::dim::{Dim, Dim2, Dim3};
+use crate::dem::dim::Dim;
 use crate::io::pile_cache::{CachedPile, prepare_cached};
 use crate::scene::Scene;
 use crate::studies::common::REPOSE_RANGE;
@@ -39,6 +39,7 @@ use crate::studies::plots::PointSet;
 use crate::studies::report::{record_plot, write_output};
 use crate::tier::core::Output;
 use crate::tier::dem::Simulation;
+use crate::tier::select::{TierJob, tier_for};
 use crate::tier::time_step::MAX_DT_OVER_TCOL;
 use crate::units::Units;
 use anyhow::{Context as _, Result, bail};
@@ -581,10 +582,7 @@ pub fn tradeoff(
     base.validate()
         .map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
     let (settings, notes) = settings(&base, opts)?;
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(opts.threads)
-        .build()
-        .context("starting the worker threads")?;
+    let pool = crate::par::pool::pool(opts.threads)?;
     let threads = pool.current_num_threads();
 
     // Each distinct scene runs once.
@@ -619,12 +617,18 @@ pub fn tradeoff(
         } else {
             s.scene.clone()
         };
-        let result = pool.install(|| match (s.scene.model(), s.scene.dimension) {
-            (crate::scene::Model::Ndt, _) => measure_ndt(&s.scene, &label, opts),
-            (_, 2) => measure::<Dim2>(&s.scene, &pile_scene, &label, opts),
-            (_, 3) => measure::<Dim3>(&s.scene, &pile_scene, &label, opts),
-            (_, d) => bail!("dimension {d}"),
-        });
+        struct Job<'a>(&'a Scene, &'a Scene, &'a str, &'a TradeoffOptions);
+        impl TierJob for Job<'_> {
+            type Output = Result<Measured>;
+            fn dem<D: Dim>(self) -> Self::Output {
+                measure::<D>(self.0, self.1, self.2, self.3)
+            }
+            fn ndt(self) -> Self::Output {
+                measure_ndt(self.0, self.2, self.3)
+            }
+        }
+        let job = Job(&s.scene, &pile_scene, &label, opts);
+        let result = pool.install(|| tier_for(&s.scene, job));
         // A setting that blows up is a result (too soft, too large a step), not the
         // end of the sweep.
         let m = match result {
