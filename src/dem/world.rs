@@ -191,6 +191,59 @@ pub const NEAR_SKIN: f64 = 0.03;
 /// Steps between spatial re-sorts of the store (see [`World::sort_every`]).
 pub const SORT_EVERY: u64 = 1000;
 
+/// The flags and measurements the stages of the step pipeline pass to each other
+/// within a step or to the next one: the pipeline itself keeps no state, so it lives
+/// in the [`World`] (and a checkpoint of the world is one of the run).
+#[derive(Clone, Debug)]
+pub(crate) struct StepState {
+    /// The base's power at the end of this step, as the force stage summed it over the
+    /// base's grains (in force-block order) [m g d / sqrt(d/g)].
+    pub(crate) base_power_now: f64,
+    pub(crate) primed: bool,
+    /// Largest squared displacement since the last neighbour build [d^2], measured by
+    /// the half-step for the neighbour check that follows it.
+    pub(crate) moved2: Option<f64>,
+    /// Largest squared displacement since the last near build [d^2], measured by the
+    /// half-step.
+    pub(crate) near_moved2: Option<f64>,
+    /// Set by the neighbour stage when the force stage must take the near pairs afresh
+    /// from the whole list.
+    pub(crate) near_stale: bool,
+    /// Set by the final half-step when some grain is non-finite or too fast, so the
+    /// checks only search for it then.
+    pub(crate) suspect: bool,
+    /// Set when the last step left out its final half-step (see
+    /// [`World::step_deferring_kick`]): the free grains' velocities still lack the kick
+    /// of the current forces, which the next step's first half-step gives them.
+    pub(crate) kick_pending: bool,
+    /// Set when a free grain's velocity failed the final half-step's check as the next
+    /// half-step gave the deferred kick, for the checks to report.
+    pub(crate) synced_bad: bool,
+    /// Set by the half-step, which leaves the forces at gravity and the torques at zero
+    /// once it has used them, so the force stage need not start them again.
+    pub(crate) forces_reset: bool,
+    /// Set by the half-step to the first free grain past the edge or below the base, so
+    /// that the boundary stage searches for them only then, and only from there.
+    pub(crate) leaving: Option<usize>,
+}
+
+impl Default for StepState {
+    fn default() -> Self {
+        StepState {
+            base_power_now: 0.0,
+            primed: false,
+            moved2: None,
+            near_moved2: None,
+            near_stale: true,
+            suspect: false,
+            kick_pending: false,
+            synced_bad: false,
+            forces_reset: false,
+            leaving: None,
+        }
+    }
+}
+
 /// One DEM simulation.
 #[derive(Clone, Debug)]
 pub struct World<D: Dim> {
@@ -242,42 +295,15 @@ pub struct World<D: Dim> {
     /// Power the base delivered at the end of the last step [m g d / sqrt(d/g)] (the
     /// balance integrates it by the trapezoidal rule, second order as the integrator).
     pub(crate) base_power: f64,
-    /// The base's power at the end of this step, as the force stage summed it over the
-    /// base's grains (in force-block order) [m g d / sqrt(d/g)].
-    pub(crate) base_power_now: f64,
     /// Per force block, its scratch.
     pub(crate) blocks: Vec<BlockScratch<D>>,
     /// Reused scratch for re-splitting the near pairs after a removal.
     pub(crate) near_scratch: Vec<(u32, u32)>,
-    pub(crate) primed: bool,
-    /// Largest squared displacement since the last neighbour build [d^2], measured by
-    /// the half-step for the neighbour check that follows it.
-    pub(crate) moved2: Option<f64>,
-    /// Largest squared displacement since the last near build [d^2], measured by the
-    /// half-step.
-    pub(crate) near_moved2: Option<f64>,
-    /// Set by the neighbour stage when the force stage must take the near pairs afresh
-    /// from the whole list.
-    pub(crate) near_stale: bool,
-    /// Set by the final half-step when some grain is non-finite or too fast, so the
-    /// checks only search for it then.
-    pub(crate) suspect: bool,
-    /// Set when the last step left out its final half-step (see
-    /// [`World::step_deferring_kick`]): the free grains' velocities still lack the kick
-    /// of the current forces, which the next step's first half-step gives them.
-    pub(crate) kick_pending: bool,
     /// What the blocks of each parallel stage cost the last times, for cutting the
     /// team's runs (speed only: see [`crate::par::team::Costs`]).
     pub(crate) costs: StageCosts,
-    /// Set when a free grain's velocity failed the final half-step's check as the next
-    /// half-step gave the deferred kick, for the checks to report.
-    pub(crate) synced_bad: bool,
-    /// Set by the half-step, which leaves the forces at gravity and the torques at zero
-    /// once it has used them, so the force stage need not start them again.
-    pub(crate) forces_reset: bool,
-    /// Set by the half-step to the first free grain past the edge or below the base, so
-    /// that the boundary stage searches for them only then, and only from there.
-    pub(crate) leaving: Option<usize>,
+    /// What one stage of the step pipeline tells a later one ([`StepState`]).
+    pub(crate) state: StepState,
 }
 
 impl<D: Dim> World<D> {
@@ -305,20 +331,11 @@ impl<D: Dim> World<D> {
             last_max_overlap: 0.0,
             energy_ref: None,
             energy_input: 0.0,
+            state: StepState::default(),
             base_power: 0.0,
-            base_power_now: 0.0,
-            kick_pending: false,
             costs: StageCosts::default(),
-            synced_bad: false,
             blocks: Vec::new(),
             near_scratch: Vec::new(),
-            primed: false,
-            moved2: None,
-            near_moved2: None,
-            near_stale: true,
-            suspect: false,
-            forces_reset: false,
-            leaving: None,
         }
     }
 
@@ -367,17 +384,17 @@ impl<D: Dim> World<D> {
     /// Gives a deferred final half-step now ([`Self::step_deferring_kick`]), and checks
     /// the velocities as that half-step's checks would have.
     pub fn sync_kick(&mut self) -> Result<(), BlowUp> {
-        if !self.kick_pending {
+        if !self.state.kick_pending {
             return Ok(());
         }
-        self.kick_pending = false;
+        self.state.kick_pending = false;
         super::step::integrate::final_step(self);
         super::step::checks::velocities(self)
     }
 
     /// Whether the velocities lack a deferred kick ([`Self::step_deferring_kick`]).
     pub fn kick_pending(&self) -> bool {
-        self.kick_pending
+        self.state.kick_pending
     }
 
     /// Mechanical energy: kinetic + gravitational + elastic [m g d].

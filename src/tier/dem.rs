@@ -179,7 +179,7 @@ impl<D: Dim> Simulation<D> {
                 w.nlist.set_pending_history(history);
                 // The saved forces are those of the saved state: priming again would
                 // advance the contact history by one extra step.
-                w.primed = true;
+                w.state.primed = true;
                 w
             }
             Start::Build => {

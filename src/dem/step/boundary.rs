@@ -29,7 +29,7 @@ pub fn apply<D: Dim>(w: &mut World<D>) {
     let Some(limits) = exits(w) else {
         return;
     };
-    let Some(from) = w.leaving.take() else {
+    let Some(from) = w.state.leaving.take() else {
         return;
     };
     let g = &w.grains;

@@ -21,7 +21,7 @@ pub fn after_step<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
 
     // The energy balance: the base's power at the end of this step (the force stage
     // summed it), integrated over the step.
-    let power = w.base_power_now;
+    let power = w.state.base_power_now;
     w.energy_input += 0.5 * (power + w.base_power) * w.dt;
     w.base_power = power;
 
@@ -78,7 +78,7 @@ pub(crate) fn velocities<D: Dim>(w: &World<D>) -> Result<(), BlowUp> {
     // The first offending grain by index, so the report does not depend on threads;
     // searched for only when the final half-step saw one.
     let per_task = w.par.grains_per_task;
-    let bad = if !w.suspect {
+    let bad = if !w.state.suspect {
         None
     } else if g.len() - n0 < 4 * per_task {
         (n0..g.len()).find(|&i| bad_at(i))
@@ -91,7 +91,7 @@ pub(crate) fn velocities<D: Dim>(w: &World<D>) -> Result<(), BlowUp> {
     // A grain that failed as the next half-step gave a deferred final kick is found as
     // it is now, half a step on; should it have slowed below the limit meanwhile, the
     // fastest grain is the one reported.
-    let bad = bad.or_else(|| w.synced_bad.then(|| fastest(g)).flatten());
+    let bad = bad.or_else(|| w.state.synced_bad.then(|| fastest(g)).flatten());
     if let Some(i) = bad {
         let v2 = g.vel[i].norm2();
         let kind = if g.pos[i].is_finite() && v2.is_finite() && g.omega[i].is_finite() {

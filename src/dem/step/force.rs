@@ -32,7 +32,7 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
     // off, every step filters the whole list.
     let near = if w.near.skin <= 0.0 {
         Near::Off
-    } else if w.near_stale || w.blocks.len() != nb {
+    } else if w.state.near_stale || w.blocks.len() != nb {
         Near::Rebuild {
             skin: w.near.skin,
             margin: w.nlist.base_margin,
@@ -60,7 +60,7 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
     let group_asides = super::shares_blocks(nb);
     let sweep = Sweep {
         group_asides,
-        reset: std::mem::take(&mut w.forces_reset),
+        reset: std::mem::take(&mut w.state.forces_reset),
         near,
         n_static: w.grains.n_static,
         home: &w.grains.home,
@@ -137,7 +137,7 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
         }
         p
     };
-    w.base_power_now = if group_asides {
+    w.state.base_power_now = if group_asides {
         super::over_force_blocks(
             nb,
             &mut w.costs.gather,
@@ -158,7 +158,7 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
     if rebuilding {
         let stamp = super::neighbour::near_stamp(w);
         w.near.built(stamp, verlet_known.then_some(out.drift2));
-        w.near_stale = false;
+        w.state.near_stale = false;
     }
     finish(w, out.worst.0, out.worst.1)
 }

@@ -63,7 +63,7 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
     let dt = w.dt;
     let h = 0.5 * dt;
     let block = w.force_block;
-    let pending = w.kick_pending;
+    let pending = w.state.kick_pending;
     let vmax2 = w.limits.max_speed * w.limits.max_speed;
     // Without friction no torque acts (the contact law gives none), so rotation stays
     // as it is and is not integrated.
@@ -190,13 +190,13 @@ pub fn half_step<D: Dim>(w: &mut World<D>) {
         (0.0, 0.0, usize::MAX, false, false),
     );
     // The positions are final for the step: the final half-step adds to this.
-    w.kick_pending = false;
-    w.synced_bad = synced_bad;
-    w.suspect = lost | synced_bad;
-    w.forces_reset = true;
-    w.moved2 = at_build.is_some().then_some(moved2);
-    w.near_moved2 = at_near.is_some().then_some(near_moved2);
-    w.leaving = (leaving != usize::MAX).then_some(leaving);
+    w.state.kick_pending = false;
+    w.state.synced_bad = synced_bad;
+    w.state.suspect = lost | synced_bad;
+    w.state.forces_reset = true;
+    w.state.moved2 = at_build.is_some().then_some(moved2);
+    w.state.near_moved2 = at_near.is_some().then_some(near_moved2);
+    w.state.leaving = (leaving != usize::MAX).then_some(leaving);
     w.time = t_new;
 }
 
@@ -245,5 +245,5 @@ pub fn final_step<D: Dim>(w: &mut World<D>) {
         |a, b| a | b,
         false,
     );
-    w.suspect |= bad;
+    w.state.suspect |= bad;
 }

@@ -61,7 +61,7 @@ pub(crate) fn over_force_blocks<T: Send>(
 pub fn prime<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
     timed!(w, neighbours, neighbour::update(w, false));
     timed!(w, forces, force::compute(w))?;
-    w.primed = true;
+    w.state.primed = true;
     Ok(())
 }
 
@@ -69,7 +69,7 @@ pub fn prime<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
 /// step's first (see [`World::step_deferring_kick`]), unless the energy balance is
 /// checked at the end of this one.
 pub fn run<D: Dim>(w: &mut World<D>, defer: bool) -> Result<(), BlowUp> {
-    if !w.primed {
+    if !w.state.primed {
         prime(w)?;
     }
     timed!(w, integrate, integrate::half_step(w));
@@ -77,7 +77,7 @@ pub fn run<D: Dim>(w: &mut World<D>, defer: bool) -> Result<(), BlowUp> {
     timed!(w, forces, force::compute(w))?;
     timed!(w, boundary, boundary::apply(w));
     if defer && !checks::energy_due(w, w.steps + 1) {
-        w.kick_pending = true;
+        w.state.kick_pending = true;
     } else {
         timed!(w, integrate, integrate::final_step(w));
     }

@@ -13,8 +13,9 @@ use crate::dem::world::World;
 /// list when needed. `sort`: re-sort the store if the schedule says so (not when only
 /// priming the forces, so that a loaded state and a running one sort at the same steps).
 pub fn update<D: Dim>(w: &mut World<D>, sort: bool) {
-    let near_moved = w.near_moved2.take();
+    let near_moved = w.state.near_moved2.take();
     let mut measured = w
+        .state
         .moved2
         .take()
         .or_else(|| near_moved.and_then(|m| w.near.verlet_bound2(w.nlist.builds, m)));
@@ -30,7 +31,7 @@ pub fn update<D: Dim>(w: &mut World<D>, sort: bool) {
     }
     w.nlist.update(&w.grains, w.par.grains_per_task, measured);
     let moved = near_moved.or_else(|| w.near.max_displacement2(&w.grains));
-    w.near_stale = !w.near.current(near_stamp(w), moved);
+    w.state.near_stale = !w.near.current(near_stamp(w), moved);
 }
 
 /// What the near pairs depend on besides positions (see [`crate::dem::neighbours::NearList`]).
