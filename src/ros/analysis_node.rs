@@ -81,32 +81,36 @@ impl Default for AnalysisConfig {
 }
 
 impl AnalysisConfig {
-    /// Reads the `heapflow_analysis` section of a launch file; no section gives the
-    /// defaults (with the geometry following `heapflow_sim.dimension` when the file has
-    /// a scene). Unknown keys and bad values are errors naming the key.
-    pub fn from_launch_yaml(text: &str, origin: &str) -> Result<AnalysisConfig> {
-        let doc: serde_yaml_ng::Value =
-            serde_yaml_ng::from_str(text).with_context(|| format!("{origin}: not YAML"))?;
+    /// Reads the `heapflow_analysis` section of a launch file already read as YAML;
+    /// no section gives the defaults. The grain size and geometry follow the file's
+    /// scene (`scene`, or the raw `heapflow_sim.dimension` when the scene did not
+    /// parse). Unknown keys and bad values are errors naming the key.
+    pub fn from_launch_doc(
+        doc: &serde_yaml_ng::Value,
+        origin: &str,
+        scene: Option<&crate::scene::Scene>,
+    ) -> Result<AnalysisConfig> {
         let mut cfg = AnalysisConfig::default();
-        let sim = super::launch_file::node_params(&doc, crate::scene::DEFAULT_NODE_NAME, origin)
+        let sim = super::launch_file::node_params(doc, crate::scene::DEFAULT_NODE_NAME, origin)
             .ok()
             .flatten();
-        if sim.is_some()
-            && let Ok(scene) = crate::scene::Scene::from_yaml_str(text, origin)
-        {
+        if let Some(scene) = scene {
             cfg.grain_diameter = Some(scene.grain.diameter_mm * 1e-3);
         }
-        if let Some(d) = sim
-            .and_then(|m| m.get("dimension"))
-            .and_then(|v| v.as_i64())
-        {
+        let dimension = match scene {
+            Some(s) => Some(i64::from(s.dimension)),
+            None => sim
+                .and_then(|m| m.get("dimension"))
+                .and_then(|v| v.as_i64()),
+        };
+        if let Some(d) = dimension {
             cfg.flow.geometry = if d == 2 {
                 Geometry::Planar
             } else {
                 Geometry::Axisymmetric
             };
         }
-        let Some(map) = super::launch_file::node_params(&doc, NODE_NAME, origin)? else {
+        let Some(map) = super::launch_file::node_params(doc, NODE_NAME, origin)? else {
             return Ok(cfg);
         };
         let key = |k: &str| format!("{origin}: `{NODE_NAME}.{k}`");

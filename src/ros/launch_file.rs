@@ -19,6 +19,54 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+/// A launch file, read once: which nodes to start, the scene (when the file starts the
+/// simulation node, or has its section) and the analysis node's parameters.
+#[derive(Clone, Debug)]
+pub struct LaunchFile {
+    /// The nodes and the recorder's extra topics.
+    pub plan: LaunchPlan,
+    /// The `heapflow_sim` section as a scene: required when the plan starts the
+    /// simulation node; otherwise read when present, for the analysis's grain size.
+    pub scene: Option<Scene>,
+    /// The `heapflow_analysis` section.
+    pub analysis: AnalysisConfig,
+}
+
+impl LaunchFile {
+    /// Parses `text` (from `origin`; `dir` is the file's directory, for relative
+    /// `msg_path` entries). Unknown keys and bad values are errors naming the key.
+    pub fn parse(text: &str, origin: &str, dir: &Path) -> Result<LaunchFile> {
+        let doc: Value =
+            serde_yaml_ng::from_str(text).with_context(|| format!("{origin}: not YAML"))?;
+        let plan = LaunchPlan::from_launch_doc(&doc, origin, dir)?;
+        let has_sim = node_params(&doc, crate::scene::DEFAULT_NODE_NAME, origin)
+            .ok()
+            .flatten()
+            .is_some();
+        let scene = if plan.sim {
+            Some(Scene::from_yaml_value(doc.clone(), origin)?)
+        } else if has_sim {
+            Scene::from_yaml_value(doc.clone(), origin).ok()
+        } else {
+            None
+        };
+        let analysis = AnalysisConfig::from_launch_doc(&doc, origin, scene.as_ref())?;
+        Ok(LaunchFile {
+            plan,
+            scene,
+            analysis,
+        })
+    }
+    /// Only the analysis node's parameters (`heapflow analysis-node`): the file's
+    /// other sections are read only for the grain size, and their errors ignored.
+    pub fn analysis_only(text: &str, origin: &str) -> Result<AnalysisConfig> {
+        let doc: Value =
+            serde_yaml_ng::from_str(text).with_context(|| format!("{origin}: not YAML"))?;
+        let scene = Scene::from_yaml_value(doc.clone(), origin).ok();
+        AnalysisConfig::from_launch_doc(&doc, origin, scene.as_ref())
+    }
+}
+
 /// The section of a launch file that says which nodes to start.
 pub const LAUNCH_SECTION: &str = "heapflow_launch";
 /// The nodes a launch can start.
@@ -105,11 +153,9 @@ impl LaunchPlan {
     /// Reads sections `heapflow_launch` (key `nodes`: the nodes to start, default all
     /// three) and `heapflow_recorder` (keys `topics`, `msg_path`) of a launch file.
     /// `dir` is the file's directory, for relative `msg_path` entries.
-    pub fn from_launch_yaml(text: &str, origin: &str, dir: &Path) -> Result<LaunchPlan> {
-        let doc: Value =
-            serde_yaml_ng::from_str(text).with_context(|| format!("{origin}: not YAML"))?;
+    pub fn from_launch_doc(doc: &Value, origin: &str, dir: &Path) -> Result<LaunchPlan> {
         let mut plan = LaunchPlan::default();
-        if let Some(m) = node_params(&doc, LAUNCH_SECTION, origin)? {
+        if let Some(m) = node_params(doc, LAUNCH_SECTION, origin)? {
             for (k, v) in m {
                 match k.as_str().unwrap_or("?") {
                     "nodes" => {
@@ -135,7 +181,7 @@ impl LaunchPlan {
             }
         }
         let rec = super::recorder::NODE_NAME;
-        if let Some(m) = node_params(&doc, rec, origin)? {
+        if let Some(m) = node_params(doc, rec, origin)? {
             for (k, v) in m {
                 match k.as_str().unwrap_or("?") {
                     "topics" => {
@@ -461,7 +507,11 @@ mod tests {
     use super::*;
 
     fn plan(text: &str) -> Result<LaunchPlan> {
-        LaunchPlan::from_launch_yaml(text, "t.yaml", Path::new("/cfg"))
+        LaunchPlan::from_launch_doc(
+            &serde_yaml_ng::from_str(text).unwrap(),
+            "t.yaml",
+            Path::new("/cfg"),
+        )
     }
 
     #[test]

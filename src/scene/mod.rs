@@ -394,6 +394,12 @@ impl Scene {
         yaml::parse(text, origin, Some(node_name))
     }
 
+    /// [`Scene::from_yaml_str`] on a parameter file already read as YAML (a launch
+    /// file, read once for all its nodes).
+    pub fn from_yaml_value(doc: serde_yaml_ng::Value, origin: &str) -> Result<Scene, SceneError> {
+        yaml::parse_value(doc, origin, None)
+    }
+
     /// Reads a scene file; errors carry the path as origin.
     pub fn from_file(path: &Path) -> Result<Scene, SceneError> {
         let origin = path.display().to_string();

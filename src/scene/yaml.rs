@@ -20,6 +20,15 @@ const ROS_PARAMS: &str = "ros__parameters";
 /// or else the `heapflow_sim` one.
 pub(super) fn parse(text: &str, origin: &str, want: Option<&str>) -> Result<Scene, SceneError> {
     let doc: Value = serde_yaml_ng::from_str(text).map_err(|e| syntax_error(origin, &e))?;
+    parse_value(doc, origin, want)
+}
+
+/// [`parse`] on a document already read (a launch file's, read once for all its nodes).
+pub(super) fn parse_value(
+    doc: Value,
+    origin: &str,
+    want: Option<&str>,
+) -> Result<Scene, SceneError> {
     let top = match doc {
         Value::Mapping(m) if !m.is_empty() => m,
         Value::Null => {

@@ -6,7 +6,6 @@
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use cli::{AnalyzeArgs, Cli, Command, NodeArgs, ParamAction, SimArgs};
-use heapflow::ros::analysis_node::AnalysisConfig;
 use heapflow::ros::context::RosEnv;
 use heapflow::ros::sim_node::{SimNode, SimNodeOptions};
 use heapflow::run::{RunOptions, run_to_bag};
@@ -29,13 +28,17 @@ fn load_scene(path: Option<&Path>) -> Result<Scene> {
             "embedded default.yaml".to_string(),
         ),
     };
+    checked_scene(scene, &origin)
+}
+
+/// A scene as read, with its fidelity note printed and the time-step rule checked (it
+/// needs the collision time), so that the error names the file.
+fn checked_scene(scene: Scene, origin: &str) -> Result<Scene> {
     if let Some(n) = &scene.fidelity_note {
         eprintln!("{n}");
     }
-    // The time-step rule needs the collision time; check it here so the error names
-    // the file.
     heapflow::tier::time_step::time_step(&scene).map_err(|mut e| {
-        e.origin = origin;
+        e.origin = origin.to_string();
         e
     })?;
     Ok(scene)
@@ -94,22 +97,25 @@ fn node_options(a: &NodeArgs) -> SimNodeOptions {
 }
 
 fn launch(file: Option<&Path>, a: &NodeArgs, bag: Option<PathBuf>) -> Result<()> {
-    use heapflow::ros::launch_file::LaunchPlan;
+    use heapflow::ros::launch_file::LaunchFile;
     let (text, origin) = launch_text(file)?;
     let dir = file
         .and_then(|f| f.parent())
         .map(Path::to_path_buf)
         .unwrap_or_default();
-    let plan = LaunchPlan::from_launch_yaml(&text, &origin, &dir)?;
-    let scene = match plan.sim {
-        true => {
-            let mut scene = load_scene(file)?;
+    let LaunchFile {
+        plan,
+        scene,
+        analysis,
+    } = LaunchFile::parse(&text, &origin, &dir)?;
+    let scene = match scene.filter(|_| plan.sim) {
+        Some(scene) => {
+            let mut scene = checked_scene(scene, &origin)?;
             apply_overrides(&mut scene, a.duration, a.seed)?;
             Some(scene)
         }
-        false => None,
+        None => None,
     };
-    let analysis = AnalysisConfig::from_launch_yaml(&text, &origin)?;
     let out = match plan.recorder {
         true => bag_dir(bag)?,
         false if bag.is_some() => bail!("--bag-dir given, but the launch file starts no recorder"),
@@ -216,7 +222,7 @@ fn launch_text(file: Option<&Path>) -> Result<(String, String)> {
 
 fn analysis_node(file: Option<&Path>) -> Result<()> {
     let (text, origin) = launch_text(file)?;
-    let cfg = AnalysisConfig::from_launch_yaml(&text, &origin)?;
+    let cfg = heapflow::ros::launch_file::LaunchFile::analysis_only(&text, &origin)?;
     let stop = stop_flag()?;
     let ctx = RosEnv::from_env()?.context()?;
     let mut node = heapflow::ros::analysis_node::AnalysisNode::new(&ctx, cfg)?;
