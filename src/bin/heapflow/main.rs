@@ -563,10 +563,7 @@ fn run(cli: Cli) -> Result<()> {
                 &out,
                 &opts,
             )?;
-            print!("{}", r.summary);
-            for f in &r.files {
-                println!("wrote {}", f.display());
-            }
+            print::study(&r.summary, &r.files);
             Ok(())
         }
         Some(Command::CompareTiers {
@@ -591,10 +588,7 @@ fn run(cli: Cli) -> Result<()> {
                 &out,
                 &opts,
             )?;
-            print!("{}", r.summary);
-            for f in &r.files {
-                println!("wrote {}", f.display());
-            }
+            print::study(&r.summary, &r.files);
             Ok(())
         }
         Some(Command::SceneKeys) => {

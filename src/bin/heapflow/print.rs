@@ -1,7 +1,16 @@
-//! What `heapflow sim` prints about a finished run.
+//! What the commands print about a finished run or study.
 
 use heapflow::run::{ContinuumReport, DemReport, RunReport};
 use heapflow::scene::Scene;
+use std::path::PathBuf;
+
+/// A study's summary on stdout, then the files it wrote.
+pub fn study(summary: &str, files: &[PathBuf]) {
+    print!("{summary}");
+    for f in files {
+        println!("wrote {}", f.display());
+    }
+}
 
 /// The run's summary on stderr: the tier's account, then the bag's topics.
 pub fn run_summary(scene: &Scene, r: &RunReport) {
