@@ -2,7 +2,7 @@
 //! vertically vibrated disk (Tsuji, Otsuki & Katsuragi, PRE 99, 062902, 2019).
 //!
 //! The layers, from the inside out (a file imports only from its own layer or one
-//! further in; `tests/architecture.rs` checks there is no import circle, and that the
+//! further in; `tests/cli/architecture.rs` checks there is no import circle, and that the
 //! DEM core imports nothing outside `dem/` and `par/`; docs/architecture.md):
 //! - [`par`]: the thread team and the one pool builder, not DEM-specific.
 //! - [`dem`]: the DEM core (grains, contacts, neighbours, the step pipeline, base,

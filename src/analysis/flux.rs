@@ -24,7 +24,7 @@
 //!    same time as the slope and height it is paired with. `FlowEstimate.flux_lag`
 //!    carries the stamp difference of the two scans actually used.
 //!
-//! Measured on synthetic NDT piles (tests/analysis_synthetic.rs): with these settings the
+//! Measured on synthetic NDT piles (tests/bags/analysis_synthetic.rs): with these settings the
 //! |noise| excess of the absolute form is +0.1 % of q at 20 µm and +0.2 % (3D) to +0.7 %
 //! (2D) at 50 µm; the signed form shows none.
 //!

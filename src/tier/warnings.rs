@@ -114,5 +114,5 @@ pub fn impact_warning(scene: &Scene) -> Option<String> {
 }
 
 /// dt / t_col above which a dense packing can make the integrator unstable: a hex
-/// packed 2D heap (up to 6 contacts a grain) gains energy at 0.35 (tests/extremes.rs).
+/// packed 2D heap (up to 6 contacts a grain) gains energy at 0.35 (tests/physics/extremes.rs).
 pub const UNSTABLE_DT_OVER_TCOL: f64 = 0.3;

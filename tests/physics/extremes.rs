@@ -22,11 +22,10 @@
 //! it follows from A and f.
 //!
 //! Slow tests are `#[ignore]`d with their measured wall time (2 cores, `--release`)
-//! and listed in docs/testing.md; run them with `cargo test --release --test extremes --
-//! --ignored`.
+//! and listed in docs/testing.md; run them with `cargo test --release --test physics --
+//! --ignored extremes::`.
 
-mod common;
-
+use crate::common;
 use heapflow::dem::dim::{Dim, Dim2, Dim3, Quantity};
 use heapflow::run::{RunOptions, run_to_bag};
 use heapflow::scene::{GrainSpec, Scene};
@@ -1014,8 +1013,7 @@ fn all_grains_leaving_the_disk_end_the_run_cleanly_with_valid_outputs() {
         ..RunOptions::default()
     };
     let r = run_to_bag(&s, &bag, &opts).unwrap();
-    let d = r.dem().unwrap();
-    assert_eq!((d.grains_at_start, d.grains_at_end), (6, 0));
+    assert_eq!((r.grains_at_start, r.grains_at_end), (6, 0));
     // An empty disk has no flow to fit: refused, saying how many points it had from
     // how many scans.
     let e = heapflow::studies::analyze::analyze(
@@ -1038,16 +1036,16 @@ fn heapflow_sim_prints_the_gas_warning_on_stderr() {
     let s = small_scene(&[("vibration.amplitude_mm", &a), ("duration_s", "0.02")]);
     let scene = work.path().join("gas.yaml");
     std::fs::write(&scene, s.to_yaml()).unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_heapflow"))
-        .arg("sim")
-        .arg(&scene)
-        .arg("--quiet")
-        .arg("--out")
-        .arg(work.path().join("bag"))
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{err}");
+    let bag = work.path().join("bag");
+    let run = common::heapflow_run(&[
+        "sim".as_ref(),
+        scene.as_os_str(),
+        "--quiet".as_ref(),
+        "--out".as_ref(),
+        bag.as_os_str(),
+    ]);
+    let err = run.stderr();
+    assert!(run.ok(), "{err}");
     assert!(
         err.contains("warning: Γ = A(2πf)²/g = 20.000") && err.contains("granular gas"),
         "{err}"
