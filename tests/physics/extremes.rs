@@ -1013,7 +1013,8 @@ fn all_grains_leaving_the_disk_end_the_run_cleanly_with_valid_outputs() {
         ..RunOptions::default()
     };
     let r = run_to_bag(&s, &bag, &opts).unwrap();
-    assert_eq!((r.grains_at_start, r.grains_at_end), (6, 0));
+    let d = r.dem().unwrap();
+    assert_eq!((d.grains_at_start, d.grains_at_end), (6, 0));
     // An empty disk has no flow to fit: refused, saying how many points it had from
     // how many scans.
     let e = heapflow::studies::analyze::analyze(
