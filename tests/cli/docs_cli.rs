@@ -263,11 +263,19 @@ fn the_readme_maps_every_file_in_docs() {
 /// The `#[ignore]`d tests of tests/*.rs, by name: the `fn` after each `#[ignore...]`.
 fn ignored_tests() -> Vec<String> {
     let mut names = Vec::new();
-    let mut files: Vec<PathBuf> = std::fs::read_dir(repo_root().join("tests"))
-        .expect("tests/")
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|x| x == "rs"))
-        .collect();
+    // The test binaries are folders of modules (tests/<theme>/*.rs).
+    fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
+        for e in std::fs::read_dir(dir).expect("tests/") {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                walk(&p, out);
+            } else if p.extension().is_some_and(|x| x == "rs") {
+                out.push(p);
+            }
+        }
+    }
+    let mut files = Vec::new();
+    walk(&repo_root().join("tests"), &mut files);
     files.sort();
     for file in files {
         let text = std::fs::read_to_string(&file).unwrap();
@@ -292,7 +300,7 @@ fn every_ignored_test_is_listed_in_docs_testing_md() {
         names
             .iter()
             .any(|n| n == "hundred_thousand_grains_vibrate_clean"),
-        "the scan of tests/*.rs found no #[ignore]d tests: {names:?}"
+        "the scan of tests/ found no #[ignore]d tests: {names:?}"
     );
     let doc = std::fs::read_to_string(repo_root().join("docs/testing.md")).unwrap();
     let missing: Vec<&String> = names
