@@ -3,10 +3,9 @@
 //! the analysis topics), and SIGTERM mid-run still leaves a complete, finalized bag
 //! that a third-party reader opens. Every launch runs in a loopback-only namespace.
 
-mod common;
-
-use common::ScratchDir;
-use common::netns::{describe, netns_script_with_env};
+use crate::common;
+use crate::common::ScratchDir;
+use crate::common::netns::{describe, netns_script_with_env};
 use heapflow::io::bag::BagReader;
 use std::collections::BTreeMap;
 use std::path::Path;

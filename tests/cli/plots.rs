@@ -3,9 +3,7 @@
 //! axis and fit labels; empty, NaN-ridden and degenerate data give a figure (with a
 //! "no data" note where nothing is left), never an error or a panic.
 
-mod common;
-
-use common::ScratchDir;
+use crate::common::ScratchDir;
 use heapflow::studies::plots::{
     HEIGHT, NdtCurve, PlotFiles, PointSet, VelocitySlopeFigure, WIDTH, collapsed_velocity_profiles,
     height_profiles, shear_band_thickness, velocity_vs_slope,

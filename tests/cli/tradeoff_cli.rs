@@ -6,9 +6,8 @@
 //! sweep, the continuum `ndt` tier row, and the errors for bad input. About 15 s in
 //! --release on 2 cores.
 
-mod common;
-
-use common::ScratchDir;
+use crate::common;
+use crate::common::ScratchDir;
 use std::path::Path;
 
 fn tradeoff(args: &[&str]) -> (bool, String, String) {

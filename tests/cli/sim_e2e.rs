@@ -6,9 +6,8 @@
 //! Scenes are small (the default 2D pile with a short duration, a few-grain 3D cone,
 //! two-grain scenes) so the whole file runs in well under a minute on 2 cores.
 
-mod common;
-
-use common::ScratchDir;
+use crate::common;
+use crate::common::ScratchDir;
 use heapflow::io::bag::BagReader;
 use heapflow::io::msgs::{Clock, PointCloud2, ProfileScan, VibrationState};
 use serde_json::Value;
@@ -164,7 +163,7 @@ fn default_scene_bag_decodes_and_keeps_the_paper_clock() {
         peer_topics(&v),
         ["/clock", "/profile", "/velocity_profile", "/vibration"]
     );
-    // With every profile but the first (tests/velocity_profile.rs looks inside).
+    // With every profile but the first (tests/physics/velocity_profile.rs looks inside).
     assert_eq!(peer_count(&v, "/velocity_profile"), 27);
     // 1 + floor((ramp + duration) * rate): stamps k / rate for k = 0.. up to the end.
     let n_profiles = 1 + (RAMP_MS + duration_ms) * 50 / 1000;

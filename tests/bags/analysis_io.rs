@@ -3,9 +3,8 @@
 //! (each error must name line and column), CSV round trips, a bag that `heapflow sim`
 //! wrote read back, bag -> CSV, and bags that are not what analysis needs.
 
-mod common;
-
-use common::ScratchDir;
+use crate::common;
+use crate::common::ScratchDir;
 use heapflow::analysis::io::{
     Geometry, Input, InputError, InputPath, read_bag, read_profile_csv, write_profile_csv,
 };
@@ -461,7 +460,7 @@ fn a_bag_written_by_heapflow_sim_reads_back_with_clock_drive_and_geometry() {
 
 /// Parsing a 30-minute 50 Hz recording: 90 000 scans of 800 pixels (about 570 MB of
 /// CSV). Takes about a minute with writing; run with
-/// `cargo test --release --test analysis_io -- --ignored --nocapture`.
+/// `cargo test --release --test bags -- --ignored --nocapture analysis_io::`.
 #[test]
 #[ignore]
 fn parse_a_thirty_minute_recording() {

@@ -4,8 +4,7 @@
 //! decoding from the schemas embedded in the bag). tests/peers/bag_readers.py runs
 //! them and reports a JSON summary, on which the assertions here are made.
 
-mod common;
-
+use crate::common;
 use heapflow::io::bag::{BagWriter, Qos};
 use heapflow::io::msgs::{
     Clock, GrainPoint, Header, PointCloud2, PointField, ProfileScan, ShearBand, Time,

@@ -578,7 +578,8 @@ fn docs_are_in_sync_with_the_table() {
     }
     panic!(
         "docs/scene.md is out of date with heapflow::scene::descriptors(); \
-         regenerate it with `HEAPFLOW_BLESS=1 cargo test --test scene_errors`"
+         regenerate it with `HEAPFLOW_BLESS=1 cargo test --test cli \
+         scene_errors::docs_are_in_sync_with_the_table`"
     );
 }
 

@@ -2,9 +2,8 @@
 //! is cached, so the second bench of the same pile does not settle again while a change
 //! to a key the pile depends on does.
 
-mod common;
-
-use common::ScratchDir;
+use crate::common;
+use crate::common::ScratchDir;
 use serde_json::Value;
 
 fn bench(args: &[&str]) -> (bool, String, String) {

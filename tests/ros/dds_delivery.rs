@@ -3,9 +3,7 @@
 //! itself again inside a loopback-only network namespace (tests/common/netns.rs): the
 //! outer run only starts the inner one and reports its result.
 
-mod common;
-
-use common::netns::{describe, netns_script_with_env};
+use crate::common::netns::{describe, netns_script_with_env};
 use heapflow::io::msgs::ProfileScan;
 use heapflow::ros::{publisher, spawn_spinner, subscription};
 use ros2_client::{Context, ContextOptions, Node, NodeName, NodeOptions};
@@ -14,19 +12,30 @@ use std::time::{Duration, Instant};
 /// Set for the inner run, inside the namespace.
 const INSIDE: &str = "HEAPFLOW_TEST_INSIDE_NETNS";
 
-/// Runs the test `name` of this binary inside a fresh namespace; returns whether this
-/// call is the inner run (which then does the work).
+/// The path by which the test harness names this module's test `name`: `name` behind
+/// the module path without the crate (test binary) name, e.g. `dds_delivery::NAME`.
+fn test_path(name: &str) -> String {
+    match module_path!().split_once("::") {
+        Some((_, module)) => format!("{module}::{name}"),
+        None => name.to_string(),
+    }
+}
+
+/// Runs the test `name` of this module inside a fresh namespace (this test binary again,
+/// filtered to that one test); returns whether this call is the inner run (which then
+/// does the work).
 fn inside_netns(name: &str) -> bool {
     if std::env::var_os(INSIDE).is_some() {
         return true;
     }
     let exe = std::env::current_exe().expect("the test binary's path");
+    let name = test_path(name);
     let out = netns_script_with_env(
         "\"$SELF\" --exact \"$NAME\" --nocapture --test-threads 1",
         Duration::from_secs(180),
         &[
             ("SELF", exe.to_str().expect("a UTF-8 path")),
-            ("NAME", name),
+            ("NAME", &name),
             (INSIDE, "1"),
         ],
     );

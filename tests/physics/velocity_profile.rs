@@ -4,9 +4,8 @@
 //! by the third-party readers, outward flow near the surface while the pile relaxes),
 //! and, behind `#[ignore]`, the paper's Eq. (19) on the paper's 2D pile.
 
-mod common;
-
-use common::ScratchDir;
+use crate::common;
+use crate::common::ScratchDir;
 use heapflow::analysis::shear_band::ShearBandAnalysis;
 use heapflow::analysis::{HALF_WINDOW_M, local_fit};
 use heapflow::dem::Dim2;

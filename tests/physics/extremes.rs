@@ -22,11 +22,10 @@
 //! it follows from A and f.
 //!
 //! Slow tests are `#[ignore]`d with their measured wall time (2 cores, `--release`)
-//! and listed in README.md; run them with `cargo test --release --test extremes --
-//! --ignored`.
+//! and listed in README.md; run them with `cargo test --release --test physics --
+//! --ignored extremes::`.
 
-mod common;
-
+use crate::common;
 use heapflow::dem::dim::{Dim, Dim2, Dim3, Quantity};
 use heapflow::run::{RunOptions, run_to_bag};
 use heapflow::scene::{GrainSpec, Scene};

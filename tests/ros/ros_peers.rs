@@ -9,10 +9,9 @@
 //! short durations, so the file runs in well under a minute and a half with
 //! `cargo test --release` on 2 cores.
 
-mod common;
-
-use common::ScratchDir;
-use common::netns::{describe, netns_script, netns_script_with_env};
+use crate::common;
+use crate::common::ScratchDir;
+use crate::common::netns::{describe, netns_script, netns_script_with_env};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Output;

@@ -3,9 +3,8 @@
 //! exports), on a bag that `heapflow sim` wrote, and on bad input, which must give an
 //! error saying what and where and leave nothing behind.
 
-mod common;
-
-use common::ScratchDir;
+use crate::common;
+use crate::common::ScratchDir;
 use heapflow::analysis::Geometry;
 use heapflow::analysis::io::write_profile_csv;
 use heapflow::analysis::synthetic::{NdtPile, Profiler};

@@ -1,12 +1,11 @@
-//! `heapflow compare-tiers` as a user runs it, on the tiny pile of tests/tradeoff_cli.rs
+//! `heapflow compare-tiers` as a user runs it, on the tiny pile of tests/cli/tradeoff_cli.rs
 //! (R = 8 mm, ~200 disks) and 0.2 s of vibration: the files, one compare.csv row per
 //! sample (t = 0, the end of the ramp, every 0.1 s), both tiers' profiles on the same
 //! bins, the fractions that have left, the summary's costs, the pile cache on a second
 //! run, the NDT started from the DEM's surface, and the errors for bad input. About 10 s in --release on 2 cores.
 
-mod common;
-
-use common::ScratchDir;
+use crate::common;
+use crate::common::ScratchDir;
 
 fn compare(args: &[&str]) -> (bool, String, String) {
     common::heapflow("compare-tiers", args)

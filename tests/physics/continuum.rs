@@ -4,9 +4,8 @@
 //! self-fit: the offline analysis of the tier's own bag gives back its c and mu within
 //! 2 %. About 20 s in release on 2 cores.
 
-mod common;
-
-use common::ScratchDir;
+use crate::common;
+use crate::common::ScratchDir;
 use heapflow::io::bag::BagReader;
 use heapflow::io::msgs::{Clock, ProfileScan, VibrationState};
 use heapflow::scene::ndt_defaults::{MEASURED_FITS, PAPER_C, PAPER_MU};
