@@ -11,7 +11,6 @@ use heapflow::analysis::io::{
 use heapflow::io::bag::{BagReader, BagWriter, Qos};
 use heapflow::io::msgs::{Header, ProfileScan, Time, VibrationState};
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
     let p = dir.join(name);
@@ -395,19 +394,13 @@ fn too_few_scans_or_duplicate_stamps_in_a_bag_are_refused() {
 fn a_bag_written_by_heapflow_sim_reads_back_with_clock_drive_and_geometry() {
     let work = ScratchDir::new("aio_sim_bag");
     let bag = work.path().join("default_bag");
-    let scene = common::repo_root().join("launch_configs/default.yaml");
-    let out = Command::new(env!("CARGO_BIN_EXE_heapflow"))
-        .args(["sim".as_ref(), scene.as_os_str(), "--duration".as_ref()])
-        .args(["0.3", "--quiet", "--out"])
-        .arg(&bag)
-        .env("RUST_BACKTRACE", "0")
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "heapflow sim failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let scene = common::launch_config("default.yaml");
+    common::run(
+        common::heapflow_command(&["sim".as_ref(), scene.as_os_str()])
+            .args(["--duration", "0.3", "--quiet", "--out"])
+            .arg(&bag),
+    )
+    .expect_ok();
     let input = Input::read(&bag, 10).unwrap();
     assert_eq!(input.geometry(), Some(Geometry::Planar));
     assert!((input.t0_s().unwrap() - 0.25).abs() < 1e-9);

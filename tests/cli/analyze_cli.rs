@@ -4,33 +4,16 @@
 //! error saying what and where and leave nothing behind.
 
 use crate::common;
-use crate::common::ScratchDir;
+use crate::common::{ScratchDir, heapflow_run};
 use heapflow::analysis::Geometry;
 use heapflow::analysis::io::write_profile_csv;
 use heapflow::analysis::synthetic::{NdtPile, Profiler};
 use serde_json::Value;
 use std::path::Path;
-use std::process::{Command, Output};
 
 const C: f64 = 0.068;
 const MU: f64 = 0.35;
 const V_VIB: f64 = 0.05;
-
-fn heapflow(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_heapflow"))
-        .args(args)
-        .output()
-        .expect("running heapflow")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "status {}\nstdout:\n{}\nstderr:\n{}",
-        o.status,
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
 
 fn fit_json(dir: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("fit.json")).expect("fit.json"))
@@ -59,7 +42,7 @@ fn a_lab_csv_of_an_ndt_pile_gives_back_c_and_mu() {
     let csv = dir.path().join("profiles.csv");
     ndt_csv(&csv, Geometry::Axisymmetric, 20e-6);
     let out = dir.path().join("out");
-    let o = heapflow(&[
+    let o = heapflow_run(&[
         "analyze",
         csv.to_str().unwrap(),
         "--out",
@@ -71,7 +54,7 @@ fn a_lab_csv_of_an_ndt_pile_gives_back_c_and_mu() {
         "--fit-start",
         "0.1",
     ]);
-    assert!(o.status.success(), "{}", text(&o));
+    assert!(o.ok(), "{}", o.text());
     let f = fit_json(&out);
     let c = f["c"].as_f64().unwrap();
     let mu = f["mu"].as_f64().unwrap();
@@ -109,7 +92,7 @@ fn a_lab_csv_of_an_ndt_pile_gives_back_c_and_mu() {
     }
     // mu fixed (the laboratory convention): c alone.
     let out2 = dir.path().join("out_fixed");
-    let o = heapflow(&[
+    let o = heapflow_run(&[
         "analyze",
         csv.to_str().unwrap(),
         "--out",
@@ -123,7 +106,7 @@ fn a_lab_csv_of_an_ndt_pile_gives_back_c_and_mu() {
         "--fit-start",
         "0.1",
     ]);
-    assert!(o.status.success(), "{}", text(&o));
+    assert!(o.ok(), "{}", o.text());
     let f = fit_json(&out2);
     assert_eq!(f["mu_fixed"], true);
     assert_eq!(f["mu"], 0.35);
@@ -193,9 +176,9 @@ fn bad_input_says_what_and_where_and_leaves_nothing_behind() {
             out.to_str().unwrap(),
         ];
         args.extend(flags);
-        let o = heapflow(&args);
-        let t = text(&o);
-        assert_eq!(o.status.code(), Some(1), "{name}: {t}");
+        let o = heapflow_run(&args);
+        let t = o.text();
+        assert_eq!(o.code(), Some(1), "{name}: {t}");
         assert!(t.contains(want), "{name}: the error names {want:?}: {t}");
         assert!(!out.exists(), "{name}: nothing may be written: {t}");
     }
@@ -210,7 +193,7 @@ fn bad_input_says_what_and_where_and_leaves_nothing_behind() {
     let busy = dir.path().join("busy");
     std::fs::create_dir_all(&busy).unwrap();
     std::fs::write(busy.join("x"), "keep").unwrap();
-    let o = heapflow(&[
+    let o = heapflow_run(&[
         "analyze",
         good.to_str().unwrap(),
         "--out",
@@ -220,7 +203,7 @@ fn bad_input_says_what_and_where_and_leaves_nothing_behind() {
         "--geometry",
         "planar",
     ]);
-    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert_eq!(o.code(), Some(1), "{}", o.text());
     assert_eq!(std::fs::read_to_string(busy.join("x")).unwrap(), "keep");
 }
 
@@ -231,21 +214,18 @@ fn bad_input_says_what_and_where_and_leaves_nothing_behind() {
 fn a_heapflow_bag_is_analysed_with_its_scene_and_velocity_profiles() {
     let dir = ScratchDir::new("analyze_bag");
     let bag = dir.path().join("bag");
-    let o = heapflow(&[
+    let o = heapflow_run(&[
         "sim",
-        common::repo_root()
-            .join("launch_configs/default.yaml")
-            .to_str()
-            .unwrap(),
+        common::launch_config("default.yaml").to_str().unwrap(),
         "--out",
         bag.to_str().unwrap(),
         "--duration",
         "1",
         "--quiet",
     ]);
-    assert!(o.status.success(), "{}", text(&o));
+    assert!(o.ok(), "{}", o.text());
     let out = dir.path().join("out");
-    let o = heapflow(&[
+    let o = heapflow_run(&[
         "analyze",
         bag.to_str().unwrap(),
         "--out",
@@ -253,7 +233,7 @@ fn a_heapflow_bag_is_analysed_with_its_scene_and_velocity_profiles() {
         "--mu",
         "0.35",
     ]);
-    assert!(o.status.success(), "{}", text(&o));
+    assert!(o.ok(), "{}", o.text());
     let f = fit_json(&out);
     assert_eq!(f["geometry"], "planar", "{f}");
     // v_vib = 2 pi f A = 2 pi 200 Hz 0.04 mm.
@@ -291,13 +271,13 @@ fn a_heapflow_bag_is_analysed_with_its_scene_and_velocity_profiles() {
         .finish()
         .unwrap();
     let out2 = dir.path().join("out2");
-    let o = heapflow(&[
+    let o = heapflow_run(&[
         "analyze",
         empty.to_str().unwrap(),
         "--out",
         out2.to_str().unwrap(),
     ]);
-    assert_eq!(o.status.code(), Some(1));
-    assert!(text(&o).contains("/profile"), "{}", text(&o));
+    assert_eq!(o.code(), Some(1));
+    assert!(o.text().contains("/profile"), "{}", o.text());
     assert!(!out2.exists());
 }

@@ -14,7 +14,7 @@ fn bench(args: &[&str]) -> (bool, String, String) {
 fn bench_reports_json_and_caches_the_pile() {
     let dir = ScratchDir::new("bench_cli");
     let cache = dir.path().join("cache");
-    let scene = common::repo_root().join("launch_configs/default.yaml");
+    let scene = common::launch_config("default.yaml");
     let scene = scene.to_str().unwrap();
     let c = cache.to_str().unwrap();
     let args = [
@@ -119,8 +119,7 @@ fn bench_reports_json_and_caches_the_pile() {
 fn bench_after_ramp_caches_the_ramped_state() {
     let dir = ScratchDir::new("bench_ramp");
     let cache = dir.path().join("cache");
-    let yaml =
-        std::fs::read_to_string(common::repo_root().join("launch_configs/default.yaml")).unwrap();
+    let yaml = std::fs::read_to_string(common::launch_config("default.yaml")).unwrap();
     assert!(yaml.contains("ramp_s: 0.25"), "default.yaml changed");
     let scene = dir.path().join("short_ramp.yaml");
     std::fs::write(&scene, yaml.replacen("ramp_s: 0.25", "ramp_s: 0.02", 1)).unwrap();
@@ -161,7 +160,7 @@ fn bench_after_ramp_caches_the_ramped_state() {
 fn bench_compare_prices_a_switch_and_names_a_bad_key() {
     let dir = ScratchDir::new("bench_compare");
     let c = dir.path().join("cache");
-    let scene = common::repo_root().join("launch_configs/default.yaml");
+    let scene = common::launch_config("default.yaml");
     let base = [
         scene.to_str().unwrap(),
         "--steps",

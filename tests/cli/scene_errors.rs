@@ -3,23 +3,15 @@
 //! same validation, scenes round-trip through YAML, and docs/scene.md is in sync
 //! with the parameter table.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
+use crate::common;
 use heapflow::scene::{
     DOC_BEGIN, DOC_END, ParamValue, Scene, SceneError, descriptor, descriptors, markdown_table,
 };
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-/// A scene file with `body` (already indented by 4) under `ros__parameters`.
-fn scene(body: &str) -> String {
-    format!("heapflow_sim:\n  ros__parameters:\n{body}")
-}
-
 fn parse(body: &str) -> Result<Scene, SceneError> {
-    Scene::from_yaml_str(&scene(body), "test.yaml")
+    Scene::from_yaml_str(&common::scene_yaml(body), "test.yaml")
 }
 
 /// Parses `body`, expecting an error about `key`; returns the displayed message.
@@ -38,7 +30,7 @@ fn error_for(body: &str, key: &str) -> String {
 #[test]
 fn every_launch_config_parses() {
     let mut n = 0;
-    for entry in std::fs::read_dir(root().join("launch_configs")).unwrap() {
+    for entry in std::fs::read_dir(common::repo_root().join("launch_configs")).unwrap() {
         let path = entry.unwrap().path();
         if path.extension().is_some_and(|e| e == "yaml") {
             let s = Scene::from_file(&path).unwrap_or_else(|e| panic!("{e}"));
@@ -51,7 +43,7 @@ fn every_launch_config_parses() {
 
 #[test]
 fn launch_configs_say_what_they_promise() {
-    let load = |name: &str| Scene::from_file(&root().join("launch_configs").join(name)).unwrap();
+    let load = |name: &str| Scene::from_file(&common::launch_config(name)).unwrap();
 
     // The LAMMPS comparison scenes take the decks' step: t_col / 50 of two largest
     // grains, 4.454e-4 sqrt(d/g) (../shared/peers/lammps/common_params.lmp).
@@ -536,7 +528,7 @@ fn to_yaml_round_trips() {
     assert_eq!(back.pile.fill_radius_mm, None);
 
     for name in ["default.yaml", "paper_3d.yaml", "collision.yaml"] {
-        let s = Scene::from_file(&root().join("launch_configs").join(name)).unwrap();
+        let s = Scene::from_file(&common::launch_config(name)).unwrap();
         let text = s.to_yaml();
         let back = Scene::from_yaml_str(&text, name).unwrap_or_else(|e| panic!("{e}\n{text}"));
         assert_eq!(back, s, "{text}");
@@ -557,7 +549,7 @@ fn from_file_names_the_path() {
 /// `HEAPFLOW_BLESS=1` to rewrite the block from the table.
 #[test]
 fn docs_are_in_sync_with_the_table() {
-    let path = root().join("docs/scene.md");
+    let path = common::repo_root().join("docs/scene.md");
     let doc = std::fs::read_to_string(&path).unwrap();
     let begin = doc
         .find(DOC_BEGIN)

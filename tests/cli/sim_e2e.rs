@@ -7,87 +7,21 @@
 //! two-grain scenes) so the whole file runs in well under a minute on 2 cores.
 
 use crate::common;
-use crate::common::ScratchDir;
+use crate::common::{PROFILE_NS, RAMP_MS, ScratchDir, heapflow_in, launch_config, scene_yaml};
 use heapflow::io::bag::BagReader;
 use heapflow::io::msgs::{Clock, PointCloud2, ProfileScan, VibrationState};
 use serde_json::Value;
 use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-/// Profiles at 50 Hz, /vibration at 1 kHz, /clock at 100 Hz (the scene defaults).
-const PROFILE_NS: u64 = 20_000_000;
+/// /clock at 100 Hz (the scene default; profiles at 50 Hz, [`PROFILE_NS`]).
 const CLOCK_NS: u64 = 10_000_000;
-/// The default scene's ramp [ms].
-const RAMP_MS: u64 = 250;
-
-fn launch_config(name: &str) -> PathBuf {
-    common::repo_root().join("launch_configs").join(name)
-}
-
-/// A finished `heapflow` process.
-struct Run {
-    what: String,
-    out: Output,
-}
-
-impl Run {
-    fn ok(&self) -> bool {
-        self.out.status.success()
-    }
-    fn stderr(&self) -> String {
-        String::from_utf8_lossy(&self.out.stderr).into_owned()
-    }
-    fn stdout(&self) -> String {
-        String::from_utf8_lossy(&self.out.stdout).into_owned()
-    }
-    /// Panics with the command and its output unless it exited 0.
-    fn expect_ok(self) -> Run {
-        assert!(
-            self.ok(),
-            "`{}` failed ({}):\n{}",
-            self.what,
-            self.out.status,
-            self.stderr()
-        );
-        self
-    }
-    /// Panics unless it exited non-zero; returns its stderr.
-    fn expect_err(self) -> String {
-        assert!(
-            !self.ok(),
-            "`{}` should have failed but exited 0:\n{}",
-            self.what,
-            self.stderr()
-        );
-        self.stderr()
-    }
-}
-
-/// Runs the `heapflow` binary with `args` in `cwd`.
-fn heapflow<S: AsRef<OsStr>>(cwd: &Path, args: &[S]) -> Run {
-    let what = std::iter::once("heapflow".to_string())
-        .chain(
-            args.iter()
-                .map(|a| a.as_ref().to_string_lossy().into_owned()),
-        )
-        .collect::<Vec<_>>()
-        .join(" ");
-    let out = Command::new(env!("CARGO_BIN_EXE_heapflow"))
-        .args(args)
-        .current_dir(cwd)
-        // Error reports as a user sees them, without anyhow's backtrace.
-        .env("RUST_BACKTRACE", "0")
-        .output()
-        .unwrap_or_else(|e| panic!("cannot run `{what}`: {e}"));
-    Run { what, out }
-}
 
 /// Writes a scene file `name` into `dir`: `body` (the parameters, 4-space indented)
 /// under the `heapflow_sim` node section.
 fn write_scene(dir: &Path, name: &str, body: &str) -> PathBuf {
     let path = dir.join(name);
-    std::fs::write(&path, format!("heapflow_sim:\n  ros__parameters:\n{body}")).unwrap();
+    std::fs::write(&path, scene_yaml(body)).unwrap();
     path
 }
 
@@ -142,7 +76,7 @@ fn default_scene_bag_decodes_and_keeps_the_paper_clock() {
     let bag = work.path().join("default_bag");
     let scene = launch_config("default.yaml");
     let duration_ms = 300;
-    heapflow(
+    heapflow_in(
         work.path(),
         &[
             "sim".as_ref(),
@@ -272,7 +206,7 @@ fn run_into(work: &Path, dir: &str, scene: &Path, args: &[&str]) -> PathBuf {
     let mut a: Vec<&OsStr> = vec!["sim".as_ref(), scene.as_os_str()];
     a.extend(args.iter().map(|s| OsStr::new(*s)));
     a.extend(["--out".as_ref(), bag.as_os_str(), "--quiet".as_ref()]);
-    heapflow(work, &a).expect_ok();
+    heapflow_in(work, &a).expect_ok();
     bag
 }
 
@@ -335,7 +269,7 @@ fn one_and_two_threads_write_identical_bags() {
         let two = w.join(format!("{dim}d_t2")).join("bag");
         std::fs::create_dir_all(two.parent().unwrap()).unwrap();
         // Not quiet: the summary line gives the number of grains.
-        let run = heapflow(
+        let run = heapflow_in(
             w,
             &[
                 "sim".as_ref(),
@@ -391,7 +325,7 @@ fn a_step_above_t_col_over_20_is_refused_unless_allowed() {
         &format!("{DEFAULT_BODY}    integrator: {{dt_over_tcol: 0.1}}\n"),
     );
     let bag = w.join("refused");
-    let err = heapflow(
+    let err = heapflow_in(
         w,
         &[
             "sim".as_ref(),
@@ -446,7 +380,7 @@ fn malformed_scenes_are_refused_naming_the_key_and_leave_no_bag() {
     for (name, body, wanted) in cases {
         let scene = write_scene(w, name, body);
         let bag = w.join(format!("bag_{name}"));
-        let err = heapflow(
+        let err = heapflow_in(
             w,
             &[
                 "sim".as_ref(),
@@ -466,7 +400,7 @@ fn malformed_scenes_are_refused_naming_the_key_and_leave_no_bag() {
 
     // A command-line override is checked like the file.
     let bag = w.join("bag_negative_duration");
-    let err = heapflow(
+    let err = heapflow_in(
         w,
         &[
             "sim".as_ref(),
@@ -488,7 +422,7 @@ fn malformed_scenes_are_refused_naming_the_key_and_leave_no_bag() {
     let old = w.join("old_bag");
     std::fs::create_dir_all(&old).unwrap();
     std::fs::write(old.join("keep.txt"), "mine").unwrap();
-    let err = heapflow(
+    let err = heapflow_in(
         w,
         &[
             "sim".as_ref(),
@@ -536,7 +470,7 @@ fn refusals_before_the_run_leave_no_bag_behind() {
         let mut a: Vec<&OsStr> = vec!["sim".as_ref()];
         a.extend(args);
         a.extend(["--out".as_ref(), bag.as_os_str(), "--quiet".as_ref()]);
-        heapflow(w, &a).expect_err();
+        heapflow_in(w, &a).expect_err();
         if bag.exists() {
             left.push(format!("{what}: {}", bag.display()));
         }
@@ -561,7 +495,7 @@ fn a_blow_up_names_time_step_and_grain_and_the_bag_stays_readable() {
          - {x_mm: 50.25, z_mm: 10.0, vx_mm_s: -1000.0, diameter_mm: 0.5}\n",
     );
     let bag = w.join("blowup_bag");
-    let err = heapflow(
+    let err = heapflow_in(
         w,
         &[
             "sim".as_ref(),
@@ -626,7 +560,7 @@ fn a_loaded_pile_continues_exactly_as_the_freshly_settled_one() {
     let w = work.path();
     let scene = launch_config("default.yaml");
     let pile = w.join("p.hfpile");
-    heapflow(
+    heapflow_in(
         w,
         &[
             "pile".as_ref(),
@@ -664,7 +598,7 @@ fn a_pile_from_another_scene_or_a_damaged_pile_is_refused() {
     let w = work.path();
     let scene = launch_config("default.yaml");
     let pile = w.join("p.hfpile");
-    heapflow(
+    heapflow_in(
         w,
         &[
             "pile".as_ref(),
@@ -676,7 +610,7 @@ fn a_pile_from_another_scene_or_a_damaged_pile_is_refused() {
     )
     .expect_ok();
     let sim_with = |scene: &Path, pile: &Path, bag: &str| {
-        heapflow(
+        heapflow_in(
             w,
             &[
                 "sim".as_ref(),
@@ -699,7 +633,7 @@ fn a_pile_from_another_scene_or_a_damaged_pile_is_refused() {
     assert!(err.contains("contact.friction"), "{err}");
 
     // A pile key changed on the command line counts too.
-    let err = heapflow(
+    let err = heapflow_in(
         w,
         &[
             "sim".as_ref(),
@@ -812,7 +746,7 @@ fn collision_scene_runs_and_decodes() {
     let path = launch_config("collision.yaml");
     let scene = heapflow::scene::Scene::from_file(&path).unwrap();
     let bag = work.path().join("collision_bag");
-    heapflow(
+    heapflow_in(
         work.path(),
         &[
             "sim".as_ref(),
@@ -875,7 +809,9 @@ fn collision_scene_runs_and_decodes() {
 #[test]
 fn scene_keys_prints_the_table_in_docs_scene_md() {
     let work = ScratchDir::new("e2e_scene_keys");
-    let printed = heapflow(work.path(), &["scene-keys"]).expect_ok().stdout();
+    let printed = heapflow_in(work.path(), &["scene-keys"])
+        .expect_ok()
+        .stdout();
     let doc = std::fs::read_to_string(common::repo_root().join("docs/scene.md")).unwrap();
     let begin = doc
         .find("<!-- BEGIN GENERATED")
@@ -904,7 +840,7 @@ fn scene_keys_prints_the_table_in_docs_scene_md() {
 fn no_arguments_runs_the_embedded_default_into_bags() {
     let work = ScratchDir::new("e2e_noargs");
     let none: [&str; 0] = [];
-    let run = heapflow(work.path(), &none).expect_ok();
+    let run = heapflow_in(work.path(), &none).expect_ok();
     let bags: Vec<PathBuf> = std::fs::read_dir(work.path().join("bags"))
         .expect("a bags/ directory")
         .map(|e| e.unwrap().path())

@@ -1,6 +1,9 @@
-//! Shared by the integration tests: a Python interpreter with the third-party peer
-//! programs (tests/peers/requirements.txt) installed, a way to run the peer scripts,
-//! and scratch directories.
+//! Shared by the integration tests (declared once in each test binary,
+//! tests/<theme>/main.rs): a Python interpreter with the third-party peer programs
+//! (tests/peers/requirements.txt) installed, a way to run the peer scripts, scratch
+//! directories, and the one way to start the heapflow binary ([`heapflow_command`]
+//! and the runners built on it; DDS tests start it from a namespace script, as
+//! `$HEAPFLOW`, see [`netns`]).
 //!
 //! Peers are never skipped: a test that needs one and cannot get it fails and says
 //! what to install, because a peer check that silently does not run proves nothing.
@@ -264,9 +267,14 @@ pub fn bag_readers_agree(bag: &Path, json: &Path) -> (serde_json::Value, String)
     (v, printed)
 }
 
+/// Profiles at 50 Hz (the scene default): stamps 0.02 s apart, exactly, in integer
+/// nanoseconds.
+pub const PROFILE_NS: u64 = 20_000_000;
+/// The default scene's (launch_configs/default.yaml) ramp [ms].
+pub const RAMP_MS: u64 = 250;
+
 /// A small 2D pile (R = 8 mm, about 180 disks, 0.05 s ramp) for command tests that
 /// settle and vibrate a real pile in seconds.
-#[allow(dead_code)]
 pub const SMALL_PILE_SCENE: &str = "heapflow_sim:
   ros__parameters:
     dimension: 2
@@ -281,19 +289,118 @@ pub const SMALL_PILE_SCENE: &str = "heapflow_sim:
     profiler: {pixels: 800, pitch_um: 50.0, rate_hz: 50.0, noise_um: 0.0}
 ";
 
-/// Runs `heapflow SUBCOMMAND ARGS...`: (success, stdout, stderr).
-#[allow(dead_code)]
-pub fn heapflow(subcommand: &str, args: &[&str]) -> (bool, String, String) {
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_heapflow"))
-        .arg(subcommand)
-        .args(args)
+/// The heapflow binary of this test build (`CARGO_BIN_EXE_heapflow`).
+pub fn heapflow_exe() -> &'static Path {
+    Path::new(env!("CARGO_BIN_EXE_heapflow"))
+}
+
+/// `heapflow ARGS...`, not yet started: the one way these tests start the binary
+/// (add a working directory or environment, then [`run`] it). Errors are reported as a
+/// user sees them, without anyhow's backtrace (`RUST_BACKTRACE=0`), whatever the
+/// test's own environment asks for.
+pub fn heapflow_command<S: AsRef<OsStr>>(args: &[S]) -> Command {
+    let mut cmd = Command::new(heapflow_exe());
+    cmd.args(args).env("RUST_BACKTRACE", "0");
+    cmd
+}
+
+/// A finished `heapflow` process, with its command line for assertion messages.
+pub struct Run {
+    pub what: String,
+    pub out: Output,
+}
+
+impl Run {
+    pub fn ok(&self) -> bool {
+        self.out.status.success()
+    }
+    pub fn code(&self) -> Option<i32> {
+        self.out.status.code()
+    }
+    pub fn stdout(&self) -> String {
+        String::from_utf8_lossy(&self.out.stdout).into_owned()
+    }
+    pub fn stderr(&self) -> String {
+        String::from_utf8_lossy(&self.out.stderr).into_owned()
+    }
+    /// Its exit status, stdout and stderr ([`describe`]), for assertions on what it
+    /// printed and for their messages.
+    pub fn text(&self) -> String {
+        describe(&self.out)
+    }
+    /// Panics with the command and its output unless it exited 0.
+    pub fn expect_ok(self) -> Run {
+        assert!(
+            self.ok(),
+            "`{}` failed ({}):\n{}",
+            self.what,
+            self.out.status,
+            self.stderr()
+        );
+        self
+    }
+    /// Panics unless it exited non-zero; returns its stderr.
+    pub fn expect_err(self) -> String {
+        assert!(
+            !self.ok(),
+            "`{}` should have failed but exited 0:\n{}",
+            self.what,
+            self.stderr()
+        );
+        self.stderr()
+    }
+}
+
+/// Runs `cmd` (from [`heapflow_command`]) to its end.
+///
+/// # Panics
+/// When it cannot be started.
+pub fn run(cmd: &mut Command) -> Run {
+    let what = std::iter::once("heapflow".to_string())
+        .chain(cmd.get_args().map(|a| a.to_string_lossy().into_owned()))
+        .collect::<Vec<_>>()
+        .join(" ");
+    let out = cmd
         .output()
-        .unwrap_or_else(|e| panic!("running heapflow {subcommand}: {e}"));
-    (
-        o.status.success(),
-        String::from_utf8_lossy(&o.stdout).into_owned(),
-        String::from_utf8_lossy(&o.stderr).into_owned(),
+        .unwrap_or_else(|e| panic!("cannot run `{what}`: {e}"));
+    Run { what, out }
+}
+
+/// Runs `heapflow ARGS...` in the test's working directory (the repository root).
+pub fn heapflow_run<S: AsRef<OsStr>>(args: &[S]) -> Run {
+    run(&mut heapflow_command(args))
+}
+
+/// Runs `heapflow ARGS...` in `cwd`.
+pub fn heapflow_in<S: AsRef<OsStr>>(cwd: &Path, args: &[S]) -> Run {
+    run(heapflow_command(args).current_dir(cwd))
+}
+
+/// Runs `heapflow SUBCOMMAND ARGS...`: (success, stdout, stderr).
+pub fn heapflow(subcommand: &str, args: &[&str]) -> (bool, String, String) {
+    let r = run(heapflow_command(&[subcommand]).args(args));
+    (r.ok(), r.stdout(), r.stderr())
+}
+
+/// A process's exit status, stdout and stderr as text, for assertion messages.
+pub fn describe(out: &Output) -> String {
+    format!(
+        "status: {}\n--- stdout ---\n{}\n--- stderr ---\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
     )
+}
+
+/// `launch_configs/NAME` in the repository.
+pub fn launch_config(name: &str) -> PathBuf {
+    repo_root().join("launch_configs").join(name)
+}
+
+/// A scene file's text: `body` (the parameters, already indented by 4) under the
+/// `heapflow_sim` node's `ros__parameters`.
+pub fn scene_yaml(body: &str) -> String {
+    format!("heapflow_sim:\n  ros__parameters:\n{body}")
 }
 
 /// The bag folder a launch or recorder wrote: `dir` itself (rosbag2's layout,

@@ -183,7 +183,7 @@ pub fn netns_script_with_env(script: &str, timeout: Duration, env: &[(&str, &str
         .arg(format!("{PRELUDE}\n{script}"))
         .current_dir(super::repo_root())
         .env("PEER_PY", &python)
-        .env("HEAPFLOW", env!("CARGO_BIN_EXE_heapflow"))
+        .env("HEAPFLOW", super::heapflow_exe())
         .env("REPO", super::repo_root())
         .env("PYTHONUNBUFFERED", "1")
         .stdin(Stdio::null())
@@ -239,14 +239,4 @@ pub fn netns_script_with_env(script: &str, timeout: Duration, env: &[(&str, &str
         stdout,
         stderr,
     }
-}
-
-/// Output of a namespace script as text, for assertion messages.
-pub fn describe(out: &Output) -> String {
-    format!(
-        "status: {}\n--- stdout ---\n{}\n--- stderr ---\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    )
 }

@@ -2,7 +2,8 @@
 //! head-on collision (Eq. 11-12), Coulomb's limit in an oblique collision, energy
 //! conservation without dissipation, static friction on an incline.
 
-use heapflow::dem::contact::{ContactLaw, collision_time, eta_for_restitution};
+use crate::law;
+use heapflow::dem::contact::{ContactLaw, collision_time};
 use heapflow::dem::dim::{Dim, Dim2, Dim3, Quantity};
 use heapflow::dem::{GrainInit, Grains, Kind, World};
 
@@ -14,16 +15,6 @@ fn grain<D: Dim>(id: u32, pos: D::V, vel: D::V, d: f64, kind: Kind) -> GrainInit
         omega: D::W::zero(),
         diameter: d,
         kind,
-    }
-}
-
-fn law(e: f64, mu: f64) -> ContactLaw {
-    let kn = 1e4;
-    ContactLaw {
-        kn,
-        kt: 2.0 / 7.0 * kn,
-        eta_n: eta_for_restitution(kn, e),
-        mu,
     }
 }
 
@@ -261,9 +252,9 @@ fn collision_scene_bag_shows_the_restitution() {
     use heapflow::io::msgs::PointCloud2;
     use heapflow::run::{RunOptions, run_to_bag};
     use heapflow::scene::Scene;
-    let scene = Scene::from_file("launch_configs/collision.yaml".as_ref()).unwrap();
-    let dir = std::env::temp_dir().join(format!("heapflow-collision-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let scene = Scene::from_file(&crate::common::launch_config("collision.yaml")).unwrap();
+    let work = crate::common::ScratchDir::new("collision_bag");
+    let dir = work.path().join("bag");
     let opts = RunOptions {
         quiet: true,
         ..Default::default()
@@ -273,7 +264,6 @@ fn collision_scene_bag_shows_the_restitution() {
         .unwrap()
         .read::<PointCloud2>("/grains")
         .unwrap();
-    std::fs::remove_dir_all(&dir).unwrap();
     let vx = |c: &PointCloud2, k: usize| {
         let o = k * c.point_step as usize + 12;
         f32::from_le_bytes(c.data[o..o + 4].try_into().unwrap()) as f64

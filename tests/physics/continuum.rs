@@ -5,7 +5,7 @@
 //! 2 %. About 20 s in release on 2 cores.
 
 use crate::common;
-use crate::common::ScratchDir;
+use crate::common::{ScratchDir, launch_config, scene_yaml};
 use heapflow::io::bag::BagReader;
 use heapflow::io::msgs::{Clock, ProfileScan, VibrationState};
 use heapflow::scene::ndt_defaults::{MEASURED_FITS, PAPER_C, PAPER_MU};
@@ -13,12 +13,6 @@ use heapflow::scene::{ParamValue, Scene};
 use heapflow::studies::analyze::{AnalyzeOptions, analyze};
 use heapflow::tier::ndt::ContinuumSim;
 use heapflow::tier::ndt::solver::RELAX_MARGIN;
-use std::path::{Path, PathBuf};
-use std::process::Command;
-
-fn launch_config(name: &str) -> PathBuf {
-    common::repo_root().join("launch_configs").join(name)
-}
 
 fn ndt_2d() -> Scene {
     Scene::from_file(&launch_config("ndt_2d.yaml")).unwrap()
@@ -32,11 +26,7 @@ fn ndt_3d() -> Scene {
 }
 
 fn scene_from(body: &str) -> Result<Scene, String> {
-    Scene::from_yaml_str(
-        &format!("heapflow_sim:\n  ros__parameters:\n{body}"),
-        "test.yaml",
-    )
-    .map_err(|e| e.to_string())
+    Scene::from_yaml_str(&scene_yaml(body), "test.yaml").map_err(|e| e.to_string())
 }
 
 /// Runs the tier to its end in process; returns the number of each output.
@@ -144,20 +134,6 @@ fn analysing_its_own_bag_gives_back_c_and_mu() {
     }
 }
 
-fn heapflow(cwd: &Path, args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_heapflow"))
-        .args(args)
-        .current_dir(cwd)
-        .env("RUST_BACKTRACE", "0")
-        .output()
-        .unwrap();
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
 /// Check 4: `heapflow sim` on ndt_2d.yaml: /profile, /vibration and /clock on the DEM's
 /// clock, decoded by both third-party readers and by heapflow's; then `heapflow bench`.
 #[test]
@@ -166,7 +142,7 @@ fn sim_writes_a_bag_the_readers_decode_and_bench_times_it() {
     let bag = work.path().join("ndt_bag");
     let scene = launch_config("ndt_2d.yaml");
     let scene = scene.to_str().unwrap();
-    let (ok, _, err) = heapflow(
+    let err = common::heapflow_in(
         work.path(),
         &[
             "sim",
@@ -177,8 +153,9 @@ fn sim_writes_a_bag_the_readers_decode_and_bench_times_it() {
             bag.to_str().unwrap(),
             "--quiet",
         ],
-    );
-    assert!(ok, "{err}");
+    )
+    .expect_ok()
+    .stderr();
     assert!(err.contains("c = 0.048, mu = 0.318"), "{err}");
     assert!(err.contains("relaxed to slope"), "{err}");
 
@@ -223,16 +200,19 @@ fn sim_writes_a_bag_the_readers_decode_and_bench_times_it() {
         );
     }
 
-    let (ok, out, err) = heapflow(work.path(), &["bench", scene, "--steps", "2000", "--json"]);
-    assert!(ok, "{err}");
+    let out = common::heapflow_in(work.path(), &["bench", scene, "--steps", "2000", "--json"])
+        .expect_ok()
+        .stdout();
     let b: serde_json::Value = serde_json::from_str(&out).unwrap();
     let w = b["wall_s_per_sim_s"].as_f64().unwrap();
     eprintln!("bench: {out}");
     assert_eq!(b["model"], "ndt");
     // A figure to print, not to time: speed is for benches.
     assert!(b["steps"].as_u64().unwrap() >= 2000 && w > 0.0, "{out}");
-    let (ok, _, err) = heapflow(work.path(), &["bench", scene, "--steps", "500"]);
-    assert!(ok && err.is_empty(), "{err}");
+    let err = common::heapflow_in(work.path(), &["bench", scene, "--steps", "500"])
+        .expect_ok()
+        .stderr();
+    assert!(err.is_empty(), "{err}");
 }
 
 /// Check 5: what the tier cannot do is refused by key.

@@ -1036,16 +1036,16 @@ fn heapflow_sim_prints_the_gas_warning_on_stderr() {
     let s = small_scene(&[("vibration.amplitude_mm", &a), ("duration_s", "0.02")]);
     let scene = work.path().join("gas.yaml");
     std::fs::write(&scene, s.to_yaml()).unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_heapflow"))
-        .arg("sim")
-        .arg(&scene)
-        .arg("--quiet")
-        .arg("--out")
-        .arg(work.path().join("bag"))
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{err}");
+    let bag = work.path().join("bag");
+    let run = common::heapflow_run(&[
+        "sim".as_ref(),
+        scene.as_os_str(),
+        "--quiet".as_ref(),
+        "--out".as_ref(),
+        bag.as_os_str(),
+    ]);
+    let err = run.stderr();
+    assert!(run.ok(), "{err}");
     assert!(
         err.contains("warning: Γ = A(2πf)²/g = 20.000") && err.contains("granular gas"),
         "{err}"

@@ -9,9 +9,23 @@
 #[path = "../common/mod.rs"]
 mod common;
 
+use heapflow::dem::contact::{ContactLaw, eta_for_restitution};
+
 mod analytic;
 mod continuum;
 mod extremes;
 mod pile;
 mod regressions;
 mod velocity_profile;
+
+/// The contact law of the DEM-core tests (analytic, regressions), in the simulation's
+/// units: k_n = 1e4 m g/d, k_t = 2/7 k_n, restitution `e`, friction `mu`.
+fn law(e: f64, mu: f64) -> ContactLaw {
+    let kn = 1e4;
+    ContactLaw {
+        kn,
+        kt: 2.0 / 7.0 * kn,
+        eta_n: eta_for_restitution(kn, e),
+        mu,
+    }
+}

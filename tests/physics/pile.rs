@@ -10,7 +10,7 @@ use heapflow::tier::dem::Simulation;
 
 #[test]
 fn settled_paper_2d_pile_has_the_angle_of_repose() {
-    let scene = Scene::from_file("launch_configs/paper_2d.yaml".as_ref()).unwrap();
+    let scene = Scene::from_file(&crate::common::launch_config("paper_2d.yaml")).unwrap();
     let sim = Simulation::<Dim2>::prepare(&scene, Start::Build, &mut Quiet).unwrap();
     let n = sim.world.grains.n_free();
     // LAMMPS keeps ~3,600 disks on the base from the same fill (peers/lammps/README).

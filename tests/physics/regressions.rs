@@ -1,19 +1,11 @@
 //! Regression tests, each named after what broke or what must never break.
 
+use crate::law;
 use heapflow::dem::base::base_grains;
-use heapflow::dem::contact::{ContactLaw, collision_time, eta_for_restitution};
+use heapflow::dem::contact::{ContactLaw, collision_time};
 use heapflow::dem::dim::{Dim, Dim2, Dim3, Quantity};
 use heapflow::dem::pile::{FillSpec, random_fill};
 use heapflow::dem::{GrainInit, Grains, Kind, World};
-
-fn law() -> ContactLaw {
-    ContactLaw {
-        kn: 1e4,
-        kt: 2.0 / 7.0 * 1e4,
-        eta_n: eta_for_restitution(1e4, 0.8),
-        mu: 0.8,
-    }
-}
 
 /// A small random pile collapsing on a base of half-width `r`, grains falling off.
 fn collapsing_pile<D: Dim>(r: f64, skin: f64, seed: u64) -> World<D> {
@@ -27,7 +19,7 @@ fn collapsing_pile<D: Dim>(r: f64, skin: f64, seed: u64) -> World<D> {
     };
     let first = init.len() as u32;
     init.extend(random_fill::<D>(&spec, first).unwrap());
-    let l = law();
+    let l = law(0.8, 0.8);
     let dt = 0.05 * collision_time(l.kn, l.eta_n, 0.25).unwrap();
     let mut w = World::new(Grains::new(&init), l, dt, skin);
     w.edge = Some(r);
@@ -109,7 +101,7 @@ fn grain_falling_below_the_3d_base_is_removed() {
         diameter: 1.0,
         kind: Kind::Free,
     });
-    let mut w = World::new(Grains::new(&init), law(), 1e-3, 0.3);
+    let mut w = World::new(Grains::new(&init), law(0.8, 0.8), 1e-3, 0.3);
     w.edge = Some(5.0);
     w.step().unwrap();
     assert_eq!(w.grains.n_free(), 0);
@@ -240,7 +232,7 @@ fn near_list_sees_the_base_rise_to_a_grain_at_rest() {
             diameter: 1.0,
             kind: Kind::Free,
         });
-        let mut w = World::new(Grains::new(&init), law(), 1e-3, 0.3);
+        let mut w = World::new(Grains::new(&init), law(0.8, 0.8), 1e-3, 0.3);
         w.gravity = Dim3::vec(0.0, 0.0, 0.0);
         w.start_drive(0.05, 10.0, 0.0);
         w.near.skin = near_skin;

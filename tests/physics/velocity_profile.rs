@@ -14,7 +14,6 @@ use heapflow::io::msgs::{ProfileScan, VelocityProfile};
 use heapflow::scene::Scene;
 use heapflow::tier::core::{Output, Quiet, Start, Tier};
 use heapflow::tier::dem::Simulation;
-use std::process::Command;
 
 /// Runs `sim` to its end, handing every output to `each` in order.
 fn run_to_end(sim: &mut Simulation<Dim2>, mut each: impl FnMut(&mut Simulation<Dim2>, Output)) {
@@ -152,19 +151,13 @@ fn velocity_profiles_asked_for_mid_run_average_whole_intervals() {
 fn default_scene_bag_carries_velocity_profiles_that_flow_outward() {
     let work = ScratchDir::new("vp_default");
     let bag = work.path().join("vp_bag");
-    let scene_path = common::repo_root().join("launch_configs/default.yaml");
-    let out = Command::new(env!("CARGO_BIN_EXE_heapflow"))
-        .arg("sim")
-        .arg(&scene_path)
-        .args(["--duration", "0.3", "--quiet", "--out"])
-        .arg(&bag)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let scene_path = common::launch_config("default.yaml");
+    common::run(
+        common::heapflow_command(&["sim".as_ref(), scene_path.as_os_str()])
+            .args(["--duration", "0.3", "--quiet", "--out"])
+            .arg(&bag),
+    )
+    .expect_ok();
     let (ok, printed, v) = common::bag_readers(&bag, &work.path().join("readers.json"));
     assert!(
         ok && v["ok"] == true,
@@ -304,7 +297,7 @@ fn eq19_over_run(scene: &Scene, start: Start) -> heapflow::analysis::shear_band:
 /// 3.51, a lost sign or unit would give a < 0 or far off).
 #[test]
 fn small_paper_2d_pile_gives_a_shear_band_slope() {
-    let text = std::fs::read_to_string("launch_configs/paper_2d.yaml").unwrap();
+    let text = std::fs::read_to_string(common::launch_config("paper_2d.yaml")).unwrap();
     assert!(text.contains("radius_mm: 40.0}") && text.contains("duration_s: 5.0 "));
     let text = text
         .replace("radius_mm: 40.0}", "radius_mm: 20.0}")
@@ -329,7 +322,7 @@ fn small_paper_2d_pile_gives_a_shear_band_slope() {
 #[test]
 #[ignore]
 fn paper_2d_pile_gives_the_shear_band_scaling() {
-    let scene = Scene::from_file("launch_configs/paper_2d.yaml".as_ref()).unwrap();
+    let scene = Scene::from_file(&common::launch_config("paper_2d.yaml")).unwrap();
     let pile = std::env::var_os("HEAPFLOW_PAPER_2D_PILE");
     let start = Start::from_pile(pile.as_deref().map(std::path::Path::new));
     let f = eq19_over_run(&scene, start);

@@ -3,7 +3,8 @@
 //! itself again inside a loopback-only network namespace (tests/common/netns.rs): the
 //! outer run only starts the inner one and reports its result.
 
-use crate::common::netns::{describe, netns_script_with_env};
+use crate::common::describe;
+use crate::common::netns::netns_script_with_env;
 use heapflow::io::msgs::ProfileScan;
 use heapflow::ros::{publisher, spawn_spinner, subscription};
 use ros2_client::{Context, ContextOptions, Node, NodeName, NodeOptions};

@@ -4,8 +4,8 @@
 //! that a third-party reader opens. Every launch runs in a loopback-only namespace.
 
 use crate::common;
-use crate::common::ScratchDir;
-use crate::common::netns::{describe, netns_script_with_env};
+use crate::common::netns::netns_script_with_env;
+use crate::common::{ScratchDir, describe};
 use heapflow::io::bag::BagReader;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -43,10 +43,7 @@ fn a_launch_bag_holds_the_messages_of_heapflow_sim_byte_for_byte() {
     let (ok, _, err) = common::heapflow(
         "sim",
         &[
-            common::repo_root()
-                .join("launch_configs/default.yaml")
-                .to_str()
-                .unwrap(),
+            common::launch_config("default.yaml").to_str().unwrap(),
             "--duration",
             "0.3",
             "--quiet",

@@ -10,17 +10,13 @@
 //! `cargo test --release` on 2 cores.
 
 use crate::common;
-use crate::common::ScratchDir;
-use crate::common::netns::{describe, netns_script, netns_script_with_env};
+use crate::common::netns::{netns_script, netns_script_with_env};
+use crate::common::{PROFILE_NS, RAMP_MS, ScratchDir, describe};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 use std::time::Duration;
 
-/// Profiles at 50 Hz: stamps 0.02 s apart, exactly, in integer nanoseconds.
-const PROFILE_NS: u64 = 20_000_000;
-/// The default scene's ramp [ms].
-const RAMP_MS: u64 = 250;
 /// The hard limit of one namespace script; only reached when something hangs.
 const SCRIPT_LIMIT: Duration = Duration::from_secs(240);
 
@@ -132,7 +128,7 @@ fn node_names(summary: &Value) -> Vec<String> {
 
 /// The default scene with `from` replaced by `to` (which must occur), written to `dir`.
 fn variant_of_default(dir: &Path, name: &str, from: &str, to: &str) -> PathBuf {
-    let text = std::fs::read_to_string(common::repo_root().join("launch_configs/default.yaml"))
+    let text = std::fs::read_to_string(common::launch_config("default.yaml"))
         .expect("read launch_configs/default.yaml");
     assert!(text.contains(from), "default.yaml has no `{from}`");
     let path = dir.join(name);
