@@ -78,7 +78,21 @@ fn code(text: &str) -> String {
 
 /// Expands a use tree (`a::{b, c::{d, e}}`) into its paths.
 fn expand(tree: &str) -> Vec<Vec<String>> {
-    let tree: String = tree.chars().filter(|c| !c.is_whitespace()).collect();
+    // Drop the aliases (`x as y`) while the words are still apart, then the spaces.
+    let words: Vec<&str> = tree.split_whitespace().collect();
+    let mut tree = String::new();
+    let mut i = 0;
+    while i < words.len() {
+        if words[i] == "as" && i + 1 < words.len() {
+            // Keep what follows the alias's name: `,` or `}`.
+            let rest = words[i + 1].trim_start_matches(|c: char| c.is_alphanumeric() || c == '_');
+            tree.push_str(rest);
+            i += 2;
+        } else {
+            tree.push_str(words[i]);
+            i += 1;
+        }
+    }
     fn go(prefix: &[String], s: &str, out: &mut Vec<Vec<String>>) {
         if let Some(open) = s.find('{') {
             let head: Vec<String> = s[..open]
@@ -103,7 +117,6 @@ fn expand(tree: &str) -> Vec<Vec<String>> {
             }
             go(&p, &inner[start..], out);
         } else if !s.is_empty() {
-            let s = s.split(" as ").next().unwrap().split("as").next().unwrap();
             let mut p = prefix.to_vec();
             p.extend(
                 s.split("::")
@@ -399,7 +412,8 @@ fn a_circle_is_found() {
     // And the path resolver follows a re-export and `super::`.
     let p = paths_in(
         &["crate".into(), "dem".into(), "step".into(), "force".into()],
-        "use super::super::world::World;\nuse crate::dem::{Dim, grains::Grains};\n",
+        "use super::super::world::World;\nuse crate::dem::{Dim, grains::Grains};\n\
+         use crate::dem::base::{Drive as D, Aside};\n",
     );
     assert_eq!(
         p,
@@ -407,6 +421,8 @@ fn a_circle_is_found() {
             vec!["crate", "dem", "world", "World"],
             vec!["crate", "dem", "Dim"],
             vec!["crate", "dem", "grains", "Grains"],
+            vec!["crate", "dem", "base", "Drive"],
+            vec!["crate", "dem", "base", "Aside"],
         ]
         .into_iter()
         .map(|v| v.into_iter().map(String::from).collect::<Vec<_>>())
