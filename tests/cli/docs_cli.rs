@@ -19,10 +19,6 @@ const END: &str = "<!-- END GENERATED -->";
 const REGENERATE: &str = "regenerate it with `HEAPFLOW_UPDATE_DOCS=1 cargo test --release --test cli -- docs_cli::` \
      and commit docs/cli.md";
 
-/// Files linked before they are written (by another branch). A link to one of these is
-/// accepted while the file is absent; drop the entry once it exists.
-const PENDING: &[&str] = &[];
-
 fn repo_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
@@ -213,13 +209,6 @@ fn every_relative_link_in_the_docs_resolves() {
             if target.exists() {
                 continue;
             }
-            let from_root = target
-                .strip_prefix(&root)
-                .map(Path::to_path_buf)
-                .unwrap_or_else(|_| target.clone());
-            if PENDING.iter().any(|p| from_root == Path::new(p)) {
-                continue;
-            }
             broken.push(format!(
                 "{}: ({link})",
                 file.strip_prefix(&root).unwrap().display()
@@ -247,11 +236,6 @@ fn the_readme_maps_every_file_in_docs() {
         let rel = file.strip_prefix(&root).unwrap().display().to_string();
         if rel.starts_with("docs/") && !linked.contains(&rel) {
             missing.push(rel);
-        }
-    }
-    for p in PENDING {
-        if !linked.contains(*p) {
-            missing.push((*p).to_owned());
         }
     }
     assert!(
