@@ -1,10 +1,11 @@
 //! Studies: commands that run scenes and report on them. `heapflow analyze`
 //! ([`analyze`]), `bench` ([`bench`]), `tradeoff` ([`tradeoff`]) and `compare-tiers`
-//! ([`compare_tiers`]), with their shared measurements ([`common`]), the one output
+//! ([`compare_tiers`]), `campaign` ([`campaign`]), with their shared measurements ([`common`]), the one output
 //! writer ([`report`]) and the figures ([`plots`]).
 
 pub mod analyze;
 pub mod bench;
+pub mod campaign;
 pub mod common;
 pub mod compare_tiers;
 pub mod plots;

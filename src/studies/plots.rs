@@ -2,7 +2,9 @@
 //! slope with the NDT fit (Fig. 3a, 3c, 4a, 4f), height profiles h(r) at several times
 //! (Fig. 1c), collapsed internal velocity profiles (Fig. 4e) and the scaled shear-band
 //! thickness h_s/h against the slope (Fig. 4h); and, for `heapflow tradeoff`, error
-//! against cost on log-log axes with the Pareto front.
+//! against cost on log-log axes with the Pareto front; and, for `heapflow campaign`, a
+//! fitted quantity against a swept condition (per-run points, condition means with
+//! standard errors, the paper's value and its error as a band).
 //!
 //! The functions take plain numbers (SI units where they have units; the figures
 //! show mm and mm/s), not the estimators' types, so any analysis can call them. Each
@@ -182,6 +184,40 @@ pub fn error_vs_cost(
     )
 }
 
+/// The paper's value of a quantity, drawn as a line with a band of its error.
+#[derive(Clone, Debug)]
+pub struct Reference {
+    /// The value [the quantity's unit].
+    pub value: f64,
+    /// Its one-sigma error, when the paper gives one.
+    pub err: Option<f64>,
+    /// Legend text, e.g. "paper: 0.068 ± 0.014".
+    pub label: String,
+}
+
+/// A quantity against a swept condition (`heapflow campaign`).
+pub struct SweepFigure<'a> {
+    /// Title.
+    pub title: &'a str,
+    /// x-axis label, with its unit.
+    pub x_desc: &'a str,
+    /// y-axis label, with its unit.
+    pub y_desc: &'a str,
+    /// One point per run (x, value).
+    pub runs: &'a [(f64, f64)],
+    /// Per condition: (x, mean, standard error of the mean; NaN when n < 2).
+    pub means: &'a [(f64, f64, f64)],
+    /// The paper's value, when it has one.
+    pub reference: Option<Reference>,
+}
+
+/// A fitted quantity against a swept condition: grey rings per run, black means with
+/// standard-error bars, and the paper's value as a dashed red line in a shaded band
+/// of its error.
+pub fn sweep(stem: &Path, fig: &SweepFigure<'_>) -> Result<PlotFiles> {
+    save(stem, &Figure::Sweep(fig))
+}
+
 enum Figure<'a> {
     VelocitySlope(VelocitySlopeFigure<'a>),
     Heights {
@@ -202,6 +238,7 @@ enum Figure<'a> {
         curves: &'a [PointSet],
         front: &'a [(f64, f64)],
     },
+    Sweep(&'a SweepFigure<'a>),
 }
 
 /// `<stem>.<ext>`, keeping any dots already in the stem's name.
@@ -638,6 +675,7 @@ impl Figure<'_> {
                 curves,
                 front,
             } => draw_error_cost(root, title, curves, front),
+            Figure::Sweep(f) => draw_sweep(root, f),
         }
     }
 }
@@ -1020,6 +1058,92 @@ where
     if !sets.is_empty() || fit.is_some() {
         legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
     }
+    if !has_data {
+        no_data_note(root, chart.plotting_area().get_pixel_range())?;
+    }
+    Ok(())
+}
+
+fn draw_sweep<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, f: &SweepFigure<'_>) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let has_data = finite(f.runs).next().is_some();
+    let xs = || {
+        finite(f.runs)
+            .map(|p| p.0)
+            .chain(f.means.iter().map(|m| m.0))
+    };
+    let x = axis_range(xs(), false, 0.08);
+    let band = f.reference.as_ref().map(|r| {
+        let e = r.err.unwrap_or(0.0);
+        (r.value - e, r.value + e)
+    });
+    let y = axis_range(
+        finite(f.runs)
+            .map(|p| p.1)
+            .chain(f.means.iter().flat_map(|m| {
+                let e = if m.2.is_finite() { m.2 } else { 0.0 };
+                [m.1 - e, m.1 + e]
+            }))
+            .chain(band.into_iter().flat_map(|(lo, hi)| [lo, hi])),
+        true,
+        0.1,
+    );
+    let ax = Axes {
+        title: f.title,
+        x_desc: f.x_desc.into(),
+        y_desc: f.y_desc.into(),
+        x,
+        y,
+    };
+    let mut chart = chart(root, &ax)?;
+    let red = RGBColor(214, 39, 40);
+    if let (Some(r), Some((lo, hi))) = (&f.reference, band) {
+        if hi > lo {
+            chart.draw_series(std::iter::once(Rectangle::new(
+                [(x.0, lo), (x.1, hi)],
+                red.mix(0.12).filled(),
+            )))?;
+        }
+        chart
+            .draw_series(DashedLineSeries::new(
+                [(x.0, r.value), (x.1, r.value)],
+                10,
+                6,
+                red.stroke_width(2),
+            ))?
+            .label(r.label.as_str())
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], red.stroke_width(2)));
+    }
+    let grey = RGBColor(127, 127, 127);
+    chart
+        .draw_series(finite(f.runs).map(|p| Circle::new(p, 4, grey.stroke_width(1))))?
+        .label("runs")
+        .legend(move |(x, y)| Circle::new((x + 8, y), 4, grey.stroke_width(1)));
+    let means: Vec<(f64, f64, f64)> = f
+        .means
+        .iter()
+        .copied()
+        .filter(|m| m.0.is_finite() && m.1.is_finite())
+        .collect();
+    for m in &means {
+        if m.2.is_finite() && m.2 > 0.0 {
+            chart.draw_series(std::iter::once(PathElement::new(
+                [(m.0, m.1 - m.2), (m.0, m.1 + m.2)],
+                BLACK.stroke_width(2),
+            )))?;
+        }
+    }
+    chart
+        .draw_series(
+            means
+                .iter()
+                .map(|m| Circle::new((m.0, m.1), 6, BLACK.filled())),
+        )?
+        .label("mean ± s.e.")
+        .legend(|(x, y)| Circle::new((x + 8, y), 5, BLACK.filled()));
+    legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     if !has_data {
         no_data_note(root, chart.plotting_area().get_pixel_range())?;
     }

@@ -150,6 +150,18 @@ pub enum Command {
     /// velocity, NDT fits, shear band (DEM bags), with the paper's figures. Writes
     /// flow.csv, fit.json and PNG/SVG plots into a new directory.
     Analyze(AnalyzeArgs),
+    /// Run a campaign: a grid of scene conditions x seeds (a campaign file, see
+    /// docs/campaigns.md), each run simulated by a worker process and analysed with the
+    /// paper's protocol, into `runs/<id>/`, then runs.csv, summary.csv, cost.csv and
+    /// figures. Resumable (`--resume`), shardable over machines (`--shard K/N`, then
+    /// `--aggregate`).
+    Campaign(CampaignArgs),
+    /// One run of a campaign, in its worker process (started by `campaign`).
+    #[command(hide = true)]
+    CampaignRun {
+        /// The run's directory, holding run.json.
+        dir: PathBuf,
+    },
     /// Run the simulation node and the recorder on the ROS 2 graph; the bag is written
     /// from what the recorder receives over DDS.
     Launch {
@@ -225,6 +237,50 @@ pub enum Command {
         #[arg(long = "msg-path", value_name = "DIR")]
         msg_path: Vec<PathBuf>,
     },
+}
+
+/// Arguments of `heapflow campaign`.
+#[derive(clap::Args)]
+pub struct CampaignArgs {
+    /// Campaign file (YAML); not with --aggregate.
+    #[arg(required_unless_present = "aggregate")]
+    pub campaign: Option<PathBuf>,
+    /// Output directory: created, or with --resume the one to go on with.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Parallel worker processes (default: one per core).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Threads per worker (default: cores / jobs, at least 1).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Take only every N-th run, starting with the K-th (1-based): N machines or
+    /// scheduler array jobs share one campaign; merge them with --aggregate.
+    #[arg(long, value_name = "K/N")]
+    pub shard: Option<heapflow::studies::campaign::Shard>,
+    /// Go on with the campaign in --out, skipping the runs that are finished.
+    #[arg(long)]
+    pub resume: bool,
+    /// With --resume: run the failed runs again too.
+    #[arg(long, requires = "resume")]
+    pub retry_failed: bool,
+    /// Merge these campaign output directories (the shards of one campaign) into the
+    /// tables and figures in --out, instead of running.
+    #[arg(long, num_args = 1.., value_name = "DIR", conflicts_with_all = ["campaign", "resume", "shard", "jobs"])]
+    pub aggregate: Option<Vec<PathBuf>>,
+    /// A run store shared by several campaigns (default: runs/ inside --out): a run two
+    /// campaigns share (the same resolved scene) is made once.
+    #[arg(long)]
+    pub store: Option<PathBuf>,
+    /// List the runs (id, condition, seed, finished or not) and stop.
+    #[arg(long)]
+    pub dry_run: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Pile cache directory (default: $HEAPFLOW_CACHE_DIR, else ~/.cache/heapflow).
+    #[arg(long)]
+    pub cache_dir: Option<PathBuf>,
 }
 
 /// Arguments of `heapflow analyze`.

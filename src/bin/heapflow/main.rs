@@ -5,7 +5,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use cli::{AnalyzeArgs, Cli, Command, NodeArgs, ParamAction, SimArgs};
+use cli::{AnalyzeArgs, CampaignArgs, Cli, Command, NodeArgs, ParamAction, SimArgs};
 use heapflow::ros::context::RosEnv;
 use heapflow::ros::sim_node::{SimNode, SimNodeOptions};
 use heapflow::run::{RunOptions, run_to_bag};
@@ -373,6 +373,58 @@ fn sim(args: SimArgs) -> Result<()> {
     Ok(())
 }
 
+fn campaign(a: CampaignArgs) -> Result<()> {
+    use heapflow::studies::campaign as c;
+    if let Some(dirs) = &a.aggregate {
+        let files = c::aggregate(dirs, &a.out)?;
+        println!(
+            "merged {} campaign directories into {} ({} files)",
+            dirs.len(),
+            a.out.display(),
+            files.len()
+        );
+        return Ok(());
+    }
+    let path = a.campaign.as_deref().context("a campaign file is needed")?;
+    let campaign = c::Campaign::from_file(path)?;
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let opts = c::CampaignOptions {
+        exe: std::env::current_exe().context("finding the heapflow binary")?,
+        jobs: a.jobs.unwrap_or(cores),
+        threads: a.threads,
+        shard: a.shard,
+        resume: a.resume,
+        retry_failed: a.retry_failed,
+        cache_dir: a
+            .cache_dir
+            .clone()
+            .unwrap_or_else(heapflow::io::pile_cache::default_cache_dir),
+        quiet: a.quiet,
+        store: a.store.clone(),
+    };
+    if a.dry_run {
+        let runs = a.store.clone().unwrap_or_else(|| a.out.join("runs"));
+        print!("{}", c::dry_run(&campaign, &runs, opts.shard)?);
+        return Ok(());
+    }
+    let stop = stop_flag()?;
+    let r = c::run_campaign(&campaign, &a.out, &opts, stop)?;
+    println!(
+        "campaign {}: {} runs in this shard: {} finished before, {} done, {} failed now; \
+         tables in {}",
+        campaign.name,
+        r.runs,
+        r.skipped,
+        r.done,
+        r.failed,
+        a.out.display()
+    );
+    if r.stopped {
+        std::process::exit(130);
+    }
+    Ok(())
+}
+
 fn main() {
     // Errors are for users: the message and its causes, no backtrace.
     if let Err(e) = run(Cli::parse()) {
@@ -488,6 +540,8 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Some(Command::Analyze(a)) => analyze(a),
+        Some(Command::Campaign(a)) => campaign(a),
+        Some(Command::CampaignRun { dir }) => heapflow::studies::campaign::run_worker(&dir),
         Some(Command::Bench {
             scene,
             steps,

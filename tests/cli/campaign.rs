@@ -1,0 +1,347 @@
+//! `heapflow campaign` as a user runs it: a tiny campaign (two conditions, two seeds,
+//! short runs of the default scene) end to end; Ctrl-C and `kill -9` in the middle,
+//! then `--resume`; `--shard 1/2` + `2/2` + `--aggregate` giving the tables of one
+//! unsharded run; and bad campaign files refused with the file and the key named.
+
+use crate::common::{ScratchDir, heapflow_command, heapflow_run, launch_config};
+use std::ffi::OsStr;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Stdio};
+use std::time::{Duration, Instant};
+
+/// Two conditions (e = 0.7, 0.8) x two seeds of the default scene, 1 s of vibration.
+fn tiny_campaign(dir: &Path) -> PathBuf {
+    let p = dir.join("tiny.yaml");
+    std::fs::write(
+        &p,
+        format!(
+            "campaign:\n  scene: {}\n  set: {{duration_s: 1.0}}\n  grid:\n    \
+             contact.restitution: [0.7, 0.8]\n  seeds: 2\n",
+            launch_config("default.yaml").display()
+        ),
+    )
+    .unwrap();
+    p
+}
+
+fn campaign_args<'a>(file: &'a Path, out: &'a Path, cache: &'a Path) -> Vec<&'a std::ffi::OsStr> {
+    vec![
+        "campaign".as_ref(),
+        file.as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+        "--cache-dir".as_ref(),
+        cache.as_os_str(),
+        "--quiet".as_ref(),
+    ]
+}
+
+fn read(p: &Path) -> String {
+    std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+/// runs.csv without the cost columns (times differ from run to run, and which run
+/// settled a pile depends on which ran first).
+fn physics_columns(runs_csv: &str) -> Vec<Vec<String>> {
+    let mut lines = runs_csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let keep: Vec<usize> = (0..header.len())
+        .filter(|&i| {
+            let h = header[i];
+            !(h.ends_with("_cpu_s")
+                || h.ends_with("_wall_s")
+                || h == "threads"
+                || h == "settled_pile")
+        })
+        .collect();
+    let mut rows: Vec<Vec<String>> =
+        std::iter::once(header.iter().map(|s| s.to_string()).collect())
+            .chain(lines.map(|l| l.split(',').map(str::to_string).collect()))
+            .map(|r: Vec<String>| keep.iter().map(|&i| r[i].clone()).collect())
+            .collect();
+    rows[1..].sort();
+    rows
+}
+
+fn finished_runs(store: &Path) -> usize {
+    std::fs::read_dir(store).map_or(0, |d| {
+        d.flatten()
+            .filter(|e| !e.file_name().to_string_lossy().starts_with('.'))
+            .filter(|e| e.path().join("status.json").is_file())
+            .count()
+    })
+}
+
+fn partial_runs(store: &Path) -> usize {
+    std::fs::read_dir(store).map_or(0, |d| {
+        d.flatten()
+            .filter(|e| e.file_name().to_string_lossy().ends_with(".partial"))
+            .count()
+    })
+}
+
+/// Starts the campaign in its own process group (so that `kill -9` reaches its
+/// workers too, as a scheduler's kill does).
+fn spawn_campaign(file: &Path, out: &Path, cache: &Path, extra: &[&str]) -> Child {
+    use std::os::unix::process::CommandExt;
+    let mut args = campaign_args(file, out, cache);
+    args.extend([OsStr::new("--jobs"), OsStr::new("1")]);
+    args.extend(extra.iter().map(OsStr::new));
+    heapflow_command(&args)
+        .process_group(0)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("starting heapflow campaign")
+}
+
+fn wait_for_runs(store: &Path, n: usize, child: &mut Child) {
+    let t0 = Instant::now();
+    while finished_runs(store) < n {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the campaign ended before {n} runs were finished"
+        );
+        assert!(
+            t0.elapsed() < Duration::from_secs(300),
+            "no run finished in 300 s"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn signal_group(child: &Child, sig: nix::sys::signal::Signal) {
+    let pid = nix::unistd::Pid::from_raw(child.id() as i32);
+    nix::sys::signal::killpg(pid, sig).expect("signalling the campaign");
+}
+
+#[test]
+fn a_tiny_campaign_resumes_after_ctrl_c_and_kill_and_shards_aggregate_to_the_same_table() {
+    let dir = ScratchDir::new("campaign-tiny");
+    let file = tiny_campaign(dir.path());
+    let cache = dir.path().join("cache");
+
+    // One unsharded run of the whole campaign: the reference tables.
+    let whole = dir.path().join("whole");
+    let r = heapflow_run(&campaign_args(&file, &whole, &cache));
+    assert!(r.ok(), "{}", r.text());
+    let runs_csv = read(&whole.join("runs.csv"));
+    assert_eq!(runs_csv.lines().count(), 5, "{runs_csv}");
+    assert_eq!(
+        runs_csv.matches(",done,").count(),
+        4,
+        "every run is done:\n{runs_csv}"
+    );
+    let summary = read(&whole.join("summary.csv"));
+    let rows: Vec<&str> = summary.lines().collect();
+    assert_eq!(rows.len(), 3, "{summary}");
+    assert!(
+        rows[1].starts_with("0.7,") && rows[2].starts_with("0.8,"),
+        "{summary}"
+    );
+    for run in std::fs::read_dir(whole.join("runs")).unwrap().flatten() {
+        let p = run.path();
+        if run.file_name().to_string_lossy().starts_with('.') {
+            continue;
+        }
+        for f in [
+            "status.json",
+            "scene.yaml",
+            "bag/metadata.yaml",
+            "analysis/fit.json",
+            "analysis/flow.csv",
+        ] {
+            assert!(p.join(f).is_file(), "{} has no {f}", p.display());
+        }
+    }
+    assert!(whole.join("figures/c_vs_contact_restitution.png").is_file());
+
+    // A second start without --resume is refused; with it, nothing is run again.
+    let again = heapflow_run(&campaign_args(&file, &whole, &cache));
+    assert!(
+        !again.ok() && again.stderr().contains("--resume"),
+        "{}",
+        again.text()
+    );
+    let mut args = campaign_args(&file, &whole, &cache);
+    args.push("--resume".as_ref());
+    let resumed = heapflow_run(&args);
+    assert!(resumed.ok(), "{}", resumed.text());
+    assert!(
+        resumed.stdout().contains("4 finished before, 0 done"),
+        "{}",
+        resumed.text()
+    );
+
+    // Ctrl-C after the first finished run: exit 130, the finished run kept, no
+    // half-made run left, tables of what is finished.
+    let broken = dir.path().join("broken");
+    let store = broken.join("runs");
+    let mut child = spawn_campaign(&file, &broken, &cache, &[]);
+    wait_for_runs(&store, 1, &mut child);
+    signal_group(&child, nix::sys::signal::Signal::SIGINT);
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130), "{status}");
+    let kept = finished_runs(&store);
+    assert!((1..4).contains(&kept), "{kept} runs finished");
+    assert_eq!(partial_runs(&store), 0, "Ctrl-C left a half-made run");
+    assert_eq!(read(&broken.join("runs.csv")).lines().count(), 1 + kept);
+
+    // kill -9 of the campaign and its worker while a run is half made.
+    let mut child = spawn_campaign(&file, &broken, &cache, &["--resume"]);
+    let t0 = Instant::now();
+    while partial_runs(&store) == 0 && t0.elapsed() < Duration::from_secs(60) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    signal_group(&child, nix::sys::signal::Signal::SIGKILL);
+    child.wait().unwrap();
+
+    // --resume finishes the rest; the table is the unsharded one.
+    let mut args = campaign_args(&file, &broken, &cache);
+    args.push("--resume".as_ref());
+    let r = heapflow_run(&args);
+    assert!(r.ok(), "{}", r.text());
+    assert_eq!(partial_runs(&store), 0);
+    assert_eq!(read(&broken.join("summary.csv")), summary);
+    assert_eq!(
+        physics_columns(&read(&broken.join("runs.csv"))),
+        physics_columns(&runs_csv)
+    );
+
+    // Two shards and --aggregate: the same tables as the unsharded run.
+    let mut shards = Vec::new();
+    for k in ["1/2", "2/2"] {
+        let out = dir.path().join(format!("shard{}", &k[..1]));
+        let mut args = campaign_args(&file, &out, &cache);
+        args.extend([OsStr::new("--shard"), OsStr::new(k)]);
+        let r = heapflow_run(&args);
+        assert!(r.ok(), "{}", r.text());
+        assert_eq!(finished_runs(&out.join("runs")), 2, "shard {k}");
+        shards.push(out);
+    }
+    let merged = dir.path().join("merged");
+    let mut args: Vec<&std::ffi::OsStr> = vec!["campaign".as_ref(), "--aggregate".as_ref()];
+    args.extend(shards.iter().map(|s| s.as_os_str()));
+    args.extend(["--out".as_ref(), merged.as_os_str()]);
+    let r = heapflow_run(&args);
+    assert!(r.ok(), "{}", r.text());
+    assert_eq!(read(&merged.join("summary.csv")), summary);
+    assert_eq!(
+        physics_columns(&read(&merged.join("runs.csv"))),
+        physics_columns(&runs_csv)
+    );
+}
+
+#[test]
+fn bad_campaign_files_and_shards_are_refused_naming_the_file_and_key() {
+    let dir = ScratchDir::new("campaign-bad");
+    let scene = launch_config("default.yaml");
+    let cases = [
+        (
+            "unknown top key",
+            format!(
+                "campaign:\n  scene: {}\n  seeds: 2\n  gird: {{}}\n",
+                scene.display()
+            ),
+            "gird",
+        ),
+        (
+            "unknown scene key",
+            format!(
+                "campaign:\n  scene: {}\n  seeds: 2\n  grid:\n    contact.restitutio: [0.7]\n",
+                scene.display()
+            ),
+            "contact.restitutio",
+        ),
+        (
+            "out of range",
+            format!(
+                "campaign:\n  scene: {}\n  seeds: 2\n  grid:\n    contact.restitution: [1.7]\n",
+                scene.display()
+            ),
+            "contact.restitution",
+        ),
+        (
+            "empty list",
+            format!(
+                "campaign:\n  scene: {}\n  seeds: 2\n  grid:\n    contact.restitution: []\n",
+                scene.display()
+            ),
+            "campaign.grid.contact.restitution",
+        ),
+        (
+            "empty grid",
+            format!(
+                "campaign:\n  scene: {}\n  seeds: 2\n  grid: {{}}\n",
+                scene.display()
+            ),
+            "campaign.grid",
+        ),
+        (
+            "ragged zip",
+            format!(
+                "campaign:\n  scene: {}\n  seeds: 1\n  grid:\n    zip:\n      \
+                 vibration.amplitude_mm: [0.02, 0.04]\n      vibration.frequency_hz: [200]\n",
+                scene.display()
+            ),
+            "vibration.frequency_hz",
+        ),
+        (
+            "no seeds",
+            format!("campaign:\n  scene: {}\n  seeds: 0\n", scene.display()),
+            "campaign.seeds",
+        ),
+        (
+            "seed in the grid",
+            format!(
+                "campaign:\n  scene: {}\n  seeds: 1\n  grid:\n    seed: [1, 2]\n",
+                scene.display()
+            ),
+            "campaign.grid.seed",
+        ),
+        (
+            "missing scene",
+            "campaign:\n  scene: no-such-scene.yaml\n  seeds: 1\n".to_string(),
+            "campaign.scene",
+        ),
+    ];
+    for (what, text, key) in cases {
+        let file = dir.path().join("bad.yaml");
+        std::fs::write(&file, &text).unwrap();
+        let out = dir.path().join("out");
+        let r = heapflow_run(&[
+            "campaign".as_ref(),
+            file.as_os_str(),
+            "--out".as_ref(),
+            out.as_os_str(),
+            "--dry-run".as_ref(),
+        ]);
+        assert!(!r.ok(), "{what}: accepted\n{}", r.text());
+        let err = r.stderr();
+        assert!(
+            err.contains("bad.yaml") && err.contains(key),
+            "{what}: the error should name the file and {key}:\n{err}"
+        );
+        assert!(
+            !out.exists(),
+            "{what}: a refused campaign made {}",
+            out.display()
+        );
+    }
+    let file = tiny_campaign(dir.path());
+    for shard in ["0/2", "3/2", "1/0", "a/b"] {
+        let r = heapflow_run(&[
+            "campaign",
+            file.to_str().unwrap(),
+            "--out",
+            dir.path().join("s").to_str().unwrap(),
+            "--shard",
+            shard,
+        ]);
+        assert!(
+            !r.ok() && r.stderr().contains("--shard"),
+            "--shard {shard}: {}",
+            r.text()
+        );
+    }
+}
