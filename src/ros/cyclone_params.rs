@@ -148,6 +148,9 @@ pub fn descriptor(name: &str, v: Option<&ParameterValue>) -> raw::ParameterDescr
     if !p.range.is_unbounded() {
         constraints.push(format!("range {}", p.range));
     }
+    if !p.allowed.is_empty() {
+        constraints.push(format!("one of {}", p.allowed.join(", ")));
+    }
     if !p.live {
         constraints.push("fixed while the simulation runs".to_string());
     }

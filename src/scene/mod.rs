@@ -161,16 +161,29 @@ pub enum Model {
 }
 
 impl Model {
-    /// The accepted `model` values.
+    /// The accepted `model` values, in the order of [`Model::ALL`].
     pub const NAMES: [&'static str; 2] = ["dem", "ndt"];
+    /// Every model.
+    pub const ALL: [Model; 2] = [Model::Dem, Model::Ndt];
 
-    /// The model a `model` value names.
+    /// The model a `model` value names (`dem`, `ndt`).
     pub fn parse(text: &str) -> Option<Model> {
-        match text {
-            "dem" => Some(Model::Dem),
-            "ndt" => Some(Model::Ndt),
-            _ => None,
+        Self::ALL.into_iter().find(|m| m.name() == text)
+    }
+
+    /// The `model` value that names it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Model::Dem => "dem",
+            Model::Ndt => "ndt",
         }
+    }
+}
+
+impl fmt::Display for Model {
+    /// The `model` value: `dem`, `ndt`.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
     }
 }
 
@@ -197,8 +210,8 @@ pub struct Scene {
     pub node_name: String,
     /// 2 (disks, x-z plane) or 3 (spheres).
     pub dimension: u8,
-    /// `dem` or `ndt` (validated); read it through [`Scene::model`].
-    pub model: String,
+    /// Which simulation runs it (`model: dem` or `ndt`).
+    pub model: Model,
     /// `custom`, a preset or a target error ([`fidelity`]); expanded into the keys it
     /// sets when the scene is read.
     pub fidelity: String,
@@ -310,7 +323,7 @@ impl Scene {
         Scene {
             node_name: DEFAULT_NODE_NAME.to_string(),
             dimension: 0,
-            model: String::new(),
+            model: Model::Dem,
             fidelity: String::new(),
             fidelity_note: None,
             seed: 0,
@@ -494,9 +507,9 @@ impl Scene {
         self.pile.fill_radius_mm.unwrap_or(self.base.radius_mm)
     }
 
-    /// The model that runs the scene (`model`; the scene is validated, so it is known).
+    /// The model that runs the scene: the `model` field.
     pub fn model(&self) -> Model {
-        Model::parse(&self.model).unwrap_or(Model::Dem)
+        self.model
     }
 
     /// Whether /velocity_profile can be made at all: the given value, else true for the
@@ -529,18 +542,7 @@ impl Scene {
                 .map_err(|m| SceneError::at(origin, d.name, m))?;
         }
         fidelity::resolve(&self.fidelity).map_err(|m| SceneError::at(origin, "fidelity", m))?;
-        if Model::parse(&self.model).is_none() {
-            return Err(SceneError::at(
-                origin,
-                "model",
-                format!(
-                    "must be one of {}, got {:?}",
-                    Model::NAMES.join(", "),
-                    self.model
-                ),
-            ));
-        }
-        if self.model() == Model::Ndt {
+        if self.model == Model::Ndt {
             self.check_ndt(origin)?;
         }
         let p = &self.profiler;
@@ -781,7 +783,9 @@ pub fn markdown_table() -> String {
     out.push_str("| key | type | unit | default | range | live | description |\n");
     out.push_str("| --- | --- | --- | --- | --- | --- | --- |\n");
     for d in descriptors() {
-        let range = if d.range.is_unbounded() {
+        let range = if !d.allowed.is_empty() {
+            d.allowed.join(", ")
+        } else if d.range.is_unbounded() {
             "–".to_string()
         } else {
             d.range.to_string()
@@ -879,7 +883,12 @@ mod tests {
                     let x = (d.get)(&s).as_f64().unwrap();
                     ParamValue::Double(if x == 0.0 { 1e-3 } else { x * 0.999 })
                 }
-                ParamKind::String => ParamValue::String("x".into()),
+                ParamKind::String => {
+                    // Another allowed value where there is a list, else any text.
+                    let now = (d.get)(&s);
+                    let other = d.allowed.iter().find(|a| now.as_str() != Some(**a));
+                    ParamValue::String(other.map_or("x", |a| *a).into())
+                }
             };
             (d.set)(&mut s, &v);
             let after = s.params();
@@ -903,6 +912,20 @@ mod tests {
                 assert!(c == d.name || derived, "setting {} changed {c}", d.name);
             }
         }
+    }
+
+    #[test]
+    fn model_names_round_trip() {
+        assert_eq!(Model::ALL.map(Model::name), Model::NAMES);
+        for m in Model::ALL {
+            assert_eq!(Model::parse(m.name()), Some(m));
+        }
+        assert_eq!(Model::parse("fem"), None);
+        let e = descriptor("model")
+            .unwrap()
+            .check(&"fem".into())
+            .unwrap_err();
+        assert_eq!(e, "must be one of dem, ndt, got \"fem\"");
     }
 
     #[test]

@@ -11,7 +11,7 @@
 use std::fmt;
 use std::ops::Bound;
 
-use super::Scene;
+use super::{Model, Scene};
 
 /// The ROS 2 parameter types the scene uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -311,6 +311,9 @@ pub struct ParamDescriptor {
     /// `m` the mass of a grain of diameter d, `g` gravity.
     pub unit: &'static str,
     pub range: ParamRange,
+    /// The values a string parameter accepts; empty: any string (or one its own rule
+    /// checks, as `fidelity`'s).
+    pub allowed: &'static [&'static str],
     /// One line, for the docs and the ROS 2 parameter descriptor.
     pub description: &'static str,
     /// May change while the simulation runs; all others are fixed at start.
@@ -329,6 +332,7 @@ impl fmt::Debug for ParamDescriptor {
             .field("default", &self.default)
             .field("unit", &self.unit)
             .field("range", &self.range)
+            .field("allowed", &self.allowed)
             .field("description", &self.description)
             .field("live", &self.live)
             .finish()
@@ -341,10 +345,18 @@ impl ParamDescriptor {
         self.name.rsplit_once('.').map_or("", |(s, _)| s)
     }
 
-    /// Checks a value against type, finiteness and range, converting an integer given
-    /// for a double. The error text names the accepted range and the value.
+    /// Checks a value against type, finiteness, range and the allowed values,
+    /// converting an integer given for a double. The error text names the accepted
+    /// range or values and the value.
     pub fn check(&self, value: &ParamValue) -> Result<ParamValue, String> {
-        check_value(self.kind, self.range, value)
+        let v = check_value(self.kind, self.range, value)?;
+        match v.as_str() {
+            Some(s) if !self.allowed.is_empty() && !self.allowed.contains(&s) => Err(format!(
+                "must be one of {}, got {s:?}",
+                self.allowed.join(", ")
+            )),
+            _ => Ok(v),
+        }
     }
 
     /// The value in `scene` (the effective one for derived defaults).
@@ -434,6 +446,17 @@ impl Slot for String {
     }
 }
 
+impl Slot for Model {
+    fn get(&self) -> ParamValue {
+        ParamValue::String(self.name().to_string())
+    }
+    fn put(&mut self, v: &ParamValue) {
+        if let Some(m) = v.as_str().and_then(Model::parse) {
+            *self = m;
+        }
+    }
+}
+
 macro_rules! int_slot {
     ($($t:ty),*) => {$(
         impl Slot for $t {
@@ -461,6 +484,7 @@ macro_rules! param {
             default: DefaultValue::$kind($default),
             unit: $unit,
             range: $range,
+            allowed: &[],
             description: $desc,
             live: $live,
             get: |$s| Slot::get(&$field),
@@ -488,16 +512,20 @@ static DESCRIPTORS: &[ParamDescriptor] = &[
         "2: disks in the x-z plane; 3: spheres",
         |s| s.dimension
     ),
-    param!(
-        "model",
-        String("dem"),
-        "",
-        ParamRange::ANY,
-        FIXED,
-        "dem: the DEM of grains; ndt: the continuum tier, the pile height evolved by the NDT \
-         law Eq. (1) (docs/continuum.md)",
-        |s| s.model
-    ),
+    ParamDescriptor {
+        name: "model",
+        kind: ParamKind::String,
+        default: DefaultValue::String("dem"),
+        unit: "",
+        range: ParamRange::ANY,
+        allowed: &Model::NAMES,
+        description: "dem: the DEM of grains; ndt: the continuum tier, the pile height evolved \
+                      by the NDT law Eq. (1) (docs/continuum.md)",
+        live: FIXED,
+        get: |s| Slot::get(&s.model),
+        set: |s, v| Slot::put(&mut s.model, v),
+        explicit: |_| true,
+    },
     param!(
         "fidelity",
         String("custom"),
@@ -661,6 +689,7 @@ static DESCRIPTORS: &[ParamDescriptor] = &[
         default: DefaultValue::Derived("0.75 (2D), 0.55 (3D)"),
         unit: "",
         range: ParamRange::open(0.0, 0.9),
+        allowed: &[],
         description: "area (2D) or volume (3D) fraction of the random fill",
         live: FIXED,
         get: |s| ParamValue::Double(s.packing_fraction()),
@@ -673,6 +702,7 @@ static DESCRIPTORS: &[ParamDescriptor] = &[
         default: DefaultValue::Derived("base.radius_mm"),
         unit: "mm",
         range: ParamRange::open_closed(0.0, 1000.0),
+        allowed: &[],
         description: "radius of the fill; at most base.radius_mm when the base is enabled",
         live: FIXED,
         get: |s| ParamValue::Double(s.fill_radius_mm()),
@@ -807,6 +837,7 @@ static DESCRIPTORS: &[ParamDescriptor] = &[
         ),
         unit: "",
         range: ParamRange::ANY,
+        allowed: &[],
         description: "publish /velocity_profile: down-slope grain velocity against depth at r = \
                       (10, 20, 30 mm) x R / 40 mm, averaged over every step between profile \
                       frames (paper Sec. IV B); the DEM only",
@@ -842,6 +873,7 @@ static DESCRIPTORS: &[ParamDescriptor] = &[
         ),
         unit: "",
         range: ParamRange::open_closed(0.0, 10.0),
+        allowed: &[],
         description: "conversion efficiency c of Eq. (1), model: ndt only",
         live: FIXED,
         get: |s| ParamValue::Double(s.ndt_c_mu().c),
@@ -856,6 +888,7 @@ static DESCRIPTORS: &[ParamDescriptor] = &[
         ),
         unit: "",
         range: ParamRange::closed(0.01, 2.0),
+        allowed: &[],
         description: "friction coefficient mu of Eq. (1) (the flux diverges as the slope \
                       approaches it), model: ndt only",
         live: FIXED,

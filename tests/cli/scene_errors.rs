@@ -7,7 +7,8 @@ use std::path::Path;
 
 use crate::common;
 use heapflow::scene::{
-    DOC_BEGIN, DOC_END, ParamValue, Scene, SceneError, descriptor, descriptors, markdown_table,
+    DOC_BEGIN, DOC_END, Model, ParamValue, Scene, SceneError, descriptor, descriptors,
+    markdown_table,
 };
 
 fn parse(body: &str) -> Result<Scene, SceneError> {
@@ -614,6 +615,6 @@ fn fidelity_expands_says_what_it_chose_and_refuses_what_it_cannot_meet() {
     let s = parse("    fidelity: \"8%\"\n").unwrap();
     assert!(s.fidelity_note.unwrap().contains("chose `paper`"));
     let s = parse("    fidelity: \"70%\"\n").unwrap();
-    assert_eq!(s.model, "ndt");
+    assert_eq!(s.model, Model::Ndt);
     assert!(s.fidelity_note.unwrap().contains("chose `fast`"));
 }
