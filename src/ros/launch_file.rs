@@ -12,7 +12,7 @@ use super::recorder::Recorder;
 use super::sim_node::{Published, SimNode, SimNodeOptions};
 use crate::io::bag::BagSummary;
 use crate::scene::Scene;
-use anyhow::{Context as _, Result, bail};
+use anyhow::{Context as _, Result, anyhow, bail};
 use serde_yaml_ng::{Mapping, Value};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -76,18 +76,14 @@ pub const NODES: [&str; 3] = [
     super::recorder::NODE_NAME,
 ];
 
-/// The `ros__parameters` map of node section `node` in a launch file, if there is one.
+/// The `ros__parameters` map of node section `node` in a launch file, if there is one:
+/// [`crate::scene::node_params`], its error shown without the word "scene key" (the
+/// message names the file and the node).
 pub fn node_params<'a>(doc: &'a Value, node: &str, origin: &str) -> Result<Option<&'a Mapping>> {
-    let Some(section) = doc.get(node).or_else(|| doc.get(format!("/{node}"))) else {
-        return Ok(None);
-    };
-    let Some(params) = section.get("ros__parameters") else {
-        bail!("{origin}: section `{node}` has no `ros__parameters`");
-    };
-    params
-        .as_mapping()
-        .map(Some)
-        .with_context(|| format!("{origin}: `{node}.ros__parameters` is not a map"))
+    crate::scene::node_params(doc, node, origin).map_err(|e| match e.key {
+        Some(k) if k != "ros__parameters" => anyhow!("{}: key `{k}`: {}", e.origin, e.message),
+        _ => anyhow!("{}: {}", e.origin, e.message),
+    })
 }
 
 fn string_list(v: &Value, key: &str, origin: &str) -> Result<Vec<String>> {
@@ -521,6 +517,12 @@ mod tests {
     }
 
     #[test]
+    fn an_empty_ros_parameters_map_gives_the_defaults() {
+        let p = plan("heapflow_launch:\n  ros__parameters:\n").unwrap();
+        assert_eq!(p, LaunchPlan::default());
+    }
+
+    #[test]
     fn the_launch_section_names_the_nodes_and_the_recorder_its_topics() {
         let p = plan(
             "heapflow_launch:\n  ros__parameters:\n    nodes: [heapflow_analysis, heapflow_recorder]\n\
@@ -554,7 +556,17 @@ mod tests {
             ),
             (
                 "heapflow_launch: {nodes: [heapflow_sim]}\n",
-                "has no `ros__parameters`",
+                "t.yaml: node section `heapflow_launch` has no `ros__parameters` map",
+            ),
+            // The same reader as scene files: nothing beside `ros__parameters`.
+            (
+                "heapflow_recorder:\n  ros__parameters: {}\n  topics: [/a]\n",
+                "t.yaml: key `heapflow_recorder.topics`: unknown key in node section \
+                 `heapflow_recorder`",
+            ),
+            (
+                "heapflow_launch:\n  ros__parameters: [heapflow_sim]\n",
+                "t.yaml: `heapflow_launch.ros__parameters` must be a map of parameters",
             ),
         ] {
             let e = format!("{:#}", plan(text).unwrap_err());

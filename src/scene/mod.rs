@@ -35,6 +35,7 @@ pub use grains::{GrainField, GrainSpec, grain_fields};
 pub use params::{
     DefaultValue, ParamDescriptor, ParamKind, ParamRange, ParamValue, descriptor, descriptors,
 };
+pub use yaml::node_params;
 
 use params::fmt_num;
 

@@ -5,6 +5,7 @@
 //! `contact.k_n: 1e4` are both accepted; giving one key both ways is an error.
 
 use std::collections::HashSet;
+use std::sync::LazyLock;
 
 use serde_yaml_ng::{Mapping, Value};
 
@@ -15,6 +16,90 @@ use super::{
 };
 
 const ROS_PARAMS: &str = "ros__parameters";
+
+/// Whether top-level key `key` of a parameter file is node `node`'s section: the name,
+/// or the name with a leading `/`, as ROS 2 accepts.
+fn names_node(key: &str, node: &str) -> bool {
+    key.strip_prefix('/').unwrap_or(key) == node
+}
+
+/// The `ros__parameters` map of node `node`'s section in a ROS 2 parameter file read
+/// as YAML (`heapflow_sim:` or `/heapflow_sim:`), `None` when the file has no such
+/// section. The one reader of node sections: scene files and every section of a
+/// launch file go through it. Errors name the file (`origin`) and the node; `key` is
+/// `ros__parameters` or the stray key (`heapflow_sim.dimension`).
+pub fn node_params<'a>(
+    doc: &'a Value,
+    node: &str,
+    origin: &str,
+) -> Result<Option<&'a Mapping>, SceneError> {
+    let Value::Mapping(top) = doc else {
+        return Ok(None);
+    };
+    let section = top
+        .iter()
+        .find(|(k, _)| k.as_str().is_some_and(|k| names_node(k, node)));
+    match section {
+        Some((k, v)) => section_params(k.as_str().unwrap_or(node), v, origin).map(Some),
+        None => Ok(None),
+    }
+}
+
+/// The `ros__parameters` map of the section `section` of node `node` (an empty map for
+/// `ros__parameters:` with nothing under it).
+fn section_params<'a>(
+    node: &str,
+    section: &'a Value,
+    origin: &str,
+) -> Result<&'a Mapping, SceneError> {
+    static EMPTY: LazyLock<Mapping> = LazyLock::new(Mapping::new);
+    let Value::Mapping(m) = section else {
+        return Err(SceneError::at(
+            origin,
+            ROS_PARAMS,
+            format!(
+                "node section `{node}` must be a map with `{ROS_PARAMS}`, got {}",
+                what(section)
+            ),
+        ));
+    };
+    if !m.contains_key(ROS_PARAMS) {
+        let found: Vec<String> = m.keys().map(|k| format!("`{}`", short(k))).collect();
+        let found = if found.is_empty() {
+            String::new()
+        } else {
+            format!("; found {}", found.join(", "))
+        };
+        return Err(SceneError::at(
+            origin,
+            ROS_PARAMS,
+            format!(
+                "node section `{node}` has no `{ROS_PARAMS}` map (the node's parameters go \
+                 under `{node}:` / `{ROS_PARAMS}:`){found}"
+            ),
+        ));
+    }
+    if let Some(key) = m.keys().find(|k| k.as_str() != Some(ROS_PARAMS)) {
+        return Err(SceneError::at(
+            origin,
+            &format!("{node}.{}", short(key)),
+            format!("unknown key in node section `{node}`, which holds only `{ROS_PARAMS}`"),
+        ));
+    }
+    match m.get(ROS_PARAMS) {
+        Some(Value::Mapping(p)) => Ok(p),
+        // `ros__parameters:` with nothing under it: all defaults.
+        Some(Value::Null) => Ok(&EMPTY),
+        other => {
+            let got = other.map_or_else(|| "nothing".to_string(), what);
+            Err(SceneError::at(
+                origin,
+                ROS_PARAMS,
+                format!("`{node}.{ROS_PARAMS}` must be a map of parameters, got {got}"),
+            ))
+        }
+    }
+}
 
 /// Parses `text`; `want` picks a node section by name, `None` takes the only section
 /// or else the `heapflow_sim` one.
@@ -63,13 +148,12 @@ pub(super) fn parse_value(
         };
         sections.push((name.to_string(), v));
     }
-    let matches = |key: &str, node: &str| key.strip_prefix('/').unwrap_or(key) == node;
     let chosen = match want {
-        Some(node) => sections.iter().position(|(k, _)| matches(k, node)),
+        Some(node) => sections.iter().position(|(k, _)| names_node(k, node)),
         None if sections.len() == 1 => Some(0),
         None => sections
             .iter()
-            .position(|(k, _)| matches(k, DEFAULT_NODE_NAME)),
+            .position(|(k, _)| names_node(k, DEFAULT_NODE_NAME)),
     };
     // The other sections are ignored only if they are other nodes' parameters; anything
     // else is most likely a scene key written outside the node section.
@@ -92,61 +176,10 @@ pub(super) fn parse_value(
     };
 
     let (node, section) = &sections[chosen];
-    let params = match section {
-        Value::Mapping(m) if !m.contains_key(ROS_PARAMS) => {
-            let found: Vec<String> = m.keys().map(|k| format!("`{}`", short(k))).collect();
-            let found = if found.is_empty() {
-                String::new()
-            } else {
-                format!("; found {}", found.join(", "))
-            };
-            return Err(SceneError::at(
-                origin,
-                ROS_PARAMS,
-                format!(
-                    "node section `{node}` has no `{ROS_PARAMS}` map (scene keys go under \
-                     `{node}:` / `{ROS_PARAMS}:`){found}"
-                ),
-            ));
-        }
-        Value::Mapping(m) => {
-            for key in m.keys() {
-                if key.as_str() != Some(ROS_PARAMS) {
-                    return Err(SceneError::at(
-                        origin,
-                        &format!("{node}.{}", short(key)),
-                        format!("unknown key; a node section holds only `{ROS_PARAMS}`"),
-                    ));
-                }
-            }
-            match m.get(ROS_PARAMS) {
-                Some(Value::Mapping(p)) => p.clone(),
-                // `ros__parameters:` with nothing under it: all defaults.
-                Some(Value::Null) => Mapping::new(),
-                other => {
-                    let got = other.map_or_else(|| "nothing".to_string(), what);
-                    return Err(SceneError::at(
-                        origin,
-                        ROS_PARAMS,
-                        format!("expected a map of parameters, got {got}"),
-                    ));
-                }
-            }
-        }
-        _ if sections.len() == 1 && is_scene_key(node) => {
-            return Err(SceneError::at(origin, node, not_a_node_section(node)));
-        }
-        other => {
-            return Err(SceneError::at(
-                origin,
-                ROS_PARAMS,
-                format!(
-                    "node section `{node}` must be a map with `{ROS_PARAMS}`, got {}",
-                    what(other)
-                ),
-            ));
-        }
-    };
+    if sections.len() == 1 && !matches!(section, Value::Mapping(_)) && is_scene_key(node) {
+        return Err(SceneError::at(origin, node, not_a_node_section(node)));
+    }
+    let params = section_params(node, section, origin)?;
 
     let mut walk = Walk {
         origin,
@@ -154,7 +187,7 @@ pub(super) fn parse_value(
         seen: HashSet::new(),
     };
     walk.scene.node_name = node.clone();
-    walk.map("", &params)?;
+    walk.map("", params)?;
     let mut scene = walk.scene;
     if scene.grains.is_some() && !walk.seen.contains("base.enabled") {
         // An explicit-grains scene is a validation scene: no base unless asked for.
