@@ -52,7 +52,7 @@ const RIM: f64 = 3.0;
 
 /// The free grains' indices in Morton order of their cells (ties by id), or `None` when
 /// the store is already in that order. With an `edge` [d] (the disk's radius), the
-/// grains within [`RIM`] of it come after all others, in their own Morton order: they
+/// grains within `RIM` of it come after all others, in their own Morton order: they
 /// are the ones that leave, and a removal moves only the store's tail after the first
 /// grain removed (in the 3D bench pile a grain leaves every few steps).
 pub fn spatial_order<D: Dim>(grains: &Grains<D>, edge: Option<f64>) -> Option<Vec<u32>> {

@@ -127,7 +127,7 @@ impl Default for Parallelism {
     }
 }
 
-/// Block costs of the parallel stages (see [`World::costs`]).
+/// Block costs of the parallel stages (see `World::costs`).
 #[derive(Clone, Debug, Default)]
 pub struct StageCosts {
     /// The first half-step.

@@ -7,7 +7,7 @@
 //! for every loop: on the 3D bench pile at two threads, waking and sleeping took about a
 //! tenth of the time (`perf`: `try_to_wake_up`, `futex_wait`). The team's workers wait
 //! for the next loop by spinning, then yielding, and sleep only after a quiet spell
-//! ([`YIELD_FOR`]), as MPI ranks and OpenMP's active wait policy do.
+//! (`YIELD_FOR`), as MPI ranks and OpenMP's active wait policy do.
 //!
 //! A loop is a number of blocks. Each thread of the team owns a run of them, cut by what
 //! the blocks cost the last times ([`Costs`]) or evenly, the same run in every loop of

@@ -5,7 +5,7 @@
 
 pub mod analysis_node;
 pub mod context;
-pub mod cyclone_params;
+pub(crate) mod cyclone_params;
 pub mod foreign;
 pub mod launch_file;
 pub mod param_client;

@@ -22,7 +22,7 @@
 //! dimensionless units (d = m = g = 1) and checks what needs the collision time (the
 //! `dt < t_col/20` rule); this module checks everything else.
 
-pub mod fidelity;
+pub(crate) mod fidelity;
 mod grains;
 pub mod ndt_defaults;
 mod params;
@@ -213,7 +213,7 @@ pub struct Scene {
     pub dimension: u8,
     /// Which simulation runs it (`model: dem` or `ndt`).
     pub model: Model,
-    /// `custom`, a preset or a target error ([`fidelity`]); expanded into the keys it
+    /// `custom`, a preset or a target error (`fidelity.rs`); expanded into the keys it
     /// sets when the scene is read.
     pub fidelity: String,
     /// What `fidelity` chose, with the error to expect (set when it was expanded).

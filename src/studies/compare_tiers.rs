@@ -5,7 +5,7 @@
 //! - the surface h(r): for the DEM the smoothed profile of Eq. (13)
 //!   ([`crate::tier::dem::Simulation::smoothed_profile`], 1 d bins, 5-bin average), for the
 //!   NDT its h(r) sampled at the same bin centres and put through the same 5-bin
-//!   average ([`ndt_smoothed_profile`]); their RMS difference over the bins;
+//!   average ([`crate::studies::common::ndt_smoothed_profile`]); their RMS difference over the bins;
 //! - the fraction of the pile at bag time 0 (the start of the ramp) that has left over
 //!   the rim: a mass fraction for the DEM (grain masses from `world.removed`), a volume
 //!   fraction for the NDT (its exact outflow record); the continuum has no porosity, so

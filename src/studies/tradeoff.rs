@@ -5,7 +5,7 @@
 //! measures the cost (wall seconds per simulated second of the vibration phase, and the
 //! settling's wall time apart) and the observables users care about:
 //!
-//! - the angle of repose of the settled pile ([`repose_angle_deg`]);
+//! - the angle of repose of the settled pile (`repose_angle_deg`);
 //! - the smoothed height profile (Eq. 13) half-way through and at the end of the
 //!   vibration, compared with the reference's by its RMS difference;
 //! - the mass flux off the disk during the vibration (from the removed-grain record);
@@ -220,7 +220,7 @@ pub struct Measured {
     pub us_per_grain_step: f64,
     /// CPU seconds (all threads of the process) per simulated second of the
     /// vibration phase: the cost without the time other processes took from it; NaN
-    /// where the OS does not say ([`process_cpu_s`]).
+    /// where the OS does not say (`process_cpu_s`).
     pub cpu_s_per_sim_s: f64,
     /// [s] wall time of settling the pile, when known.
     pub settle_wall_s: Option<f64>,
@@ -814,7 +814,7 @@ fn fit_c_mu(
 }
 
 /// Runs a `model: ndt` scene through [`crate::tier::ndt::ContinuumSim`] and fills the
-/// row fields as [`measure`] does for the DEM: the repose angle of the relaxed initial
+/// row fields as `measure` does for the DEM: the repose angle of the relaxed initial
 /// profile, the profiles (the NDT's h(r) on the DEM's Eq. (13) bins,
 /// [`crate::studies::common::ndt_smoothed_profile`]) at the first output stamps at or after half
 /// and all of the vibration (as the DEM's), the flux as the volume fraction of the pile at the start

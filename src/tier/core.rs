@@ -1,5 +1,5 @@
 //! The contract between a tier and the adapters that drive it: [`Tier`], the
-//! [`Output`]s it yields on the bag's clock, the output [`Schedule`], where the initial
+//! [`Output`]s it yields on the bag's clock, the output `Schedule`, where the initial
 //! state comes from ([`Start`]), [`Progress`] reports and [`SimError`].
 
 use crate::dem::snapshot;
@@ -97,7 +97,7 @@ impl Schedule {
 pub enum Start<'a> {
     /// Build and settle the scene's pile (or place its explicit grains).
     Build,
-    /// Load a pile saved by [`Simulation::save_pile`].
+    /// Load a pile saved by [`crate::tier::dem::Simulation::save_pile`].
     Load(&'a Path),
 }
 
@@ -121,7 +121,7 @@ pub struct Quiet;
 impl Progress for Quiet {}
 
 /// What the callers (the bag recorder, the ROS node, the bench) drive: the DEM
-/// [`Simulation`] or the continuum tier ([`crate::tier::ndt::ContinuumSim`]).
+/// [`crate::tier::dem::Simulation`] or the continuum tier ([`crate::tier::ndt::ContinuumSim`]).
 pub trait Tier {
     /// Advances to the next output and returns the outputs due then (the first call
     /// returns those at bag time 0); empty once the run is finished.

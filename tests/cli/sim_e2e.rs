@@ -8,7 +8,7 @@
 
 use crate::common;
 use crate::common::{PROFILE_NS, RAMP_MS, ScratchDir, heapflow_in, launch_config, scene_yaml};
-use heapflow::io::bag::BagReader;
+use heapflow::BagReader;
 use heapflow::io::msgs::{Clock, PointCloud2, ProfileScan, VibrationState};
 use serde_json::Value;
 use std::ffi::OsStr;

@@ -248,10 +248,10 @@ fn grain_on_incline_sticks_below_friction_angle_and_slides_above() {
 /// /grains before and after the collision give e = 0.8.
 #[test]
 fn collision_scene_bag_shows_the_restitution() {
-    use heapflow::io::bag::BagReader;
+    use heapflow::BagReader;
+    use heapflow::Scene;
     use heapflow::io::msgs::PointCloud2;
-    use heapflow::run::{RunOptions, run_to_bag};
-    use heapflow::scene::Scene;
+    use heapflow::{RunOptions, run_to_bag};
     let scene = Scene::from_file(&crate::common::launch_config("collision.yaml")).unwrap();
     let work = crate::common::ScratchDir::new("collision_bag");
     let dir = work.path().join("bag");

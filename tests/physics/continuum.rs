@@ -6,7 +6,7 @@
 
 use crate::common;
 use crate::common::{ScratchDir, launch_config, scene_yaml};
-use heapflow::io::bag::BagReader;
+use heapflow::BagReader;
 use heapflow::io::msgs::{Clock, ProfileScan, VibrationState};
 use heapflow::scene::ndt_defaults::{MEASURED_FITS, PAPER_C, PAPER_MU};
 use heapflow::scene::{ParamValue, Scene};

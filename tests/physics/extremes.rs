@@ -26,11 +26,11 @@
 //! --ignored extremes::`.
 
 use crate::common;
+use heapflow::Simulation;
 use heapflow::dem::dim::{Dim, Dim2, Dim3, Quantity};
-use heapflow::run::{RunOptions, run_to_bag};
 use heapflow::scene::{GrainSpec, Scene};
 use heapflow::tier::core::{Output, Quiet, SimError, Start};
-use heapflow::tier::dem::Simulation;
+use heapflow::{RunOptions, run_to_bag};
 use std::f64::consts::PI;
 use std::time::Instant;
 

@@ -2,11 +2,11 @@
 //! from a random fill, must come to the paper's angle of repose (tan theta_c = 0.35 with
 //! mu_m = 0.8, Sec. II B 2; LAMMPS on the same deck gives 0.32-0.34).
 
+use heapflow::Scene;
+use heapflow::Simulation;
 use heapflow::dem::Dim2;
 use heapflow::instruments::laser::fit_slope;
-use heapflow::scene::Scene;
 use heapflow::tier::core::{Quiet, Start};
-use heapflow::tier::dem::Simulation;
 
 #[test]
 fn settled_paper_2d_pile_has_the_angle_of_repose() {

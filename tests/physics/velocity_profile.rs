@@ -6,14 +6,14 @@
 
 use crate::common;
 use crate::common::ScratchDir;
+use heapflow::BagReader;
+use heapflow::Scene;
+use heapflow::Simulation;
 use heapflow::analysis::shear_band::ShearBandAnalysis;
 use heapflow::analysis::{HALF_WINDOW_M, local_fit};
 use heapflow::dem::Dim2;
-use heapflow::io::bag::BagReader;
 use heapflow::io::msgs::{ProfileScan, VelocityProfile};
-use heapflow::scene::Scene;
 use heapflow::tier::core::{Output, Quiet, Start, Tier};
-use heapflow::tier::dem::Simulation;
 
 /// Runs `sim` to its end, handing every output to `each` in order.
 fn run_to_end(sim: &mut Simulation<Dim2>, mut each: impl FnMut(&mut Simulation<Dim2>, Output)) {

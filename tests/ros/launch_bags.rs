@@ -6,7 +6,7 @@
 use crate::common;
 use crate::common::netns::netns_script_with_env;
 use crate::common::{ScratchDir, describe};
-use heapflow::io::bag::BagReader;
+use heapflow::BagReader;
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Duration;

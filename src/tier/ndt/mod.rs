@@ -13,9 +13,9 @@
 //! [`solver::NdtPile::relax`] brings every slope below (1 - ε) mu first (what it pours
 //! over the rim counts as outflow), then the ramp starts at bag time 0.
 //!
-//! c and mu: `ndt.c` / `ndt.mu` when given, else [`MEASURED_FITS`], heapflow's own DEM
+//! c and mu: `ndt.c` / `ndt.mu` when given, else [`crate::scene::ndt_defaults::MEASURED_FITS`], heapflow's own DEM
 //! fits for the same grains, else the paper's 2D values c = 0.068, mu = 0.28
-//! ([`choose_c_mu`]); the run's notes say which and why.
+//! ([`crate::scene::ndt_defaults::choose_c_mu`]); the run's notes say which and why.
 //!
 //! Time stepping is the tier's own (implicit, adaptive, at most `ndt.max_dt_s`, and
 //! ending on every output stamp): the DEM keys `integrator.*`, `contact.*` and the
