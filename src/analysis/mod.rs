@@ -8,6 +8,8 @@
 //! - [`ndt`]: least-squares fits of the NDT model, Eqs. (1) and (16);
 //! - [`stream`]: [`FlowAnalyzer`] (scans in, `FlowEstimate`s out) and [`NdtAccumulator`];
 //! - [`shear_band`]: the shear band of the velocity profiles, Eqs. (18) and (19);
+//! - [`protocol`]: the paper's times t = 0.1·√2ⁿ s and fixed mu (0.28 in 2D, 0.35 in
+//!   3D), which select the data its fits use;
 //! - [`io`]: reading profile scans from bags and CSV files for offline analysis;
 //! - [`synthetic`]: piles that relax exactly by the NDT model and rough surfaces moving
 //!   at a known speed, sampled like the profiler, to validate all of the above.
@@ -17,6 +19,7 @@
 pub mod flux;
 pub mod io;
 pub mod ndt;
+pub mod protocol;
 pub mod shear_band;
 pub mod slope;
 pub mod stream;
@@ -25,6 +28,7 @@ pub mod synthetic;
 
 pub use flux::{FluxForm, FluxStencil, Geometry};
 pub use ndt::{MuMode, NdtFitError, NdtParams, fit_ndt, ndt_velocity};
+pub use protocol::{PAPER_MU_2D, PAPER_MU_3D, TimeSampling, paper_mu};
 pub use slope::{
     DEM_POSITIONS_M, HALF_WINDOW_M, LAB_POSITIONS_M, LocalFit, flow_estimate, linear_fit, local_fit,
 };
