@@ -701,6 +701,40 @@ mod tests {
         assert_eq!(f.n_points, 30);
     }
 
+    /// The paper's "upper halves (z' > h/2)" read as the half nearest the surface,
+    /// z' < h/2 (z' is the depth): on a profile whose decay length is 4 d in the upper
+    /// half and 12 d in the lower (continuous at h/2), the fit gives 4 d, and a fit of
+    /// the lower half would give 12 d.
+    #[test]
+    fn the_half_nearest_the_surface_is_fitted_not_the_deep_half() {
+        let (h, v0) = (24.0, 5e-3);
+        let (upper, lower) = (4.0, 12.0);
+        let mut m = message(&[h], &[v0], &[upper]);
+        let at_half = v0 * (-0.5 * h / upper).exp();
+        let mut deep = Vec::new();
+        for j in 0..m.n_bins as usize {
+            let z = m.depth[j] as f64 / D;
+            if z >= 0.5 * h && m.v_t[j].is_finite() {
+                let v = at_half * (-(z - 0.5 * h) / lower).exp();
+                m.v_t[j] = v as f32;
+                deep.push((z * D, v, m.occupancy[j] as f64));
+            }
+        }
+        let f = fit_profile(&m, 0, D).fit.unwrap();
+        assert!((f.h_s / (upper * D) - 1.0).abs() < 1e-4, "{f:?}");
+        assert_eq!(f.n_points, 24, "0 <= z' < 12 d in 0.5 d bins");
+        // What the other reading would give: the lower half's own decay.
+        let g = fit_exponential(&deep).unwrap();
+        assert!((g.h_s / (lower * D) - 1.0).abs() < 1e-3, "{g:?}");
+        // Through the accumulator as `analyze` uses it: h_s / h = 4 / 24.
+        let mut sb = ShearBandAnalysis::new(D).unwrap();
+        let out = sb.add(&m, &[-0.2]).unwrap();
+        assert!(
+            (out.h_s_over_h[0] as f64 - upper / h).abs() < 1e-4,
+            "{out:?}"
+        );
+    }
+
     #[test]
     fn inconsistent_inputs_are_errors_naming_the_field() {
         let mut sb = ShearBandAnalysis::new(D).unwrap();
