@@ -4,14 +4,20 @@
 //! analysis node ([`crate::analysis::FlowAnalyzer`]), then the NDT fits, the shear-band
 //! fits where the input has DEM velocity profiles, and the paper's figures.
 //!
+//! [`AnalyzeOptions::paper_protocol`] (`--protocol paper`) is the paper's protocol as one
+//! option set: mu held at 0.28 (2D) or 0.35 (3D) while c and c_0 are fitted, only the
+//! estimates at t = 0.1·√2ⁿ s entering the fits ([`crate::analysis::protocol`]), and mu
+//! fitted free on the same selection reported beside it (`mu_free` in fit.json).
+//!
 //! Output goes to a new directory: everything is written into a hidden sibling first
 //! and renamed into place at the end, so a failed analysis leaves nothing half-written.
 
 use crate::analysis::io::Input;
+use crate::analysis::protocol::{TimeSampling, paper_mu, paper_time_tolerance};
 use crate::analysis::shear_band::ShearBandAnalysis;
 use crate::analysis::{
-    DEM_POSITIONS_M, FlowAnalyzer, FlowConfig, Geometry, HALF_WINDOW_M, LAB_POSITIONS_M, MuMode,
-    NdtAccumulator, local_fit,
+    DEM_POSITIONS_M, FlowAnalyzer, FlowConfig, FluxForm, Geometry, HALF_WINDOW_M, LAB_POSITIONS_M,
+    MuMode, NdtAccumulator, NdtFitError, local_fit,
 };
 use crate::io::msgs::{FlowEstimate, NdtFit, ProfileScan};
 use crate::scene::Scene;
@@ -31,14 +37,40 @@ pub const MIN_SCANS: usize = 15;
 /// A fitted parameter: (value, standard error, points).
 pub type FitSummary = (f64, f64, usize);
 
+/// A named set of analysis settings: the settings an [`AnalyzeOptions`] leaves `None`
+/// are taken from it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Protocol {
+    /// The paper's (Sec. III, IV A, IV B): mu held at 0.28 (2D) or 0.35 (3D), by the
+    /// input's dimension (a bag's scene; for a CSV, planar 2D and axisymmetric 3D), and
+    /// only the estimates at the scans nearest t = 0.1·√2ⁿ s in the fits. The rest is
+    /// heapflow's default, which is the paper's where docs/analysis.md does not say
+    /// otherwise ("The paper's protocol").
+    Paper,
+}
+
+impl Protocol {
+    /// The name fit.json and the command line use.
+    pub fn name(self) -> &'static str {
+        match self {
+            Protocol::Paper => "paper",
+        }
+    }
+}
+
 /// Options of `heapflow analyze`.
 #[derive(Clone, Debug, Default)]
 pub struct AnalyzeOptions {
+    /// A protocol supplying the settings left `None` here (default: none, heapflow's
+    /// defaults).
+    pub protocol: Option<Protocol>,
+    /// Which estimates enter the fits (default: every scan's, or the protocol's).
+    pub times: Option<TimeSampling>,
     /// Flux geometry; default: from the bag's scene (2D planar, 3D axisymmetric).
     pub geometry: Option<Geometry>,
     /// [m/s] v_vib; default: the bag's `/vibration`.
     pub v_vib: Option<f64>,
-    /// mu fixed at a value, or fitted with c.
+    /// mu fixed at a value, or fitted with c (default: free, or the protocol's).
     pub mu: Option<MuMode>,
     /// [m] analysis positions; default: the paper's DEM positions (scaled to the disk
     /// for a heapflow bag), or its laboratory positions for a CSV.
@@ -51,6 +83,27 @@ pub struct AnalyzeOptions {
     pub fit_start: Option<f64>,
 }
 
+impl AnalyzeOptions {
+    /// The paper's protocol for a pile of `dimension` (2 or 3): [`Protocol::Paper`]
+    /// with its mu (0.28 in 2D, 0.35 in 3D) and times given explicitly, the rest left to
+    /// the defaults (the paper's DEM positions r = 10, 20, 30 mm, scaled to the disk).
+    /// Set a field after the call to override that setting; fit.json then lists it in
+    /// `protocol_overrides`.
+    ///
+    /// # Panics
+    /// On a `dimension` other than 2 or 3.
+    pub fn paper_protocol(dimension: u8) -> AnalyzeOptions {
+        let mu = paper_mu(dimension)
+            .unwrap_or_else(|| panic!("paper_protocol: dimension {dimension}, not 2 or 3"));
+        AnalyzeOptions {
+            protocol: Some(Protocol::Paper),
+            times: Some(TimeSampling::Paper),
+            mu: Some(MuMode::Fixed(mu)),
+            ..AnalyzeOptions::default()
+        }
+    }
+}
+
 /// What an analysis found.
 #[derive(Debug)]
 pub struct AnalyzeReport {
@@ -60,6 +113,16 @@ pub struct AnalyzeReport {
     pub estimates: usize,
     /// The NDT fits.
     pub fit: NdtFit,
+    /// With mu fixed: the same selection of estimates fitted with mu free (the surface
+    /// fit holding that fit's mu); `None` when mu was free.
+    pub mu_free: Option<NdtFit>,
+    /// Which estimates entered the fits.
+    pub times: TimeSampling,
+    /// The protocol the settings came from, if any.
+    pub protocol: Option<Protocol>,
+    /// Scans whose estimates were offered to the fits (at t >= fit_start, and the
+    /// paper's times with [`TimeSampling::Paper`]).
+    pub fit_scans: usize,
     /// Eq. (19): (a, standard error, profiles), when the input had velocity profiles.
     pub a: Option<FitSummary>,
     /// Eq. (16) fitted to the velocity profiles' v_t0 (paper Fig. 4f): (c0, standard
@@ -143,24 +206,69 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
     let scale = scene.as_ref().map_or(1.0, analysis_scale);
     let mut cfg = FlowConfig {
         geometry,
-        flux_form: opts.flux_form.unwrap_or(crate::analysis::FluxForm::Signed),
+        flux_form: opts.flux_form.unwrap_or(FluxForm::Signed),
         ..FlowConfig::default()
     };
-    cfg.positions = match (&opts.positions, &input_data) {
-        (Some(p), _) => p.clone(),
-        (None, Input::Bag(b)) if b.scene.is_some() => {
-            DEM_POSITIONS_M.iter().map(|r| r * scale).collect()
-        }
-        (None, Input::Bag(_)) => DEM_POSITIONS_M.to_vec(),
-        (None, Input::Csv { .. }) => LAB_POSITIONS_M.to_vec(),
+    let default_positions = match &input_data {
+        Input::Bag(b) if b.scene.is_some() => DEM_POSITIONS_M.iter().map(|r| r * scale).collect(),
+        Input::Bag(_) => DEM_POSITIONS_M.to_vec(),
+        Input::Csv { .. } => LAB_POSITIONS_M.to_vec(),
     };
+    cfg.positions = opts.positions.clone().unwrap_or(default_positions.clone());
     cfg.half_window = HALF_WINDOW_M * scale;
     cfg.surface_half_window *= scale;
     cfg.validate()
         .map_err(|e| anyhow::anyhow!("analysis settings: {e}"))?;
-    let mu = opts.mu.unwrap_or(MuMode::Free);
+    // The protocol's settings, for the input's dimension, where none is given.
+    let dimension = scene.as_ref().map_or(
+        match geometry {
+            Geometry::Planar => 2,
+            Geometry::Axisymmetric => 3,
+        },
+        |s| s.dimension,
+    );
+    let proto = match opts.protocol {
+        None => None,
+        Some(Protocol::Paper) if paper_mu(dimension).is_some() => {
+            Some(AnalyzeOptions::paper_protocol(dimension))
+        }
+        Some(p) => bail!(
+            "{}: the {} protocol is for 2D and 3D piles, the input is {dimension}D",
+            input.display(),
+            p.name()
+        ),
+    };
+    let mu = opts
+        .mu
+        .or(proto.as_ref().and_then(|p| p.mu))
+        .unwrap_or(MuMode::Free);
+    let times = opts
+        .times
+        .or(proto.as_ref().and_then(|p| p.times))
+        .unwrap_or_default();
     let t0 = input_data.t0_s().unwrap_or(0.0);
     let fit_start = opts.fit_start.unwrap_or(0.0);
+    // What was asked that the protocol would not have chosen.
+    let overrides: Vec<&'static str> = match &proto {
+        None => Vec::new(),
+        Some(p) => [
+            ("mu", Some(mu) != p.mu),
+            ("times", Some(times) != p.times),
+            // (A geometry the input does not give is required, not an override.)
+            (
+                "geometry",
+                input_data
+                    .geometry()
+                    .is_some_and(|g| opts.geometry.is_some_and(|o| o != g)),
+            ),
+            ("positions", cfg.positions != default_positions),
+            ("flux_form", cfg.flux_form != FluxForm::Signed),
+            ("fit_start", fit_start != 0.0),
+        ]
+        .into_iter()
+        .filter_map(|(name, differs)| differs.then_some(name))
+        .collect(),
+    };
 
     // The estimates, scan by scan, as the live node makes them.
     let mut analyzer = FlowAnalyzer::new(cfg.clone()).map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -177,11 +285,24 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
         estimates.extend(done);
     }
     estimates.extend(analyzer.finish());
+    // Every scan was read and estimated (the flux and the surface velocity of a scan
+    // need its neighbours); the time sampling picks the estimates that are fitted.
+    let est_t: Vec<f64> = estimates
+        .iter()
+        .map(|e| e.header.stamp.as_secs_f64() - t0)
+        .collect();
+    let chosen: Vec<usize> = times
+        .select(&est_t)
+        .into_iter()
+        .filter(|&i| est_t[i] >= fit_start)
+        .collect();
     let mut acc = NdtAccumulator::new().with_time_window(fit_start, f64::INFINITY);
-    for e in &estimates {
-        acc.add(e, e.header.stamp.as_secs_f64() - t0);
+    for &i in &chosen {
+        acc.add(&estimates[i], est_t[i]);
     }
     let (fit, why, why_surface) = acc.fit_explained(v_vib, mu);
+    // With mu held, the same points fitted with mu free as well.
+    let mu_free = matches!(mu, MuMode::Fixed(_)).then(|| acc.fit_explained(v_vib, MuMode::Free));
     if !fit.valid {
         bail!(
             "{}: Eq. (1) cannot be fitted to the {} valid (slope, depth-averaged velocity) \
@@ -207,9 +328,15 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
             .context("velocity profiles without the scene's grain diameter")?;
         let mut sb = ShearBandAnalysis::new(d).map_err(anyhow::Error::msg)?;
         let scans = input_data.scans();
-        for vp in vps {
-            let t = vp.header.stamp.as_secs_f64();
-            if t - t0 < fit_start {
+        // The profiles at the paper's times likewise (each one is averaged over the
+        // steps since the one before, whatever is selected).
+        let vp_t: Vec<f64> = vps
+            .iter()
+            .map(|vp| vp.header.stamp.as_secs_f64() - t0)
+            .collect();
+        for i in times.select(&vp_t) {
+            let (vp, t) = (&vps[i], vps[i].header.stamp.as_secs_f64());
+            if vp_t[i] < fit_start {
                 continue;
             }
             let Some(scan) = nearest_scan(scans, t, cfg.stamp_tolerance) else {
@@ -228,6 +355,16 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
     }
 
     // Write everything beside the target, then move it into place.
+    let record = Record {
+        times,
+        tolerance_s: (times == TimeSampling::Paper)
+            .then(|| paper_time_tolerance(&est_t))
+            .flatten(),
+        fit_times: chosen.iter().map(|&i| est_t[i]).collect(),
+        protocol: opts.protocol,
+        overrides,
+        mu_free: mu_free.as_ref(),
+    };
     let (files, c0_profiles) = write_dir_atomically(out, |tmp| {
         write_outputs(
             tmp,
@@ -241,12 +378,17 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
             shear.as_ref(),
             input_data.scans(),
             surface_note.as_deref(),
+            &record,
         )
     })?;
     Ok(AnalyzeReport {
         scans: input_data.scans().len(),
         estimates: estimates.len(),
         fit,
+        mu_free: mu_free.map(|(f, _, _)| f),
+        times,
+        protocol: opts.protocol,
+        fit_scans: chosen.len(),
         a: shear
             .as_ref()
             .and_then(|s| s.eq19())
@@ -256,6 +398,35 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
         positions: cfg.positions.clone(),
         files: files.into_iter().map(|f| out.join(f)).collect(),
     })
+}
+
+/// What fit.json records of the protocol and the time sampling.
+struct Record<'a> {
+    times: TimeSampling,
+    /// [s] the paper-time tolerance, with [`TimeSampling::Paper`].
+    tolerance_s: Option<f64>,
+    /// [s] paper times of the scans whose estimates were offered to the fits.
+    fit_times: Vec<f64>,
+    protocol: Option<Protocol>,
+    overrides: Vec<&'static str>,
+    /// The mu-free fit of the same points, and why its bulk and surface fits failed.
+    mu_free: Option<&'a (NdtFit, Option<NdtFitError>, Option<NdtFitError>)>,
+}
+
+/// Eq. (16) fitted to the velocity profiles' v_t0 (paper Fig. 4f) with `mu` held, over
+/// the profiles with a slope below it.
+fn fit_profile_c0(
+    sb: &ShearBandAnalysis,
+    v_vib: f64,
+    mu: f64,
+) -> Option<crate::analysis::NdtParams> {
+    let pts: Vec<(f64, f64)> = sb
+        .scaling_points()
+        .iter()
+        .filter(|p| p.slope < mu)
+        .map(|p| (p.slope, p.v_t0))
+        .collect();
+    crate::analysis::fit_ndt(&pts, v_vib, MuMode::Fixed(mu)).ok()
 }
 
 fn nearest_scan(scans: &[ProfileScan], t: f64, tol: f64) -> Option<&ProfileScan> {
@@ -297,6 +468,7 @@ fn write_outputs(
     shear: Option<&ShearBandAnalysis>,
     scans: &[ProfileScan],
     surface_note: Option<&str>,
+    record: &Record,
 ) -> Result<(Vec<PathBuf>, Option<FitSummary>)> {
     let mut files = Vec::new();
     // flow.csv: one row per position and time, SI units named in the header; empty
@@ -352,9 +524,19 @@ fn write_outputs(
         "slope_min": json_num(fit.slope_min), "slope_max": json_num(fit.slope_max),
         "positions_m": cfg.positions, "half_window_m": cfg.half_window,
         "flux_lag_s": cfg.flux_lag,
-        "flux_form": match cfg.flux_form { crate::analysis::FluxForm::Absolute => "absolute", crate::analysis::FluxForm::Signed => "signed" },
+        "flux_form": match cfg.flux_form { FluxForm::Absolute => "absolute", FluxForm::Signed => "signed" },
         "scans": scans.len(),
+        "times": record.times.name(),
+        "n_scans_fitted": record.fit_times.len(),
+        "protocol": record.protocol.map(Protocol::name),
     });
+    if record.times == TimeSampling::Paper {
+        j["times_tolerance_s"] = record.tolerance_s.map_or(serde_json::Value::Null, json_num);
+        j["fit_times_s"] = record.fit_times.clone().into();
+    }
+    if record.protocol.is_some() {
+        j["protocol_overrides"] = record.overrides.clone().into();
+    }
     if let Some(eq19) = shear.and_then(|s| s.eq19()) {
         j["a"] = json_num(eq19.a);
         j["a_err"] = json_num(eq19.a_err);
@@ -362,19 +544,32 @@ fn write_outputs(
     }
     // The DEM's own surface velocity, as in the paper's Fig. 4f: v_t0 of the Eq. (18)
     // fits, against the slope, fitted by Eq. (16) with the bulk mu held.
-    let profile_c0 = shear.and_then(|sb| {
-        let pts: Vec<(f64, f64)> = sb
-            .scaling_points()
-            .iter()
-            .filter(|p| p.slope < fit.mu)
-            .map(|p| (p.slope, p.v_t0))
-            .collect();
-        crate::analysis::fit_ndt(&pts, fit.v_vib, MuMode::Fixed(fit.mu)).ok()
-    });
+    let profile_c0 = shear.and_then(|sb| fit_profile_c0(sb, fit.v_vib, fit.mu));
     if let Some(p) = &profile_c0 {
         j["c0_profiles"] = json_num(p.c);
         j["c0_profiles_err"] = json_num(p.c_err);
         j["n_points_profiles"] = p.n.into();
+    }
+    // mu held: the same points with mu free, the surface fits holding that mu.
+    if let Some((f, why, why_s)) = record.mu_free {
+        let mut m = serde_json::json!({
+            "c": json_num(f.c), "c_err": json_num(f.c_err),
+            "mu": json_num(f.mu), "mu_err": json_num(f.mu_err),
+            "n_points": f.n_points, "valid": f.valid,
+            "invalid_reason": why.as_ref().map(|e| e.to_string()),
+            "c0": json_num(f.c0), "c0_err": json_num(f.c0_err),
+            "n_points_surface": f.n_points_surface, "surface_valid": f.surface_valid,
+            "surface_invalid_reason": why_s.as_ref().map(|e| e.to_string()),
+        });
+        if let Some(p) = shear
+            .filter(|_| f.valid)
+            .and_then(|sb| fit_profile_c0(sb, f.v_vib, f.mu))
+        {
+            m["c0_profiles"] = json_num(p.c);
+            m["c0_profiles_err"] = json_num(p.c_err);
+            m["n_points_profiles"] = p.n.into();
+        }
+        j["mu_free"] = m;
     }
     let text = serde_json::to_string_pretty(&j).expect("plain JSON");
     write_output(dir, "fit.json", text.as_bytes(), &mut files)?;

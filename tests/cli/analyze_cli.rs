@@ -1,7 +1,8 @@
 //! `heapflow analyze` as a user runs it: on a profile CSV of a pile that relaxes exactly
 //! by the NDT model (written with the synthetic generator, the format lab software
 //! exports), on a bag that `heapflow sim` wrote, and on bad input, which must give an
-//! error saying what and where and leave nothing behind.
+//! error saying what and where and leave nothing behind; and the paper's protocol
+//! (`--protocol paper`, `--times paper`) on both kinds of input.
 
 use crate::common;
 use crate::common::{ScratchDir, heapflow_run};
@@ -111,6 +112,100 @@ fn a_lab_csv_of_an_ndt_pile_gives_back_c_and_mu() {
     assert_eq!(f["mu_fixed"], true);
     assert_eq!(f["mu"], 0.35);
     assert!((f["c"].as_f64().unwrap() / C - 1.0).abs() < 0.05, "{f}");
+}
+
+/// `--times paper` on 3 s of 50 Hz scans from t = 0: the estimates of the scans nearest
+/// 0.1 sqrt(2)^n s enter the fits, while every scan is still read and estimated (flow.csv
+/// is the same file as with every scan); `--protocol paper` on the axisymmetric (3D)
+/// CSV holds mu at 0.35, the synthetic pile's, and reports the mu-free fit beside it.
+#[test]
+fn the_paper_times_select_the_fitted_estimates_and_the_protocol_holds_mu() {
+    let dir = ScratchDir::new("analyze_protocol_csv");
+    let csv = dir.path().join("profiles.csv");
+    ndt_csv(&csv, Geometry::Axisymmetric, 20e-6);
+    let run = |name: &str, extra: &[&str]| -> (std::path::PathBuf, Value) {
+        let out = dir.path().join(name);
+        let mut args = vec![
+            "analyze",
+            csv.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--geometry",
+            "axisymmetric",
+            "--v-vib",
+            "0.05",
+        ];
+        args.extend(extra);
+        let o = heapflow_run(&args);
+        assert!(o.ok(), "{name}: {}", o.text());
+        let f = fit_json(&out);
+        (out, f)
+    };
+    let (every_dir, every) = run("every", &[]);
+    let (paper_dir, paper) = run("paper", &["--protocol", "paper"]);
+    // Every scan: no selection recorded, no protocol, no mu-free block.
+    assert_eq!(every["times"], "every", "{every}");
+    assert_eq!(every["n_scans_fitted"], 151, "{every}");
+    assert!(every["protocol"].is_null() && every.get("mu_free").is_none());
+    assert!(every.get("fit_times_s").is_none() && every.get("protocol_overrides").is_none());
+    // The paper's times up to 3 s, each the nearest 0.02 s scan.
+    assert_eq!(paper["protocol"], "paper", "{paper}");
+    assert_eq!(paper["times"], "paper", "{paper}");
+    assert_eq!(
+        paper["protocol_overrides"],
+        serde_json::json!([]),
+        "{paper}"
+    );
+    assert!((paper["times_tolerance_s"].as_f64().unwrap() - 0.01).abs() < 1e-9);
+    let got: Vec<f64> = paper["fit_times_s"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_f64().unwrap())
+        .collect();
+    let want = [0.1, 0.14, 0.2, 0.28, 0.4, 0.56, 0.8, 1.14, 1.6, 2.26];
+    assert_eq!(got.len(), want.len(), "{got:?}");
+    assert!(
+        got.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-9),
+        "{got:?}"
+    );
+    assert_eq!(paper["n_scans_fitted"], 10);
+    // Four positions at ten times: at most 40 points (fewer where a flux is invalid or a
+    // slope not below mu), against the hundreds of every scan.
+    let n = paper["n_points"].as_u64().unwrap();
+    assert!((30..=40).contains(&n), "{paper}");
+    assert!(every["n_points"].as_u64().unwrap() > 400, "{every}");
+    // mu held at the 3D value, c recovered; the free fit of the same selection too.
+    assert_eq!(paper["mu_fixed"], true);
+    assert_eq!(paper["mu"], 0.35);
+    let c = paper["c"].as_f64().unwrap();
+    assert!((c / C - 1.0).abs() < 0.05, "c = {c}\n{paper}");
+    let free = &paper["mu_free"];
+    for key in ["c", "c_err", "mu", "mu_err", "n_points"] {
+        assert!(free[key].is_number(), "mu_free.{key}: {paper}");
+    }
+    assert_eq!(free["valid"], true, "{paper}");
+    assert!(free["n_points"].as_u64().unwrap() >= n, "{paper}");
+    let (c_free, mu_free) = (free["c"].as_f64().unwrap(), free["mu"].as_f64().unwrap());
+    assert!((c_free / C - 1.0).abs() < 0.1, "{paper}");
+    assert!((mu_free / MU - 1.0).abs() < 0.05, "{paper}");
+    // Which scans are read does not change: the same estimates, row for row.
+    let flow = |d: &Path| std::fs::read_to_string(d.join("flow.csv")).unwrap();
+    assert_eq!(flow(&every_dir), flow(&paper_dir));
+    // Explicit flags override the protocol, and fit.json says which.
+    let (_, over) = run(
+        "override",
+        &["--protocol", "paper", "--mu", "free", "--times", "every"],
+    );
+    assert_eq!(over["protocol"], "paper");
+    assert_eq!(
+        over["protocol_overrides"],
+        serde_json::json!(["mu", "times"])
+    );
+    assert_eq!(over["mu_fixed"], false);
+    assert_eq!(over["times"], "every");
+    assert!(over.get("mu_free").is_none(), "{over}");
+    assert_eq!(over["c"], every["c"], "the same analysis as the default");
 }
 
 #[test]
@@ -264,6 +359,48 @@ fn a_heapflow_bag_is_analysed_with_its_scene_and_velocity_profiles() {
     for stem in ["velocity_profiles_collapsed", "shear_band_vs_slope"] {
         assert!(out.join(format!("{stem}.png")).is_file(), "{stem}");
     }
+    // The paper's protocol on the same bag: mu held at the 2D 0.28, the estimates of
+    // the scans nearest t = 0.1 sqrt(2)^n s up to 1 s (the bag's scans lie at odd
+    // multiples of 10 ms of paper time, so 0.1, 0.2, 0.4 and 0.8 s are ties, taken by
+    // the earlier scan), the same positions, and the mu-free fit of the same points.
+    let paper = dir.path().join("paper");
+    let o = heapflow_run(&[
+        "analyze",
+        bag.to_str().unwrap(),
+        "--out",
+        paper.to_str().unwrap(),
+        "--protocol",
+        "paper",
+    ]);
+    assert!(o.ok(), "{}", o.text());
+    let p = fit_json(&paper);
+    assert_eq!(p["protocol"], "paper", "{p}");
+    assert_eq!(p["protocol_overrides"], serde_json::json!([]), "{p}");
+    assert_eq!(
+        (&p["mu_fixed"], &p["mu"]),
+        (&Value::from(true), &Value::from(0.28))
+    );
+    assert_eq!(p["times"], "paper");
+    assert_eq!(p["positions_m"], f["positions_m"]);
+    let got: Vec<f64> = p["fit_times_s"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_f64().unwrap())
+        .collect();
+    let want = [0.09, 0.15, 0.19, 0.29, 0.39, 0.57, 0.79];
+    assert_eq!(got.len(), want.len(), "{got:?}");
+    assert!(
+        got.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-6),
+        "{got:?}"
+    );
+    let n = p["n_points"].as_u64().unwrap();
+    assert!((2..=3 * 7).contains(&n), "{p}");
+    let free = p["mu_free"].as_object().expect("a mu_free block");
+    for key in ["c", "c_err", "mu", "mu_err", "n_points", "valid"] {
+        assert!(free.contains_key(key), "mu_free.{key}: {p}");
+    }
+    assert!(free["n_points"].as_u64().unwrap() >= n, "{p}");
     // A bag without /profile.
     let empty = dir.path().join("empty_bag");
     heapflow::io::bag::BagWriter::create(&empty)

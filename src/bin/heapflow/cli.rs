@@ -1,7 +1,8 @@
 //! The command line's grammar (clap): every subcommand, its arguments and their help.
 
 use clap::{Parser, Subcommand, ValueEnum};
-use heapflow::analysis::{FluxForm, Geometry};
+use heapflow::analysis::{FluxForm, Geometry, TimeSampling};
+use heapflow::studies::analyze::Protocol;
 use heapflow::studies::compare_tiers::NdtStart;
 use std::path::PathBuf;
 
@@ -243,8 +244,8 @@ pub struct AnalyzeArgs {
     /// (required for CSV input).
     #[arg(long = "v-vib", value_name = "M_S")]
     pub v_vib: Option<f64>,
-    /// mu in the NDT fits: `free` (fitted with c, the DEM convention; default) or a
-    /// value (e.g. tan theta_c, the laboratory convention).
+    /// mu in the NDT fits: `free` (fitted with c; default) or a value (e.g. tan
+    /// theta_c, the laboratory convention; --protocol paper holds 0.28 in 2D, 0.35 in 3D).
     #[arg(long)]
     pub mu: Option<String>,
     /// Analysis positions [mm], comma-separated (default: 10,20,30 for bags, scaled
@@ -259,6 +260,16 @@ pub struct AnalyzeArgs {
     /// the ramp; a CSV's times count as paper time).
     #[arg(long = "fit-start")]
     pub fit_start: Option<f64>,
+    /// Which estimates enter the fits: every scan's (default) or only those of the
+    /// scans nearest the paper's t = 0.1 sqrt(2)^n s (within half a scan interval).
+    /// Every scan is read either way.
+    #[arg(long, value_enum)]
+    pub times: Option<TimesArg>,
+    /// Take the settings not given from a protocol: `paper` holds mu at 0.28 (2D) or
+    /// 0.35 (3D) and fits the paper's times only, and fit.json carries the mu-free
+    /// fit of the same points (`mu_free`). Explicit flags override it.
+    #[arg(long, value_enum)]
+    pub protocol: Option<ProtocolArg>,
 }
 
 /// Options of the ROS 2 nodes.
@@ -370,6 +381,39 @@ impl From<FluxFormArg> for FluxForm {
         match a {
             FluxFormArg::Signed => FluxForm::Signed,
             FluxFormArg::Absolute => FluxForm::Absolute,
+        }
+    }
+}
+
+/// `--times`.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum TimesArg {
+    /// Every scan's estimate.
+    Every,
+    /// The scans nearest t = 0.1 sqrt(2)^n s.
+    Paper,
+}
+
+impl From<TimesArg> for TimeSampling {
+    fn from(a: TimesArg) -> TimeSampling {
+        match a {
+            TimesArg::Every => TimeSampling::EveryScan,
+            TimesArg::Paper => TimeSampling::Paper,
+        }
+    }
+}
+
+/// `--protocol`.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum ProtocolArg {
+    /// The paper's: mu 0.28 (2D) / 0.35 (3D) held, its times only.
+    Paper,
+}
+
+impl From<ProtocolArg> for Protocol {
+    fn from(a: ProtocolArg) -> Protocol {
+        match a {
+            ProtocolArg::Paper => Protocol::Paper,
         }
     }
 }

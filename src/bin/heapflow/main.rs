@@ -285,6 +285,8 @@ fn analyze(a: AnalyzeArgs) -> Result<()> {
         positions_mm,
         flux_form,
         fit_start,
+        times,
+        protocol,
     } = a;
     let (input, out) = (input.as_path(), out.as_path());
     let opts = heapflow::studies::analyze::AnalyzeOptions {
@@ -312,6 +314,8 @@ fn analyze(a: AnalyzeArgs) -> Result<()> {
         },
         flux_form: flux_form.map(Into::into),
         fit_start,
+        times: times.map(Into::into),
+        protocol: protocol.map(Into::into),
     };
     let r = heapflow::studies::analyze::analyze(input, out, &opts)?;
     let f = &r.fit;
@@ -321,6 +325,12 @@ fn analyze(a: AnalyzeArgs) -> Result<()> {
         r.estimates,
         r.positions.iter().map(|x| x * 1e3).collect::<Vec<_>>(),
         r.geometry
+    );
+    eprintln!(
+        "protocol {}, times {}: the estimates of {} scans enter the fits",
+        r.protocol.map_or("none", |p| p.name()),
+        r.times.name(),
+        r.fit_scans
     );
     eprintln!(
         "Eq. (1):  c  = {:.4} ± {:.4}, mu  = {:.3} ± {:.3} ({} points, |grad h| {:.3}..{:.3}, t {:.2}..{:.2} s, v_vib {:.1} mm/s)",
@@ -335,6 +345,19 @@ fn analyze(a: AnalyzeArgs) -> Result<()> {
         f.t_end,
         f.v_vib * 1e3
     );
+    if let Some(m) = &r.mu_free {
+        if m.valid {
+            eprintln!(
+                "Eq. (1), mu free, same points: c = {:.4} ± {:.4}, mu = {:.3} ± {:.3} ({} points)",
+                m.c, m.c_err, m.mu, m.mu_err, m.n_points
+            );
+        } else {
+            eprintln!(
+                "Eq. (1), mu free, same points: not fitted ({} points)",
+                m.n_points
+            );
+        }
+    }
     if f.surface_valid {
         eprintln!(
             "Eq. (16): c0 = {:.4} ± {:.4}, mu0 = {:.3} ± {:.3} ({} points)",
