@@ -3,7 +3,7 @@
 //! bag with everything written before the failure, so it stays readable.
 
 use crate::dem::dim::Dim;
-use crate::io::bag::{BagSummary, BagWriter, TopicHandle};
+use crate::io::bag::{BagPosition, BagSummary, BagWriter, TopicHandle};
 use crate::io::msgs::{Clock, PointCloud2, ProfileScan, VelocityProfile, VibrationState};
 use crate::io::topics;
 use crate::io::topics::SCENE_CUSTOM_DATA_KEY;
@@ -29,6 +29,12 @@ pub struct RunOptions {
     pub load_pile: Option<PathBuf>,
     /// Save the settled pile here before vibrating.
     pub save_pile: Option<PathBuf>,
+    /// [s] simulated time of the vibration run between checkpoints
+    /// (`--checkpoint-every`, [`crate::io::checkpoint`]); `None`: no checkpoints.
+    pub checkpoint_every_s: Option<f64>,
+    /// Stop right after writing this checkpoint, leaving the bag as a kill would (no
+    /// metadata.yaml, no MCAP footer): `--stop-after-checkpoint`, for tests.
+    pub stop_after_checkpoint: Option<u64>,
 }
 
 /// What a run did.
@@ -155,6 +161,36 @@ pub enum RunError {
     /// The output directory cannot take a bag.
     #[error("{0}")]
     Output(String),
+    /// A checkpoint could not be written or read.
+    #[error(transparent)]
+    Checkpoint(#[from] crate::io::checkpoint::CheckpointError),
+    /// A run cannot be resumed (finished, another scene, another tier).
+    #[error("{0}")]
+    Resume(String),
+    /// The run stopped after a checkpoint, as `--stop-after-checkpoint` asked.
+    #[error(
+        "stopped after checkpoint {index} as --stop-after-checkpoint asked; the bag {bag} \
+         is unfinished: continue it with `heapflow sim --resume {bag}`"
+    )]
+    Stopped {
+        /// The checkpoint's number.
+        index: u64,
+        /// Bag directory.
+        bag: String,
+    },
+}
+
+/// The checkpoints of a run as it goes.
+#[derive(Clone, Debug)]
+struct Checkpointing {
+    /// [s] simulated time between checkpoints.
+    every_s: f64,
+    /// Checkpoints written so far (by this run and those it resumes).
+    done: u64,
+    /// Stop after this checkpoint.
+    stop_after: Option<u64>,
+    /// Free grains at the start of the vibration run.
+    grains_at_start: u64,
 }
 
 /// The progress bar on stderr (none when quiet).
@@ -293,10 +329,11 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
     // only created once the scene has been accepted and the pile is ready, so a refused
     // run leaves nothing behind.
     check_output_dir(out)?;
+    let mut ck = checkpointing(opts, 0, 0)?;
     let mut bar = Bar::new(opts.quiet);
     let t_settle = Instant::now();
     let start = Start::from_pile(opts.load_pile.as_deref());
-    let mut sim = {
+    let sim = {
         let mut prog = BarProgress::new(&mut bar);
         Simulation::<D>::prepare(scene, start, &mut prog)?
     };
@@ -307,8 +344,49 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
     if let Some(p) = &opts.save_pile {
         sim.save_pile(p)?;
     }
-    let grains_at_start = sim.world.grains.n_free();
-    let (summary, run_wall_s) = record(&mut sim, scene, out, &mut bar)?;
+    if let Some(c) = &mut ck {
+        c.grains_at_start = sim.world.grains.n_free() as u64;
+    }
+    finish_dem(sim, scene, out, &mut bar, ck, None, settle_wall_s)
+}
+
+/// The checkpoints `opts` ask for, after `done` of them.
+fn checkpointing(
+    opts: &RunOptions,
+    done: u64,
+    grains_at_start: u64,
+) -> Result<Option<Checkpointing>, RunError> {
+    let Some(every_s) = opts.checkpoint_every_s else {
+        return Ok(None);
+    };
+    if !(every_s.is_finite() && every_s > 0.0) {
+        return Err(RunError::Output(format!(
+            "--checkpoint-every must be a positive number of seconds, got {every_s}"
+        )));
+    }
+    Ok(Some(Checkpointing {
+        every_s,
+        done,
+        stop_after: opts.stop_after_checkpoint,
+        grains_at_start,
+    }))
+}
+
+/// Runs a prepared (or resumed) DEM simulation into its bag and reports.
+fn finish_dem<D: Dim>(
+    mut sim: Simulation<D>,
+    scene: &Scene,
+    out: &Path,
+    bar: &mut Bar,
+    ck: Option<Checkpointing>,
+    resume: Option<&BagPosition>,
+    settle_wall_s: f64,
+) -> Result<RunReport, RunError> {
+    let grains_at_start = ck
+        .as_ref()
+        .map_or(sim.world.grains.n_free(), |c| c.grains_at_start as usize);
+    let steps_before = sim.run_steps();
+    let (summary, run_wall_s) = record(&mut sim, scene, out, bar, ck, resume)?;
     let steps = sim.run_steps();
     let settled = sim.settled;
     Ok(RunReport {
@@ -327,23 +405,131 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
             t_col_s: sim.step.t_col_min * sim.units.time_s,
             particle_steps_per_s: (grains_at_start + sim.world.grains.n_free()) as f64
                 * 0.5
-                * steps as f64
+                * (steps - steps_before) as f64
                 / run_wall_s.max(1e-9),
             timers: sim.world.timers,
         }),
     })
 }
 
+/// Continues the run whose bag directory is `dir` from its last checkpoint
+/// (`heapflow sim --resume DIR`) and returns its scene and report: the scene is the
+/// checkpoint's (`scene`, when given,
+/// must be the same), the bag is cut back to the checkpoint and continued, and the run
+/// goes on checkpointing at the same interval. Refuses a finished run, a damaged
+/// checkpoint or one of another heapflow version, naming the file and the reason.
+pub fn resume_run(
+    dir: &Path,
+    scene: Option<&Scene>,
+    opts: &RunOptions,
+) -> Result<(Scene, RunReport), RunError> {
+    use crate::io::checkpoint;
+    let meta = dir.join(crate::io::bag::METADATA_FILE);
+    if meta.exists() {
+        return Err(RunError::Resume(format!(
+            "{} holds a finished bag ({} is written when a run ends): there is nothing to \
+             resume",
+            dir.display(),
+            meta.display()
+        )));
+    }
+    let path = checkpoint::path_in(dir);
+    let ck = checkpoint::read(dir)?;
+    let saved = Scene::from_yaml_str(&ck.scene_yaml, &path.display().to_string())
+        .map_err(SimError::from)?;
+    if let Some(given) = scene
+        && given.to_yaml() != ck.scene_yaml
+    {
+        let theirs: Vec<(String, String)> = saved
+            .params()
+            .into_iter()
+            .map(|(k, v)| (k, v.to_string()))
+            .collect();
+        let ours: Vec<(String, String)> = given
+            .params()
+            .into_iter()
+            .map(|(k, v)| (k, v.to_string()))
+            .collect();
+        let diff = ours
+            .iter()
+            .find(|o| !theirs.contains(o))
+            .map(|(k, v)| {
+                let t = theirs
+                    .iter()
+                    .find(|(tk, _)| tk == k)
+                    .map_or("(absent)".to_string(), |(_, tv)| tv.clone());
+                format!("scene key `{k}` = {v} here, {t} in the checkpoint's run")
+            })
+            .unwrap_or_else(|| "the scenes differ".to_string());
+        return Err(RunError::Resume(format!(
+            "checkpoint {}: made for another scene ({diff}); resume without a scene \
+             argument (the checkpoint holds the run's) or with the run's own",
+            path.display()
+        )));
+    }
+    if opts.load_pile.is_some() || opts.save_pile.is_some() || opts.checkpoint_every_s.is_some() {
+        return Err(RunError::Resume(
+            "--resume takes the state and the checkpoint interval from the checkpoint; \
+             --pile, --save-pile and --checkpoint-every do not apply"
+                .to_string(),
+        ));
+    }
+    struct Job<'a>(
+        &'a Scene,
+        &'a Path,
+        &'a RunOptions,
+        &'a checkpoint::Checkpoint,
+        &'a Path,
+    );
+    impl TierJob for Job<'_> {
+        type Output = Result<RunReport, RunError>;
+        fn dem<D: Dim>(self) -> Self::Output {
+            let Job(scene, dir, opts, ck, path) = self;
+            let t0 = Instant::now();
+            let sim = Simulation::<D>::resume(scene, &ck.tier)
+                .map_err(|e| RunError::Resume(format!("checkpoint {}: {e}", path.display())))?;
+            let mut bar = Bar::new(opts.quiet);
+            let c = Checkpointing {
+                every_s: ck.every_s,
+                done: ck.index,
+                stop_after: opts.stop_after_checkpoint,
+                grains_at_start: ck.grains_at_start,
+            };
+            let wall = t0.elapsed().as_secs_f64();
+            finish_dem(sim, scene, dir, &mut bar, Some(c), Some(&ck.bag), wall)
+        }
+        fn ndt(self) -> Self::Output {
+            Err(RunError::Resume(format!(
+                "checkpoint {}: its scene is model: ndt, which has no checkpoints",
+                self.4.display()
+            )))
+        }
+    }
+    let report = in_pool(opts.threads, || {
+        tier_for(&saved, Job(&saved, dir, opts, &ck, &path))
+    })??;
+    Ok((saved, report))
+}
+
 /// Records a prepared simulation of `scene` into a new bag at `out` until it is
 /// finished. Returns the bag's summary and the wall time of the run [s]; a failure of
 /// the simulation finalizes the bag and says so ([`RunError::Partial`]).
+///
+/// With `ck`, a checkpoint is written at the first output step at or after each
+/// multiple of `ck.every_s` of bag time ([`crate::io::checkpoint`]); with `resume`, the
+/// bag in `out` is cut back to that position and continued ([`BagWriter::reopen`]).
 fn record(
     sim: &mut dyn Tier,
     scene: &Scene,
     out: &Path,
     bar: &mut Bar,
+    mut ck: Option<Checkpointing>,
+    resume: Option<&BagPosition>,
 ) -> Result<(BagSummary, f64), RunError> {
-    let mut bag = BagWriter::create(out)?;
+    let mut bag = match resume {
+        Some(pos) => BagWriter::reopen(out, pos)?,
+        None => BagWriter::create(out)?,
+    };
     bag.set_custom_data(SCENE_CUSTOM_DATA_KEY, &scene.to_yaml());
     let topics = Topics {
         profile: bag.add_topic(topics::PROFILE, TOPIC_QOS)?,
@@ -360,6 +546,7 @@ fn record(
             None
         },
     };
+    bag.replay()?;
     let total_s = scene.vibration.ramp_s + scene.duration_s;
     let t_run = Instant::now();
     let mut prog = BarProgress::new(bar);
@@ -399,6 +586,29 @@ fn record(
         if let Err(e) = w() {
             break Err(RunError::Bag(e));
         }
+        if let Some(c) = &mut ck
+            && !sim.finished()
+            && sim.bag_time_s() >= (c.done + 1) as f64 * c.every_s
+        {
+            let t0 = Instant::now();
+            match write_checkpoint(&mut bag, sim, scene, out, c) {
+                Err(e) => break Err(e),
+                Ok(bytes) => prog.bar.note(&format!(
+                    "checkpoint {} at t = {:.3} s: {bytes} bytes in {:.1} ms",
+                    c.done,
+                    sim.bag_time_s(),
+                    t0.elapsed().as_secs_f64() * 1e3
+                )),
+            }
+            if c.stop_after == Some(c.done) {
+                prog.bar.finish();
+                bag.abandon()?;
+                return Err(RunError::Stopped {
+                    index: c.done,
+                    bag: out.display().to_string(),
+                });
+            }
+        }
         if last_report.elapsed().as_millis() > 100 {
             prog.running(sim.bag_time_s(), total_s);
             last_report = Instant::now();
@@ -407,6 +617,16 @@ fn record(
     prog.bar.finish();
     let run_wall_s = t_run.elapsed().as_secs_f64();
     let summary = bag.finish()?;
+    if ck.is_some() {
+        // The bag is finished: a resume has nothing left to do.
+        let path = crate::io::checkpoint::path_in(out);
+        match std::fs::remove_file(&path) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                return Err(RunError::Output(format!("{}: {e}", path.display())));
+            }
+            _ => {}
+        }
+    }
     match result {
         Err(RunError::Sim(error)) => {
             return Err(RunError::Partial {
@@ -421,9 +641,43 @@ fn record(
     Ok((summary, run_wall_s))
 }
 
+/// Writes checkpoint number `c.done + 1`: the bag made durable up to now, then the
+/// state beside it, atomically. Returns the checkpoint's size [bytes].
+fn write_checkpoint(
+    bag: &mut BagWriter,
+    sim: &dyn Tier,
+    scene: &Scene,
+    out: &Path,
+    c: &mut Checkpointing,
+) -> Result<usize, RunError> {
+    let tier = sim.encode_state().ok_or_else(|| {
+        RunError::Output("--checkpoint-every: this tier has no checkpoints".to_string())
+    })?;
+    let position = bag.checkpoint()?;
+    let ck = crate::io::checkpoint::Checkpoint {
+        heapflow_version: env!("CARGO_PKG_VERSION").to_string(),
+        scene_yaml: scene.to_yaml(),
+        every_s: c.every_s,
+        index: c.done + 1,
+        grains_at_start: c.grains_at_start,
+        bag: position,
+        tier,
+    };
+    let bytes = crate::io::checkpoint::write(out, &ck)?;
+    c.done += 1;
+    Ok(bytes)
+}
+
 /// Runs a `model: ndt` scene into a bag.
 fn run_ndt(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunReport, RunError> {
     check_output_dir(out)?;
+    if opts.checkpoint_every_s.is_some() {
+        return Err(RunError::Output(
+            "--checkpoint-every: checkpoints are DEM-only (model: dem); model: ndt runs \
+             cannot be checkpointed or resumed"
+                .to_string(),
+        ));
+    }
     if opts.load_pile.is_some() || opts.save_pile.is_some() {
         return Err(RunError::Output(
             "--pile / --save-pile: model: ndt has no grain pile to load or save (its heap \
@@ -443,7 +697,7 @@ fn run_ndt(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunReport, Ru
     }
     let volume_relaxed = sim.pile.volume();
     let outflow0 = sim.pile.outflow;
-    let (summary, run_wall_s) = record(&mut sim, scene, out, &mut bar)?;
+    let (summary, run_wall_s) = record(&mut sim, scene, out, &mut bar, None, None)?;
     let p = &sim.pile;
     let sim_s = sim.bag_time_s();
     Ok(RunReport {

@@ -35,6 +35,37 @@ struct Change {
 }
 
 impl Drive {
+    /// Writes the drive's state for a checkpoint (a live change under way included).
+    pub fn encode(&self, e: &mut super::codec::Enc) {
+        e.f64(self.amplitude);
+        e.f64(self.omega);
+        e.f64(self.ramp);
+        e.opt(&self.start, |e, s| e.f64(*s));
+        e.opt(&self.change, |e, c| {
+            for x in [c.t0, c.phase0, c.a0, c.w0] {
+                e.f64(x);
+            }
+        });
+    }
+
+    /// Reads a drive written by [`Self::encode`].
+    pub fn decode(d: &mut super::codec::Dec) -> Result<Self, super::codec::CodecError> {
+        Ok(Drive {
+            amplitude: d.f64()?,
+            omega: d.f64()?,
+            ramp: d.f64()?,
+            start: d.opt(|d| d.f64())?,
+            change: d.opt(|d| {
+                Ok(Change {
+                    t0: d.f64()?,
+                    phase0: d.f64()?,
+                    a0: d.f64()?,
+                    w0: d.f64()?,
+                })
+            })?,
+        })
+    }
+
     /// A base at rest.
     pub fn off() -> Self {
         Drive {

@@ -116,6 +116,9 @@ pub trait Dim: Copy + Debug + Send + Sync + 'static {
     fn up() -> Self::V;
     /// Component `k` (0 = x; the last is z).
     fn comp(v: &Self::V, k: usize) -> f64;
+    /// The components (wx, wy, wz) of an angular velocity, bit for bit; wx = wz = 0 in
+    /// 2D.
+    fn ang_xyz(w: &Self::W) -> [f64; 3];
 }
 
 /// Disks in the x-z plane; angular velocity is the scalar rotation rate about y.
@@ -148,6 +151,9 @@ impl Dim for Dim2 {
     }
     fn ang(_wx: f64, wy: f64, _wz: f64) -> f64 {
         wy
+    }
+    fn ang_xyz(w: &f64) -> [f64; 3] {
+        [0.0, *w, 0.0]
     }
     fn xyz(v: &Vector2<f64>) -> [f64; 3] {
         [v.x, 0.0, v.y]
@@ -193,6 +199,9 @@ impl Dim for Dim3 {
     }
     fn ang(wx: f64, wy: f64, wz: f64) -> Vector3<f64> {
         Vector3::new(wx, wy, wz)
+    }
+    fn ang_xyz(w: &Vector3<f64>) -> [f64; 3] {
+        [w.x, w.y, w.z]
     }
     fn xyz(v: &Vector3<f64>) -> [f64; 3] {
         [v.x, v.y, v.z]

@@ -4,6 +4,7 @@
 //! adapters around it convert units and carry the outputs.
 
 pub mod base;
+pub mod codec;
 pub mod contact;
 pub mod dim;
 pub mod grains;
@@ -11,6 +12,7 @@ pub mod layout;
 pub mod neighbours;
 pub mod pile;
 pub mod snapshot;
+pub mod state;
 pub mod step;
 pub mod world;
 

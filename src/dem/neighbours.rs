@@ -12,6 +12,7 @@
 //! of rebuilding for that, base pairs are found from the base's rest position with the
 //! amplitude added to the cut-off.
 
+use super::codec::{CodecError, Dec, Enc};
 use super::dim::{Dim, Quantity};
 use super::grains::Grains;
 
@@ -783,5 +784,90 @@ impl<D: Dim> NearList<D> {
         let at = self.build_positions(grains.len())?;
         let n0 = grains.n_static;
         Some(max_moved2(&grains.pos[n0..], &at[n0..]))
+    }
+}
+
+impl<D: Dim> NeighbourList<D> {
+    /// Writes the list's state for a checkpoint: pairs, history, live flags, the
+    /// positions of the last build and what is pending. Left out: the storage of the
+    /// previous build and a removal's maps, which no step reads across steps.
+    pub fn encode(&self, e: &mut Enc) {
+        e.u32s(&self.first);
+        e.u32s(&self.partner);
+        e.vs::<D>(&self.history);
+        e.bytes(&self.live);
+        e.vs::<D>(&self.pos_at_build);
+        e.f64(self.skin);
+        e.f64(self.base_margin);
+        e.bool(self.valid);
+        e.opt(&self.pending, |e, p| {
+            e.seq(p, |e, h| {
+                e.u64(h.key);
+                e.v::<D>(&h.u);
+            })
+        });
+        e.u64(self.builds);
+    }
+
+    /// Reads a list written by [`Self::encode`].
+    pub fn decode(d: &mut Dec) -> Result<Self, CodecError> {
+        let mut l = NeighbourList::new(0.0, 0.0);
+        l.first = d.u32s()?;
+        l.partner = d.u32s()?;
+        l.history = d.vs::<D>()?;
+        l.live = d.bytes()?.to_vec();
+        l.pos_at_build = d.vs::<D>()?;
+        l.skin = d.f64()?;
+        l.base_margin = d.f64()?;
+        l.valid = d.bool()?;
+        l.pending = d.opt(|d| {
+            d.seq(|d| {
+                Ok(HistoryEntry {
+                    key: d.u64()?,
+                    u: d.v::<D>()?,
+                })
+            })
+        })?;
+        l.builds = d.u64()?;
+        let np = l.partner.len();
+        if l.first.is_empty()
+            || l.history.len() != np
+            || l.live.len() != np
+            || l.first.last().is_some_and(|&f| f as usize != np && l.valid)
+        {
+            return Err(CodecError(
+                "neighbour list: rows, pairs and history do not agree".into(),
+            ));
+        }
+        Ok(l)
+    }
+}
+
+impl<D: Dim> NearList<D> {
+    /// Writes the near list's state for a checkpoint.
+    pub fn encode(&self, e: &mut Enc) {
+        e.f64(self.skin);
+        e.vs::<D>(&self.pos_at_build);
+        e.opt(&self.stamp, |e, s| {
+            e.u64(s.0);
+            e.u64(s.1);
+            e.usize(s.2);
+            e.usize(s.3);
+        });
+        e.u64(self.builds);
+        e.opt(&self.drift, |e, x| e.f64(*x));
+        e.f64(self.skin_at_build);
+    }
+
+    /// Reads a near list written by [`Self::encode`].
+    pub fn decode(d: &mut Dec) -> Result<Self, CodecError> {
+        Ok(NearList {
+            skin: d.f64()?,
+            pos_at_build: d.vs::<D>()?,
+            stamp: d.opt(|d| Ok((d.u64()?, d.u64()?, d.u64()? as usize, d.u64()? as usize)))?,
+            builds: d.u64()?,
+            drift: d.opt(|d| d.f64())?,
+            skin_at_build: d.f64()?,
+        })
     }
 }

@@ -7,6 +7,7 @@
 //! the laser plane cuts are seen. Optional Gaussian height noise and dropouts (NaN) model
 //! the real sensor; heights outside [z_min, z_max] are no return, as on the hardware.
 
+use crate::dem::codec::{CodecError, Dec, Enc};
 use crate::dem::dim::Dim;
 use crate::dem::grains::Grains;
 use crate::io::msgs::{Header, ProfileScan};
@@ -54,6 +55,23 @@ impl Profiler {
             // A stream of its own, so turning noise on does not change the pile.
             rng: Pcg64::seed_from_u64(scene.seed ^ 0x9e37_79b9_7f4a_7c15),
         }
+    }
+
+    /// Writes what a run changes of the profiler for a checkpoint: the noise stream's
+    /// position, and the noise and dropout (live parameters).
+    pub fn encode(&self, e: &mut Enc) {
+        e.f64(self.noise);
+        e.f64(self.dropout);
+        e.str(&serde_json::to_string(&self.rng).expect("a PCG state is plain data"));
+    }
+
+    /// Restores what [`Self::encode`] wrote into the scene's profiler.
+    pub fn restore(&mut self, d: &mut Dec) -> Result<(), CodecError> {
+        self.noise = d.f64()?;
+        self.dropout = d.f64()?;
+        self.rng = serde_json::from_str(&d.str()?)
+            .map_err(|e| CodecError(format!("profiler noise stream: {e}")))?;
+        Ok(())
     }
 
     /// Noise-free heights [m] of the grains' surface at every pixel; NaN where no grain

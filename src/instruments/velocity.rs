@@ -49,6 +49,7 @@
 //! no grain came), and the occupancy (samples per step); the height is h_r averaged over
 //! the steps.
 
+use crate::dem::codec::{CodecError, Dec, Enc};
 use crate::dem::dim::Dim;
 use crate::dem::grains::Grains;
 use crate::io::msgs::{Header, VelocityProfile};
@@ -138,6 +139,80 @@ pub struct VelocityProfiler {
 }
 
 impl VelocityProfiler {
+    /// Writes the accumulation under way for a checkpoint: the columns' sums and
+    /// surfaces, the grains found at the last refresh and when it was. (The rest
+    /// follows from the spec, which the scene gives.)
+    pub fn encode(&self, e: &mut Enc) {
+        e.seq(&self.columns, |e, c| {
+            e.f64(c.height_sum);
+            e.seq(&c.bins, |e, (v, n)| {
+                e.f64(*v);
+                e.u64(*n);
+            });
+            for flank in 0..2 {
+                e.f64s(&c.slot_top[flank]);
+                e.f64(c.line[flank].0);
+                e.f64(c.line[flank].1);
+            }
+            e.f64(c.height);
+        });
+        e.seq(&self.members, |e, m| {
+            for x in [m.index, m.id, m.column, m.bin] {
+                e.u32(x);
+            }
+            e.f64(m.out[0]);
+            e.f64(m.out[1]);
+        });
+        e.seq(&self.offsets, |e, (x, f)| {
+            e.f64(*x);
+            e.u8(*f);
+        });
+        e.opt(&self.refreshed_layout, |e, l| e.u64(*l));
+        e.u64(self.since_refresh);
+        e.u64(self.steps);
+    }
+
+    /// Restores what [`Self::encode`] wrote into a profiler of the same spec.
+    pub fn restore(&mut self, d: &mut Dec) -> Result<(), CodecError> {
+        let columns = d.seq(|d| {
+            let height_sum = d.f64()?;
+            let bins = d.seq(|d| Ok((d.f64()?, d.u64()?)))?;
+            let mut c = Column {
+                height_sum,
+                bins,
+                ..Column::default()
+            };
+            for flank in 0..2 {
+                c.slot_top[flank] = d.f64s()?;
+                c.line[flank] = (d.f64()?, d.f64()?);
+            }
+            c.height = d.f64()?;
+            Ok(c)
+        })?;
+        if columns.len() != self.columns.len() {
+            return Err(CodecError(format!(
+                "velocity profiles: {} positions saved, the scene has {}",
+                columns.len(),
+                self.columns.len()
+            )));
+        }
+        self.columns = columns;
+        self.members = d.seq(|d| {
+            Ok(Member {
+                index: d.u32()?,
+                id: d.u32()?,
+                column: d.u32()?,
+                bin: d.u32()?,
+                out: [d.f64()?, d.f64()?],
+            })
+        })?;
+        self.offsets = d.seq(|d| Ok((d.f64()?, d.u8()?)))?;
+        self.refreshed_layout = d.opt(|d| d.u64())?;
+        self.since_refresh = d.u64()?;
+        self.steps = d.u64()?;
+        Ok(())
+    }
+
     /// A profiler for `spec`; refuses non-finite or non-positive sizes and negative
     /// positions.
     pub fn new(spec: VelocityProfileSpec) -> Result<VelocityProfiler, SpecError> {

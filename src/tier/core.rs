@@ -2,6 +2,7 @@
 //! [`Output`]s it yields on the bag's clock, the output [`Schedule`], where the initial
 //! state comes from ([`Start`]), [`Progress`] reports and [`SimError`].
 
+use crate::dem::codec::{CodecError, Dec, Enc};
 use crate::dem::snapshot;
 use crate::io::msgs::{Clock, PointCloud2, ProfileScan, VelocityProfile, VibrationState};
 use crate::scene::{Scene, SceneError};
@@ -22,6 +23,9 @@ pub enum SimError {
     /// A saved pile could not be used.
     #[error(transparent)]
     Snapshot(#[from] snapshot::SnapshotError),
+    /// A checkpoint's state does not fit this scene or build.
+    #[error("{0}")]
+    State(String),
 }
 
 /// One output of the simulated instruments, stamped on the bag's clock.
@@ -58,6 +62,24 @@ impl Schedule {
     }
     pub(crate) fn stamp_ns(&self, k: u64) -> u64 {
         self.origin_ns + (k as f64 * 1e9 / self.rate_hz).round() as u64
+    }
+    /// Writes the schedule for a checkpoint.
+    pub(crate) fn encode(s: &Option<Schedule>, e: &mut Enc) {
+        e.opt(s, |e, s| {
+            e.f64(s.rate_hz);
+            e.u64(s.origin_ns);
+            e.u64(s.next);
+        });
+    }
+    /// Reads a schedule written by [`Self::encode`].
+    pub(crate) fn decode(d: &mut Dec) -> Result<Option<Schedule>, CodecError> {
+        d.opt(|d| {
+            Ok(Schedule {
+                rate_hz: d.f64()?,
+                origin_ns: d.u64()?,
+                next: d.u64()?,
+            })
+        })
     }
     /// Stamp of the next event [ns].
     pub(crate) fn next_ns(&self) -> u64 {
@@ -146,4 +168,9 @@ pub trait Tier {
     /// the profiles are accumulated and published, or no longer (the interval under way
     /// is completed either way). A tier without velocity profiles ignores it.
     fn want_velocity_profiles(&mut self, _on: bool) {}
+    /// The run's complete state for a checkpoint, between two [`Tier::advance`] calls;
+    /// `None` for a tier that cannot be checkpointed (the continuum tier).
+    fn encode_state(&self) -> Option<Vec<u8>> {
+        None
+    }
 }

@@ -5,6 +5,7 @@
 //!
 //! This is the one place that knows both the scene and the DEM core; the bag writer,
 //! the ROS 2 sim node and the studies only consume [`Output`]s.
+use crate::dem::codec::{CodecError, Dec, Enc};
 use crate::dem::dim::{Dim, Quantity};
 use crate::dem::grains::{GrainInit, Grains, Kind};
 use crate::dem::pile::{FillSpec, PileError, SettleReport, SettleSpec, random_fill, settle};
@@ -29,6 +30,10 @@ use crate::units::stamp;
 use crate::units::{Units, max_speed, v_vib_m_s};
 use std::f64::consts::PI;
 use std::path::Path;
+
+/// Version of [`Simulation::encode_state`]'s encoding (the world's has its own,
+/// [`crate::dem::state::WORLD_STATE_VERSION`]); bumped with any change to either.
+pub const DEM_STATE_VERSION: u32 = 1;
 
 /// A scene's simulation from the settled pile to the end of the vibration run.
 pub struct Simulation<D: Dim> {
@@ -86,6 +91,9 @@ impl<D: Dim> Tier for Simulation<D> {
     }
     fn want_velocity_profiles(&mut self, on: bool) {
         self.velocity_wanted = on;
+    }
+    fn encode_state(&self) -> Option<Vec<u8>> {
+        Some(Simulation::encode_state(self))
     }
     fn ready(&self) -> String {
         format!(
@@ -160,15 +168,9 @@ impl<D: Dim> Simulation<D> {
                 origin: "scene".into(),
             }));
         }
-        let units = Units::of(scene);
-        let step = time_step(scene)?;
+        let (units, step, steps_per_scan, dt) = timing(scene)?;
         let len_mm = scene.grain.diameter_mm;
         let tau = units.time_s;
-        // Align the step so that a profile period is a whole number of steps: scans then
-        // come exactly every 1/rate, as from the hardware.
-        let scan_period = 1.0 / scene.profiler.rate_hz / tau;
-        let steps_per_scan = (scan_period / step.dt).ceil().max(1.0) as u64;
-        let dt = scan_period / steps_per_scan as f64;
 
         let edge = scene.base.enabled.then(|| scene.base.radius_mm / len_mm);
         let mut settled = None;
@@ -246,6 +248,19 @@ impl<D: Dim> Simulation<D> {
         };
         let mut world = world;
         world.edge = edge;
+        Self::assemble(scene, units, step, steps_per_scan, world, settled)
+    }
+
+    /// The simulation of `scene` around a prepared `world`, before the vibration run.
+    fn assemble(
+        scene: &Scene,
+        units: Units,
+        step: TimeStep,
+        steps_per_scan: u64,
+        mut world: World<D>,
+        settled: Option<SettleReport>,
+    ) -> Result<Self, SimError> {
+        let (tau, dt) = (units.time_s, world.dt);
         world.limits.max_speed = max_speed(v_vib_m_s(scene) / units.velocity_m_s());
         let total = scene.vibration.ramp_s + scene.duration_s;
         let total_steps = (total / tau / dt).round() as u64;
@@ -269,6 +284,105 @@ impl<D: Dim> Simulation<D> {
             velocity_wanted: true,
             velocity_active: true,
         })
+    }
+
+    /// The run's complete state, at a step boundary between two [`Self::advance`]
+    /// calls, as plain bytes for a checkpoint: the world ([`crate::dem::state`]), the
+    /// output schedules, the profiler's noise stream, the velocity profiles under way,
+    /// the counters and the warnings. [`Self::resume`] continues from it bit for bit.
+    pub fn encode_state(&self) -> Vec<u8> {
+        let mut e = Enc::default();
+        e.u32(DEM_STATE_VERSION);
+        crate::dem::state::encode(&self.world, &mut e);
+        e.opt(&self.settled, |e, s| {
+            e.f64(s.time);
+            e.u64(s.steps);
+            e.f64(s.ke_per_grain);
+            e.usize(s.lost);
+        });
+        e.seq(&self.warnings, |e, w| e.str(w));
+        e.u64(self.steps_per_scan);
+        e.usize(self.removed_at_start);
+        e.bool(self.vib_started);
+        e.u64(self.total_steps);
+        for s in [&self.profile, &self.vibration, &self.clock, &self.grains] {
+            Schedule::encode(s, &mut e);
+        }
+        self.profiler.encode(&mut e);
+        e.opt(&self.velocity, |e, v| v.encode(e));
+        e.bool(self.velocity_wanted);
+        e.bool(self.velocity_active);
+        e.0
+    }
+
+    /// The run of `scene` continued from a state written by [`Self::encode_state`]
+    /// (for the same scene; the caller checks that). Refuses a state that does not fit
+    /// the scene: another dimension, time step or run length.
+    pub fn resume(scene: &Scene, state: &[u8]) -> Result<Self, SimError> {
+        let bad = |e: CodecError| SimError::State(format!("the DEM state: {e}"));
+        let (units, step, steps_per_scan, dt) = timing(scene)?;
+        let mut d = Dec::new(state);
+        let version = d.u32().map_err(bad)?;
+        if version != DEM_STATE_VERSION {
+            return Err(SimError::State(format!(
+                "the DEM state is of version {version}, this heapflow reads version \
+                 {DEM_STATE_VERSION}"
+            )));
+        }
+        let world = crate::dem::state::decode::<D>(&mut d).map_err(bad)?;
+        if world.dt.to_bits() != dt.to_bits() {
+            return Err(SimError::State(format!(
+                "the saved time step {:e} differs from this scene's {dt:e}",
+                world.dt
+            )));
+        }
+        let (edge, limits) = (world.edge, world.limits);
+        let settled = d
+            .opt(|d| {
+                Ok(SettleReport {
+                    time: d.f64()?,
+                    steps: d.u64()?,
+                    ke_per_grain: d.f64()?,
+                    lost: d.usize()?,
+                })
+            })
+            .map_err(bad)?;
+        let mut sim = Self::assemble(scene, units, step, steps_per_scan, world, settled)?;
+        sim.world.edge = edge;
+        sim.world.limits = limits;
+        let mut restore = |sim: &mut Self| -> Result<(), CodecError> {
+            sim.warnings = d.seq(|d| d.str())?;
+            let (sps, removed, started, total) = (d.u64()?, d.usize()?, d.bool()?, d.u64()?);
+            if (sps, total) != (sim.steps_per_scan, sim.total_steps) {
+                return Err(CodecError(format!(
+                    "{sps} steps per scan and {total} steps in all saved, this scene has {} \
+                     and {}",
+                    sim.steps_per_scan, sim.total_steps
+                )));
+            }
+            sim.removed_at_start = removed;
+            sim.vib_started = started;
+            sim.profile = Schedule::decode(&mut d)?;
+            sim.vibration = Schedule::decode(&mut d)?;
+            sim.clock = Schedule::decode(&mut d)?;
+            sim.grains = Schedule::decode(&mut d)?;
+            sim.profiler.restore(&mut d)?;
+            let has_velocity = d.bool()?;
+            match (&mut sim.velocity, has_velocity) {
+                (Some(v), true) => v.restore(&mut d)?,
+                (None, false) => {}
+                _ => {
+                    return Err(CodecError(
+                        "velocity profiles are on in one of the state and the scene only".into(),
+                    ));
+                }
+            }
+            sim.velocity_wanted = d.bool()?;
+            sim.velocity_active = d.bool()?;
+            d.end()
+        };
+        restore(&mut sim).map_err(bad)?;
+        Ok(sim)
     }
 
     /// Saves the current (settled) pile so later runs can start from it.
@@ -512,6 +626,18 @@ impl<D: Dim> Simulation<D> {
             .map(|(k, h)| ((k as f64 + 0.5) * l, h * l))
             .collect()
     }
+}
+
+/// The scene's units, time step, steps per profile period and the step aligned to it
+/// [sqrt(d/g)]: a profile period is a whole number of steps, so scans come exactly
+/// every 1/rate, as from the hardware.
+fn timing(scene: &Scene) -> Result<(Units, TimeStep, u64, f64), SimError> {
+    let units = Units::of(scene);
+    let step = time_step(scene)?;
+    let scan_period = 1.0 / scene.profiler.rate_hz / units.time_s;
+    let steps_per_scan = (scan_period / step.dt).ceil().max(1.0) as u64;
+    let dt = scan_period / steps_per_scan as f64;
+    Ok((units, step, steps_per_scan, dt))
 }
 
 /// Refuses explicit grains placed overlapping each other or the base by more than the

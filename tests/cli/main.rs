@@ -12,6 +12,7 @@ mod common;
 mod analyze_cli;
 mod architecture;
 mod bench_cli;
+mod checkpoint_cli;
 mod compare_tiers_cli;
 mod docs_cli;
 mod plots;

@@ -306,6 +306,20 @@ pub struct SimArgs {
     /// Save the settled pile to this file.
     #[arg(long)]
     pub save_pile: Option<PathBuf>,
+    /// Write a checkpoint of the run into the bag directory every S seconds of
+    /// simulated time (bag time, from the start of the ramp), so that `--resume` can
+    /// continue it after a stop or a kill (DEM only; see docs/checkpoints.md).
+    #[arg(long, value_name = "S")]
+    pub checkpoint_every: Option<f64>,
+    /// Continue the unfinished run in bag directory DIR from its last checkpoint; the
+    /// scene, the state and the checkpoint interval come from the checkpoint (a SCENE
+    /// given as well must be the run's). Any --threads.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "pile", "save_pile", "duration", "seed", "checkpoint_every"])]
+    pub resume: Option<PathBuf>,
+    /// For tests: stop right after writing checkpoint N, leaving the bag unfinished as a
+    /// kill would.
+    #[arg(long, value_name = "N", hide = true)]
+    pub stop_after_checkpoint: Option<u64>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,

@@ -359,18 +359,41 @@ fn analyze(a: AnalyzeArgs) -> Result<()> {
 }
 
 fn sim(args: SimArgs) -> Result<()> {
-    let mut scene = load_scene(args.scene.as_deref())?;
-    apply_overrides(&mut scene, args.duration, args.seed)?;
-    let out = bag_dir(args.out)?;
     let opts = RunOptions {
         threads: args.threads,
         quiet: args.quiet,
         load_pile: args.pile,
         save_pile: args.save_pile,
+        checkpoint_every_s: args.checkpoint_every,
+        stop_after_checkpoint: args.stop_after_checkpoint,
     };
-    let r = run_to_bag(&scene, &out, &opts)?;
-    print::run_summary(&scene, &r);
-    Ok(())
+    let result = match &args.resume {
+        Some(dir) => {
+            let given = match args.scene.as_deref() {
+                Some(p) => Some(load_scene(Some(p))?),
+                None => None,
+            };
+            heapflow::run::resume_run(dir, given.as_ref(), &opts)
+        }
+        None => {
+            let mut scene = load_scene(args.scene.as_deref())?;
+            apply_overrides(&mut scene, args.duration, args.seed)?;
+            let out = bag_dir(args.out)?;
+            run_to_bag(&scene, &out, &opts).map(|r| (scene, r))
+        }
+    };
+    match result {
+        Ok((scene, r)) => {
+            print::run_summary(&scene, &r);
+            Ok(())
+        }
+        // Asked for (tests): not a failure.
+        Err(e @ heapflow::run::RunError::Stopped { .. }) => {
+            eprintln!("note: {e}");
+            Ok(())
+        }
+        Err(e) => Err(e.into()),
+    }
 }
 
 fn main() {

@@ -26,7 +26,7 @@ mod write;
 
 pub use metadata::{Durability, Qos, Reliability};
 pub use read::{BagReader, RawMessage, TopicInfo};
-pub use write::{BagSummary, BagWriter, TopicHandle, TopicSummary, Untyped};
+pub use write::{BagPosition, BagSummary, BagWriter, TopicHandle, TopicSummary, Untyped};
 
 use crate::io::cdr::CdrError;
 use std::io;
@@ -61,6 +61,8 @@ pub enum BagError {
         #[source]
         source: mcap::McapError,
     },
+    #[error("{path}: cannot resume the bag from its checkpoint: {detail}")]
+    Resume { path: PathBuf, detail: String },
     #[error("topic {0} was already added to this bag")]
     DuplicateTopic(String),
     #[error("topic name {0:?} is not a fully qualified ROS 2 name (it must start with '/')")]

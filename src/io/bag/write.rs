@@ -82,6 +82,8 @@ pub struct BagWriter {
     mcap_name: String,
     mcap_path: PathBuf,
     mcap: Option<mcap::Writer<BufWriter<File>>>,
+    /// The MCAP file again, for syncing it at checkpoints.
+    sync: File,
     schemas: HashMap<String, u16>,
     topics: Vec<WriterTopic>,
     /// (earliest, latest) log time written.
@@ -91,6 +93,22 @@ pub struct BagWriter {
     buf: Vec<u8>,
     /// Entries for metadata.yaml's `custom_data`, besides `heapflow_version`.
     custom_data: BTreeMap<String, String>,
+    /// Message counts at which checkpoints closed a chunk.
+    breaks: Vec<u64>,
+    /// The set-aside file and the position to copy it up to ([`BagWriter::reopen`]).
+    replay: Option<(PathBuf, BagPosition)>,
+}
+
+/// Where a bag stands at a checkpoint ([`BagWriter::checkpoint`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BagPosition {
+    /// [1] messages written (and on disk).
+    pub messages: u64,
+    /// [bytes] length of the MCAP file then.
+    pub mcap_bytes: u64,
+    /// [1] the message counts at which the checkpoints so far closed a chunk, this one
+    /// last.
+    pub chunk_breaks: Vec<u64>,
 }
 
 impl std::fmt::Debug for BagWriter {
@@ -119,6 +137,11 @@ impl BagWriter {
             }
             Err(e) => return Err(io_err(dir)(e)),
         }
+        Self::start(dir)
+    }
+
+    /// The MCAP file's name in `dir`: `<dir name>_0.mcap`, as rosbag2 names it.
+    fn mcap_name(dir: &Path) -> Result<String, BagError> {
         // "." or "a/.." have no file name of their own; the resolved path has.
         let name = match dir.file_name() {
             Some(n) => n.to_os_string(),
@@ -128,9 +151,15 @@ impl BagWriter {
                 .map(|n| n.to_os_string())
                 .unwrap_or_else(|| "bag".into()),
         };
-        let mcap_name = format!("{}_0.mcap", name.to_string_lossy());
+        Ok(format!("{}_0.mcap", name.to_string_lossy()))
+    }
+
+    /// Starts the MCAP file in the existing directory `dir`.
+    fn start(dir: &Path) -> Result<BagWriter, BagError> {
+        let mcap_name = Self::mcap_name(dir)?;
         let mcap_path = dir.join(&mcap_name);
         let file = File::create_new(&mcap_path).map_err(io_err(&mcap_path))?;
+        let sync = file.try_clone().map_err(io_err(&mcap_path))?;
         let options = mcap::WriteOptions::new()
             .profile("ros2")
             .library(format!("heapflow {}", env!("CARGO_PKG_VERSION")))
@@ -148,13 +177,169 @@ impl BagWriter {
             mcap_name,
             mcap_path,
             mcap: Some(mcap),
+            sync,
             schemas: HashMap::new(),
             topics: Vec::new(),
             bounds: None,
             message_count: 0,
             buf: Vec::with_capacity(4096),
             custom_data: BTreeMap::new(),
+            breaks: Vec::new(),
+            replay: None,
         })
+    }
+
+    /// Reopens the unfinished bag in `dir` to continue it from a checkpoint's `pos`
+    /// ([`BagWriter::checkpoint`]): the MCAP file written so far (complete, or cut
+    /// anywhere by a kill) is set aside as `.<name>_0.mcap.resume`, and a new
+    /// `<name>_0.mcap` is started. Add the same topics in the same order as the first
+    /// writer did, then call [`BagWriter::replay`], which copies the first
+    /// `pos.messages` messages over and deletes the old file. A reopen that is itself
+    /// interrupted leaves the set-aside file, which the next reopen uses again.
+    pub fn reopen(dir: &Path, pos: &BagPosition) -> Result<BagWriter, BagError> {
+        let name = Self::mcap_name(dir)?;
+        let current = dir.join(&name);
+        // The files are found by their endings, not by name: the directory may have
+        // been renamed since they were written.
+        let found = |ending: &str| -> Result<Vec<PathBuf>, BagError> {
+            let mut out = Vec::new();
+            for e in fs::read_dir(dir).map_err(io_err(dir))? {
+                let p = e.map_err(io_err(dir))?.path();
+                if p.file_name()
+                    .is_some_and(|n| n.to_string_lossy().ends_with(ending))
+                {
+                    out.push(p);
+                }
+            }
+            Ok(out)
+        };
+        let one = |mut v: Vec<PathBuf>, what: &str| match v.len() {
+            1 => Ok(v.pop()),
+            0 => Ok(None),
+            _ => Err(BagError::Resume {
+                path: dir.to_path_buf(),
+                detail: format!("it holds {} {what} files; keep only one", v.len()),
+            }),
+        };
+        let aside = match one(found("_0.mcap.resume")?, "set-aside .resume")? {
+            // An earlier resume was interrupted: start its copy again.
+            Some(aside) => {
+                match fs::remove_file(&current) {
+                    Err(e) if e.kind() != io::ErrorKind::NotFound => {
+                        return Err(io_err(&current)(e));
+                    }
+                    _ => {}
+                }
+                aside
+            }
+            None => {
+                let old = one(found("_0.mcap")?, "_0.mcap")?.ok_or_else(|| BagError::Resume {
+                    path: dir.to_path_buf(),
+                    detail: "it holds no _0.mcap file to continue".to_string(),
+                })?;
+                let aside = dir.join(format!(".{name}.resume"));
+                fs::rename(&old, &aside).map_err(io_err(&old))?;
+                aside
+            }
+        };
+        let mut w = Self::start(dir)?;
+        w.replay = Some((aside, pos.clone()));
+        Ok(w)
+    }
+
+    /// Copies the messages a reopened bag ([`BagWriter::reopen`]) had up to its
+    /// checkpoint, closing chunks where the checkpoints did, so that the MCAP file is
+    /// again, byte for byte, what it was at the checkpoint (checked against its length
+    /// then); deletes the set-aside file.
+    pub fn replay(&mut self) -> Result<(), BagError> {
+        let Some((aside, pos)) = self.replay.take() else {
+            return Ok(());
+        };
+        let data = fs::read(&aside).map_err(io_err(&aside))?;
+        let damaged = |detail: String| BagError::Resume {
+            path: aside.clone(),
+            detail,
+        };
+        let stream = mcap::MessageStream::new_with_options(
+            &data,
+            mcap::read::Options::IgnoreEndMagic.into(),
+        )
+        .map_err(mcap_err(&aside))?;
+        let mut breaks = pos.chunk_breaks.iter().copied().peekable();
+        for m in stream {
+            if self.message_count == pos.messages {
+                break;
+            }
+            let m = m.map_err(|e| {
+                damaged(format!(
+                    "message {} of the {} the checkpoint counts cannot be read: {e}",
+                    self.message_count + 1,
+                    pos.messages
+                ))
+            })?;
+            let index = self
+                .topics
+                .iter()
+                .position(|t| t.name == m.channel.topic)
+                .ok_or_else(|| {
+                    damaged(format!(
+                        "topic {} is not one of the resumed run's",
+                        m.channel.topic
+                    ))
+                })?;
+            self.write_raw_at(index, m.log_time, &m.data)?;
+            while breaks.peek() == Some(&self.message_count) {
+                breaks.next();
+                self.checkpoint()?;
+            }
+        }
+        if self.message_count != pos.messages {
+            return Err(damaged(format!(
+                "holds {} messages, the checkpoint counts {}",
+                self.message_count, pos.messages
+            )));
+        }
+        // Breaks at the count reached (checkpoints with no message since the last).
+        while breaks.next().is_some() {
+            self.checkpoint()?;
+        }
+        let len = self.sync.metadata().map_err(io_err(&self.mcap_path))?.len();
+        if len != pos.mcap_bytes {
+            return Err(damaged(format!(
+                "copied up to the checkpoint, the MCAP file has {len} bytes, the checkpoint \
+                 says {}",
+                pos.mcap_bytes
+            )));
+        }
+        fs::remove_file(&aside).map_err(io_err(&aside))?;
+        Ok(())
+    }
+
+    /// Makes everything written so far durable for a checkpoint: closes the chunk under
+    /// way, flushes and syncs the MCAP file, and says where the bag stands.
+    pub fn checkpoint(&mut self) -> Result<BagPosition, BagError> {
+        let mcap = self.mcap.as_mut().ok_or(BagError::Finished)?;
+        mcap.flush().map_err(mcap_err(&self.mcap_path))?;
+        self.sync.sync_data().map_err(io_err(&self.mcap_path))?;
+        self.breaks.push(self.message_count);
+        Ok(BagPosition {
+            messages: self.message_count,
+            mcap_bytes: self.sync.metadata().map_err(io_err(&self.mcap_path))?.len(),
+            chunk_breaks: self.breaks.clone(),
+        })
+    }
+
+    /// Stops writing without finishing the bag: the chunk under way is written, but the
+    /// MCAP file gets no summary or footer and the directory no metadata.yaml, as a
+    /// killed writer leaves them (what `--stop-after-checkpoint` is for).
+    pub fn abandon(mut self) -> Result<(), BagError> {
+        if let Some(mut mcap) = self.mcap.take() {
+            mcap.flush().map_err(mcap_err(&self.mcap_path))?;
+            self.sync.sync_data().map_err(io_err(&self.mcap_path))?;
+            // Dropped without finish(): nothing more is written.
+            std::mem::forget(mcap);
+        }
+        Ok(())
     }
 
     /// The bag directory.
@@ -264,8 +449,18 @@ impl BagWriter {
         cdr_payload: &[u8],
     ) -> Result<(), BagError> {
         self.topic(topic)?;
+        self.write_raw_at(topic.index, log_time_ns, cdr_payload)
+    }
+
+    /// Writes a payload to topic number `index`.
+    fn write_raw_at(
+        &mut self,
+        index: usize,
+        log_time_ns: u64,
+        cdr_payload: &[u8],
+    ) -> Result<(), BagError> {
         let mcap = self.mcap.as_mut().ok_or(BagError::Finished)?;
-        let t = &mut self.topics[topic.index];
+        let t = &mut self.topics[index];
         let header = mcap::records::MessageHeader {
             channel_id: t.channel_id,
             // Per-channel sequence numbers; u32 wraps after 4e9 messages, which

@@ -1,0 +1,359 @@
+//! `heapflow sim --checkpoint-every` and `--resume` (docs/checkpoints.md): a run stopped
+//! at a checkpoint, or killed with SIGKILL, and resumed, holds the messages of an
+//! uninterrupted run, bit for bit, at any thread count, in a bag the third-party readers
+//! open; damaged, foreign and finished checkpoints are refused with the file and the
+//! reason. Small piles (2D: about 180 disks, 3D: about 90 spheres), settled once per
+//! test and loaded with `--pile`.
+
+use crate::common::{self, ScratchDir, heapflow_command, heapflow_run};
+use heapflow::io::bag::BagReader;
+use heapflow::io::checkpoint;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// A 3D pile of about 90 spheres on a 6 mm disk, with noise, dropouts, /grains and
+/// /velocity_profile on, so that every instrument's state crosses a checkpoint.
+const SMALL_3D_SCENE: &str = "heapflow_sim:
+  ros__parameters:
+    dimension: 3
+    seed: 5
+    duration_s: 0.15
+    grain: {diameter_mm: 0.5, size_ratio: 0.7071, density_g_cm3: 3.9}
+    contact: {k_n: 1.0e4, kt_over_kn: 0.2857, friction: 0.8, restitution: 0.8}
+    integrator: {dt_over_tcol: 0.05}
+    base: {enabled: true, radius_mm: 3.0}
+    pile: {fill_slope: 0.6, packing_fraction: 0.5, max_settle_s: 5.0}
+    vibration: {amplitude_mm: 0.04, frequency_hz: 200.0, ramp_s: 0.05}
+    profiler: {pixels: 200, pitch_um: 50.0, rate_hz: 50.0, noise_um: 1.0, dropout_prob: 0.01}
+    grains_topic_rate_hz: 25.0
+";
+
+/// Writes `scene` into `dir` and settles its pile once; returns (scene file, pile).
+fn scene_and_pile(dir: &Path, scene: &str) -> (PathBuf, PathBuf) {
+    let (file, pile) = (dir.join("scene.yaml"), dir.join("pile.bin"));
+    std::fs::write(&file, scene).unwrap();
+    heapflow_run(&[
+        "pile".as_ref(),
+        file.as_os_str(),
+        "--out".as_ref(),
+        pile.as_os_str(),
+        "--quiet".as_ref(),
+    ])
+    .expect_ok();
+    (file, pile)
+}
+
+/// `heapflow sim SCENE --pile PILE --out OUT --quiet --threads T EXTRA...`.
+fn sim(scene: &Path, pile: &Path, out: &Path, threads: u32, extra: &[&str]) -> common::Run {
+    let mut args: Vec<String> = sim_args(scene, pile, out).into();
+    args.extend(["--quiet".into(), "--threads".into(), threads.to_string()]);
+    args.extend(extra.iter().map(|s| s.to_string()));
+    heapflow_run(&args)
+}
+
+/// `heapflow sim --resume DIR --quiet --threads T EXTRA...`.
+fn resume(dir: &Path, threads: u32, extra: &[&str]) -> common::Run {
+    let mut args = vec![
+        "sim".to_string(),
+        "--resume".into(),
+        dir.display().to_string(),
+        "--quiet".into(),
+        "--threads".into(),
+        threads.to_string(),
+    ];
+    args.extend(extra.iter().map(|s| s.to_string()));
+    heapflow_run(&args)
+}
+
+/// Every message of the bag in `dir`: (topic, log time, publish time, payload), in
+/// file order.
+fn messages(dir: &Path) -> Vec<(String, u64, u64, Vec<u8>)> {
+    BagReader::open(dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .messages()
+        .map(|m| {
+            let m = m.unwrap();
+            (m.topic, m.log_time_ns, m.publish_time_ns, m.data)
+        })
+        .collect()
+}
+
+fn assert_same_messages(a: &Path, b: &Path) {
+    let (ma, mb) = (messages(a), messages(b));
+    assert!(ma.len() > 50, "{}: only {} messages", a.display(), ma.len());
+    let first = ma.iter().zip(&mb).position(|(x, y)| x != y);
+    assert!(
+        ma.len() == mb.len() && first.is_none(),
+        "{} ({} messages) and {} ({}) differ from message {first:?} on",
+        a.display(),
+        ma.len(),
+        b.display(),
+        mb.len()
+    );
+}
+
+fn sim_args(scene: &Path, pile: &Path, out: &Path) -> [String; 6] {
+    [
+        "sim".into(),
+        scene.display().to_string(),
+        "--pile".into(),
+        pile.display().to_string(),
+        "--out".into(),
+        out.display().to_string(),
+    ]
+}
+
+#[test]
+fn stopped_and_resumed_runs_hold_the_messages_of_an_uninterrupted_run_2d() {
+    let tmp = ScratchDir::new("ckpt-2d");
+    let (scene, pile) = scene_and_pile(tmp.path(), common::SMALL_PILE_SCENE);
+    let plain = tmp.path().join("plain");
+    let run = |out: &Path, threads: u32, extra: &[&str]| {
+        sim(
+            &scene,
+            &pile,
+            out,
+            threads,
+            &[&["--duration", "0.25"], extra].concat(),
+        )
+    };
+    run(&plain, 1, &[]).expect_ok();
+
+    // Checkpoint at 1 thread, resume at 1 thread up to the next checkpoint, then at 2.
+    let a = tmp.path().join("a");
+    let every = ["--checkpoint-every", "0.1"];
+    let stop = |n: &'static str| ["--stop-after-checkpoint", n];
+    let r = run(&a, 1, &[every, stop("1")].concat()).expect_ok();
+    assert!(
+        r.stderr().contains("stopped after checkpoint 1"),
+        "{}",
+        r.text()
+    );
+    assert!(
+        !a.join("metadata.yaml").exists(),
+        "the stop leaves the bag unfinished"
+    );
+    let ck = checkpoint::read(&a).unwrap();
+    assert_eq!((ck.index, ck.every_s), (1, 0.1));
+    resume(&a, 1, &stop("2")).expect_ok();
+    assert_eq!(checkpoint::read(&a).unwrap().index, 2);
+    let r = resume(&a, 2, &[]).expect_ok();
+    assert!(r.stderr().contains("bag: "), "{}", r.text());
+    assert!(
+        !checkpoint::path_in(&a).exists(),
+        "a finished run leaves no checkpoint"
+    );
+    assert_same_messages(&plain, &a);
+
+    // Checkpoint and resume at 2 threads.
+    let b = tmp.path().join("b");
+    run(&b, 2, &[every, stop("2")].concat()).expect_ok();
+    resume(&b, 2, &[]).expect_ok();
+    assert_same_messages(&plain, &b);
+
+    // The resumed bag is a rosbag2 bag that rosbags and mcap read through.
+    let (v, printed) = common::bag_readers_agree(&a, &tmp.path().join("readers.json"));
+    let n = messages(&plain).len() as u64;
+    let total: u64 = v["topics"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|t| t["mcap"]["count"].as_u64().unwrap())
+        .sum();
+    assert_eq!(total, n, "{printed}");
+}
+
+#[test]
+fn a_3d_run_resumes_bit_for_bit_with_every_instrument_on() {
+    let tmp = ScratchDir::new("ckpt-3d");
+    let (scene, pile) = scene_and_pile(tmp.path(), SMALL_3D_SCENE);
+    let plain = tmp.path().join("plain");
+    sim(&scene, &pile, &plain, 2, &[]).expect_ok();
+    let r = tmp.path().join("r");
+    sim(
+        &scene,
+        &pile,
+        &r,
+        1,
+        &["--checkpoint-every", "0.07", "--stop-after-checkpoint", "1"],
+    )
+    .expect_ok();
+    resume(&r, 2, &[]).expect_ok();
+    assert_same_messages(&plain, &r);
+    let grains = BagReader::open(&r)
+        .unwrap()
+        .topic("/grains")
+        .unwrap()
+        .message_count;
+    assert!(grains > 2, "{grains} /grains messages");
+}
+
+#[test]
+fn a_run_killed_mid_run_resumes_without_duplicates() {
+    let tmp = ScratchDir::new("ckpt-kill");
+    let (scene, pile) = scene_and_pile(tmp.path(), common::SMALL_PILE_SCENE);
+    let d = "0.5";
+    let plain = tmp.path().join("plain");
+    sim(&scene, &pile, &plain, 2, &["--duration", d]).expect_ok();
+
+    let k = tmp.path().join("k");
+    let mut args: Vec<String> = sim_args(&scene, &pile, &k).into();
+    args.extend(
+        [
+            "--quiet",
+            "--threads",
+            "2",
+            "--duration",
+            d,
+            "--checkpoint-every",
+            "0.05",
+        ]
+        .map(String::from),
+    );
+    let mut child = heapflow_command(&args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Kill it right after its second checkpoint: ten more were to come.
+    let t0 = Instant::now();
+    loop {
+        if checkpoint::read(&k).is_ok_and(|c| c.index >= 2) {
+            break;
+        }
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended before its second checkpoint was seen"
+        );
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "no second checkpoint"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert!(
+        child.try_wait().unwrap().is_none(),
+        "the run ended before the kill"
+    );
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    assert!(!k.join("metadata.yaml").exists());
+    let ck = checkpoint::read(&k).unwrap();
+    assert!(ck.index >= 2, "{}", ck.index);
+    resume(&k, 1, &[]).expect_ok();
+    assert_same_messages(&plain, &k);
+    let entries: Vec<String> = std::fs::read_dir(&k)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(entries.len(), 2, "only the bag is left: {entries:?}");
+}
+
+#[test]
+fn damaged_foreign_and_finished_checkpoints_are_refused() {
+    let tmp = ScratchDir::new("ckpt-refuse");
+    let short = common::SMALL_PILE_SCENE.replace("duration_s: 1.0", "duration_s: 0.1");
+    let (scene, pile) = scene_and_pile(tmp.path(), &short);
+    let src = tmp.path().join("src");
+    sim(
+        &scene,
+        &pile,
+        &src,
+        1,
+        &["--checkpoint-every", "0.05", "--stop-after-checkpoint", "1"],
+    )
+    .expect_ok();
+    let ck_bytes = std::fs::read(checkpoint::path_in(&src)).unwrap();
+    // A copy of the stopped run with its checkpoint replaced by `bytes`.
+    let copy = |name: &str, bytes: &[u8]| -> PathBuf {
+        let dir = tmp.path().join(name);
+        std::fs::create_dir(&dir).unwrap();
+        for e in std::fs::read_dir(&src).unwrap() {
+            let e = e.unwrap();
+            std::fs::copy(e.path(), dir.join(e.file_name())).unwrap();
+        }
+        std::fs::write(checkpoint::path_in(&dir), bytes).unwrap();
+        dir
+    };
+    let refused = |dir: &Path, extra: &[&str], why: &str| {
+        let err = resume(dir, 1, extra).expect_err();
+        let file = checkpoint::path_in(dir).display().to_string();
+        assert!(
+            err.contains(why) && (err.contains(&file) || err.contains(&dir.display().to_string())),
+            "expected {why:?} naming {file}:\n{err}"
+        );
+    };
+    let truncated = copy("truncated", &ck_bytes[..ck_bytes.len() / 2]);
+    refused(
+        &truncated,
+        &[],
+        "checksum mismatch: the file is truncated or damaged",
+    );
+    let mut flipped = ck_bytes.clone();
+    flipped[ck_bytes.len() / 3] ^= 0x04;
+    let flipped = copy("flipped", &flipped);
+    refused(&flipped, &[], "checksum mismatch");
+
+    // Another heapflow version: the version text patched, the checksum made right.
+    let ours = env!("CARGO_PKG_VERSION").as_bytes();
+    let at = ck_bytes
+        .windows(ours.len())
+        .position(|w| w == ours)
+        .unwrap();
+    let mut other = ck_bytes.clone();
+    other[at..at + ours.len()].fill(b'9');
+    let n = other.len() - 8;
+    let sum = heapflow::dem::codec::fnv1a(&other[..n]);
+    other[n..].copy_from_slice(&sum.to_le_bytes());
+    let other = copy("other-version", &other);
+    refused(&other, &[], "written by heapflow 9");
+
+    // Another scene: the seed differs.
+    let seeded = tmp.path().join("seeded.yaml");
+    let text = std::fs::read_to_string(&scene).unwrap();
+    std::fs::write(&seeded, text.replace("seed: 3", "seed: 4")).unwrap();
+    let same = copy("same", &ck_bytes);
+    let err = heapflow_run(&[
+        "sim",
+        seeded.to_str().unwrap(),
+        "--resume",
+        same.to_str().unwrap(),
+        "--quiet",
+    ])
+    .expect_err();
+    assert!(
+        err.contains("another scene") && err.contains("`seed`"),
+        "{err}"
+    );
+
+    // The untouched copy resumes (with its own scene given, too), then is finished.
+    let r = heapflow_run(&[
+        "sim",
+        scene.to_str().unwrap(),
+        "--resume",
+        same.to_str().unwrap(),
+        "--quiet",
+    ]);
+    r.expect_ok();
+    let err = resume(&same, 2, &[]).expect_err();
+    assert!(
+        err.contains("finished bag") && err.contains("nothing to resume"),
+        "{err}"
+    );
+
+    // No checkpoint at all, and the continuum tier.
+    let none = tmp.path().join("none");
+    std::fs::create_dir(&none).unwrap();
+    refused(&none, &[], "heapflow-checkpoint.bin");
+    let err = heapflow_run(&[
+        "sim",
+        common::launch_config("ndt_2d.yaml").to_str().unwrap(),
+        "--out",
+        tmp.path().join("ndt").to_str().unwrap(),
+        "--checkpoint-every",
+        "0.1",
+        "--quiet",
+    ])
+    .expect_err();
+    assert!(err.contains("DEM-only"), "{err}");
+}
