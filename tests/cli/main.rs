@@ -13,6 +13,7 @@ mod analyze_cli;
 mod architecture;
 mod bench_cli;
 mod campaign;
+mod checkpoint_cli;
 mod compare_tiers_cli;
 mod docs_cli;
 mod plots;
