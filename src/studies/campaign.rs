@@ -36,15 +36,6 @@ use std::time::{Duration, Instant};
 /// The format tag of `status.json`, `run.json` and `campaign.json`.
 pub const FORMAT: &str = "heapflow-campaign/1";
 
-/// The paper's bulk mu that its c and c0 fits hold (Sec. IV A): 0.28 in 2D, 0.35 in 3D.
-pub fn paper_mu(dimension: u8) -> f64 {
-    if dimension == 2 {
-        crate::scene::ndt_defaults::PAPER_MU
-    } else {
-        0.35
-    }
-}
-
 // ---------------------------------------------------------------------------------
 // The campaign file.
 
@@ -101,16 +92,36 @@ struct FileAnalysis {
     /// `paper` (default: 0.28 in 2D, 0.35 in 3D), `free`, or a value.
     #[serde(default)]
     mu: Option<serde_yaml_ng::Value>,
+    /// `paper` (default: t = 0.1 sqrt(2)^n s) or `every` (every scan).
+    #[serde(default)]
+    times: Option<TimesChoice>,
+    /// `signed` (default, heapflow's) or `absolute` (Eq. 15's |dh|).
+    #[serde(default)]
+    flux_form: Option<FluxChoice>,
     /// [s] paper time from which estimates enter the fits.
     #[serde(default)]
     fit_start_s: Option<f64>,
 }
 
+/// The revision of the campaign analysis: a status of another revision is analysed
+/// again from its bag (`--resume`). 0: before the paper's times and one analysis for
+/// both mu fits; 1: [`AnalyzeOptions::paper_protocol`] and its `mu_free` fit.
+pub const ANALYSIS_REVISION: u32 = 1;
+
 /// How a campaign's runs are analysed (recorded in `campaign.json` and each status).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct CampaignAnalysis {
-    /// mu of the c and c0 fits: `None` = the paper's (by dimension), else free or a value.
+    /// [`ANALYSIS_REVISION`] when the run was analysed.
+    #[serde(default)]
+    pub revision: u32,
+    /// mu of the c and c0 fits.
     pub mu: MuChoice,
+    /// Which estimates enter the fits.
+    #[serde(default)]
+    pub times: TimesChoice,
+    /// The flux integrand.
+    #[serde(default)]
+    pub flux_form: FluxChoice,
     /// [s] paper time from which estimates enter the fits.
     pub fit_start_s: f64,
 }
@@ -119,7 +130,7 @@ pub struct CampaignAnalysis {
 #[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(rename_all = "lowercase")]
 pub enum MuChoice {
-    /// The paper's: 0.28 (2D), 0.35 (3D) ([`paper_mu`]).
+    /// The paper's: 0.28 (2D), 0.35 (3D) ([`crate::analysis::protocol::paper_mu`]).
     Paper,
     /// Fitted with c.
     Free,
@@ -127,22 +138,48 @@ pub enum MuChoice {
     Fixed(f64),
 }
 
-impl CampaignAnalysis {
-    /// The analysis options of a run of `scene`.
-    pub fn options(&self, scene: &Scene) -> AnalyzeOptions {
-        AnalyzeOptions {
-            mu: Some(self.mu_mode(scene.dimension)),
-            fit_start: Some(self.fit_start_s),
-            ..AnalyzeOptions::default()
-        }
-    }
+/// Which estimates of a run enter its fits.
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum TimesChoice {
+    /// The paper's t = 0.1 sqrt(2)^n s.
+    #[default]
+    Paper,
+    /// Every scan.
+    Every,
+}
 
-    fn mu_mode(&self, dimension: u8) -> MuMode {
+/// The flux integrand of a campaign's analysis.
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum FluxChoice {
+    /// Mass conservation, -dh (heapflow's default; docs/analysis.md says why).
+    #[default]
+    Signed,
+    /// Eq. (15)'s |dh|, literally.
+    Absolute,
+}
+
+impl CampaignAnalysis {
+    /// The analysis options of a run of `scene`: the paper's protocol
+    /// ([`AnalyzeOptions::paper_protocol`]) with the campaign's choices over it.
+    pub fn options(&self, scene: &Scene) -> AnalyzeOptions {
+        let mut o = AnalyzeOptions::paper_protocol(scene.dimension);
         match self.mu {
-            MuChoice::Paper => MuMode::Fixed(paper_mu(dimension)),
-            MuChoice::Free => MuMode::Free,
-            MuChoice::Fixed(v) => MuMode::Fixed(v),
+            MuChoice::Paper => {}
+            MuChoice::Free => o.mu = Some(MuMode::Free),
+            MuChoice::Fixed(v) => o.mu = Some(MuMode::Fixed(v)),
         }
+        o.times = Some(match self.times {
+            TimesChoice::Paper => crate::analysis::protocol::TimeSampling::Paper,
+            TimesChoice::Every => crate::analysis::protocol::TimeSampling::EveryScan,
+        });
+        o.flux_form = Some(match self.flux_form {
+            FluxChoice::Signed => crate::analysis::FluxForm::Signed,
+            FluxChoice::Absolute => crate::analysis::FluxForm::Absolute,
+        });
+        o.fit_start = Some(self.fit_start_s);
+        o
     }
 }
 
@@ -459,7 +496,13 @@ impl Campaign {
             keys,
             conditions,
             runs,
-            analysis: CampaignAnalysis { mu, fit_start_s },
+            analysis: CampaignAnalysis {
+                revision: ANALYSIS_REVISION,
+                mu,
+                times: c.analysis.times.unwrap_or_default(),
+                flux_form: c.analysis.flux_form.unwrap_or_default(),
+                fit_start_s,
+            },
             bag: c.bag,
             x,
         })
@@ -748,7 +791,7 @@ fn simulate_and_analyse(
             threads: order.threads,
             quiet: true,
             load_pile: pile,
-            save_pile: None,
+            ..RunOptions::default()
         },
     )
     .map_err(|e| anyhow!("simulation: {e}"))?;
@@ -760,7 +803,26 @@ fn simulate_and_analyse(
     }
 
     let cpu0 = process_cpu_s();
-    let input = Input::read(&bag, MIN_SCANS).map_err(|e| anyhow!("reading the bag: {e}"))?;
+    let analysed = analyse(scene, order, &bag, &dir.join("analysis"), &mut status.fit);
+    status.cost.analysis_cpu_s = Some(process_cpu_s() - cpu0);
+    analysed?;
+    if order.bag == BagKeep::Delete {
+        std::fs::remove_dir_all(&bag).with_context(|| format!("deleting {}", bag.display()))?;
+    }
+    Ok(())
+}
+
+/// The campaign's analysis of the bag `bag` into the new directory `out`: the fits
+/// with mu as the campaign says, the mu-free fit of the same estimates, the repose.
+fn analyse(
+    scene: &Scene,
+    order: &RunOrder,
+    bag: &Path,
+    out: &Path,
+    fit: &mut RunFit,
+) -> Result<()> {
+    *fit = RunFit::default();
+    let input = Input::read(bag, MIN_SCANS).map_err(|e| anyhow!("reading the bag: {e}"))?;
     if let Some(first) = input.scans().first() {
         let x0 = first.x_min as f64;
         let dx = first.x_increment as f64;
@@ -771,55 +833,85 @@ fn simulate_and_analyse(
             .map(|(i, &h)| (x0 + i as f64 * dx, h as f64))
             .collect();
         let r = scene.fill_radius_mm() * 1e-3;
-        status.fit.repose_tan = repose_angle_deg(&prof, REPOSE_RANGE.0 * r, REPOSE_RANGE.1 * r)
+        fit.repose_tan = repose_angle_deg(&prof, REPOSE_RANGE.0 * r, REPOSE_RANGE.1 * r)
             .map(|deg| deg.to_radians().tan());
     }
     drop(input);
     let opts = order.analysis.options(scene);
-    let fixed =
-        analyze(&bag, &dir.join("analysis"), &opts).map_err(|e| anyhow!("analysis: {e:#}"))?;
-    let f = &fixed.fit;
-    status.fit.c = finite(f.c);
-    status.fit.c_err = finite(f.c_err);
-    status.fit.c0 = f.surface_valid.then_some(f.c0).and_then(finite);
-    status.fit.c0_err = f.surface_valid.then_some(f.c0_err).and_then(finite);
-    status.fit.mu = finite(f.mu);
-    status.fit.n_points = Some(f.n_points as u64);
-    if let Some((a, a_err, _)) = fixed.a {
-        status.fit.a = finite(a);
-        status.fit.a_err = finite(a_err);
+    let report = analyze(bag, out, &opts).map_err(|e| anyhow!("analysis: {e:#}"))?;
+    let f = &report.fit;
+    fit.c = finite(f.c);
+    fit.c_err = finite(f.c_err);
+    fit.c0 = f.surface_valid.then_some(f.c0).and_then(finite);
+    fit.c0_err = f.surface_valid.then_some(f.c0_err).and_then(finite);
+    fit.mu = finite(f.mu);
+    fit.n_points = Some(f.n_points as u64);
+    if let Some((a, a_err, _)) = report.a {
+        fit.a = finite(a);
+        fit.a_err = finite(a_err);
     }
-    if let Some((c, e, _)) = fixed.c0_profiles {
-        status.fit.c0_profiles = finite(c);
-        status.fit.c0_profiles_err = finite(e);
+    if let Some((c, e, _)) = report.c0_profiles {
+        fit.c0_profiles = finite(c);
+        fit.c0_profiles_err = finite(e);
     }
-    // mu fitted free, from the same estimates, as the paper's check of its mu.
-    if matches!(opts.mu, Some(MuMode::Fixed(_))) {
-        let free_opts = AnalyzeOptions {
-            mu: Some(MuMode::Free),
-            ..opts.clone()
-        };
-        match analyze(&bag, &dir.join("analysis_mu_free"), &free_opts) {
-            Ok(free) => {
-                status.fit.mu_free = finite(free.fit.mu);
-                status.fit.mu_free_err = finite(free.fit.mu_err);
-                status.fit.c_mu_free = finite(free.fit.c);
-            }
-            Err(e) => status
-                .fit
-                .notes
-                .push(format!("the free-mu fit failed: {e:#}")),
-        }
+    // mu fitted free to the same estimates: the paper's check of its mu (Fig. 4a).
+    let free = report.mu_free.as_ref().unwrap_or(f);
+    if free.valid {
+        fit.mu_free = finite(free.mu);
+        fit.mu_free_err = finite(free.mu_err);
+        fit.c_mu_free = finite(free.c);
     } else {
-        status.fit.mu_free = finite(f.mu);
-        status.fit.mu_free_err = finite(f.mu_err);
-        status.fit.c_mu_free = finite(f.c);
-    }
-    status.cost.analysis_cpu_s = Some(process_cpu_s() - cpu0);
-    if order.bag == BagKeep::Delete {
-        std::fs::remove_dir_all(&bag).with_context(|| format!("deleting {}", bag.display()))?;
+        fit.notes
+            .push("the free-mu fit failed (analysis/fit.json: mu_free.invalid_reason)".into());
     }
     Ok(())
+}
+
+/// Analyses the finished run in `dir` again from its bag, with the analysis in its
+/// `run.json` (written anew by the campaign): the new analysis is built beside the
+/// old one and swapped in, and `status.json` rewritten, so a kill leaves the old one.
+pub fn reanalyse_worker(dir: &Path) -> Result<()> {
+    let order_path = dir.join("run.json");
+    let order: RunOrder = serde_json::from_slice(
+        &std::fs::read(&order_path).with_context(|| format!("reading {}", order_path.display()))?,
+    )
+    .with_context(|| format!("parsing {}", order_path.display()))?;
+    let scene = Scene::from_yaml_str(&order.scene_yaml, "run.json scene")
+        .map_err(|e| anyhow!("{}: {e}", order_path.display()))?;
+    let mut status = read_status(&dir.join("status.json"))?;
+    let bag = dir.join("bag");
+    if !bag.join("metadata.yaml").is_file() {
+        bail!("{}: the run kept no bag to analyse again", dir.display());
+    }
+    let tmp = dir.join(".analysis.partial");
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).with_context(|| format!("clearing {}", tmp.display()))?;
+    }
+    let cpu0 = process_cpu_s();
+    let result = analyse(&scene, &order, &bag, &tmp, &mut status.fit);
+    status.cost.analysis_cpu_s = Some(process_cpu_s() - cpu0);
+    status.analysis = order.analysis.clone();
+    match result {
+        Ok(()) => {
+            status.status = RunState::Done;
+            status.reason = None;
+        }
+        Err(e) => {
+            status.status = RunState::Failed;
+            status.reason = Some(format!("{e:#}"));
+        }
+    }
+    for old in ["analysis", "analysis_mu_free"] {
+        let p = dir.join(old);
+        if p.exists() {
+            std::fs::remove_dir_all(&p).with_context(|| format!("removing {}", p.display()))?;
+        }
+    }
+    if tmp.exists() {
+        std::fs::rename(&tmp, dir.join("analysis"))
+            .with_context(|| format!("moving {} into place", tmp.display()))?;
+    }
+    write_json_atomically(&dir.join("status.json"), &status)
 }
 
 // ---------------------------------------------------------------------------------
@@ -860,6 +952,8 @@ pub struct CampaignReport {
     pub done: usize,
     /// Runs failed now.
     pub failed: usize,
+    /// Finished runs analysed again (the campaign's analysis changed).
+    pub reanalysed: usize,
     /// Whether it was stopped (Ctrl-C) before every run was made.
     pub stopped: bool,
     /// The tables and figures written.
@@ -959,6 +1053,8 @@ fn finished_runs(runs: &Path) -> Result<HashMap<String, RunStatus>> {
 
 struct Running {
     spec: usize,
+    /// An analysis of a finished run again (its directory is `tmp`), not a new run.
+    reanalysis: bool,
     child: Child,
     tmp: PathBuf,
     pile: Option<PathBuf>,
@@ -1036,8 +1132,18 @@ pub fn run_campaign(
         ..CampaignReport::default()
     };
     let mut pending: Vec<&RunSpec> = Vec::new();
+    let mut stale: Vec<&RunSpec> = Vec::new();
     for r in &mine {
         match finished.get(&r.id) {
+            // Made, but analysed otherwise than this campaign asks: analysed again
+            // from its bag, which is cheap, before new runs are made.
+            Some(s)
+                if s.status == RunState::Done
+                    && s.analysis != campaign.analysis
+                    && runs_dir.join(&r.id).join("bag/metadata.yaml").is_file() =>
+            {
+                stale.push(r)
+            }
             Some(s) if s.status == RunState::Done => report.skipped += 1,
             Some(s) if s.status == RunState::Failed && !opts.retry_failed => report.skipped += 1,
             _ => pending.push(r),
@@ -1075,6 +1181,17 @@ pub fn run_campaign(
     let mut building: HashSet<PathBuf> = HashSet::new();
     let mut failed_now = 0usize;
     let mut queue = pending.clone();
+    let n_jobs = stale.len() + pending.len();
+    if !stale.is_empty() {
+        say(
+            &bar,
+            format!(
+                "{} finished runs were analysed otherwise: analysing them again from their bags",
+                stale.len()
+            ),
+        );
+    }
+    bar.set_length(n_jobs as u64);
     loop {
         if stop.load(Ordering::SeqCst) {
             report.stopped = true;
@@ -1082,6 +1199,20 @@ pub fn run_campaign(
         }
         // Start what can start: a run whose pile another running worker is settling
         // waits for it, so every pile is settled once.
+        while running.len() < opts.jobs
+            && let Some(spec) = stale.pop()
+        {
+            let dir = runs_dir.join(&spec.id);
+            let child = start_reanalysis(campaign, spec, &dir, opts, threads)?;
+            running.push(Running {
+                spec: spec.index,
+                reanalysis: true,
+                child,
+                tmp: dir,
+                pile: None,
+                started: Instant::now(),
+            });
+        }
         while running.len() < opts.jobs {
             let Some(pos) = queue
                 .iter()
@@ -1097,6 +1228,7 @@ pub fn run_campaign(
             }
             running.push(Running {
                 spec: spec.index,
+                reanalysis: false,
                 child: job.0,
                 tmp: job.1,
                 pile,
@@ -1127,32 +1259,48 @@ pub fn run_campaign(
             use std::os::unix::process::ExitStatusExt;
             let interrupted = matches!(exit.signal(), Some(2 | 15));
             if interrupted || stop.load(Ordering::SeqCst) {
-                let _ = std::fs::remove_dir_all(&job.tmp);
+                if !job.reanalysis {
+                    let _ = std::fs::remove_dir_all(&job.tmp);
+                }
                 stop.store(true, Ordering::SeqCst);
                 continue;
             }
             let spec = &campaign.runs[job.spec];
-            let status = finish_run(spec, campaign, &job.tmp, &runs_dir, exit)?;
+            let status = if job.reanalysis {
+                if !exit.success() {
+                    bail!(
+                        "analysing {} again failed ({exit}); see {}",
+                        job.tmp.display(),
+                        job.tmp.join("reanalysis.log").display()
+                    );
+                }
+                report.reanalysed += 1;
+                read_status(&job.tmp.join("status.json"))?
+            } else {
+                finish_run(spec, campaign, &job.tmp, &runs_dir, exit)?
+            };
             let wall = job.started.elapsed().as_secs_f64();
-            match status.status {
-                RunState::Done => report.done += 1,
-                RunState::Failed => {
+            match (job.reanalysis, status.status) {
+                (true, _) => {}
+                (false, RunState::Done) => report.done += 1,
+                (false, RunState::Failed) => {
                     report.failed += 1;
                     failed_now += 1;
                 }
             }
             bar.inc(1);
-            let finished = (report.done + report.failed) as f64;
-            let left = pending.len() as f64 - finished;
+            let finished = (report.done + report.failed + report.reanalysed) as f64;
+            let left = n_jobs as f64 - finished;
             let eta = t_start.elapsed().as_secs_f64() / finished * left;
             say(
                 &bar,
                 format!(
-                    "[{}/{}, {} failed, ETA {}] {}",
-                    report.done + report.failed,
-                    pending.len(),
+                    "[{}/{}, {} failed, ETA {}] {}{}",
+                    finished,
+                    n_jobs,
                     report.failed,
                     hms(eta),
+                    if job.reanalysis { "re-analysed " } else { "" },
                     run_line(&status, spec, campaign, wall)
                 ),
             );
@@ -1297,6 +1445,39 @@ fn start_worker(
         .spawn()
         .with_context(|| format!("starting {} campaign-run", opts.exe.display()))?;
     Ok((child, tmp))
+}
+
+/// Starts the analysis of the finished run in `dir` again with the campaign's analysis.
+fn start_reanalysis(
+    campaign: &Campaign,
+    spec: &RunSpec,
+    dir: &Path,
+    opts: &CampaignOptions,
+    threads: usize,
+) -> Result<Child> {
+    let order = RunOrder {
+        format: FORMAT.into(),
+        id: spec.id.clone(),
+        condition: campaign.conditions[spec.condition].clone(),
+        seed: spec.seed,
+        scene_yaml: spec.scene.to_yaml(),
+        analysis: campaign.analysis.clone(),
+        bag: campaign.bag,
+        cache_dir: opts.cache_dir.clone(),
+        threads,
+    };
+    write_json_atomically(&dir.join("run.json"), &order)?;
+    let log = std::fs::File::create(dir.join("reanalysis.log"))
+        .with_context(|| format!("creating {}", dir.join("reanalysis.log").display()))?;
+    Command::new(&opts.exe)
+        .arg("campaign-run")
+        .arg(dir)
+        .arg("--reanalyse")
+        .stdin(Stdio::null())
+        .stdout(log.try_clone().context("sharing the log file")?)
+        .stderr(log)
+        .spawn()
+        .with_context(|| format!("starting {} campaign-run --reanalyse", opts.exe.display()))
 }
 
 /// Records the worker's outcome in the run's directory and moves it into place.

@@ -168,7 +168,7 @@ fn a_tiny_campaign_resumes_after_ctrl_c_and_kill_and_shards_aggregate_to_the_sam
     let resumed = heapflow_run(&args);
     assert!(resumed.ok(), "{}", resumed.text());
     assert!(
-        resumed.stdout().contains("4 finished before, 0 done"),
+        resumed.stdout().contains("4 finished before, 0 analysed again, 0 done"),
         "{}",
         resumed.text()
     );
@@ -230,6 +230,32 @@ fn a_tiny_campaign_resumes_after_ctrl_c_and_kill_and_shards_aggregate_to_the_sam
         physics_columns(&read(&merged.join("runs.csv"))),
         physics_columns(&runs_csv)
     );
+
+    // Another analysis in the campaign file: --resume analyses the finished runs again
+    // from their bags (no new simulation) and the status says which analysis it holds.
+    let text = read(&file).replace("  seeds: 2\n", "  seeds: 2\n  analysis: {times: every}\n");
+    std::fs::write(&file, text).unwrap();
+    let mut args = campaign_args(&file, &whole, &cache);
+    args.push("--resume".as_ref());
+    let r = heapflow_run(&args);
+    assert!(r.ok(), "{}", r.text());
+    assert!(
+        r.stdout()
+            .contains("0 finished before, 4 analysed again, 0 done"),
+        "{}",
+        r.text()
+    );
+    assert_ne!(read(&whole.join("summary.csv")), summary);
+    for run in std::fs::read_dir(whole.join("runs")).unwrap().flatten() {
+        let status = run.path().join("status.json");
+        if status.is_file() {
+            let s: serde_json::Value = serde_json::from_str(&read(&status)).unwrap();
+            assert_eq!(s["analysis"]["times"], "every", "{}", status.display());
+            let fit: serde_json::Value =
+                serde_json::from_str(&read(&run.path().join("analysis/fit.json"))).unwrap();
+            assert_eq!(fit["times"], "every", "{}", run.path().display());
+        }
+    }
 }
 
 #[test]

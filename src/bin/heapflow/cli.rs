@@ -162,6 +162,9 @@ pub enum Command {
     CampaignRun {
         /// The run's directory, holding run.json.
         dir: PathBuf,
+        /// Analyse the finished run in DIR again from its bag.
+        #[arg(long)]
+        reanalyse: bool,
     },
     /// Run the simulation node and the recorder on the ROS 2 graph; the bag is written
     /// from what the recorder receives over DDS.

@@ -456,11 +456,12 @@ fn campaign(a: CampaignArgs) -> Result<()> {
     let stop = stop_flag()?;
     let r = c::run_campaign(&campaign, &a.out, &opts, stop)?;
     println!(
-        "campaign {}: {} runs in this shard: {} finished before, {} done, {} failed now; \
-         tables in {}",
+        "campaign {}: {} runs in this shard: {} finished before, {} analysed again, {} done, \
+         {} failed now; tables in {}",
         campaign.name,
         r.runs,
         r.skipped,
+        r.reanalysed,
         r.done,
         r.failed,
         a.out.display()
@@ -587,7 +588,10 @@ fn run(cli: Cli) -> Result<()> {
         }
         Some(Command::Analyze(a)) => analyze(a),
         Some(Command::Campaign(a)) => campaign(a),
-        Some(Command::CampaignRun { dir }) => heapflow::studies::campaign::run_worker(&dir),
+        Some(Command::CampaignRun { dir, reanalyse }) => match reanalyse {
+            true => heapflow::studies::campaign::reanalyse_worker(&dir),
+            false => heapflow::studies::campaign::run_worker(&dir),
+        },
         Some(Command::Bench {
             scene,
             steps,
