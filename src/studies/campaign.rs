@@ -1177,6 +1177,7 @@ pub fn run_campaign(
         ),
     );
     let t_start = Instant::now();
+    let mut last_tables = Instant::now();
     let mut running: Vec<Running> = Vec::new();
     let mut building: HashSet<PathBuf> = HashSet::new();
     let mut failed_now = 0usize;
@@ -1289,6 +1290,12 @@ pub fn run_campaign(
                 }
             }
             bar.inc(1);
+            // The tables follow the campaign (at most once a minute), so a long one
+            // can be read while it runs.
+            if last_tables.elapsed() > Duration::from_secs(60) {
+                write_tables(out, &record, &finished_runs(&runs_dir)?)?;
+                last_tables = Instant::now();
+            }
             let finished = (report.done + report.failed + report.reanalysed) as f64;
             let left = n_jobs as f64 - finished;
             let eta = t_start.elapsed().as_secs_f64() / finished * left;
