@@ -168,7 +168,9 @@ fn a_tiny_campaign_resumes_after_ctrl_c_and_kill_and_shards_aggregate_to_the_sam
     let resumed = heapflow_run(&args);
     assert!(resumed.ok(), "{}", resumed.text());
     assert!(
-        resumed.stdout().contains("4 finished before, 0 analysed again, 0 done"),
+        resumed
+            .stdout()
+            .contains("4 finished before, 0 analysed again, 0 done"),
         "{}",
         resumed.text()
     );
