@@ -5,7 +5,7 @@
 //! layout and layout counter included), the Verlet list with its contact history and
 //! build positions, the near list and each force block's near pairs, the drive (a live
 //! change included), the clock and step count, the removed grains, the energy balance
-//! and the flags the stages pass to the next step ([`super::world::StepState`]). Left
+//! and the flags the stages pass to the next step (`StepState` in world.rs). Left
 //! out are what only speed or the wall clock depends on: stage timers, block costs,
 //! scratch, the thread split of [`super::world::Parallelism`]. A world is encoded at a
 //! step boundary with its velocities whole ([`World::sync_kick`]).
