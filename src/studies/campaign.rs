@@ -1773,7 +1773,11 @@ fn write_tables(
         }
         sum.push('\n');
         let run_cpu: Vec<f64> = done.iter().filter_map(|s| s.cost.run_cpu_s).collect();
-        let settle: f64 = rows.iter().filter_map(|s| s.cost.settle_cpu_s).sum();
+        // A fold from +0: an empty f64 sum() is -0.
+        let settle = rows
+            .iter()
+            .filter_map(|s| s.cost.settle_cpu_s)
+            .fold(0.0, |a, b| a + b);
         let (m, _, _, _) = mean_sd_sem(&run_cpu);
         let total: f64 = rows
             .iter()
