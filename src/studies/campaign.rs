@@ -661,6 +661,30 @@ pub struct RunStatus {
     pub cost: RunCost,
 }
 
+impl RunStatus {
+    /// A run's status before it has results: done, nothing measured yet.
+    fn of(order: &RunOrder, scene: &Scene) -> RunStatus {
+        let (v_vib_mm_s, gamma) = drive(scene);
+        RunStatus {
+            format: FORMAT.into(),
+            id: order.id.clone(),
+            heapflow_version: env!("CARGO_PKG_VERSION").into(),
+            status: RunState::Done,
+            reason: None,
+            condition: order.condition.clone(),
+            seed: order.seed,
+            v_vib_mm_s,
+            gamma,
+            analysis: order.analysis.clone(),
+            fit: RunFit::default(),
+            cost: RunCost {
+                threads: order.threads,
+                ..RunCost::default()
+            },
+        }
+    }
+}
+
 /// What the campaign tells a worker (`run.json` in the run's directory).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 struct RunOrder {
@@ -674,6 +698,42 @@ struct RunOrder {
     bag: BagKeep,
     cache_dir: PathBuf,
     threads: usize,
+}
+
+impl RunOrder {
+    /// The order of `spec`'s run.
+    fn of(campaign: &Campaign, spec: &RunSpec, opts: &CampaignOptions, threads: usize) -> RunOrder {
+        RunOrder {
+            format: FORMAT.into(),
+            id: spec.id.clone(),
+            condition: campaign.conditions[spec.condition].clone(),
+            seed: spec.seed,
+            scene_yaml: spec.scene.to_yaml(),
+            analysis: campaign.analysis.clone(),
+            bag: campaign.bag,
+            cache_dir: opts.cache_dir.clone(),
+            threads,
+        }
+    }
+
+    /// `dir/run.json`, and the scene it holds.
+    fn read(dir: &Path) -> Result<(RunOrder, Scene)> {
+        let path = dir.join("run.json");
+        let order: RunOrder = serde_json::from_slice(
+            &std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?,
+        )
+        .with_context(|| format!("parsing {}", path.display()))?;
+        if order.format != FORMAT {
+            bail!(
+                "{}: format {} is not {FORMAT}",
+                path.display(),
+                order.format
+            );
+        }
+        let scene = Scene::from_yaml_str(&order.scene_yaml, "run.json scene")
+            .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+        Ok((order, scene))
+    }
 }
 
 /// (v_vib [mm/s], Gamma [1]) of a scene's drive.
@@ -702,20 +762,8 @@ fn write_json_atomically(path: &Path, value: &impl Serialize) -> Result<()> {
 /// A failed simulation or analysis is a `failed` status, not an error; an error is
 /// returned only when the run directory itself cannot be read or written.
 pub fn run_worker(dir: &Path) -> Result<()> {
+    let (order, scene) = RunOrder::read(dir)?;
     let order_path = dir.join("run.json");
-    let order: RunOrder = serde_json::from_slice(
-        &std::fs::read(&order_path).with_context(|| format!("reading {}", order_path.display()))?,
-    )
-    .with_context(|| format!("parsing {}", order_path.display()))?;
-    if order.format != FORMAT {
-        bail!(
-            "{}: format {} is not {FORMAT}",
-            order_path.display(),
-            order.format
-        );
-    }
-    let scene = Scene::from_yaml_str(&order.scene_yaml, "run.json scene")
-        .map_err(|e| anyhow!("{}: {e}", order_path.display()))?;
     if run_id(&scene) != order.id {
         bail!(
             "{}: the scene does not hash to the run id {} (heapflow {} hashes it to {}); the \
@@ -726,24 +774,7 @@ pub fn run_worker(dir: &Path) -> Result<()> {
             run_id(&scene)
         );
     }
-    let (v_vib_mm_s, gamma) = drive(&scene);
-    let mut status = RunStatus {
-        format: FORMAT.into(),
-        id: order.id.clone(),
-        heapflow_version: env!("CARGO_PKG_VERSION").into(),
-        status: RunState::Done,
-        reason: None,
-        condition: order.condition.clone(),
-        seed: order.seed,
-        v_vib_mm_s,
-        gamma,
-        analysis: order.analysis.clone(),
-        fit: RunFit::default(),
-        cost: RunCost {
-            threads: order.threads,
-            ..RunCost::default()
-        },
-    };
+    let mut status = RunStatus::of(&order, &scene);
     if let Err(e) = simulate_and_analyse(&scene, &order, dir, &mut status) {
         status.status = RunState::Failed;
         status.reason = Some(format!("{e:#}"));
@@ -871,13 +902,7 @@ fn analyse(
 /// `run.json` (written anew by the campaign): the new analysis is built beside the
 /// old one and swapped in, and `status.json` rewritten, so a kill leaves the old one.
 pub fn reanalyse_worker(dir: &Path) -> Result<()> {
-    let order_path = dir.join("run.json");
-    let order: RunOrder = serde_json::from_slice(
-        &std::fs::read(&order_path).with_context(|| format!("reading {}", order_path.display()))?,
-    )
-    .with_context(|| format!("parsing {}", order_path.display()))?;
-    let scene = Scene::from_yaml_str(&order.scene_yaml, "run.json scene")
-        .map_err(|e| anyhow!("{}: {e}", order_path.display()))?;
+    let (order, scene) = RunOrder::read(dir)?;
     let mut status = read_status(&dir.join("status.json"))?;
     let bag = dir.join("bag");
     if !bag.join("metadata.yaml").is_file() {
@@ -1278,7 +1303,7 @@ pub fn run_campaign(
                 report.reanalysed += 1;
                 read_status(&job.tmp.join("status.json"))?
             } else {
-                finish_run(spec, campaign, &job.tmp, &runs_dir, exit)?
+                finish_run(spec, campaign, opts, &job.tmp, &runs_dir, exit)?
             };
             let wall = job.started.elapsed().as_secs_f64();
             match (job.reanalysis, status.status) {
@@ -1427,17 +1452,7 @@ fn start_worker(
         std::fs::remove_dir_all(&tmp).with_context(|| format!("clearing {}", tmp.display()))?;
     }
     std::fs::create_dir(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    let order = RunOrder {
-        format: FORMAT.into(),
-        id: spec.id.clone(),
-        condition: campaign.conditions[spec.condition].clone(),
-        seed: spec.seed,
-        scene_yaml: spec.scene.to_yaml(),
-        analysis: campaign.analysis.clone(),
-        bag: campaign.bag,
-        cache_dir: opts.cache_dir.clone(),
-        threads,
-    };
+    let order = RunOrder::of(campaign, spec, opts, threads);
     write_json_atomically(&tmp.join("run.json"), &order)?;
     std::fs::write(tmp.join("scene.yaml"), &order.scene_yaml)
         .with_context(|| format!("writing {}", tmp.join("scene.yaml").display()))?;
@@ -1462,17 +1477,7 @@ fn start_reanalysis(
     opts: &CampaignOptions,
     threads: usize,
 ) -> Result<Child> {
-    let order = RunOrder {
-        format: FORMAT.into(),
-        id: spec.id.clone(),
-        condition: campaign.conditions[spec.condition].clone(),
-        seed: spec.seed,
-        scene_yaml: spec.scene.to_yaml(),
-        analysis: campaign.analysis.clone(),
-        bag: campaign.bag,
-        cache_dir: opts.cache_dir.clone(),
-        threads,
-    };
+    let order = RunOrder::of(campaign, spec, opts, threads);
     write_json_atomically(&dir.join("run.json"), &order)?;
     let log = std::fs::File::create(dir.join("reanalysis.log"))
         .with_context(|| format!("creating {}", dir.join("reanalysis.log").display()))?;
@@ -1491,6 +1496,7 @@ fn start_reanalysis(
 fn finish_run(
     spec: &RunSpec,
     campaign: &Campaign,
+    opts: &CampaignOptions,
     tmp: &Path,
     runs_dir: &Path,
     exit: std::process::ExitStatus,
@@ -1503,26 +1509,14 @@ fn finish_run(
             let log = std::fs::read_to_string(tmp.join("log.txt")).unwrap_or_default();
             let tail: Vec<&str> = log.lines().rev().take(5).collect();
             let tail: Vec<&str> = tail.into_iter().rev().collect();
-            let (v_vib_mm_s, gamma) = drive(&spec.scene);
-            let s = RunStatus {
-                format: FORMAT.into(),
-                id: spec.id.clone(),
-                heapflow_version: env!("CARGO_PKG_VERSION").into(),
-                status: RunState::Failed,
-                reason: Some(format!(
-                    "the worker {exit}{}; its log ends: {}",
-                    read.err()
-                        .map_or(String::new(), |e| format!(" without a status ({e:#})")),
-                    tail.join(" | ")
-                )),
-                condition: campaign.conditions[spec.condition].clone(),
-                seed: spec.seed,
-                v_vib_mm_s,
-                gamma,
-                analysis: campaign.analysis.clone(),
-                fit: RunFit::default(),
-                cost: RunCost::default(),
-            };
+            let mut s = RunStatus::of(&RunOrder::of(campaign, spec, opts, 0), &spec.scene);
+            s.status = RunState::Failed;
+            s.reason = Some(format!(
+                "the worker {exit}{}; its log ends: {}",
+                read.err()
+                    .map_or(String::new(), |e| format!(" without a status ({e:#})")),
+                tail.join(" | ")
+            ));
             write_json_atomically(&status_path, &s)?;
             s
         }
