@@ -196,12 +196,19 @@ pub fn take_decodable<T: RosMessage + serde::de::DeserializeOwned + 'static>(
         match sub.take() {
             Ok(s) => return Ok(s.map(|(m, _)| m)),
             Err(ros2_client::error::ReadError::Deserialization { reason }) => {
-                if let Some(line) = bad.note(topic, T::TYPE_NAME, &reason) {
-                    log(node, name, ros2_client::ros2::LogLevel::Warn, false, &line);
-                }
+                dropped(bad, topic, T::TYPE_NAME, &reason, (node, name));
             }
             Err(e) => return Err(anyhow::anyhow!("reading {topic}: {e}")),
         }
+    }
+}
+
+/// Counts one sample of `topic` that did not decode as `type_name` (`reason`: the
+/// reader's error, which names the writer's GUID) in `bad`, and logs it as a warning of
+/// node `name` when it starts a burst.
+fn dropped(bad: &mut Undecodable, topic: &str, type_name: &str, reason: &str, at: (&Node, &str)) {
+    if let Some(line) = bad.note(topic, type_name, reason) {
+        log(at.0, at.1, ros2_client::ros2::LogLevel::Warn, false, &line);
     }
 }
 

@@ -92,6 +92,8 @@ enum Extra {
     Waiting(TopicRequest),
     Recording {
         topic: String,
+        /// Its ROS type (`pkg/msg/Type`).
+        ros_type: String,
         reader: Box<DataReader<RawCdr, RawAdapter>>,
         handle: TopicHandle<Untyped>,
         count: u64,
@@ -133,6 +135,9 @@ pub struct Recorder {
     extra: Vec<Extra>,
     resolver: MsgResolver,
     last_discovery: Option<Instant>,
+    /// Samples of the extra topics that could not be taken (an encapsulation other than
+    /// plain CDR): dropped, the recorder goes on.
+    extra_bad: super::Undecodable,
 }
 
 impl Recorder {
@@ -208,6 +213,7 @@ impl Recorder {
             extra: extra.iter().cloned().map(Extra::Waiting).collect(),
             resolver,
             last_discovery: None,
+            extra_bad: super::Undecodable::default(),
         };
         rec.discover()?;
         Ok(rec)
@@ -239,16 +245,31 @@ impl Recorder {
         for e in &mut self.extra {
             if let Extra::Recording {
                 topic,
+                ros_type,
                 reader,
                 handle,
                 count,
                 last_ns,
             } = e
             {
-                while let Some(s) = reader
-                    .take_next_sample()
-                    .map_err(|err| anyhow::anyhow!("reading {topic}: {err:?}"))?
-                {
+                loop {
+                    let s = match reader.take_next_sample() {
+                        Ok(Some(s)) => s,
+                        Ok(None) => break,
+                        // Raw bytes always "decode"; an encapsulation that is not
+                        // plain CDR (XCDR2, say) does not.
+                        Err(rustdds::dds::ReadError::Deserialization { reason }) => {
+                            super::dropped(
+                                &mut self.extra_bad,
+                                topic,
+                                ros_type,
+                                &reason,
+                                (node, NODE_NAME),
+                            );
+                            continue;
+                        }
+                        Err(err) => return Err(anyhow::anyhow!("reading {topic}: {err:?}")),
+                    };
                     let t = sim_clock
                         .or_else(|| s.sample_info().source_timestamp().map(rtps_ns))
                         .unwrap_or_else(wall_ns)
@@ -354,6 +375,7 @@ impl Recorder {
             eprintln!("[heapflow_recorder] recording {} ({ros_type})", req.topic);
             *e = Extra::Recording {
                 topic: req.topic.clone(),
+                ros_type: ros_type.clone(),
                 reader: Box::new(reader),
                 handle,
                 count: 0,
@@ -383,6 +405,19 @@ impl Recorder {
             grains: self.grains.count,
             velocity_profile: self.velocity_profile.count,
         }
+    }
+
+    /// Samples dropped so far because they did not decode, over every topic recorded.
+    pub fn undecodable(&self) -> u64 {
+        self.profile.bad.count
+            + self.vibration.bad.count
+            + self.clock.bad.count
+            + self.grains.bad.count
+            + self.flow.bad.count
+            + self.ndt_fit.bad.count
+            + self.velocity_profile.bad.count
+            + self.shear_band.bad.count
+            + self.extra_bad.count
     }
 
     /// The bag directory.

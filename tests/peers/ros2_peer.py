@@ -425,13 +425,23 @@ def cmd_publish_profile(a, reg):
 
 
 def cmd_publish_bad(a, reg):
-    """Publishes samples that carry a topic's type name but not its layout: a single
-    int8, far too short for any heapflow message. A reader must drop them and go on."""
+    """Publishes samples that carry a topic's type name but not its layout. `--shape
+    byte`: a single int8, far too short for any heapflow message; `--shape truncated`:
+    a valid std_msgs/Header and one float32, a message cut after its second field (for
+    ProfileScan, after x_min). A reader must drop them and go on."""
     import cyclonedds.idl.types as it
     typename = rosidl.dds_type_name(a.type)
-    bad = rosidl._new_struct("Bad", typename, {"junk": it.int8})
+    if a.shape == "truncated":
+        header_t = reg.msg("std_msgs/Header")
+        time_t = reg.msg("builtin_interfaces/Time")
+        cut = rosidl._new_struct("Cut", typename, {"header": header_t, "x_min": it.float32})
+        bad = lambda junk: cut(header=header_t(stamp=time_t(sec=junk, nanosec=0),  # noqa: E731
+                                               frame_id="cut"), x_min=0.0)
+    else:
+        bad = rosidl._new_struct("Bad", typename, {"junk": it.int8})
     dp = participant(a)
-    writer = DataWriter(dp, Topic(dp, rosidl.dds_topic(a.topic), bad),
+    writer = DataWriter(dp, Topic(dp, rosidl.dds_topic(a.topic),
+                                  cut if a.shape == "truncated" else bad),
                         qos=qos("reliable", "volatile", 10))
     if matched_readers(writer, a.topic, a.min_readers, a.wait) < a.min_readers:
         return 1
@@ -763,10 +773,12 @@ def main(argv=None):
     pp.add_argument("--msg-dir", action="append", default=argparse.SUPPRESS)
 
     pb = sub.add_parser("publish-bad", help="publish samples under TYPE's name that do not "
-                                            "decode as TYPE (a one-byte struct)")
+                                            "decode as TYPE (see --shape)")
     pb.add_argument("topic")
     pb.add_argument("type", help="e.g. heapflow_msgs/msg/ProfileScan")
     pb.add_argument("--count", type=int, default=3)
+    pb.add_argument("--shape", choices=["byte", "truncated"], default="byte",
+                    help="byte: a one-byte struct; truncated: a header and one float32")
     pb.add_argument("--wait", type=float, default=60.0, help="seconds to wait for the readers")
     pb.add_argument("--min-readers", type=int, default=1)
     pb.add_argument("--linger", type=float, default=60.0, help="seconds to wait for acks")

@@ -1094,10 +1094,74 @@ fn malformed_samples_are_dropped_and_the_nodes_go_on() {
         "{}",
         ctx()
     );
+    // The line names the writer, so that a user can find the participant that sent it.
+    assert!(
+        analysis.contains("Writer = GUID {"),
+        "the writer's GUID\n{}",
+        ctx()
+    );
     let record = std::fs::read_to_string(dir.path().join("record.log")).unwrap();
     assert!(record.contains("does not decode"), "{}", ctx());
+    assert!(
+        record.contains("3 samples did not decode and were dropped"),
+        "{}",
+        ctx()
+    );
     let s = read_json(&dir.path().join("flow.json"), &out);
     assert_eq!(s["count"], 10, "{s}");
+    let (ok, printed, v) = common::bag_readers(&dir.path().join("bag"), &dir.path().join("r.json"));
+    assert!(ok, "{printed}");
+    assert_eq!(v["topics"]["/profile"]["mcap"]["count"], 10, "{printed}");
+    assert_eq!(v["topics"]["/flow"]["mcap"]["count"], 10, "{printed}");
+}
+
+/// What broke (issue 16): one sample that did not decode stopped a whole `heapflow
+/// launch`, whose analysis and recorder threads returned the reader's error. A launch of
+/// the analysis and the recorder (no simulation: it runs until Ctrl-C) gets three
+/// truncated /profile samples (a valid header, then one float32 and nothing more), then
+/// 10 good scans: it goes on, logs one line per node for
+/// the burst (naming the writer's GUID), and its bag holds the 10 scans and a /flow for
+/// each; Ctrl-C then ends it with rc 0.
+#[test]
+fn malformed_samples_do_not_stop_a_launch() {
+    let dir = ScratchDir::new("ros_malformed_launch");
+    let launch = variant_of_default(
+        dir.path(),
+        "nodes.yaml",
+        "heapflow_analysis:\n",
+        "heapflow_launch:\n  ros__parameters:\n    nodes: [heapflow_analysis, heapflow_recorder]\n\
+         heapflow_analysis:\n",
+    );
+    let out = run_in_netns(
+        dir.path(),
+        &format!(
+            r#"
+        "$HEAPFLOW" launch "{}" --bag-dir "$DIR/bag" > "$DIR/launch.log" 2>&1 & L=$!
+        peer nodes --until heapflow_analysis --until heapflow_recorder --timeout 60 \
+            > /dev/null; echo nodes=$?
+        wait_line "$DIR/launch.log" "/flow: 1 subscriber"
+        peer publish-bad /profile heapflow_msgs/msg/ProfileScan --count 3 \
+            --shape truncated --min-readers 2 > /dev/null; echo bad=$?
+        peer publish-profile --count 10 --rate 50 --wait 60 --min-readers 2 \
+            --summary "$DIR/pub.json"; echo pub=$?
+        kill -0 $L; echo alive=$?
+        stop $L launch
+        "#,
+            launch.display()
+        ),
+    );
+    let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
+    for name in ["nodes", "bad", "pub", "alive", "launch"] {
+        assert_eq!(rc(&out, name), 0, "{name}\n{}", ctx());
+    }
+    let log = std::fs::read_to_string(dir.path().join("launch.log")).unwrap();
+    for node in [
+        "[heapflow_analysis] /profile: dropped",
+        "[heapflow_recorder] /profile: dropped",
+    ] {
+        assert_eq!(log.matches(node).count(), 1, "{node}\n{}", ctx());
+    }
+    assert!(log.contains("Writer = GUID {"), "{}", ctx());
     let (ok, printed, v) = common::bag_readers(&dir.path().join("bag"), &dir.path().join("r.json"));
     assert!(ok, "{printed}");
     assert_eq!(v["topics"]["/profile"]["mcap"]["count"], 10, "{printed}");

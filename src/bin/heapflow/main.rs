@@ -269,8 +269,13 @@ fn record(bag: Option<PathBuf>, cfg: &heapflow::ros::launch_file::RecorderConfig
             }
         }
     }
+    let bad = rec.undecodable();
     let s = rec.finish()?;
-    eprintln!("bag: {} ({} messages)", s.dir.display(), s.message_count);
+    eprintln!(
+        "bag: {} ({} messages); {bad} samples did not decode and were dropped",
+        s.dir.display(),
+        s.message_count
+    );
     Ok(())
 }
 
