@@ -1,6 +1,7 @@
 //! `heapflow sim`: runs a scene from its pile to the end of the vibration run and records
 //! every output into a rosbag2 MCAP bag. A run that fails (blow-up) still finalizes the
-//! bag with everything written before the failure, so it stays readable.
+//! bag with everything written before the failure, so it stays readable, and so does a
+//! run stopped by Ctrl-C or SIGTERM ([`Interrupt`]).
 
 use crate::dem::dim::Dim;
 use crate::io::bag::{BagPosition, BagSummary, BagWriter, TopicHandle};
@@ -16,6 +17,8 @@ use crate::tier::ndt::ContinuumSim;
 use crate::tier::select::{TierJob, tier_for};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU8, Ordering};
 use std::time::Instant;
 
 /// Options of a run.
@@ -35,6 +38,55 @@ pub struct RunOptions {
     /// Stop right after writing this checkpoint, leaving the bag as a kill would (no
     /// metadata.yaml, no MCAP footer): `--stop-after-checkpoint`, for tests.
     pub stop_after_checkpoint: Option<u64>,
+    /// Ctrl-C/SIGTERM of the process (`heapflow sim`): once signalled, the run stops at
+    /// the next output step and finalizes the bag ([`RunError::Interrupted`]).
+    pub interrupt: Option<Arc<Interrupt>>,
+}
+
+/// A Ctrl-C or SIGTERM as a run sees it. Before the bag exists there is nothing to keep,
+/// so the signal handler may end the process at once ([`Interrupt::signal`] says so);
+/// once recording has started, the run stops at its next output step and finalizes the
+/// bag (metadata.yaml and the MCAP summary), as `heapflow launch` does.
+#[derive(Debug, Default)]
+pub struct Interrupt {
+    state: AtomicU8,
+}
+
+/// [`Interrupt`] states.
+const PREPARING: u8 = 0;
+const RECORDING: u8 = 1;
+const EXITING: u8 = 2;
+const STOP: u8 = 3;
+
+impl Interrupt {
+    /// Records a signal (call it from the handler). Returns true when no bag has been
+    /// started, so the process may exit at once without losing anything; false when the
+    /// run will stop and finalize its bag itself.
+    pub fn signal(&self) -> bool {
+        match self
+            .state
+            .compare_exchange(PREPARING, EXITING, Ordering::SeqCst, Ordering::SeqCst)
+        {
+            Ok(_) | Err(EXITING) => true,
+            Err(_) => {
+                self.state.store(STOP, Ordering::SeqCst);
+                false
+            }
+        }
+    }
+
+    /// Marks the start of recording; false when a signal came first (the process is
+    /// exiting: create nothing).
+    fn start_recording(&self) -> bool {
+        self.state
+            .compare_exchange(PREPARING, RECORDING, Ordering::SeqCst, Ordering::SeqCst)
+            .is_ok()
+    }
+
+    /// Whether the run has been asked to stop.
+    fn stop_requested(&self) -> bool {
+        self.state.load(Ordering::SeqCst) == STOP
+    }
 }
 
 /// What a run did.
@@ -178,6 +230,26 @@ pub enum RunError {
         /// Bag directory.
         bag: String,
     },
+    /// Ctrl-C or SIGTERM ([`Interrupt`]) stopped the run; the bag was finalized.
+    #[error(
+        "interrupted at t = {t_s:.3} s of {total_s:.3} s: the bag {bag} was finalized with \
+         {messages} messages ({bytes} bytes)"
+    )]
+    Interrupted {
+        /// Bag directory.
+        bag: String,
+        /// [1] messages in it.
+        messages: u64,
+        /// [bytes] size of its MCAP file.
+        bytes: u64,
+        /// [s] bag time reached.
+        t_s: f64,
+        /// [s] bag time the run would have reached (ramp plus duration).
+        total_s: f64,
+    },
+    /// Ctrl-C or SIGTERM came before the bag was created: nothing was written.
+    #[error("interrupted before the run started: no bag was written")]
+    InterruptedBeforeBag,
 }
 
 /// The checkpoints of a run as it goes.
@@ -347,7 +419,12 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
     if let Some(c) = &mut ck {
         c.grains_at_start = sim.world.grains.n_free() as u64;
     }
-    finish_dem(sim, scene, out, &mut bar, ck, None, settle_wall_s)
+    let interrupt = opts.interrupt.as_deref();
+    let report = finish_dem(sim, scene, out, &mut bar, ck, None, interrupt)?;
+    Ok(RunReport {
+        settle_wall_s,
+        ..report
+    })
 }
 
 /// The checkpoints `opts` ask for, after `done` of them.
@@ -380,18 +457,19 @@ fn finish_dem<D: Dim>(
     bar: &mut Bar,
     ck: Option<Checkpointing>,
     resume: Option<&BagPosition>,
-    settle_wall_s: f64,
+    interrupt: Option<&Interrupt>,
 ) -> Result<RunReport, RunError> {
     let grains_at_start = ck
         .as_ref()
         .map_or(sim.world.grains.n_free(), |c| c.grains_at_start as usize);
     let steps_before = sim.run_steps();
-    let (summary, run_wall_s) = record(&mut sim, scene, out, bar, ck, resume)?;
+    let (summary, run_wall_s) = record(&mut sim, scene, out, bar, ck, resume, interrupt)?;
     let steps = sim.run_steps();
     let settled = sim.settled;
     Ok(RunReport {
         dimension: scene.dimension,
-        settle_wall_s,
+        // The caller's (settling or resuming happened before).
+        settle_wall_s: 0.0,
         run_wall_s,
         bag: summary,
         warnings: sim.warnings.clone(),
@@ -496,7 +574,12 @@ pub fn resume_run(
                 grains_at_start: ck.grains_at_start,
             };
             let wall = t0.elapsed().as_secs_f64();
-            finish_dem(sim, scene, dir, &mut bar, Some(c), Some(&ck.bag), wall)
+            let interrupt = opts.interrupt.as_deref();
+            let report = finish_dem(sim, scene, dir, &mut bar, Some(c), Some(&ck.bag), interrupt)?;
+            Ok(RunReport {
+                settle_wall_s: wall,
+                ..report
+            })
         }
         fn ndt(self) -> Self::Output {
             Err(RunError::Resume(format!(
@@ -525,7 +608,11 @@ fn record(
     bar: &mut Bar,
     mut ck: Option<Checkpointing>,
     resume: Option<&BagPosition>,
+    interrupt: Option<&Interrupt>,
 ) -> Result<(BagSummary, f64), RunError> {
+    if interrupt.is_some_and(|i| !i.start_recording()) {
+        return Err(RunError::InterruptedBeforeBag);
+    }
     let mut bag = match resume {
         Some(pos) => BagWriter::reopen(out, pos)?,
         None => BagWriter::create(out)?,
@@ -551,7 +638,12 @@ fn record(
     let t_run = Instant::now();
     let mut prog = BarProgress::new(bar);
     let mut last_report = Instant::now();
+    let mut interrupted = false;
     let result: Result<(), RunError> = loop {
+        if interrupt.is_some_and(Interrupt::stop_requested) {
+            interrupted = true;
+            break Ok(());
+        }
         let outs = match sim.advance() {
             Ok(o) => o,
             Err(e) => break Err(RunError::Sim(e)),
@@ -618,7 +710,8 @@ fn record(
     let run_wall_s = t_run.elapsed().as_secs_f64();
     let summary = bag.finish()?;
     if ck.is_some() {
-        // The bag is finished: a resume has nothing left to do.
+        // The bag is finished (an interrupted one too: metadata.yaml marks it so), and a
+        // resume has nothing left to do.
         let path = crate::io::checkpoint::path_in(out);
         match std::fs::remove_file(&path) {
             Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
@@ -636,6 +729,15 @@ fn record(
             });
         }
         Err(e) => return Err(e),
+        Ok(()) if interrupted => {
+            return Err(RunError::Interrupted {
+                bag: out.display().to_string(),
+                messages: summary.message_count,
+                bytes: std::fs::metadata(&summary.mcap_path).map_or(0, |m| m.len()),
+                t_s: sim.bag_time_s(),
+                total_s,
+            });
+        }
         Ok(()) => {}
     }
     Ok((summary, run_wall_s))
@@ -697,7 +799,8 @@ fn run_ndt(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunReport, Ru
     }
     let volume_relaxed = sim.pile.volume();
     let outflow0 = sim.pile.outflow;
-    let (summary, run_wall_s) = record(&mut sim, scene, out, &mut bar, None, None)?;
+    let interrupt = opts.interrupt.as_deref();
+    let (summary, run_wall_s) = record(&mut sim, scene, out, &mut bar, None, None, interrupt)?;
     let p = &sim.pile;
     let sim_s = sim.bag_time_s();
     Ok(RunReport {

@@ -866,3 +866,97 @@ fn no_arguments_runs_the_embedded_default_into_bags() {
     // default.yaml: duration_s 2.0 after the 0.25 s ramp.
     assert_eq!(peer_count(&v, "/profile"), 1 + (RAMP_MS + 2000) * 50 / 1000);
 }
+
+/// Starts `heapflow sim` on the small 2D pile for 1000 s of vibration (it cannot end by
+/// itself within the test), waits until its MCAP file holds a closed chunk (the file
+/// passes 8 KiB, the write buffer, only once a chunk is written), sends `signal`, and
+/// returns (exit status, stderr, bag directory).
+fn interrupted_sim(
+    work: &Path,
+    signal: nix::sys::signal::Signal,
+) -> (std::process::ExitStatus, String, PathBuf) {
+    use std::time::{Duration, Instant};
+    let scene = work.join("scene.yaml");
+    std::fs::write(&scene, common::SMALL_PILE_SCENE).unwrap();
+    let bag = work.join("bag");
+    let mut child = common::heapflow_command(&[
+        "sim".as_ref(),
+        scene.as_os_str(),
+        "--out".as_ref(),
+        bag.as_os_str(),
+        "--duration".as_ref(),
+        "1000".as_ref(),
+        "--threads".as_ref(),
+        "1".as_ref(),
+        "--quiet".as_ref(),
+    ])
+    .stdout(std::process::Stdio::null())
+    .stderr(std::process::Stdio::piped())
+    .spawn()
+    .unwrap();
+    let mcap = bag.join("bag_0.mcap");
+    let t0 = Instant::now();
+    while std::fs::metadata(&mcap).map_or(0, |m| m.len()) <= 8192 {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended before its first chunk"
+        );
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "no chunk written in 120 s"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let pid = nix::unistd::Pid::from_raw(child.id() as i32);
+    nix::sys::signal::kill(pid, signal).unwrap();
+    let out = child.wait_with_output().unwrap();
+    (
+        out.status,
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+        bag,
+    )
+}
+
+/// Checks what an interrupted `heapflow sim` must leave: exit 130, a line saying how
+/// much was written, and a finalized bag (metadata.yaml, MCAP summary) that heapflow's
+/// reader and both third-party readers open, holding what the line says.
+fn assert_interrupted_and_finalized(work: &Path, signal: nix::sys::signal::Signal) {
+    let (status, stderr, bag) = interrupted_sim(work, signal);
+    assert_eq!(status.code(), Some(130), "{signal}: {status}\n{stderr}");
+    let line = stderr
+        .lines()
+        .find(|l| l.contains("interrupted at t ="))
+        .unwrap_or_else(|| panic!("{signal}: no `interrupted at` line\n{stderr}"));
+    let messages: u64 = line
+        .split("finalized with ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no message count in `{line}`"));
+    assert!(bag.join("metadata.yaml").is_file(), "{signal}: {stderr}");
+    let read = BagReader::open(&bag).unwrap().messages().count() as u64;
+    assert_eq!(read, messages, "{line}");
+    assert!(messages > 100, "{line}");
+    let (v, printed) = common::bag_readers_agree(&bag, &work.join("readers.json"));
+    let topics = peer_topics(&v);
+    assert!(topics.iter().any(|t| t == "/profile"), "{printed}");
+    let total: u64 = topics.iter().map(|t| peer_count(&v, t)).sum();
+    assert_eq!(total, messages, "{printed}");
+}
+
+/// What broke (issue 16): `heapflow sim` stopped by Ctrl-C left no metadata.yaml and an
+/// MCAP without its summary, which rosbags and mcap's `make_reader` refuse. Now it stops
+/// at the next output step, finalizes the bag, says how much it wrote, and exits 130.
+#[test]
+fn sigint_mid_run_finalizes_the_bag_and_exits_130() {
+    let work = ScratchDir::new("e2e_sigint");
+    assert_interrupted_and_finalized(work.path(), nix::sys::signal::Signal::SIGINT);
+}
+
+/// As [`sigint_mid_run_finalizes_the_bag_and_exits_130`], for SIGTERM (what a batch
+/// system or `kill` sends).
+#[test]
+fn sigterm_mid_run_finalizes_the_bag_and_exits_130() {
+    let work = ScratchDir::new("e2e_sigterm");
+    assert_interrupted_and_finalized(work.path(), nix::sys::signal::Signal::SIGTERM);
+}

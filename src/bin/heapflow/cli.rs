@@ -20,6 +20,11 @@ pub struct Cli {
 #[derive(Subcommand)]
 pub enum Command {
     /// Run a scene (build and settle its pile, vibrate) and record a rosbag2 MCAP bag.
+    #[command(
+        after_help = "Ctrl-C or SIGTERM stops the run at its next output step, \
+                            finalizes the bag (metadata.yaml, MCAP summary), says how \
+                            much it holds and exits 130."
+    )]
     Sim(SimArgs),
     /// Build and settle a scene's pile and save it for later runs (`sim --pile`).
     Pile {

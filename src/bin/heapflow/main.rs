@@ -387,7 +387,22 @@ fn analyze(a: AnalyzeArgs) -> Result<()> {
 }
 
 fn sim(args: SimArgs) -> Result<()> {
+    // Ctrl-C or SIGTERM: before the bag exists, exit at once; after, the run stops at
+    // its next output step and finalizes the bag, and the process exits 130 below.
+    let interrupt = Arc::new(heapflow::run::Interrupt::default());
+    let i = interrupt.clone();
+    ctrlc::set_handler(move || {
+        if i.signal() {
+            eprintln!(
+                "heapflow: {}",
+                heapflow::run::RunError::InterruptedBeforeBag
+            );
+            std::process::exit(130);
+        }
+    })
+    .context("installing the Ctrl-C handler")?;
     let opts = RunOptions {
+        interrupt: Some(interrupt),
         threads: args.threads,
         quiet: args.quiet,
         load_pile: args.pile,
@@ -420,6 +435,12 @@ fn sim(args: SimArgs) -> Result<()> {
             eprintln!("note: {e}");
             Ok(())
         }
+        // Ctrl-C or SIGTERM: the bag is finalized; exit as an interrupted program does.
+        Err(e @ heapflow::run::RunError::Interrupted { .. }) => {
+            eprintln!("heapflow: {e}");
+            std::process::exit(130);
+        }
+        Err(heapflow::run::RunError::InterruptedBeforeBag) => std::process::exit(130),
         Err(e) => Err(e.into()),
     }
 }
