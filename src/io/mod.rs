@@ -1,7 +1,7 @@
 //! What crosses the process boundary: the ROS 2 messages ([`msgs`]), their CDR encoding
 //! ([`cdr`]), rosbag2 MCAP bags ([`bag`]), the topic names and QoS ([`topics`]), the
-//! settled-pile cache on disk ([`pile_cache`]) and the checkpoint files of a run
-//! ([`checkpoint`]).
+//! settled-pile cache on disk ([`pile_cache`]), the checkpoint files of a run
+//! ([`checkpoint`]) and the types' RIHS01 hashes ([`type_hash`]).
 
 pub mod bag;
 pub mod cdr;
@@ -9,3 +9,4 @@ pub mod checkpoint;
 pub mod msgs;
 pub mod pile_cache;
 pub mod topics;
+pub mod type_hash;

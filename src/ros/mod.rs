@@ -53,14 +53,16 @@ pub fn dds_qos(q: &Qos) -> QosProfile {
 pub const READER_DEPTH: usize = 10_000;
 
 /// The topic `name` (e.g. `/profile`) carrying `T`, with heapflow's QoS; the ROS type
-/// name comes from the message's own [`RosMessage::TYPE_NAME`].
+/// name comes from the message's own [`RosMessage::TYPE_NAME`], and its endpoints announce
+/// the type's RIHS01 hash ([`crate::io::type_hash`]) as rmw_fastrtps_cpp does.
 fn topic<T: RosMessage>(node: &mut Node, name: &str) -> anyhow::Result<rustdds::Topic> {
     let (pkg, ty) = T::TYPE_NAME
         .split_once("/msg/")
         .with_context(|| format!("type name {}", T::TYPE_NAME))?;
     let n = Name::new("/", name.trim_start_matches('/'))
         .map_err(|e| anyhow::anyhow!("topic {name}: {e:?}"))?;
-    node.create_topic(&n, MessageTypeName::new(pkg, ty), &topic_qos())
+    let type_name = MessageTypeName::new(pkg, ty).with_type_hash(&crate::io::type_hash::of::<T>());
+    node.create_topic(&n, type_name, &topic_qos())
         .with_context(|| format!("creating topic {name}"))
 }
 

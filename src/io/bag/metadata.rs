@@ -212,6 +212,7 @@ pub(super) struct TopicMetadata {
     // A list in version 9, a YAML string before.
     #[serde(default)]
     pub(super) offered_qos_profiles: serde_yaml_ng::Value,
+    /// RIHS01 hash of the type ([`crate::io::type_hash`]); empty in bags of older writers.
     #[serde(default)]
     pub(super) type_description_hash: String,
 }

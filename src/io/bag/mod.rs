@@ -71,6 +71,12 @@ pub enum BagError {
     ForeignHandle,
     #[error("the bag writer has already been finished")]
     Finished,
+    #[error("topic {topic}: {source}")]
+    TypeHash {
+        topic: String,
+        #[source]
+        source: crate::io::type_hash::TypeHashError,
+    },
     #[error("encoding a {type_name} for {topic}: {source}")]
     Encode {
         topic: String,

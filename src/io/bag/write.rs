@@ -42,6 +42,8 @@ struct WriterTopic {
     name: String,
     type_name: String,
     qos: Qos,
+    /// RIHS01 hash of the type (metadata.yaml's `type_description_hash`).
+    type_hash: String,
     channel_id: u16,
     count: u64,
 }
@@ -402,7 +404,17 @@ impl BagWriter {
                 id
             }
         };
-        let metadata = BTreeMap::from([("offered_qos_profiles".to_string(), qos.to_yaml())]);
+        let type_hash = crate::io::type_hash::rihs01(type_name, definition).map_err(|source| {
+            BagError::TypeHash {
+                topic: topic.to_string(),
+                source,
+            }
+        })?;
+        // As rosbag2 (Jazzy) writes a channel: its QoS and its type's hash.
+        let metadata = BTreeMap::from([
+            ("offered_qos_profiles".to_string(), qos.to_yaml()),
+            ("topic_type_hash".to_string(), type_hash.clone()),
+        ]);
         let channel_id = mcap
             .add_channel(schema_id, topic, "cdr", &metadata)
             .map_err(mcap_err(&self.mcap_path))?;
@@ -410,6 +422,7 @@ impl BagWriter {
             name: topic.to_string(),
             type_name: type_name.to_string(),
             qos,
+            type_hash,
             channel_id,
             count: 0,
         });
@@ -551,7 +564,7 @@ impl BagWriter {
                         type_name: t.type_name.to_string(),
                         serialization_format: "cdr".into(),
                         offered_qos_profiles: t.qos.profiles_value(),
-                        type_description_hash: String::new(),
+                        type_description_hash: t.type_hash.clone(),
                     },
                     message_count: t.count,
                 })
