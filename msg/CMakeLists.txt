@@ -1,10 +1,9 @@
-cmake_minimum_required(VERSION 3.8)
+cmake_minimum_required(VERSION 3.10)
 project(heapflow_msgs)
 
 find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
 find_package(std_msgs REQUIRED)
-find_package(builtin_interfaces REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ProfileScan.msg"
@@ -13,7 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/NdtFit.msg"
   "msg/VelocityProfile.msg"
   "msg/ShearBand.msg"
-  DEPENDENCIES std_msgs builtin_interfaces
+  DEPENDENCIES std_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)

@@ -17,7 +17,9 @@ float32[] height        # [m] surface height h at r, from the same least-squares
 float32[] flux          # [m^2/s] volume flux q(r, t) across r per unit length, Eq. (15); NaN where not valid
 float32[] v_mean        # [m/s] depth-averaged velocity q / h; NaN where not valid
 float32[] v_surface     # [m/s] surface velocity v_t0 by pattern matching, Eq. (A4); NaN where no lag passed
-float32[] fcc           # [1] highest normalised cross-correlation peak f_cc among the lags (Eq. A2)
+float32[] fcc           # [1] highest normalised cross-correlation peak f_cc among the lags (Eq. A2);
+                        # the peak is the vertex of a parabola through three correlation samples,
+                        # so it can exceed 1 by a little (1.000001 seen) when the match is near perfect
 uint8[] lags_used       # [1] lags whose peak f_cc exceeded the threshold and entered Eq. (A4)
 uint32[] n_points       # [1] pixels with a return used in each slope fit
 bool[] valid            # true where the slope fit had enough pixels (at least half the window)

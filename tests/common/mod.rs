@@ -11,6 +11,7 @@
 #![allow(dead_code)] // each test crate uses its own subset
 
 pub mod netns;
+pub mod ros2;
 
 use std::ffi::OsStr;
 use std::fs;
@@ -31,8 +32,8 @@ fn requirements() -> PathBuf {
     repo_root().join("tests/peers/requirements.txt")
 }
 
-/// Cargo's target directory (honours CARGO_TARGET_DIR), where the venv lives.
-fn target_dir() -> PathBuf {
+/// Cargo's target directory (honours CARGO_TARGET_DIR), where the venvs live.
+pub(crate) fn target_dir() -> PathBuf {
     Path::new(env!("CARGO_TARGET_TMPDIR"))
         .parent()
         .expect("CARGO_TARGET_TMPDIR lies inside the target directory")
@@ -91,7 +92,7 @@ fn check_modules(python: &Path, origin: &str) {
 }
 
 /// Removes the lock directory when the holder is done, also when it panics.
-struct LockGuard(PathBuf);
+pub(crate) struct LockGuard(PathBuf);
 impl Drop for LockGuard {
     fn drop(&mut self) {
         let _ = fs::remove_dir_all(&self.0);
@@ -100,13 +101,13 @@ impl Drop for LockGuard {
 
 /// Takes the lock `dir` (an atomic mkdir), waiting for another holder, and taking over
 /// a lock whose holder process no longer exists.
-fn lock(dir: &Path) -> LockGuard {
+pub(crate) fn lock(dir: &Path) -> LockGuard {
     let deadline = Instant::now() + Duration::from_secs(30 * 60);
     loop {
         match fs::create_dir(dir) {
             Ok(()) => {
                 fs::write(dir.join("pid"), std::process::id().to_string())
-                    .expect("write the peer-venv lock's pid file");
+                    .expect("write the lock's pid file");
                 return LockGuard(dir.to_path_buf());
             }
             Err(e) if e.kind() == ErrorKind::AlreadyExists => {
@@ -124,8 +125,8 @@ fn lock(dir: &Path) -> LockGuard {
                 }
                 assert!(
                     Instant::now() < deadline,
-                    "waited 30 min for the peer-venv lock {}; remove it if no test is \
-                     installing the venv",
+                    "waited 30 min for the lock {}; remove it if no test is building \
+                     what it guards",
                     dir.display()
                 );
                 std::thread::sleep(Duration::from_millis(500));

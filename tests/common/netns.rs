@@ -174,15 +174,27 @@ pub fn netns_script(script: &str, timeout: Duration) -> Output {
 
 /// [`netns_script`] with extra environment variables for the script.
 pub fn netns_script_with_env(script: &str, timeout: Duration, env: &[(&str, &str)]) -> Output {
-    let unshare = unshare_command();
     let python = peer_python_with_cyclone();
+    let python = python.to_str().expect("a UTF-8 peer Python path");
+    let mut all = vec![("PEER_PY", python)];
+    all.extend_from_slice(env);
+    netns_bash(script, timeout, &all)
+}
+
+/// [`netns_script_with_env`] for scripts that bring their own peer (the real ROS 2 stack
+/// of [`super::ros2::ros2_env`]): no `PEER_PY`, so the Cyclone venv is not needed.
+pub fn netns_script_without_peer(script: &str, timeout: Duration, env: &[(&str, &str)]) -> Output {
+    netns_bash(script, timeout, env)
+}
+
+fn netns_bash(script: &str, timeout: Duration, env: &[(&str, &str)]) -> Output {
+    let unshare = unshare_command();
     let mut cmd = Command::new(unshare[0]);
     cmd.args(&unshare[1..])
         .arg("bash")
         .arg("-c")
         .arg(format!("{PRELUDE}\n{script}"))
         .current_dir(super::repo_root())
-        .env("PEER_PY", &python)
         .env("HEAPFLOW", super::heapflow_exe())
         .env("REPO", super::repo_root())
         .env("PYTHONUNBUFFERED", "1")

@@ -11,4 +11,5 @@ mod common;
 
 mod dds_delivery;
 mod launch_bags;
+mod real_ros2;
 mod ros_peers;

@@ -1,0 +1,267 @@
+#!/usr/bin/env python3
+"""heapflow judged by a real ROS 2 client: rclpy (ROS 2 Jazzy) on rmw_fastrtps_cpp, with the
+heapflow_msgs package colcon built from msg/. Driven by tests/ros/real_ros2.rs, inside a
+loopback-only network namespace, with the env file of setup.sh sourced.
+
+  judge.py watch --out F --ready F --stop F --nodes N,N.. [--set NODE NAME VALUE] TOPIC=TYPE ...
+      Subscribes at once (reliable, volatile, deep history), writes READY, then counts what
+      arrives and, every 0.2 s, records the graph (node names, topic types, services, every
+      endpoint's type and type hash) while all NODES are up; once they are, sets the
+      parameter (SetParameters, then GetParameters). Ends 1 s after STOP appears.
+  judge.py sim-time --out F
+      Against `heapflow analysis-node`: sets use_sim_time, publishes rosgraph_msgs/Clock and
+      ProfileScan (a heap profile with a known slope), and records /flow and the stamps of
+      the node's /parameter_events.
+  judge.py set-param --out F NODE NAME VALUE
+      SetParameters then GetParameters (VALUE: a float).
+  judge.py publish --out F --count N TOPIC
+      Once a subscriber has matched, publishes N sensor_msgs/msg/Temperature (temperature
+      20 + k) at 20 Hz, then writes how many it sent.
+  judge.py hashes --out F TYPE ...
+      The type hash rclpy's own endpoints announce for each TYPE (pkg/msg/Name), and the
+      hash in the installed type description (share/<pkg>/msg/<Name>.json)."""
+import argparse, importlib, json, math, os, sys, time
+import rclpy
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy, DurabilityPolicy, HistoryPolicy
+
+
+def msg_class(type_name):
+    pkg, kind, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+def reliable(depth=10000):
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+def spin_for(node, s):
+    end = time.monotonic() + s
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.02)
+
+
+def write(path, obj):
+    with open(path + ".tmp", "w") as f:
+        json.dump(obj, f, indent=1, default=str)
+    os.replace(path + ".tmp", path)
+
+
+def endpoint(e):
+    return {"node": e.node_name, "type": e.topic_type, "hash": str(e.topic_type_hash)}
+
+
+def graph(node):
+    topics = node.get_topic_names_and_types()
+    return {"nodes": sorted(n for n, _ in node.get_node_names_and_namespaces()),
+            "topics": {t: types for t, types in topics},
+            "services": {s: types for s, types in node.get_service_names_and_types()},
+            "publishers": {t: [endpoint(e) for e in node.get_publishers_info_by_topic(t)]
+                           for t, _ in topics},
+            "subscriptions": {t: [endpoint(e) for e in node.get_subscriptions_info_by_topic(t)]
+                              for t, _ in topics}}
+
+
+def stamp(m):
+    s = getattr(getattr(m, "header", None), "stamp", None) or getattr(m, "clock", None)
+    return s.sec + s.nanosec * 1e-9
+
+
+def watch(node, a):
+    want = set(a.nodes.split(","))
+    got = {}
+    for pair in a.pairs:
+        topic, ty = pair.split("=")
+        got[topic] = {"type": ty, "count": 0, "first": None, "last": None, "last_msg": {}}
+        node.create_subscription(msg_class(ty), topic,
+                                 lambda m, t=topic: on(got[t], m), reliable())
+    def on(g, m):
+        g["count"] += 1
+        s = stamp(m)
+        g["first"] = s if g["first"] is None else g["first"]
+        g["last"] = s
+        g["last_msg"] = {k: getattr(m, k) for k in m.get_fields_and_field_types()
+                         if isinstance(getattr(m, k), (int, float))}
+    open(a.ready, "w").close()
+    snap, stop_at, deadline, extra = None, None, time.monotonic() + a.timeout, {}
+    next_snap = 0
+    while time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.02)
+        now = time.monotonic()
+        if now >= next_snap:
+            next_snap = now + 0.2
+            g = graph(node)
+            if want <= set(g["nodes"]):
+                snap = g                     # the latest view with every node up
+                if a.set and "set" not in extra:
+                    extra["set"] = set_param(node, a.set[0], a.set[1], float(a.set[2]))
+        if stop_at is None and os.path.exists(a.stop):
+            stop_at = now + 1.0
+        if stop_at is not None and now > stop_at:
+            break
+    write(a.out, {"topics": got, "graph": snap, "stopped": stop_at is not None, **extra})
+
+
+def call(node, srv, name, req):
+    cli = node.create_client(srv, name)
+    if not cli.wait_for_service(timeout_sec=20):
+        raise SystemExit(f"no service {name}")
+    # heapflow's server (ros2-client) can drop a request that comes before it has matched
+    # the new client, which Fast DDS then resends only 3 s later (issue 15, item 5).
+    spin_for(node, 1.0)
+    f = cli.call_async(req)
+    rclpy.spin_until_future_complete(node, f, timeout_sec=20)
+    if f.result() is None:
+        raise SystemExit(f"no answer from {name}")
+    return f.result()
+
+
+def set_param(node, target, name, value):
+    from rcl_interfaces.srv import SetParameters, GetParameters
+    from rcl_interfaces.msg import Parameter, ParameterValue, ParameterType
+    if isinstance(value, bool):
+        pv = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
+    else:
+        pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(value))
+    r = call(node, SetParameters, f"/{target}/set_parameters",
+             SetParameters.Request(parameters=[Parameter(name=name, value=pv)]))
+    g = call(node, GetParameters, f"/{target}/get_parameters", GetParameters.Request(names=[name]))
+    v = g.values[0]
+    return {"successful": r.results[0].successful, "reason": r.results[0].reason,
+            "type": v.type, "double": v.double_value, "bool": v.bool_value}
+
+
+def sim_time(node, a):
+    from rosgraph_msgs.msg import Clock
+    from rcl_interfaces.msg import ParameterEvent
+    from heapflow_msgs.msg import ProfileScan, FlowEstimate
+    events, flows = [], []
+    node.create_subscription(ParameterEvent, "/parameter_events",
+                             lambda m: events.append(m) if m.node == "/heapflow_analysis" else None,
+                             reliable(100))
+    node.create_subscription(FlowEstimate, "/flow", lambda m: flows.append(m), reliable())
+    clock = node.create_publisher(Clock, "/clock", 10)
+    prof = node.create_publisher(ProfileScan, "/profile", reliable(100))
+    out = {"set_on": set_param(node, "heapflow_analysis", "use_sim_time", True)}
+    # The node's /clock reader and our /profile reader match; then time moves.
+    deadline = time.monotonic() + 20
+    while (clock.get_subscription_count() < 1 or prof.get_subscription_count() < 1) \
+            and time.monotonic() < deadline:
+        spin_for(node, 0.05)
+    out["clock_subscribers"] = clock.get_subscription_count()
+    t0 = 1000.25                               # [s] sim time, far from any wall clock
+    c = Clock()
+    c.clock.sec, c.clock.nanosec = int(t0), int(round((t0 % 1) * 1e9))
+    for _ in range(10):
+        clock.publish(c)
+        spin_for(node, 0.05)
+    # A parameter event now carries the node's (simulated) time.
+    out["set_again"] = set_param(node, "heapflow_analysis", "use_sim_time", True)
+    # Profiles: a straight slope of -0.5 from 8 mm at the centre (0 from r = 16 mm, past
+    # every analysis window), 800 px of 50 um, 50 Hz.
+    n, dx = 800, 50e-6
+    sent = 0
+    for k in range(60):
+        m = ProfileScan()
+        ts = t0 + 0.02 * k
+        m.header.stamp.sec, m.header.stamp.nanosec = int(ts), int(round((ts % 1) * 1e9)) % 1000000000
+        m.header.frame_id = "profiler"
+        m.x_min, m.x_increment, m.scan_time = 0.0, dx, 0.02
+        m.z_min, m.z_max = -0.01, 0.05
+        m.heights = [max(0.0, 0.008 - 0.5 * p * dx) for p in range(n)]
+        m.intensities = [1.0] * n
+        c.clock.sec, c.clock.nanosec = m.header.stamp.sec, m.header.stamp.nanosec
+        clock.publish(c)
+        prof.publish(m)
+        sent += 1
+        spin_for(node, 0.02)
+    deadline = time.monotonic() + 20
+    while not flows and time.monotonic() < deadline:
+        spin_for(node, 0.05)
+    spin_for(node, 1.0)
+    out.update(profiles_sent=sent,
+               events=[e.stamp.sec + e.stamp.nanosec * 1e-9 for e in events],
+               flows=[{"stamp": stamp(f), "half_window": f.half_window,
+                       "slope": [s for s, ok in zip(f.slope, f.valid) if ok]} for f in flows])
+    write(a.out, out)
+
+
+def publish(node, a):
+    from sensor_msgs.msg import Temperature
+    pub = node.create_publisher(Temperature, a.topic, reliable(100))
+    deadline = time.monotonic() + 60
+    while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+        spin_for(node, 0.05)
+    sent = 0
+    for k in range(a.count if pub.get_subscription_count() else 0):
+        m = Temperature()
+        m.header.frame_id = "thermometer"
+        m.header.stamp.sec, m.header.stamp.nanosec = 7, k
+        m.temperature, m.variance = 20.0 + k, 0.25
+        pub.publish(m)
+        sent += 1
+        spin_for(node, 0.05)
+    spin_for(node, 1.0)                         # reliable: time for the last acknowledgements
+    write(a.out, {"sent": sent, "hash": [str(e.topic_type_hash)
+                                         for e in node.get_publishers_info_by_topic(a.topic)]})
+
+
+def hashes(node, a):
+    import ament_index_python as ai
+    subs = [node.create_subscription(msg_class(t), f"/hash_probe_{i}", lambda m: None, 10)
+            for i, t in enumerate(a.types)]
+    spin_for(node, 0.5)
+    out = {}
+    for i, t in enumerate(a.types):
+        pkg, _, name = t.split("/")
+        eps = node.get_subscriptions_info_by_topic(f"/hash_probe_{i}")
+        desc = json.load(open(os.path.join(ai.get_package_share_directory(pkg), "msg", name + ".json")))
+        out[t] = {"endpoint": [str(e.topic_type_hash) for e in eps],
+                  "installed": desc["type_hashes"][0]["hash_string"]}
+    del subs
+    write(a.out, out)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    w = sub.add_parser("watch")
+    w.add_argument("pairs", nargs="+")
+    for k in ("out", "ready", "stop", "nodes"):
+        w.add_argument("--" + k, required=True)
+    w.add_argument("--timeout", type=float, default=180)
+    w.add_argument("--set", nargs=3, metavar=("NODE", "NAME", "VALUE"))
+    s = sub.add_parser("sim-time")
+    s.add_argument("--out", required=True)
+    sp = sub.add_parser("set-param")
+    sp.add_argument("--out", required=True)
+    sp.add_argument("node"); sp.add_argument("name"); sp.add_argument("value", type=float)
+    pb = sub.add_parser("publish")
+    pb.add_argument("topic")
+    pb.add_argument("--out", required=True)
+    pb.add_argument("--count", type=int, required=True)
+    h = sub.add_parser("hashes")
+    h.add_argument("types", nargs="+")
+    h.add_argument("--out", required=True)
+    a = p.parse_args()
+    rclpy.init()
+    node = Node(f"judge_{os.getpid()}")
+    try:
+        if a.cmd == "watch":
+            watch(node, a)
+        elif a.cmd == "sim-time":
+            sim_time(node, a)
+        elif a.cmd == "set-param":
+            write(a.out, set_param(node, a.node, a.name, a.value))
+        elif a.cmd == "publish":
+            publish(node, a)
+        else:
+            hashes(node, a)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
