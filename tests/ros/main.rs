@@ -1,6 +1,7 @@
 //! The `ros` test binary: everything that speaks DDS, each test inside its own
 //! loopback-only network namespace (tests/common/netns.rs). heapflow's nodes judged by
-//! Cyclone DDS, `heapflow launch`'s bags, and DDS delivery regressions in process
+//! Cyclone DDS and by a real ROS 2 Jazzy stack (rclpy on rmw_fastrtps_cpp,
+//! `real_ros2`), `heapflow launch`'s bags, and DDS delivery regressions in process
 //! (those re-run this binary inside a namespace, filtered to the one test).
 //!
 //! Each module was a test binary of its own; run one with a filter on its name, e.g.

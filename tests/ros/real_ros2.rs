@@ -73,10 +73,19 @@ fn logs(dir: &Path) -> String {
 
 /// Messages per topic in a bag.
 fn bag_counts(bag: &Path) -> BTreeMap<String, u64> {
+    bag_log_times(bag)
+        .into_iter()
+        .map(|(t, v)| (t, v.len() as u64))
+        .collect()
+}
+
+/// The log times [ns] of each topic's messages (heapflow's: the messages' stamps).
+fn bag_log_times(bag: &Path) -> BTreeMap<String, Vec<u64>> {
     let r = BagReader::open(bag).unwrap_or_else(|e| panic!("{}: {e}", bag.display()));
-    let mut m = BTreeMap::new();
+    let mut m: BTreeMap<String, Vec<u64>> = BTreeMap::new();
     for msg in r.messages() {
-        *m.entry(msg.unwrap().topic).or_insert(0) += 1;
+        let msg = msg.unwrap();
+        m.entry(msg.topic).or_default().push(msg.log_time_ns);
     }
     m
 }
@@ -200,15 +209,27 @@ fn rclpy_sees_the_launch_graph_and_every_message() {
     }
     assert!(compared >= 4, "heapflow publishers compared: {compared}");
 
-    // rclpy received every message the recorder wrote.
+    // rclpy received every message the recorder wrote from its first one on. The
+    // simulation waits for its in-process readers only (a cached pile makes that
+    // immediate), so rclpy's readers may match a few messages late: within the
+    // ramp's first 0.25 s, or it is a discovery fault.
+    let times = bag_log_times(&common::bag_in(&d.join("bag")));
     let counts = bag_counts(&common::bag_in(&d.join("bag")));
     for topic in ["/profile", "/vibration", "/clock", "/flow"] {
-        let want = counts.get(topic).copied().unwrap_or(0);
-        assert!(want > 0, "the bag has no {topic}: {counts:?}");
+        let first = w["topics"][topic]["first"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("rclpy received no {topic}\n{w:#}"));
+        assert!(first < 0.25, "{topic}: rclpy's first message at {first} s");
+        let first_ns = (first * 1e9).round() as u64;
+        let want = times[topic]
+            .iter()
+            .filter(|&&t| t + 500 >= first_ns)
+            .count() as u64;
+        assert!(want > 0, "{topic}: none of {} in the bag", counts[topic]);
         assert_eq!(
             w["topics"][topic]["count"].as_u64(),
             Some(want),
-            "{topic}: rclpy vs the bag\n{w:#}"
+            "{topic}: rclpy vs the bag (from {first} s on)\n{w:#}"
         );
     }
     // 4.0 s after the 0.25 s ramp at 50 Hz, the first at 0.

@@ -7,7 +7,9 @@ loopback-only network namespace, with the env file of setup.sh sourced.
       Subscribes at once (reliable, volatile, deep history), writes READY, then counts what
       arrives and, every 0.2 s, records the graph (node names, topic types, services, every
       endpoint's type and type hash) while all NODES are up; once they are, sets the
-      parameter (SetParameters, then GetParameters). Ends 1 s after STOP appears.
+      parameter (SetParameters, then GetParameters). Once STOP appears, takes what is still
+      queued (the publishers waited for our acknowledgements, not for our callbacks) and
+      ends after 1 s without a message.
   judge.py sim-time --out F
       Against `heapflow analysis-node`: sets use_sim_time, publishes rosgraph_msgs/Clock and
       ProfileScan (a heap profile with a known slope), and records /flow and the stamps of
@@ -76,7 +78,9 @@ def watch(node, a):
         got[topic] = {"type": ty, "count": 0, "first": None, "last": None, "last_msg": {}}
         node.create_subscription(msg_class(ty), topic,
                                  lambda m, t=topic: on(got[t], m), reliable())
+    last_msg = [time.monotonic()]
     def on(g, m):
+        last_msg[0] = time.monotonic()
         g["count"] += 1
         s = stamp(m)
         g["first"] = s if g["first"] is None else g["first"]
@@ -89,7 +93,7 @@ def watch(node, a):
     while time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.02)
         now = time.monotonic()
-        if now >= next_snap:
+        if now >= next_snap and stop_at is None:
             next_snap = now + 0.2
             g = graph(node)
             if want <= set(g["nodes"]):
@@ -97,8 +101,8 @@ def watch(node, a):
                 if a.set and "set" not in extra:
                     extra["set"] = set_param(node, a.set[0], a.set[1], float(a.set[2]))
         if stop_at is None and os.path.exists(a.stop):
-            stop_at = now + 1.0
-        if stop_at is not None and now > stop_at:
+            stop_at = now
+        if stop_at is not None and now - max(stop_at, last_msg[0]) > 1.0:
             break
     write(a.out, {"topics": got, "graph": snap, "stopped": stop_at is not None, **extra})
 
