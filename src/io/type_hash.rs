@@ -296,6 +296,16 @@ mod tests {
         }
     }
 
+    /// ros2-client announces Clock's hash on the /clock reader of a node with
+    /// `use_sim_time` (vendor/ros2-client's patch): the same.
+    #[test]
+    fn ros2_client_s_clock_hash_is_ours() {
+        assert_eq!(
+            of::<crate::io::msgs::Clock>(),
+            ros2_client::builtin_topics::clock::TYPE_HASH
+        );
+    }
+
     #[test]
     fn every_heapflow_type_has_a_hash() {
         for def in defs::ALL {

@@ -183,31 +183,52 @@ fn rclpy_sees_the_launch_graph_and_every_message() {
         serde_json::json!(["rosgraph_msgs/msg/Clock"])
     );
 
-    // heapflow's endpoints announce the hash rclpy's own endpoint of the same type
-    // announces (the colcon-built heapflow_msgs, the wheels' standard types).
+    // Every endpoint of a heapflow node announces a type hash, heapflow's own computed
+    // from its definitions; on the topics where rclpy has an endpoint of its own (the
+    // colcon-built heapflow_msgs, the wheels' standard types) it is rclpy's hash.
     let ours = heapflow_hashes();
-    let mut compared = 0;
-    for topic in ["/profile", "/vibration", "/clock", "/flow"] {
-        let judge_hash = g["subscriptions"][topic]
-            .as_array()
-            .unwrap()
+    let endpoints = |topic: &str| -> Vec<Value> {
+        ["publishers", "subscriptions"]
             .iter()
-            .find(|e| e["node"].as_str().unwrap().starts_with("judge_"))
-            .unwrap_or_else(|| panic!("rclpy's own {topic} subscription not in the graph"))["hash"]
-            .clone();
-        for e in g["publishers"][topic].as_array().unwrap() {
-            if e["node"].as_str().unwrap().starts_with("heapflow_") {
-                assert_eq!(e["hash"], judge_hash, "{topic}: {e}");
-                assert_eq!(
-                    e["hash"].as_str().unwrap(),
-                    ours[e["type"].as_str().unwrap()],
-                    "{topic}"
-                );
+            .flat_map(|k| g[k][topic].as_array().cloned().unwrap_or_default())
+            .collect()
+    };
+    let node_of = |e: &Value| e["node"].as_str().unwrap().to_string();
+    let mut compared = 0;
+    for topic in g["topics"].as_object().unwrap().keys() {
+        let eps = endpoints(topic);
+        let judge = eps.iter().find(|e| node_of(e).starts_with("judge_"));
+        for e in eps.iter().filter(|e| node_of(e).starts_with("heapflow_")) {
+            let hash = e["hash"].as_str().unwrap();
+            assert!(hash.starts_with("RIHS01_"), "{topic}: {e}");
+            if let Some(want) = ours.get(e["type"].as_str().unwrap()) {
+                assert_eq!(hash, want, "{topic}: {e}");
+            }
+            if let Some(j) = judge {
+                assert_eq!(e["hash"], j["hash"], "{topic}: heapflow {e}, rclpy {j}");
                 compared += 1;
             }
         }
     }
-    assert!(compared >= 4, "heapflow publishers compared: {compared}");
+    for topic in [
+        "/profile",
+        "/vibration",
+        "/clock",
+        "/flow",
+        "/rosout",
+        "/parameter_events",
+    ] {
+        assert!(
+            endpoints(topic)
+                .iter()
+                .any(|e| node_of(e).starts_with("judge_")),
+            "rclpy's own {topic} endpoint not in the graph"
+        );
+    }
+    assert!(
+        compared >= 6,
+        "heapflow endpoints compared with rclpy's: {compared}"
+    );
 
     // rclpy received every message the recorder wrote from its first one on. The
     // simulation waits for its in-process readers only (a cached pile makes that
@@ -279,6 +300,15 @@ fn analysis_node_follows_a_fast_dds_clock_and_returns_flow() {
     assert_eq!(r["set_on"]["successful"], true, "{r:#}");
     assert_eq!(r["set_on"]["bool"], true, "{r:#}");
     assert!(r["clock_subscribers"].as_u64() >= Some(1), "{r:#}");
+    // The node's /clock reader is its own, and announces rclpy's Clock hash.
+    let eps = r["clock_endpoints"].as_array().unwrap();
+    let reader = eps
+        .iter()
+        .find(|e| e["node"] == "heapflow_analysis" && e["kind"] == "sub")
+        .unwrap_or_else(|| panic!("no /clock reader of heapflow_analysis: {eps:?}"));
+    let writer = eps.iter().find(|e| e["kind"] == "pub").unwrap();
+    assert_eq!(reader["type"], "rosgraph_msgs/msg/Clock", "{reader}");
+    assert_eq!(reader["hash"], writer["hash"], "{eps:?}");
     // The first event (use_sim_time turned on) has no /clock yet: 0; the second is
     // stamped with the simulated time rclpy published.
     let events: Vec<f64> = r["events"]

@@ -154,6 +154,9 @@ def sim_time(node, a):
             and time.monotonic() < deadline:
         spin_for(node, 0.05)
     out["clock_subscribers"] = clock.get_subscription_count()
+    out["clock_endpoints"] = [dict(endpoint(e), kind=k) for k, es in
+                              (("sub", node.get_subscriptions_info_by_topic("/clock")),
+                               ("pub", node.get_publishers_info_by_topic("/clock"))) for e in es]
     t0 = 1000.25                               # [s] sim time, far from any wall clock
     c = Clock()
     c.clock.sec, c.clock.nanosec = int(t0), int(round((t0 % 1) * 1e9))
