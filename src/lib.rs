@@ -71,8 +71,8 @@
 //!   tests (`tests/cli/`); `analyze` is re-exported here.
 //!
 //! Inside the documented modules, what nothing outside the crate needs is `pub(crate)`:
-//! `tier::select` (callers go through [`run_to_bag`] or a tier), `ros::cyclone_params`
-//! (the DDS side of the parameter services) and `scene::fidelity` (applied when a scene
+//! `tier::select` (callers go through [`run_to_bag`] or a tier), `ros::param_services`
+//! (the parameter services) and `scene::fidelity` (applied when a scene
 //! is read). The hidden modules keep their inner modules `pub`: they are hidden whole.
 
 // The doc comments give units in brackets (`[m]`, `[s]`, `[1]`, about 350 of them),

@@ -11,6 +11,7 @@
 //! Eq. (19) over all profiles so far), with the slopes taken from the profile scan of
 //! the same stamp.
 
+use super::param_services::{ParamCheck, ParamHooks, ParamServices, ParamSpec, ParamThread};
 use super::{publisher, spawn_spinner, subscription};
 use crate::analysis::shear_band::ShearBandAnalysis;
 use crate::analysis::{
@@ -19,10 +20,12 @@ use crate::analysis::{
 use crate::io::msgs::{
     FlowEstimate, NdtFit, ProfileScan, ShearBand, VelocityProfile, VibrationState,
 };
+use crate::scene::{ParamKind, ParamRange};
 use anyhow::{Context as _, Result, bail};
 use ros2_client::ros2::LogLevel;
-use ros2_client::{Context, Node, NodeName, NodeOptions, Publisher, Subscription};
+use ros2_client::{Context, Node, NodeName, NodeOptions, ParameterValue, Publisher, Subscription};
 use std::collections::VecDeque;
+use std::sync::{Arc, Mutex, mpsc};
 use std::thread::JoinHandle;
 
 /// The node's name on the graph.
@@ -187,10 +190,212 @@ impl AnalysisConfig {
     }
 }
 
+/// Why the estimator settings are fixed while the node runs.
+const FIXED_ESTIMATOR: &str = "fixed while the node runs: the profiles waiting in the \
+    estimators and the /flow already published were made with it; restart \
+    heapflow_analysis with the new value (launch file key heapflow_analysis.<name>)";
+
+/// The node's ROS 2 parameters: its launch-file keys, with the same names. `mu`,
+/// `v_vib_mm_s` and `grain_diameter_mm` take 0 for their launch-file `free` / unset.
+pub fn param_spec(name: &str) -> Option<ParamSpec> {
+    let spec = |description, unit, default: &str, kind, range, allowed, live| ParamSpec {
+        description,
+        unit,
+        default: default.to_string(),
+        kind,
+        range,
+        allowed,
+        live,
+        fixed_because: FIXED_ESTIMATOR,
+    };
+    use ParamKind::{Double, String as Text};
+    Some(match name {
+        "positions_mm" => spec(
+            "analysis positions r, from the disk's centre (a list)",
+            "mm",
+            "[10, 20, 30]",
+            Double,
+            ParamRange::open(0.0, 1e4),
+            &[],
+            false,
+        ),
+        "half_window_mm" => spec(
+            "half width of the slope fit about each position",
+            "mm",
+            "5",
+            Double,
+            ParamRange::open(0.0, 1e4),
+            &[],
+            false,
+        ),
+        "geometry" => spec(
+            "flux geometry: planar (2D) or axisymmetric (3D, laboratory)",
+            "",
+            "planar for heapflow_sim.dimension 2, else axisymmetric",
+            Text,
+            ParamRange::ANY,
+            &["planar", "axisymmetric"],
+            false,
+        ),
+        "flux_form" => spec(
+            "flux integrand: signed (mass conservation) or absolute (Eq. 15's |dh|)",
+            "",
+            "\"signed\"",
+            Text,
+            ParamRange::ANY,
+            &["signed", "absolute"],
+            false,
+        ),
+        "mu" => spec(
+            "mu held fixed in the NDT fits from the next fit on; 0: mu is fitted (free)",
+            "",
+            "0 (free)",
+            Double,
+            ParamRange {
+                min: std::ops::Bound::Included(0.0),
+                max: std::ops::Bound::Excluded(10.0),
+            },
+            &[],
+            true,
+        ),
+        "v_vib_mm_s" => spec(
+            "v_vib of the NDT fits from the next fit on; 0: the latest /vibration's",
+            "mm/s",
+            "0 (from /vibration)",
+            Double,
+            ParamRange {
+                min: std::ops::Bound::Included(0.0),
+                max: std::ops::Bound::Excluded(1e5),
+            },
+            &[],
+            true,
+        ),
+        "fit_interval_s" => spec(
+            "profile time between two /ndt_fit",
+            "s",
+            "0.5",
+            Double,
+            ParamRange {
+                min: std::ops::Bound::Excluded(0.0),
+                max: std::ops::Bound::Included(1e6),
+            },
+            &[],
+            true,
+        ),
+        "fit_start_s" => spec(
+            "paper time from which estimates enter the fits (all gathered are kept, so \
+             the next fit applies it to every point)",
+            "s",
+            "0",
+            Double,
+            ParamRange::closed(-1e6, 1e6),
+            &[],
+            true,
+        ),
+        "grain_diameter_mm" => spec(
+            "grain diameter d for the shear band's h > 5 d rule; 0: unknown (no /shear_band)",
+            "mm",
+            "heapflow_sim's grain.diameter_mm in a launch file, else 0",
+            Double,
+            ParamRange::closed(0.0, 1e4),
+            &[],
+            false,
+        ),
+        _ => return None,
+    })
+}
+
+impl AnalysisConfig {
+    /// The configuration as the node's parameters ([`param_spec`]).
+    pub fn params(&self) -> Vec<(&'static str, ParameterValue)> {
+        use ParameterValue::{Double, DoubleArray, String as Text};
+        let geometry = match self.flow.geometry {
+            Geometry::Planar => "planar",
+            Geometry::Axisymmetric => "axisymmetric",
+        };
+        let flux_form = match self.flow.flux_form {
+            FluxForm::Signed => "signed",
+            FluxForm::Absolute => "absolute",
+        };
+        vec![
+            (
+                "positions_mm",
+                DoubleArray(self.flow.positions.iter().map(|r| r * 1e3).collect()),
+            ),
+            ("half_window_mm", Double(self.flow.half_window * 1e3)),
+            ("geometry", Text(geometry.into())),
+            ("flux_form", Text(flux_form.into())),
+            (
+                "mu",
+                Double(match self.mu {
+                    MuMode::Free => 0.0,
+                    MuMode::Fixed(m) => m,
+                }),
+            ),
+            ("v_vib_mm_s", Double(self.v_vib.map_or(0.0, |v| v * 1e3))),
+            ("fit_interval_s", Double(self.fit_interval)),
+            ("fit_start_s", Double(self.fit_start)),
+            (
+                "grain_diameter_mm",
+                Double(self.grain_diameter.map_or(0.0, |d| d * 1e3)),
+            ),
+        ]
+    }
+
+    /// Applies a live parameter already checked by [`check_param`].
+    fn apply(&mut self, name: &str, v: f64) {
+        match name {
+            "mu" => {
+                self.mu = if v == 0.0 {
+                    MuMode::Free
+                } else {
+                    MuMode::Fixed(v)
+                }
+            }
+            "v_vib_mm_s" => self.v_vib = (v > 0.0).then_some(v * 1e-3),
+            "fit_interval_s" => self.fit_interval = v,
+            "fit_start_s" => self.fit_start = v,
+            _ => {}
+        }
+    }
+}
+
+/// Checks a parameter set: a live key's value against its type and range; any other
+/// key is refused unless the value is the one it has (`initial`).
+fn check_param(
+    initial: &[(&'static str, ParameterValue)],
+    name: &str,
+    value: &ParameterValue,
+) -> Result<(), String> {
+    if name == "use_sim_time" {
+        return Ok(());
+    }
+    let spec = param_spec(name).ok_or_else(|| format!("{name}: no such parameter"))?;
+    if !spec.live {
+        if initial.iter().any(|(n, v)| *n == name && v == value) {
+            return Ok(());
+        }
+        return Err(format!("{name} is {}", spec.fixed_because));
+    }
+    let x = match value {
+        ParameterValue::Double(x) => *x,
+        ParameterValue::Integer(i) => *i as f64,
+        other => return Err(format!("{name}: expected a double, got {other:?}")),
+    };
+    if !x.is_finite() || !spec.range.contains(x) {
+        return Err(format!("{name}: must be in {}, got {x}", spec.range));
+    }
+    Ok(())
+}
+
 /// The analysis node.
 pub struct AnalysisNode {
-    node: Node,
+    node: Arc<Node>,
     spinner: Option<JoinHandle<()>>,
+    /// Answers the parameter services while the node lives.
+    params: Option<ParamThread>,
+    /// Accepted live parameter changes, applied at the next poll.
+    changes: Mutex<mpsc::Receiver<(String, f64)>>,
     profiles: Subscription<ProfileScan>,
     vibration: Subscription<VibrationState>,
     flow: Publisher<FlowEstimate>,
@@ -236,10 +441,36 @@ impl AnalysisNode {
     pub fn new(ctx: &Context, cfg: AnalysisConfig) -> Result<AnalysisNode> {
         let analyzer = FlowAnalyzer::new(cfg.flow.clone())
             .map_err(|e| anyhow::anyhow!("heapflow_analysis: {e}"))?;
+        // The settings are the node's parameters (heapflow's own services, with
+        // descriptors); the live ones reach the node through `changes`.
+        let initial = cfg.params();
+        let mut opts = NodeOptions::new()
+            .enable_rosout(true)
+            .start_parameter_services(false);
+        for (name, value) in &initial {
+            opts = opts.declare_parameter(name, value.clone());
+        }
+        let (tx, rx) = mpsc::channel();
+        let tx = Mutex::new(tx);
+        let check: ParamCheck = Arc::new(move |name, value| check_param(&initial, name, value));
+        let validator = check.clone();
+        opts = opts
+            .parameter_validator(Box::new(move |name, value| validator(name, value)))
+            .parameter_set_action(Box::new(move |name, value| {
+                let x = match value {
+                    ParameterValue::Double(x) => *x,
+                    ParameterValue::Integer(i) => *i as f64,
+                    _ => return Ok(()),
+                };
+                if param_spec(name).is_some_and(|s| s.live) {
+                    let _ = tx.lock().unwrap().send((name.to_string(), x));
+                }
+                Ok(())
+            }));
         let mut node = ctx
             .new_node(
                 NodeName::new("/", NODE_NAME).map_err(|e| anyhow::anyhow!("{e:?}"))?,
-                NodeOptions::new().enable_rosout(true),
+                opts,
             )
             .context("creating node heapflow_analysis")?;
         let profiles = subscription(&mut node, crate::io::topics::PROFILE)?;
@@ -252,11 +483,24 @@ impl AnalysisNode {
             Some(d) => Some(ShearBandAnalysis::new(d).map_err(anyhow::Error::msg)?),
             None => None,
         };
+        let services = ParamServices::new(
+            ctx,
+            &mut node,
+            NODE_NAME,
+            ParamHooks {
+                spec: param_spec,
+                check,
+            },
+        )?;
         let spinner = Some(spawn_spinner(&mut node)?);
+        let node = Arc::new(node);
+        let params = Some(services.spawn(node.clone())?);
         let fits = NdtAccumulator::new().with_time_window(cfg.fit_start, f64::INFINITY);
         Ok(AnalysisNode {
             node,
             spinner,
+            params,
+            changes: Mutex::new(rx),
             profiles,
             vibration,
             flow,
@@ -368,6 +612,7 @@ impl AnalysisNode {
     /// Takes every profile waiting and publishes the `/flow` that became complete;
     /// returns how many profiles were taken.
     pub fn poll(&mut self) -> Result<u64> {
+        self.apply_changes();
         self.log_flow_readers();
         while let Some(v) = super::take_decodable(
             &self.vibration,
@@ -505,8 +750,28 @@ impl AnalysisNode {
         Ok(())
     }
 
+    /// Applies the parameters set since the last poll: the next fit uses them.
+    fn apply_changes(&mut self) {
+        let changes: Vec<(String, f64)> = self.changes.lock().unwrap().try_iter().collect();
+        for (name, v) in changes {
+            let before = self.cfg.clone();
+            self.cfg.apply(&name, v);
+            if self.cfg == before {
+                continue;
+            }
+            if name == "fit_start_s" {
+                self.fits = std::mem::take(&mut self.fits).with_time_window(v, f64::INFINITY);
+            }
+            self.log(
+                LogLevel::Info,
+                &format!("parameter {name} = {v}: used from the next /ndt_fit on"),
+            );
+        }
+    }
+
     /// Stops the spinner and leaves the graph.
     pub fn shutdown(mut self) {
+        self.params.take();
         self.node.stop_spinner();
         if let Some(h) = self.spinner.take() {
             let _ = h.join();

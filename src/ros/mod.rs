@@ -5,10 +5,10 @@
 
 pub mod analysis_node;
 pub mod context;
-pub(crate) mod cyclone_params;
 pub mod foreign;
 pub mod launch_file;
 pub mod param_client;
+pub(crate) mod param_services;
 pub mod player;
 pub mod recorder;
 pub mod sim_node;

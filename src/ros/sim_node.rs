@@ -4,7 +4,7 @@
 //! simulated time. By default it runs as fast as it can; with `realtime` it is paced to
 //! the wall clock, like the hardware profiler, and says when it cannot keep up.
 
-use super::cyclone_params::CycloneParams;
+use super::param_services::{ParamCheck, ParamHooks, ParamServices, ParamThread, scene_spec};
 use super::{publisher, spawn_spinner};
 use crate::dem::dim::Dim;
 use crate::io::msgs::{Clock, PointCloud2, ProfileScan, VelocityProfile, VibrationState};
@@ -74,13 +74,13 @@ struct Pubs {
 
 /// The simulation node.
 pub struct SimNode {
-    node: Node,
+    node: Arc<Node>,
     spinner: Option<JoinHandle<()>>,
+    /// Answers the parameter services (both request framings) while the node lives.
+    params: Option<ParamThread>,
     pubs: Pubs,
     /// Accepted live parameter changes, for the simulation loop to apply.
     changes: Mutex<mpsc::Receiver<(String, ParamValue)>>,
-    /// The parameter services for rmw_cyclonedds-framed requests.
-    cyclone: Mutex<CycloneParams>,
 }
 
 /// A ROS parameter value as a scene value (the scene's own checks follow).
@@ -112,9 +112,10 @@ impl SimNode {
         // The scene keys are the node's parameters, dotted as ROS 2 names them. A set
         // is checked by the scene's own rules (live keys only, ranges) before it is
         // accepted, then handed to the simulation loop.
+        // heapflow's own parameter services (param_services.rs), with descriptors.
         let mut opts = NodeOptions::new()
             .enable_rosout(true)
-            .start_parameter_services(true);
+            .start_parameter_services(false);
         for (name, value) in scene.params() {
             opts = opts.declare_parameter(&name, ros_value(&value));
         }
@@ -122,19 +123,21 @@ impl SimNode {
         let (tx, rx) = mpsc::channel();
         let for_validator = checked.clone();
         let tx = Mutex::new(tx);
+        let check: ParamCheck = Arc::new(move |name, value| {
+            if ROS_OWN.contains(&name) {
+                return Ok(());
+            }
+            let v = scene_value(value)?;
+            let mut trial = for_validator.lock().unwrap().clone();
+            // Declaring a parameter, or setting it to what it is, changes nothing.
+            if trial.param(name).as_ref() == Some(&v) {
+                return Ok(());
+            }
+            trial.set_param_live(name, v).map_err(|e| e.message)
+        });
+        let validator = check.clone();
         opts = opts
-            .parameter_validator(Box::new(move |name, value| {
-                if ROS_OWN.contains(&name) {
-                    return Ok(());
-                }
-                let v = scene_value(value)?;
-                let mut trial = for_validator.lock().unwrap().clone();
-                // Declaring a parameter, or setting it to what it is, changes nothing.
-                if trial.param(name).as_ref() == Some(&v) {
-                    return Ok(());
-                }
-                trial.set_param_live(name, v).map_err(|e| e.message)
-            }))
+            .parameter_validator(Box::new(move |name, value| validator(name, value)))
             .parameter_set_action(Box::new(move |name, value| {
                 if ROS_OWN.contains(&name) {
                     return Ok(());
@@ -173,13 +176,24 @@ impl SimNode {
                 None
             },
         };
+        let services = ParamServices::new(
+            ctx,
+            &mut node,
+            NODE_NAME,
+            ParamHooks {
+                spec: scene_spec,
+                check,
+            },
+        )?;
         let spinner = Some(spawn_spinner(&mut node)?);
+        let node = Arc::new(node);
+        let params = Some(services.spawn(node.clone())?);
         Ok(SimNode {
             node,
             spinner,
+            params,
             pubs,
             changes: Mutex::new(rx),
-            cyclone: Mutex::new(CycloneParams::new(ctx, NODE_NAME)?),
         })
     }
 
@@ -311,7 +325,6 @@ impl SimNode {
         let mut prog = BarProgress::new(&mut bar);
         let mut last_progress = Instant::now();
         while !stop.load(Ordering::Relaxed) {
-            self.cyclone.lock().unwrap().poll(&self.node)?;
             let changes: Vec<(String, ParamValue)> =
                 self.changes.lock().unwrap().try_iter().collect();
             for (name, value) in changes {
@@ -460,6 +473,7 @@ impl SimNode {
         if let Some(w) = super::await_acks(&pubs) {
             self.log(LogLevel::Warn, false, &w);
         }
+        self.params.take();
         self.node.stop_spinner();
         if let Some(h) = self.spinner.take() {
             let _ = h.join();

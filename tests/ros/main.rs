@@ -11,4 +11,5 @@ mod common;
 
 mod dds_delivery;
 mod launch_bags;
+mod params_real;
 mod ros_peers;
