@@ -12,5 +12,6 @@ mod common;
 
 mod dds_delivery;
 mod launch_bags;
+mod params_real;
 mod real_ros2;
 mod ros_peers;

@@ -111,9 +111,6 @@ def call(node, srv, name, req):
     cli = node.create_client(srv, name)
     if not cli.wait_for_service(timeout_sec=20):
         raise SystemExit(f"no service {name}")
-    # heapflow's server (ros2-client) can drop a request that comes before it has matched
-    # the new client, which Fast DDS then resends only 3 s later (issue 15, item 5).
-    spin_for(node, 1.0)
     f = cli.call_async(req)
     rclpy.spin_until_future_complete(node, f, timeout_sec=20)
     if f.result() is None:
