@@ -17,6 +17,7 @@ fn law() -> ContactLaw {
         kt: 1e4 * 2.0 / 7.0,
         eta_n: eta_for_restitution(1e4, 0.8),
         mu: 0.8,
+        variant: Default::default(),
     }
 }
 

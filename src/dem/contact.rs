@@ -4,6 +4,10 @@
 //! overlap (delta > 0). Tangential: a linear spring on the tangential displacement u,
 //! integrated while sticking and kept in the tangent plane, truncated at the Coulomb
 //! limit |f_t| <= mu |f_n| (no tangential dashpot). Units: d = m = g = 1.
+//!
+//! Where the paper's text leaves a detail open, [`LawVariant`] names the readings, so
+//! that a scene can test one against another (docs/reproduction.md); the default is the
+//! reading heapflow has always used.
 
 use super::dim::{Dim, Quantity};
 
@@ -18,6 +22,42 @@ pub struct ContactLaw {
     pub eta_n: f64,
     /// Microscopic friction coefficient mu_m.
     pub mu: f64,
+    /// Which reading of the paper's open details.
+    pub variant: LawVariant,
+}
+
+/// The readings of the contact law where the paper's text allows more than one.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct LawVariant {
+    /// What u does while the contact slips, Eq. (6).
+    pub slip: SlipRule,
+    /// Which normal force sets the Coulomb limit mu |f_n|.
+    pub coulomb: CoulombNormal,
+    /// Whether the dashpot may pull the grains together at the end of a contact
+    /// (Eq. 4 as written: k_n delta - eta_n v_n < 0 is kept), or f_n is clamped at 0.
+    pub no_attraction: bool,
+}
+
+/// The tangential spring while the contact slips.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum SlipRule {
+    /// u is reset each step to the length that puts f_t on the Coulomb limit (Cundall
+    /// and Strack's rule; LAMMPS's gran/hooke/history does the same).
+    #[default]
+    Rescale,
+    /// u is not integrated while k_t |u| >= mu |f_n| (Eq. 6 read literally: the integral
+    /// runs "only when" the contact sticks) and f_t = -mu |f_n| u/|u|.
+    Freeze,
+}
+
+/// The normal force in the Coulomb limit mu |f_n|.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum CoulombNormal {
+    /// The whole normal force, spring and dashpot: |k_n delta - eta_n v_n|.
+    #[default]
+    Total,
+    /// The spring alone: k_n delta.
+    Elastic,
 }
 
 /// eta_n that gives the restitution coefficient `e` to a pair of two largest grains
@@ -170,7 +210,12 @@ pub fn evaluate_lanes<D: Dim, const L: usize>(
         n[l] = if dist > 0.0 { p.dx * inv } else { D::up() };
         delta[l] = rsum - dist;
         vn[l] = p.dv.dot(&n[l]);
-        fn_mag[l] = law.kn * delta[l] - law.eta_n * vn[l];
+        let f = law.kn * delta[l] - law.eta_n * vn[l];
+        fn_mag[l] = if law.variant.no_attraction {
+            f.max(0.0)
+        } else {
+            f
+        };
     }
     let mut out = [PairForce::none(); L];
     if law.mu == 0.0 {
@@ -209,26 +254,39 @@ pub fn evaluate_lanes<D: Dim, const L: usize>(
         } else {
             D::V::zero()
         };
-        u1[l] = if u_len2 > 0.0 { kept } else { u0 } + vt * dt;
+        let u0 = if u_len2 > 0.0 { kept } else { u0 };
+        u1[l] = match law.variant.slip {
+            SlipRule::Rescale => u0 + vt * dt,
+            // Integrated only while the spring is inside the limit, tested on the u
+            // the step starts from; the limit is set below.
+            SlipRule::Freeze => u0,
+        };
+        if law.variant.slip == SlipRule::Freeze {
+            let limit = law.mu * coulomb_normal(law, fn_mag[l], delta[l]);
+            if (u0 * law.kt).norm2() < limit * limit {
+                u1[l] = u0 + vt * dt;
+            }
+        }
     }
     for l in 0..L {
         let p = &input[l];
         let ft0 = u1[l] * (-law.kt);
-        let limit = law.mu * fn_mag[l].abs();
+        let limit = law.mu * coulomb_normal(law, fn_mag[l], delta[l]);
         let ft2 = ft0.norm2();
-        // Sliding: the force sits on the Coulomb cone and the spring is reset to match.
+        // Sliding: the force sits on the Coulomb cone and (Rescale) the spring is reset
+        // to match, or (Freeze) keeps its length.
         let sliding = ft2 > limit * limit;
         let ft = if sliding {
             ft0 * (limit / ft2.sqrt())
         } else {
             ft0
         };
-        let u2 = if sliding && law.kt > 0.0 {
-            ft * (-1.0 / law.kt)
-        } else if sliding {
-            D::V::zero()
-        } else {
+        let u2 = if law.variant.slip == SlipRule::Freeze || !sliding {
             u1[l]
+        } else if law.kt > 0.0 {
+            ft * (-1.0 / law.kt)
+        } else {
+            D::V::zero()
         };
         u[l] = if touching[l] { u2 } else { D::V::zero() };
         if touching[l] {
@@ -245,6 +303,16 @@ pub fn evaluate_lanes<D: Dim, const L: usize>(
     out
 }
 
+/// |f_n| of the Coulomb limit [m g]: `f` = the normal force (spring and dashpot),
+/// `delta` [d] the overlap.
+#[inline(always)]
+fn coulomb_normal(law: &ContactLaw, f: f64, delta: f64) -> f64 {
+    match law.variant.coulomb {
+        CoulombNormal::Total => f.abs(),
+        CoulombNormal::Elastic => (law.kn * delta).max(0.0),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -257,5 +325,93 @@ mod tests {
         assert!((t - 0.022270).abs() < 1e-5, "t_col = {t}");
         let e = restitution(1e4, eta, 0.5).unwrap();
         assert!((e - 0.8).abs() < 1e-12);
+    }
+
+    use crate::dem::dim::Dim2;
+
+    fn law(variant: LawVariant) -> ContactLaw {
+        ContactLaw {
+            kn: 1e4,
+            kt: 1e4 * 2.0 / 7.0,
+            eta_n: eta_for_restitution(1e4, 0.8),
+            mu: 0.5,
+            variant,
+        }
+    }
+
+    /// Grain i above j, overlapping by `delta` [d], i moving at (vx, vz) relative to j.
+    fn pair(
+        l: &ContactLaw,
+        delta: f64,
+        vx: f64,
+        vz: f64,
+        u: &mut nalgebra::Vector2<f64>,
+    ) -> PairForce<Dim2> {
+        let dx = Dim2::vec(0.0, 0.0, 1.0 - delta);
+        evaluate::<Dim2>(l, dx, Dim2::vec(vx, 0.0, vz), 0.5, 0.5, 0.0, 0.0, u, 1e-4)
+    }
+
+    #[test]
+    fn eq4_attraction_is_kept_by_default_and_clamped_on_request() {
+        // Separating fast at a small overlap: k_n delta - eta_n v_n < 0.
+        let mut u = nalgebra::Vector2::zeros();
+        let kept = pair(&law(LawVariant::default()), 1e-4, 0.0, 1.0, &mut u);
+        assert!(kept.force.y < 0.0, "{:?}", kept.force);
+        let clamped = law(LawVariant {
+            no_attraction: true,
+            ..Default::default()
+        });
+        let f = pair(&clamped, 1e-4, 0.0, 1.0, &mut u);
+        assert_eq!(f.force.y, 0.0);
+    }
+
+    #[test]
+    fn the_coulomb_limit_takes_the_dashpot_or_only_the_spring() {
+        // Sliding sideways while approaching: the dashpot adds to the normal force.
+        let (delta, vz) = (1e-3, -0.5);
+        for (coulomb, fnorm) in [
+            (
+                CoulombNormal::Total,
+                1e4 * delta - eta_for_restitution(1e4, 0.8) * vz,
+            ),
+            (CoulombNormal::Elastic, 1e4 * delta),
+        ] {
+            let l = law(LawVariant {
+                coulomb,
+                ..Default::default()
+            });
+            // A spring stretched far past the limit.
+            let mut u = nalgebra::Vector2::new(1.0, 0.0);
+            let f = pair(&l, delta, 0.0, vz, &mut u);
+            assert!(
+                (f.force.x.abs() - 0.5 * fnorm).abs() < 1e-9 * fnorm,
+                "{coulomb:?}: {f:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_slipping_spring_is_rescaled_or_frozen() {
+        let u0 = nalgebra::Vector2::new(0.01, 0.0);
+        let limit_u = 0.5 * 1e4 * 1e-3 / (1e4 * 2.0 / 7.0);
+        assert!(u0.x > limit_u);
+        let mut u = u0;
+        pair(&law(LawVariant::default()), 1e-3, 0.3, 0.0, &mut u);
+        assert!(
+            (u.x - limit_u).abs() < 1e-12,
+            "rescaled to the limit: {u:?}"
+        );
+        let frozen = law(LawVariant {
+            slip: SlipRule::Freeze,
+            ..Default::default()
+        });
+        let mut u = u0;
+        let f = pair(&frozen, 1e-3, 0.3, 0.0, &mut u);
+        assert_eq!(u, u0, "not integrated while slipping");
+        assert!((f.force.x.abs() - 0.5 * 1e4 * 1e-3).abs() < 1e-9, "{f:?}");
+        // Inside the limit the spring integrates the sliding velocity, as Rescale does.
+        let mut u = nalgebra::Vector2::zeros();
+        pair(&frozen, 1e-3, 0.3, 0.0, &mut u);
+        assert!((u.x - 0.3 * 1e-4).abs() < 1e-15, "{u:?}");
     }
 }

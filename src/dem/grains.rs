@@ -77,6 +77,32 @@ pub fn mass_of<D: Dim>(diameter: f64) -> f64 {
     diameter.powi(D::MASS_EXP)
 }
 
+/// How a grain's mass and moment of inertia follow from its diameter d [d]:
+/// m = d^mass_exp [m], I = inertia m d^2 [m d^2].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Body {
+    /// Mass exponent: 2 for a disk of constant areal density, 3 for a sphere.
+    pub mass_exp: i32,
+    /// Moment-of-inertia factor: 1/8 for a disk, 1/10 for a sphere.
+    pub inertia: f64,
+}
+
+impl Body {
+    /// The body of the dimension: a disk in 2D, a sphere in 3D.
+    pub fn of<D: Dim>() -> Body {
+        Body {
+            mass_exp: D::MASS_EXP,
+            inertia: D::INERTIA,
+        }
+    }
+
+    /// A sphere moving in a plane (a 2D model's grains with a sphere's mass and inertia).
+    pub const SPHERE: Body = Body {
+        mass_exp: 3,
+        inertia: 0.1,
+    };
+}
+
 impl<D: Dim> Grains<D> {
     /// Builds a store; static grains are moved to the front, free grains keep their order.
     pub fn new(grains: &[GrainInit<D>]) -> Self {
@@ -123,6 +149,24 @@ impl<D: Dim> Grains<D> {
             }
         }
         g
+    }
+
+    /// The store with masses and moments of inertia of another [`Body`] (the same
+    /// arithmetic as [`Grains::new`] for `Body::of::<D>()`).
+    pub fn with_body(mut self, body: Body) -> Self {
+        for i in 0..self.len() {
+            let d = 2.0 * self.radius[i];
+            let m = d.powi(body.mass_exp);
+            let free = i >= self.n_static;
+            self.mass[i] = m;
+            self.inv_mass[i] = if free { 1.0 / m } else { 0.0 };
+            self.inv_inertia[i] = if free {
+                1.0 / (body.inertia * m * d * d)
+            } else {
+                0.0
+            };
+        }
+        self
     }
 
     /// Number of grains, static included.
@@ -242,4 +286,31 @@ fn compact<T: Copy>(v: &mut Vec<T>, remove: &[bool], from: usize) {
         }
     }
     v.truncate(w);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dem::dim::Dim2;
+
+    #[test]
+    fn a_sphere_body_in_2d_has_a_spheres_mass_and_inertia() {
+        let init = [GrainInit::<Dim2> {
+            id: 0,
+            pos: Dim2::vec(0.0, 0.0, 1.0),
+            vel: Dim2::vec(0.0, 0.0, 0.0),
+            omega: 0.0,
+            diameter: 0.8,
+            kind: Kind::Free,
+        }];
+        let disk = Grains::new(&init);
+        assert_eq!(
+            Grains::new(&init).with_body(Body::of::<Dim2>()).mass,
+            disk.mass
+        );
+        assert!((disk.mass[0] - 0.64).abs() < 1e-15);
+        let g = Grains::new(&init).with_body(Body::SPHERE);
+        assert!((g.mass[0] - 0.512).abs() < 1e-15);
+        assert!((1.0 / g.inv_inertia[0] - 0.1 * 0.512 * 0.64).abs() < 1e-15);
+    }
 }

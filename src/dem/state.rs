@@ -14,14 +14,14 @@
 //! identity, checksum, atomic write) is `io::checkpoint`'s.
 
 use super::codec::{CodecError, Dec, Enc};
-use super::contact::ContactLaw;
+use super::contact::{ContactLaw, CoulombNormal, LawVariant, SlipRule};
 use super::dim::Dim;
 use super::grains::{Grains, Kind};
 use super::neighbours::{NearList, NeighbourList};
 use super::world::{BlockScratch, CheckLimits, StepState, World};
 
 /// Version of the world's encoding; bumped with any change to it.
-pub const WORLD_STATE_VERSION: u32 = 1;
+pub const WORLD_STATE_VERSION: u32 = 2;
 
 fn encode_grains<D: Dim>(g: &Grains<D>, e: &mut Enc) {
     e.u32s(&g.id);
@@ -106,6 +106,10 @@ pub fn encode<D: Dim>(w: &World<D>, e: &mut Enc) {
     for x in [w.law.kn, w.law.kt, w.law.eta_n, w.law.mu, w.dt] {
         e.f64(x);
     }
+    let v = w.law.variant;
+    e.bool(v.slip == SlipRule::Freeze);
+    e.bool(v.coulomb == CoulombNormal::Elastic);
+    e.bool(v.no_attraction);
     e.v::<D>(&w.gravity);
     w.drive.encode(e);
     e.opt(&w.edge, |e, x| e.f64(*x));
@@ -170,13 +174,21 @@ pub fn decode<D: Dim>(d: &mut Dec) -> Result<World<D>, CodecError> {
     let grains = decode_grains::<D>(d)?;
     let nlist = NeighbourList::<D>::decode(d)?;
     let near = NearList::<D>::decode(d)?;
-    let law = ContactLaw {
+    let mut law = ContactLaw {
         kn: d.f64()?,
         kt: d.f64()?,
         eta_n: d.f64()?,
         mu: d.f64()?,
+        variant: LawVariant::default(),
     };
     let dt = d.f64()?;
+    if d.bool()? {
+        law.variant.slip = SlipRule::Freeze;
+    }
+    if d.bool()? {
+        law.variant.coulomb = CoulombNormal::Elastic;
+    }
+    law.variant.no_attraction = d.bool()?;
     let mut w = World::new(grains, law, dt, nlist.skin);
     w.nlist = nlist;
     w.near = near;
@@ -254,6 +266,7 @@ mod tests {
             kt: 2e5 * 2.0 / 7.0,
             eta_n: 30.0,
             mu: 0.5,
+            variant: Default::default(),
         };
         let mut w = World::new(Grains::new(&init), law, 1e-3, 0.3);
         w.edge = Some(5.0);

@@ -47,7 +47,7 @@ pub fn ramped_cache_path(scene: &Scene, cache_dir: &Path) -> PathBuf {
     let mut keys = pile_fingerprint(scene);
     keys.extend(
         scene
-            .params()
+            .identity_params()
             .into_iter()
             .filter(|(k, _)| k.starts_with("vibration.") || k.starts_with("integrator."))
             .map(|(k, v)| (k, v.to_string())),

@@ -24,6 +24,7 @@
 
 pub(crate) mod fidelity;
 mod grains;
+mod identity;
 pub mod ndt_defaults;
 mod params;
 mod yaml;
@@ -52,6 +53,8 @@ pub struct GrainCfg {
     pub size_ratio: f64,
     /// Material density, g/cm^3.
     pub density_g_cm3: f64,
+    /// 2D grains' body: "disk" or "sphere" (mass and moment of inertia).
+    pub body_2d: String,
 }
 
 /// Contact law, paper Eq. (2)-(12).
@@ -65,6 +68,12 @@ pub struct ContactCfg {
     pub friction: f64,
     /// Normal restitution e of two largest grains, dimensionless.
     pub restitution: f64,
+    /// The slip rule of Eq. (6): "rescale" or "freeze".
+    pub slip_rule: String,
+    /// The |f_n| of the Coulomb limit: "total" or "elastic".
+    pub coulomb_normal: String,
+    /// Keep Eq. (4)'s attraction at the end of a contact (else f_n >= 0).
+    pub attraction: bool,
 }
 
 /// Time stepping.
@@ -334,12 +343,16 @@ impl Scene {
                 diameter_mm: 0.0,
                 size_ratio: 0.0,
                 density_g_cm3: 0.0,
+                body_2d: String::new(),
             },
             contact: ContactCfg {
                 k_n: 0.0,
                 kt_over_kn: 0.0,
                 friction: 0.0,
                 restitution: 0.0,
+                slip_rule: String::new(),
+                coulomb_normal: String::new(),
+                attraction: true,
             },
             integrator: IntegratorCfg {
                 dt_over_tcol: 0.0,
@@ -523,6 +536,37 @@ impl Scene {
     }
 
     /// Re-checks every value and cross-check; for scenes built or edited in code.
+    /// The contact law's readings of the paper's open details (the `contact.slip_rule`,
+    /// `contact.coulomb_normal` and `contact.attraction` keys).
+    pub fn law_variant(&self) -> crate::dem::contact::LawVariant {
+        use crate::dem::contact::{CoulombNormal, LawVariant, SlipRule};
+        let c = &self.contact;
+        LawVariant {
+            slip: if c.slip_rule == "freeze" {
+                SlipRule::Freeze
+            } else {
+                SlipRule::Rescale
+            },
+            coulomb: if c.coulomb_normal == "elastic" {
+                CoulombNormal::Elastic
+            } else {
+                CoulombNormal::Total
+            },
+            no_attraction: !c.attraction,
+        }
+    }
+
+    /// The grains' body (mass and moment of inertia from the diameter) of a
+    /// `D`-dimensional run of this scene.
+    pub fn body<D: crate::dem::dim::Dim>(&self) -> crate::dem::grains::Body {
+        use crate::dem::grains::Body;
+        if D::D == 2 && self.grain.body_2d == "sphere" {
+            Body::SPHERE
+        } else {
+            Body::of::<D>()
+        }
+    }
+
     pub fn validate(&self) -> Result<(), SceneError> {
         self.check("scene")
     }
@@ -545,6 +589,16 @@ impl Scene {
         fidelity::resolve(&self.fidelity).map_err(|m| SceneError::at(origin, "fidelity", m))?;
         if self.model == Model::Ndt {
             self.check_ndt(origin)?;
+        }
+        if self.dimension == 3 && self.grain.body_2d != "disk" {
+            return Err(SceneError::at(
+                origin,
+                "grain.body_2d",
+                format!(
+                    "applies to 2D scenes only (3D grains are spheres), got {:?} with dimension 3",
+                    self.grain.body_2d
+                ),
+            ));
         }
         let p = &self.profiler;
         if p.z_min_mm >= p.z_max_mm {

@@ -494,6 +494,25 @@ macro_rules! param {
     };
 }
 
+/// A table row for a text field with a list of allowed values.
+macro_rules! choice {
+    ($name:literal, $default:literal, $allowed:expr, $desc:literal, |$s:ident| $field:expr) => {
+        ParamDescriptor {
+            name: $name,
+            kind: ParamKind::String,
+            default: DefaultValue::String($default),
+            unit: "",
+            range: ParamRange::ANY,
+            allowed: $allowed,
+            description: $desc,
+            live: FIXED,
+            get: |$s| Slot::get(&$field),
+            set: |$s, v| Slot::put(&mut $field, v),
+            explicit: |_| true,
+        }
+    };
+}
+
 const LIVE: bool = true;
 const FIXED: bool = false;
 
@@ -593,6 +612,14 @@ static DESCRIPTORS: &[ParamDescriptor] = &[
         "grain material density; with d it fixes the mass unit m",
         |s| s.grain.density_g_cm3
     ),
+    choice!(
+        "grain.body_2d",
+        "disk",
+        &["disk", "sphere"],
+        "2D only: disk (m proportional to d^2, I = m d^2/8) or sphere (a sphere moving in \
+         the plane: m proportional to d^3, I = m d^2/10); the paper does not say which",
+        |s| s.grain.body_2d
+    ),
     param!(
         "contact.k_n",
         Double(1e4),
@@ -628,6 +655,33 @@ static DESCRIPTORS: &[ParamDescriptor] = &[
         FIXED,
         "normal restitution e of two largest grains; sets the dashpot eta_n, Eq. (11)-(12)",
         |s| s.contact.restitution
+    ),
+    choice!(
+        "contact.slip_rule",
+        "rescale",
+        &["rescale", "freeze"],
+        "the tangential spring u while a contact slips, Eq. (6): rescale (u reset to the \
+         Coulomb limit each step, as LAMMPS does) or freeze (u not integrated while k_t |u| \
+         >= mu |f_n|, Eq. (6) read literally)",
+        |s| s.contact.slip_rule
+    ),
+    choice!(
+        "contact.coulomb_normal",
+        "total",
+        &["total", "elastic"],
+        "the |f_n| of the Coulomb limit mu |f_n|, Eq. (7): total (spring and dashpot, \
+         |k_n delta - eta_n v_n|) or elastic (k_n delta)",
+        |s| s.contact.coulomb_normal
+    ),
+    param!(
+        "contact.attraction",
+        Bool(true),
+        "",
+        ParamRange::ANY,
+        FIXED,
+        "keep Eq. (4)'s f_n = k_n delta - eta_n v_n when the dashpot makes it negative (an \
+         attraction at the end of a contact), or clamp f_n at 0 (false)",
+        |s| s.contact.attraction
     ),
     param!(
         "integrator.dt_over_tcol",

@@ -347,10 +347,11 @@ fn fnv64(text: &str) -> u64 {
     h
 }
 
-/// A run's identity: the hash of every resolved scene key and heapflow's version.
+/// A run's identity: the hash of the resolved scene keys that name it
+/// ([`Scene::identity_params`]) and heapflow's version.
 pub fn run_id(scene: &Scene) -> String {
     let mut text = format!("heapflow {}\n", env!("CARGO_PKG_VERSION"));
-    for (k, v) in scene.params() {
+    for (k, v) in scene.identity_params() {
         writeln!(text, "{k}={v}").expect("writing to a String");
     }
     format!("{:016x}", fnv64(&text))
@@ -1120,7 +1121,12 @@ pub fn run_campaign(
                 record.name
             );
         }
-    } else if out.exists() && std::fs::read_dir(out).is_ok_and(|mut d| d.next().is_some()) {
+    } else if out.exists()
+        && std::fs::read_dir(out).is_ok_and(|d| {
+            // A `.lock` alone is what a start refused before any run left behind.
+            d.flatten().any(|e| e.file_name() != ".lock")
+        })
+    {
         bail!(
             "{} exists, is not empty and holds no campaign; choose a new --out",
             out.display()

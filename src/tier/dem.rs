@@ -33,7 +33,7 @@ use std::path::Path;
 
 /// Version of [`Simulation::encode_state`]'s encoding (the world's has its own,
 /// [`crate::dem::state::WORLD_STATE_VERSION`]); bumped with any change to either.
-pub const DEM_STATE_VERSION: u32 = 1;
+pub const DEM_STATE_VERSION: u32 = 2;
 
 /// A scene's simulation from the settled pile to the end of the vibration run.
 pub struct Simulation<D: Dim> {
@@ -104,8 +104,14 @@ impl<D: Dim> Tier for Simulation<D> {
     }
 }
 
-/// Error text of a blow-up in physical units.
-pub fn describe_blowup<D: Dim>(b: &BlowUp, units: &Units, t_start: f64) -> String {
+/// Error text of a blow-up in physical units; `law` names a contact-law reading that
+/// creates energy by itself.
+pub fn describe_blowup<D: Dim>(
+    b: &BlowUp,
+    units: &Units,
+    t_start: f64,
+    law: crate::dem::contact::LawVariant,
+) -> String {
     let t = (b.time - t_start) * units.time_s;
     let what = match &b.kind {
         BlowUpKind::NonFinite => "position or velocity became NaN/infinite".to_string(),
@@ -118,11 +124,22 @@ pub fn describe_blowup<D: Dim>(b: &BlowUp, units: &Units, t_start: f64) -> Strin
             reference,
             input,
             now,
-        } => format!(
-            "mechanical energy grew from {reference:.6e} to {now:.6e} m g d, more than the \
-             {input:.6e} m g d the vibrating base put in: the time step is creating energy \
-             (too large for the contact stiffness; lower integrator.dt_over_tcol)"
-        ),
+        } => {
+            let cause = if law.slip == crate::dem::contact::SlipRule::Freeze {
+                // A spring frozen beyond the Coulomb limit springs back in full once the
+                // normal force grows: energy that no force put in.
+                "contact.slip_rule: freeze is creating energy (a tangential spring frozen \
+                 beyond the Coulomb limit releases it in full when the normal force grows; \
+                 use rescale)"
+            } else {
+                "the time step is creating energy (too large for the contact stiffness; lower \
+                 integrator.dt_over_tcol)"
+            };
+            format!(
+                "mechanical energy grew from {reference:.6e} to {now:.6e} m g d, more than \
+                 the {input:.6e} m g d the vibrating base put in: {cause}"
+            )
+        }
         BlowUpKind::Runaway { speed, limit } => format!(
             "speed {:.3} m/s, above the {:.3} m/s nothing in this scene can produce",
             speed * units.velocity_m_s(),
@@ -173,11 +190,20 @@ impl<D: Dim> Simulation<D> {
         let tau = units.time_s;
 
         let edge = scene.base.enabled.then(|| scene.base.radius_mm / len_mm);
+        // Masses and inertias other than the dimension's own when the scene asks.
+        let body = |g: Grains<D>| {
+            let b = scene.body::<D>();
+            if b == crate::dem::grains::Body::of::<D>() {
+                g
+            } else {
+                g.with_body(b)
+            }
+        };
         let mut settled = None;
         let world = match start {
             Start::Load(path) => {
                 let (grains, history) = snapshot::load::<D>(path, &pile_fingerprint(scene))?;
-                let mut w = World::new(grains, step.law, dt, scene.integrator.skin_d);
+                let mut w = World::new(body(grains), step.law, dt, scene.integrator.skin_d);
                 w.nlist.set_pending_history(history);
                 // The saved forces are those of the saved state: priming again would
                 // advance the contact history by one extra step.
@@ -203,8 +229,12 @@ impl<D: Dim> Simulation<D> {
                                 kind: if g.fixed { Kind::Fixed } else { Kind::Free },
                             });
                         }
-                        let mut w =
-                            World::new(Grains::new(&init), step.law, dt, scene.integrator.skin_d);
+                        let mut w = World::new(
+                            body(Grains::new(&init)),
+                            step.law,
+                            dt,
+                            scene.integrator.skin_d,
+                        );
                         w.edge = edge;
                         refuse_initial_overlaps(&mut w, first_free)?;
                         w
@@ -221,8 +251,12 @@ impl<D: Dim> Simulation<D> {
                             random_fill::<D>(&spec, first_free)
                                 .map_err(|e| pile_error::<D>(e, &units))?,
                         );
-                        let mut w =
-                            World::new(Grains::new(&init), step.law, dt, scene.integrator.skin_d);
+                        let mut w = World::new(
+                            body(Grains::new(&init)),
+                            step.law,
+                            dt,
+                            scene.integrator.skin_d,
+                        );
                         w.edge = edge;
                         let s = SettleSpec {
                             ke_per_grain: scene.pile.settle_ke,
@@ -236,7 +270,7 @@ impl<D: Dim> Simulation<D> {
                                 .map_err(|e| match e {
                                     PileError::BlowUp(b) => SimError::BlowUp(format!(
                                         "while settling: {}",
-                                        describe_blowup::<D>(&b, &units, t0)
+                                        describe_blowup::<D>(&b, &units, t0, step.law.variant)
                                     )),
                                     other => pile_error::<D>(other, &units),
                                 })?;
@@ -482,7 +516,12 @@ impl<D: Dim> Simulation<D> {
     /// A blow-up in the user's units, with the time from the start of the vibration.
     fn blowup(&self, b: &crate::dem::BlowUp) -> SimError {
         let t0 = self.world.drive.start.unwrap_or(0.0);
-        SimError::BlowUp(describe_blowup::<D>(b, &self.units, t0))
+        SimError::BlowUp(describe_blowup::<D>(
+            b,
+            &self.units,
+            t0,
+            self.world.law.variant,
+        ))
     }
 
     /// Outputs whose nominal time is at most half a step from now.
@@ -724,7 +763,10 @@ fn pile_error<D: Dim>(e: PileError, units: &Units) -> SimError {
              {time:.0} time units, threshold `pile.settle_ke` = {threshold:.3e}; raise \
              `pile.max_settle_s` or `pile.settle_ke`"
         ),
-        PileError::BlowUp(b) => format!("while filling: {}", describe_blowup::<D>(&b, units, 0.0)),
+        PileError::BlowUp(b) => format!(
+            "while filling: {}",
+            describe_blowup::<D>(&b, units, 0.0, Default::default())
+        ),
     })
 }
 
@@ -741,7 +783,7 @@ pub fn pile_fingerprint(scene: &Scene) -> Vec<(String, String)> {
             || k.starts_with("pile.")
     };
     let mut out: Vec<(String, String)> = scene
-        .params()
+        .identity_params()
         .into_iter()
         .filter(|(k, _)| keys(k))
         .map(|(k, v)| (k, v.to_string()))

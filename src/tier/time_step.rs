@@ -57,8 +57,13 @@ pub fn time_step(scene: &Scene) -> Result<TimeStep, SceneError> {
         kt: c.kt_over_kn * kn,
         eta_n: eta_for_restitution(kn, c.restitution),
         mu: c.friction,
+        variant: scene.law_variant(),
     };
-    let exp = if scene.dimension == 2 { 2 } else { 3 };
+    let exp = if scene.dimension == 2 && scene.grain.body_2d != "sphere" {
+        2
+    } else {
+        3
+    };
     let (free, has_static) = collision_partners(scene, exp);
     // Candidate pairs: the two lightest free grains, and the lightest against a static
     // grain (infinite mass: the reduced mass is its own).

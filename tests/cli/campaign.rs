@@ -373,3 +373,37 @@ fn bad_campaign_files_and_shards_are_refused_naming_the_file_and_key() {
         );
     }
 }
+
+/// Regression: a start refused because another campaign held the `--store` left a bare
+/// `.lock` in the new `--out`, and every later start was refused with "exists, is not
+/// empty and holds no campaign".
+#[test]
+fn a_start_refused_for_a_busy_store_leaves_an_out_that_a_retry_accepts() {
+    let dir = ScratchDir::new("campaign_busy_store");
+    let file = dir.path().join("one.yaml");
+    std::fs::write(
+        &file,
+        format!(
+            "campaign:\n  scene: {}\n  set: {{duration_s: 0.1}}\n  seeds: 1\n",
+            launch_config("default.yaml").display()
+        ),
+    )
+    .unwrap();
+    let (out, store, cache) = (
+        dir.path().join("out"),
+        dir.path().join("store"),
+        dir.path().join("cache"),
+    );
+    std::fs::create_dir_all(&store).unwrap();
+    let lock = std::fs::File::create(store.join(".lock")).unwrap();
+    let held = nix::fcntl::Flock::lock(lock, nix::fcntl::FlockArg::LockExclusiveNonblock)
+        .expect("locking the store as another campaign would");
+    let mut args = campaign_args(&file, &out, &cache);
+    args.extend(["--store".as_ref(), store.as_os_str()]);
+    let e = heapflow_run(&args).expect_err();
+    assert!(e.contains("is in use by another heapflow campaign"), "{e}");
+    drop(held);
+    let done = heapflow_run(&args).expect_ok();
+    assert!(out.join("runs.csv").is_file(), "{}", done.text());
+    assert_eq!(finished_runs(&store), 1);
+}

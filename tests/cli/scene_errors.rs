@@ -618,3 +618,30 @@ fn fidelity_expands_says_what_it_chose_and_refuses_what_it_cannot_meet() {
     assert_eq!(s.model, Model::Ndt);
     assert!(s.fidelity_note.unwrap().contains("chose `fast`"));
 }
+
+/// The readings of the paper's open details are scene keys; a value outside their list,
+/// or a 2D-only key in a 3D scene, is refused by name.
+#[test]
+fn model_detail_keys_are_checked() {
+    let s = parse(
+        "    contact: {slip_rule: freeze, coulomb_normal: elastic, attraction: false}\n    \
+         grain: {body_2d: sphere}\n",
+    )
+    .unwrap();
+    let v = s.law_variant();
+    assert_eq!(v.slip, heapflow::dem::contact::SlipRule::Freeze);
+    assert_eq!(v.coulomb, heapflow::dem::contact::CoulombNormal::Elastic);
+    assert!(v.no_attraction);
+    assert_eq!(s.body::<heapflow::dem::dim::Dim2>().mass_exp, 3);
+    let m = error_for("    contact.slip_rule: stick\n", "contact.slip_rule");
+    assert!(m.contains("rescale, freeze"), "{m}");
+    error_for(
+        "    contact.coulomb_normal: dashpot\n",
+        "contact.coulomb_normal",
+    );
+    let m = error_for(
+        "    dimension: 3\n    grain.body_2d: sphere\n",
+        "grain.body_2d",
+    );
+    assert!(m.contains("2D scenes only"), "{m}");
+}

@@ -141,6 +141,7 @@ fn energy_is_conserved_without_dissipation() {
         kt: 0.0,
         eta_n: 0.0,
         mu: 0.0,
+        variant: Default::default(),
     };
     let tcol = collision_time(l.kn, 0.0, 0.25).unwrap();
     let mut gs = heapflow::dem::base::base_grains::<Dim2>(6.0, 1000);

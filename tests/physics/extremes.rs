@@ -322,7 +322,10 @@ fn run_checked<D: Dim>(scene: &Scene, all_pairs: bool) -> Result<Watch, SimError
     while !sim.finished() {
         sim.world.step().map_err(|b| {
             SimError::BlowUp(heapflow::tier::dem::describe_blowup::<D>(
-                &b, &sim.units, 0.0,
+                &b,
+                &sim.units,
+                0.0,
+                sim.world.law.variant,
             ))
         })?;
         let p = base_power(&sim);
@@ -613,7 +616,12 @@ fn dt_of_half_t_col_in_a_dense_heap_is_stopped_by_the_energy_balance() {
             ),
             "{ratio}: {b:?}"
         );
-        let msg = heapflow::tier::dem::describe_blowup::<Dim2>(&b, &sim.units, 0.0);
+        let msg = heapflow::tier::dem::describe_blowup::<Dim2>(
+            &b,
+            &sim.units,
+            0.0,
+            sim.world.law.variant,
+        );
         eprintln!("dt = {ratio} t_col: {msg}");
         assert!(
             msg.contains("creating energy") && msg.contains("integrator.dt_over_tcol"),

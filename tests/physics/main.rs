@@ -27,5 +27,6 @@ fn law(e: f64, mu: f64) -> ContactLaw {
         kt: 2.0 / 7.0 * kn,
         eta_n: eta_for_restitution(kn, e),
         mu,
+        variant: Default::default(),
     }
 }

@@ -268,6 +268,7 @@ fn two_grains(v: f64, kn: f64, eta_n: f64) -> World<Dim2> {
         kt: 0.0,
         eta_n,
         mu: 0.0,
+        variant: Default::default(),
     };
     let mut w = World::new(Grains::new(&gs), l, 1e-4, 0.3);
     w.gravity = Dim2::vec(0.0, 0.0, 0.0);
