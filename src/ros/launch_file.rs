@@ -3,11 +3,13 @@
 //! different machines). The recorder and the analysis subscribe before the simulation
 //! publishes anything; when the scene is over (or on Ctrl-C) the analysis finishes the
 //! profiles in flight, the recorder drains what is left, checks that it holds every
-//! message published, and finalizes the bag.
+//! message published, and finalizes the bag. With `--foxglove` the live view's bridge
+//! ([`super::foxglove`]) is a node of the launch too.
 
 use super::analysis_node::{AnalysisConfig, AnalysisNode};
 use super::context::RosEnv;
 use super::foreign::{MsgResolver, TopicRequest};
+use super::foxglove::{LiveServer, RunningBridge};
 use super::recorder::Recorder;
 use super::sim_node::{Published, SimNode, SimNodeOptions};
 use crate::io::bag::BagSummary;
@@ -223,10 +225,10 @@ pub struct LaunchReport {
 const DRAIN_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// Runs the nodes of `plan`: `scene` as the simulation node, the analysis node with
-/// `analysis`, the recorder into `bag_dir`. With the simulation, the run ends when the
-/// scene is over and every message published is recorded (a loss is an error naming
-/// what is missing); without it, on `stop`. `stop` (Ctrl-C) ends the run early with a
-/// complete bag.
+/// `analysis`, the recorder into `bag_dir`, and with `live` the Foxglove bridge feeding
+/// that server. With the simulation, the run ends when the scene is over and every
+/// message published is recorded (a loss is an error naming what is missing); without
+/// it, on `stop`. `stop` (Ctrl-C) ends the run early with a complete bag.
 pub fn launch(
     plan: &LaunchPlan,
     scene: Option<&Scene>,
@@ -234,6 +236,7 @@ pub fn launch(
     bag_dir: &Path,
     opts: &SimNodeOptions,
     stop: Arc<AtomicBool>,
+    live: Option<Arc<LiveServer>>,
 ) -> Result<LaunchReport> {
     if !(plan.sim || plan.analysis || plan.recorder) {
         bail!("the launch starts no node");
@@ -269,6 +272,10 @@ pub fn launch(
         )?))),
         false => None,
     };
+    let bridge = match live {
+        Some(server) => Some(RunningBridge::start(&env.context()?, server)?),
+        None => None,
+    };
     let sim = match scene {
         Some(scene) => Some((SimNode::new(&env.context()?, scene)?, scene)),
         None => None,
@@ -276,7 +283,8 @@ pub fn launch(
     let nodes = Nodes { recorder, analysis };
     // Nothing published may be lost to discovery: every reader matched first.
     if let Some((sim, _)) = &sim {
-        let profile_readers = plan.recorder as usize + plan.analysis as usize;
+        let profile_readers =
+            plan.recorder as usize + plan.analysis as usize + bridge.is_some() as usize;
         if profile_readers > 0 {
             sim.wait_for_subscribers(profile_readers, plan.recorder, Duration::from_secs(10))?;
         }
@@ -368,6 +376,10 @@ pub fn launch(
         _ => None,
     };
     let (bag, flows) = nodes.finish(sim.map(|s| s.0))?;
+    // After the simulation node has left: its last messages reached the bridge.
+    if let Some(b) = bridge {
+        b.finish()?;
+    }
     Ok(LaunchReport {
         published,
         recorded,

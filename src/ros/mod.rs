@@ -1,12 +1,14 @@
 //! The ROS 2 face of heapflow, in pure Rust (ros2-client over RustDDS): the simulation
-//! node that publishes the simulated instruments on the DDS graph, and the recorder node
-//! that writes what it receives into a rosbag2 bag. Thin adapters: the physics is in
-//! [`crate::tier::dem`], the bag format in [`crate::io::bag`].
+//! node that publishes the simulated instruments on the DDS graph, the recorder node
+//! that writes what it receives into a rosbag2 bag, and the Foxglove live view of the
+//! graph ([`foxglove`]). Thin adapters: the physics is in [`crate::tier::dem`], the bag
+//! format in [`crate::io::bag`].
 
 pub mod analysis_node;
 pub mod context;
 pub(crate) mod cyclone_params;
 pub mod foreign;
+pub mod foxglove;
 pub mod launch_file;
 pub mod param_client;
 pub mod player;
@@ -58,8 +60,7 @@ fn topic<T: RosMessage>(node: &mut Node, name: &str) -> anyhow::Result<rustdds::
     let (pkg, ty) = T::TYPE_NAME
         .split_once("/msg/")
         .with_context(|| format!("type name {}", T::TYPE_NAME))?;
-    let n = Name::new("/", name.trim_start_matches('/'))
-        .map_err(|e| anyhow::anyhow!("topic {name}: {e:?}"))?;
+    let n = Name::parse(name).map_err(|e| anyhow::anyhow!("topic {name}: {e:?}"))?;
     node.create_topic(&n, MessageTypeName::new(pkg, ty), &topic_qos())
         .with_context(|| format!("creating topic {name}"))
 }

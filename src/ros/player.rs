@@ -4,7 +4,7 @@
 //! `use_sim_time` consumers.
 
 use super::{publisher, spawn_spinner};
-use crate::io::bag::BagReader;
+use crate::io::bag::{BagReader, RawMessage};
 use crate::io::msgs::{
     Clock, FlowEstimate, NdtFit, PointCloud2, ProfileScan, RosMessage, ShearBand, Time,
     VelocityProfile, VibrationState,
@@ -92,9 +92,7 @@ pub struct PlayOptions {
 
 /// Replays `bag` on `ctx`; returns the number of messages published.
 pub fn play(ctx: &Context, bag: &Path, opts: &PlayOptions, stop: &AtomicBool) -> Result<u64> {
-    if !(opts.rate.is_finite() && opts.rate > 0.0) {
-        bail!("--rate must be a positive number, got {}", opts.rate);
-    }
+    check_rate(opts.rate)?;
     let reader = BagReader::open(bag)?;
     for t in &opts.topics {
         if reader.topic(t).is_err() {
@@ -145,22 +143,8 @@ pub fn play(ctx: &Context, bag: &Path, opts: &PlayOptions, stop: &AtomicBool) ->
             std::thread::sleep(Duration::from_millis(10));
         }
     }
-    let mut msgs: Vec<_> = reader
-        .messages()
-        .filter(|m| m.as_ref().map_or(true, |m| wanted(&m.topic)))
-        .collect::<Result<Vec<_>, _>>()?;
-    msgs.sort_by_key(|m| m.log_time_ns);
-    let t_first = msgs.first().map_or(0, |m| m.log_time_ns);
-    let wall0 = Instant::now();
-    let mut n = 0;
-    for m in &msgs {
-        if stop.load(Ordering::Relaxed) {
-            break;
-        }
-        let due = Duration::from_secs_f64((m.log_time_ns - t_first) as f64 * 1e-9 / opts.rate);
-        if let Some(wait) = due.checked_sub(wall0.elapsed()) {
-            std::thread::sleep(wait);
-        }
+    let msgs = timeline(&reader, wanted)?;
+    let n = paced(&msgs, opts.rate, stop, |m| {
         let p = &pubs
             .iter()
             .find(|(name, _)| *name == m.topic)
@@ -174,8 +158,8 @@ pub fn play(ctx: &Context, bag: &Path, opts: &PlayOptions, stop: &AtomicBool) ->
             })
             .map_err(|e| anyhow::anyhow!("publishing /clock: {e:?}"))?;
         }
-        n += 1;
-    }
+        Ok(())
+    })?;
     // The last messages reach their readers before the publishers go.
     let mut acked: Vec<(&str, &dyn super::AnyPublisher)> = pubs
         .iter()
@@ -189,5 +173,53 @@ pub fn play(ctx: &Context, bag: &Path, opts: &PlayOptions, stop: &AtomicBool) ->
     }
     node.stop_spinner();
     let _ = spinner.join();
+    Ok(n)
+}
+
+/// Refuses a `--rate` that is not a positive number.
+pub(crate) fn check_rate(rate: f64) -> Result<()> {
+    if !(rate.is_finite() && rate > 0.0) {
+        bail!("--rate must be a positive number, got {rate}");
+    }
+    Ok(())
+}
+
+/// The messages of `reader` on the topics `wanted` accepts, in log-time order: what a
+/// replay sends.
+pub(crate) fn timeline(
+    reader: &BagReader,
+    wanted: impl Fn(&str) -> bool,
+) -> Result<Vec<RawMessage>> {
+    let mut msgs: Vec<_> = reader
+        .messages()
+        .filter(|m| m.as_ref().map_or(true, |m| wanted(&m.topic)))
+        .collect::<Result<Vec<_>, _>>()?;
+    msgs.sort_by_key(|m| m.log_time_ns);
+    Ok(msgs)
+}
+
+/// Hands each of `msgs` (in log-time order) to `send` at its log time after the first
+/// one's, divided by `rate`, counted from now, until `stop` is set; returns how many
+/// were sent. The one timing of `heapflow play` and `heapflow view`.
+pub(crate) fn paced(
+    msgs: &[RawMessage],
+    rate: f64,
+    stop: &AtomicBool,
+    mut send: impl FnMut(&RawMessage) -> Result<()>,
+) -> Result<u64> {
+    let t_first = msgs.first().map_or(0, |m| m.log_time_ns);
+    let wall0 = Instant::now();
+    let mut n = 0;
+    for m in msgs {
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        let due = Duration::from_secs_f64((m.log_time_ns - t_first) as f64 * 1e-9 / rate);
+        if let Some(wait) = due.checked_sub(wall0.elapsed()) {
+            std::thread::sleep(wait);
+        }
+        send(m)?;
+        n += 1;
+    }
     Ok(n)
 }

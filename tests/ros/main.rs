@@ -1,7 +1,8 @@
 //! The `ros` test binary: everything that speaks DDS, each test inside its own
 //! loopback-only network namespace (tests/common/netns.rs). heapflow's nodes judged by
-//! Cyclone DDS, `heapflow launch`'s bags, and DDS delivery regressions in process
-//! (those re-run this binary inside a namespace, filtered to the one test).
+//! Cyclone DDS, `heapflow launch`'s bags, the Foxglove live view, and DDS delivery
+//! regressions in process (those re-run this binary inside a namespace, filtered to the
+//! one test).
 //!
 //! Each module was a test binary of its own; run one with a filter on its name, e.g.
 //! `cargo test --release --test ros -- ros_peers::`.
@@ -10,5 +11,6 @@
 mod common;
 
 mod dds_delivery;
+mod foxglove;
 mod launch_bags;
 mod ros_peers;

@@ -216,6 +216,24 @@ pub enum Command {
         #[arg(long, value_delimiter = ',')]
         topics: Vec<String>,
     },
+    /// Serve a recorded bag to Foxglove over its WebSocket protocol, with the bag's
+    /// timing (as `play` has it), once a client subscribes: in Foxglove, Open connection
+    /// → Foxglove WebSocket → ws://localhost:8765, and import
+    /// assets/foxglove/heapflow.json as the layout. No DDS: nothing goes on the graph.
+    View {
+        /// The bag directory (or .mcap file).
+        bag: PathBuf,
+        /// Listen on ADDR:PORT (default 127.0.0.1:8765: this machine only).
+        #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1,
+              default_missing_value = heapflow::ros::foxglove::DEFAULT_ADDR)]
+        foxglove: Option<String>,
+        /// Speed factor (2 = twice as fast as recorded).
+        #[arg(long, default_value_t = 1.0)]
+        rate: f64,
+        /// Print only warnings.
+        #[arg(long)]
+        quiet: bool,
+    },
     /// Read or change a parameter of a running node, as `ros2 param get|set` does.
     Param {
         /// What to do.
@@ -357,6 +375,14 @@ pub struct NodeArgs {
     /// No progress bar or log lines on stderr.
     #[arg(long)]
     pub quiet: bool,
+    /// Serve the live view to Foxglove on ADDR:PORT (default 127.0.0.1:8765: this
+    /// machine only): every heapflow topic, with its schema, to the clients that
+    /// subscribe. In Foxglove: Open connection → Foxglove WebSocket →
+    /// ws://localhost:8765, and import assets/foxglove/heapflow.json as the layout. A
+    /// client that reads slowly loses messages; the run never waits for it.
+    #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1,
+          default_missing_value = heapflow::ros::foxglove::DEFAULT_ADDR)]
+    pub foxglove: Option<String>,
 }
 
 #[derive(clap::Args, Default)]

@@ -7,6 +7,7 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use cli::{AnalyzeArgs, CampaignArgs, Cli, Command, NodeArgs, ParamAction, SimArgs};
 use heapflow::ros::context::RosEnv;
+use heapflow::ros::foxglove::{LiveServer, RunningBridge};
 use heapflow::ros::sim_node::{SimNode, SimNodeOptions};
 use heapflow::run::{RunOptions, run_to_bag};
 use heapflow::scene::{ParamValue, Scene};
@@ -124,6 +125,7 @@ fn launch(file: Option<&Path>, a: &NodeArgs, bag: Option<PathBuf>) -> Result<()>
     if !plan.sim {
         eprintln!("[heapflow] no simulation node in this launch: running until Ctrl-C");
     }
+    let live = live_server(a)?;
     let r = heapflow::ros::launch_file::launch(
         &plan,
         scene.as_ref(),
@@ -131,7 +133,9 @@ fn launch(file: Option<&Path>, a: &NodeArgs, bag: Option<PathBuf>) -> Result<()>
         &out,
         &node_options(a),
         stop_flag()?,
+        live.clone(),
     )?;
+    drop(live);
     if let Some(p) = &r.published {
         eprintln!("heapflow_sim published {} messages", p.total());
     }
@@ -154,14 +158,44 @@ fn launch(file: Option<&Path>, a: &NodeArgs, bag: Option<PathBuf>) -> Result<()>
     Ok(())
 }
 
+/// The Foxglove server `--foxglove` asks for, listening before any node starts.
+fn live_server(a: &NodeArgs) -> Result<Option<Arc<LiveServer>>> {
+    let Some(addr) = &a.foxglove else {
+        return Ok(None);
+    };
+    let server = LiveServer::start_live(heapflow::ros::foxglove::parse_addr(addr)?)?;
+    if !a.quiet {
+        eprintln!(
+            "[heapflow_foxglove] live view on {}: in Foxglove, Open connection → Foxglove \
+             WebSocket → {}, then import assets/foxglove/heapflow.json as the layout",
+            server.addr(),
+            server.url()
+        );
+    }
+    Ok(Some(Arc::new(server)))
+}
+
 fn sim_node(file: Option<&Path>, a: &NodeArgs) -> Result<()> {
     let mut scene = load_scene(file)?;
     apply_overrides(&mut scene, a.duration, a.seed)?;
-    let ctx = RosEnv::from_env()?.context()?;
-    let node = SimNode::new(&ctx, &scene)?;
+    let env = RosEnv::from_env()?;
+    let live = live_server(a)?;
+    let node = SimNode::new(&env.context()?, &scene)?;
+    let bridge = match &live {
+        Some(server) => {
+            let b = RunningBridge::start(&env.context()?, server.clone())?;
+            // The view starts with the first profile.
+            node.wait_for_subscribers(1, false, std::time::Duration::from_secs(10))?;
+            Some(b)
+        }
+        None => None,
+    };
     let stop = stop_flag()?;
     let r = node.run(&scene, &node_options(a), &stop);
     node.shutdown();
+    if let Some(b) = bridge {
+        b.finish()?;
+    }
     r.map(|_| ())
 }
 
@@ -542,6 +576,13 @@ fn run(cli: Cli) -> Result<()> {
             bag_dir,
             isolated,
         }) => {
+            if isolated && node.foxglove.is_some() {
+                bail!(
+                    "--foxglove with --isolated: the private namespace has a loopback of its \
+                     own, which Foxglove on this machine cannot reach; run without --isolated \
+                     and with ROS_LOCALHOST_ONLY=1 to keep DDS on this machine"
+                );
+            }
             if isolated && std::env::var_os(IN_NETNS).is_none() {
                 let args: Vec<String> = std::env::args().skip(1).collect();
                 isolated_launch(&args)
@@ -610,6 +651,31 @@ fn run(cli: Cli) -> Result<()> {
                 "[heapflow_player] published {n} messages from {}",
                 bag.display()
             );
+            Ok(())
+        }
+        Some(Command::View {
+            bag,
+            foxglove,
+            rate,
+            quiet,
+        }) => {
+            let opts = heapflow::ros::foxglove::ViewOptions {
+                addr: heapflow::ros::foxglove::parse_addr(
+                    foxglove
+                        .as_deref()
+                        .unwrap_or(heapflow::ros::foxglove::DEFAULT_ADDR),
+                )?,
+                rate,
+                quiet,
+            };
+            let stop = stop_flag()?;
+            let n = heapflow::ros::foxglove::view(&bag, &opts, &stop)?;
+            if !quiet {
+                eprintln!(
+                    "[heapflow_foxglove] sent {n} messages from {}",
+                    bag.display()
+                );
+            }
             Ok(())
         }
         Some(Command::Analyze(a)) => analyze(a),
