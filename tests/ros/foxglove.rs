@@ -6,7 +6,7 @@
 use crate::common::netns::netns_script_with_env;
 use crate::common::{ScratchDir, describe};
 use heapflow::BagReader;
-use heapflow::io::msgs::{MsgDef, defs};
+use heapflow::io::msgs::{MsgDef, NdtFit, defs};
 use heapflow::ros::foxglove::live_topics;
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -178,6 +178,29 @@ fn a_client_that_never_reads_changes_nothing_in_the_bag() {
         let got = &viewed[topic];
         assert_eq!(got.len(), want.len(), "{topic}: message count");
         for (k, (g, w)) in got.iter().zip(want).enumerate() {
+            if topic == "/ndt_fit" {
+                // Not byte for byte even between two plain launches: the analysis node
+                // takes paper time from the latest /vibration it has received, so
+                // t_start and t_end round differently with the order of arrival.
+                assert_eq!(g.0, w.0, "{topic}: message {k}'s log time");
+                let fit = |b: &[u8]| -> NdtFit { heapflow::io::cdr::from_slice(b).unwrap() };
+                let (mut g, mut w) = (fit(&g.1), fit(&w.1));
+                for (a, b) in [
+                    (&mut g.t_start, &mut w.t_start),
+                    (&mut g.t_end, &mut w.t_end),
+                ] {
+                    assert!(
+                        (*a - *b).abs() < 1e-9 || (a.is_nan() && b.is_nan()),
+                        "{topic}: message {k}: {a} / {b}"
+                    );
+                    (*a, *b) = (0.0, 0.0);
+                }
+                assert!(
+                    format!("{g:?}") == format!("{w:?}"),
+                    "{topic}: message {k} differs"
+                );
+                continue;
+            }
             assert!(g == w, "{topic}: message {k} differs");
         }
     }
