@@ -155,13 +155,16 @@ async def listen(args):
             sub_id, log_time = struct.unpack_from("<IQ", raw, 1)
             payload = raw[13:]
             c = subs[sub_id]
+            entry = {"log_time": log_time, "len": len(payload), "recv": time.monotonic()}
+            if args.decode_max and len(got[c["topic"]]) >= args.decode_max:
+                # A slow client lags: past the limit only the stamp, which every
+                # stamped heapflow message has first (after the 4-byte CDR header).
+                sec, nsec = struct.unpack_from("<iI", payload, 4)
+                entry["stamp"] = sec * 1_000_000_000 + nsec
+                got[c["topic"]].append(entry)
+                continue
             d = decoders[sub_id](payload)
-            entry = {
-                "log_time": log_time,
-                "stamp": stamp_of(d),
-                "len": len(payload),
-                "recv": time.monotonic(),
-            }
+            entry["stamp"] = stamp_of(d)
             if c["topic"] == "/profile":
                 entry["pixels"] = len(d.heights)
                 entry["frame_id"] = d.header.frame_id
@@ -236,6 +239,8 @@ def main():
     p.add_argument("--idle-timeout", type=float, default=30.0)
     p.add_argument("--connect-timeout", type=float, default=120.0)
     p.add_argument("--hex", action="store_true", help="report each payload's bytes")
+    p.add_argument("--decode-max", type=int, default=0,
+                   help="listen: decode at most this many messages a topic (0: all)")
     p.add_argument("--out", default="/dev/stdout")
     args = p.parse_args()
     asyncio.run({"listen": listen, "stall": stall, "garbage": garbage}[args.mode](args))
