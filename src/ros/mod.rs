@@ -1,11 +1,13 @@
 //! The ROS 2 face of heapflow, in pure Rust (ros2-client over RustDDS): the simulation
-//! node that publishes the simulated instruments on the DDS graph, and the recorder node
-//! that writes what it receives into a rosbag2 bag. Thin adapters: the physics is in
-//! [`crate::tier::dem`], the bag format in [`crate::io::bag`].
+//! node that publishes the simulated instruments on the DDS graph, the recorder node
+//! that writes what it receives into a rosbag2 bag, and the Foxglove live view of the
+//! graph ([`foxglove`]). Thin adapters: the physics is in [`crate::tier::dem`], the bag
+//! format in [`crate::io::bag`].
 
 pub mod analysis_node;
 pub mod context;
 pub mod foreign;
+pub mod foxglove;
 pub mod launch_file;
 pub mod param_client;
 pub(crate) mod param_services;
@@ -59,8 +61,7 @@ fn topic<T: RosMessage>(node: &mut Node, name: &str) -> anyhow::Result<rustdds::
     let (pkg, ty) = T::TYPE_NAME
         .split_once("/msg/")
         .with_context(|| format!("type name {}", T::TYPE_NAME))?;
-    let n = Name::new("/", name.trim_start_matches('/'))
-        .map_err(|e| anyhow::anyhow!("topic {name}: {e:?}"))?;
+    let n = Name::parse(name).map_err(|e| anyhow::anyhow!("topic {name}: {e:?}"))?;
     let type_name = MessageTypeName::new(pkg, ty).with_type_hash(&crate::io::type_hash::of::<T>());
     node.create_topic(&n, type_name, &topic_qos())
         .with_context(|| format!("creating topic {name}"))
