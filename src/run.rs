@@ -5,7 +5,9 @@
 
 use crate::dem::dim::Dim;
 use crate::io::bag::{BagPosition, BagSummary, BagWriter, TopicHandle};
-use crate::io::msgs::{Clock, PointCloud2, ProfileScan, VelocityProfile, VibrationState};
+use crate::io::msgs::{
+    Clock, PointCloud2, ProfileScan, VelocityProfile, VibrationState, profile_points,
+};
 use crate::io::topics;
 use crate::io::topics::SCENE_CUSTOM_DATA_KEY;
 use crate::io::topics::TOPIC_QOS;
@@ -373,6 +375,7 @@ struct Topics {
     clock: TopicHandle<Clock>,
     grains: Option<TopicHandle<PointCloud2>>,
     velocity_profile: Option<TopicHandle<VelocityProfile>>,
+    points: Option<TopicHandle<PointCloud2>>,
 }
 
 /// Refuses an output directory that exists and is not empty, before any work is done.
@@ -632,6 +635,11 @@ fn record(
         } else {
             None
         },
+        points: if scene.profiler.points {
+            Some(bag.add_topic(topics::PROFILE_POINTS, TOPIC_QOS)?)
+        } else {
+            None
+        },
     };
     bag.replay()?;
     let total_s = scene.vibration.ramp_s + scene.duration_s;
@@ -655,7 +663,11 @@ fn record(
             for o in &outs {
                 match o {
                     Output::Profile(m) => {
-                        bag.write(&topics.profile, m.header.stamp.to_nanos() as u64, m)?
+                        let t = m.header.stamp.to_nanos() as u64;
+                        bag.write(&topics.profile, t, m)?;
+                        if let Some(p) = &topics.points {
+                            bag.write(p, t, &profile_points(m))?
+                        }
                     }
                     Output::Vibration(m) => {
                         bag.write(&topics.vibration, m.header.stamp.to_nanos() as u64, m)?

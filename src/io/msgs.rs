@@ -353,7 +353,8 @@ impl PointField {
 }
 
 /// `sensor_msgs/msg/PointCloud2`: a cloud of points with arbitrary fields, packed in
-/// `data`. heapflow uses it for the grains (see [`grains_cloud`]).
+/// `data`. heapflow uses it for the grains (see [`grains_cloud`]) and for the profile
+/// as standard viewers show it (see [`profile_points`]).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct PointCloud2 {
     /// Stamp: time of the snapshot; frame of the point coordinates.
@@ -411,21 +412,7 @@ pub const GRAIN_POINT_STEP: u32 = 32;
 /// With more than `u32::MAX / 32` (134 million) grains, which a PointCloud2 cannot
 /// describe.
 pub fn grains_cloud(header: Header, grains: &[GrainPoint]) -> PointCloud2 {
-    const F32_NAMES: [&str; 7] = ["x", "y", "z", "vx", "vy", "vz", "diameter"];
-    let width = u32::try_from(grains.len())
-        .ok()
-        .filter(|n| n.checked_mul(GRAIN_POINT_STEP).is_some())
-        .expect("too many grains for one PointCloud2");
-    let mut fields: Vec<PointField> = F32_NAMES
-        .iter()
-        .enumerate()
-        .map(|(i, name)| PointField {
-            name: (*name).to_string(),
-            offset: 4 * i as u32,
-            datatype: PointField::FLOAT32,
-            count: 1,
-        })
-        .collect();
+    let mut fields = f32_fields(&["x", "y", "z", "vx", "vy", "vz", "diameter"]);
     fields.push(PointField {
         name: "id".to_string(),
         offset: 28,
@@ -439,18 +426,86 @@ pub fn grains_cloud(header: Header, grains: &[GrainPoint]) -> PointCloud2 {
         }
         data.extend_from_slice(&g.id.to_le_bytes());
     }
+    let dense = grains
+        .iter()
+        .all(|g| g.x.is_finite() && g.y.is_finite() && g.z.is_finite());
+    unordered_cloud(header, fields, GRAIN_POINT_STEP, data, dense)
+}
+
+/// [bytes] size of one point of the `/profile/points` cloud built by [`profile_points`].
+pub const PROFILE_POINT_STEP: u32 = 12;
+
+/// A profiler scan as the `/profile/points` cloud, for viewers that know only standard
+/// types (RViz2, Foxglove's 3D panel): an unordered (height 1), little-endian
+/// PointCloud2 with float32 fields x, y, z, 12 bytes a point, one point per pixel with
+/// a return, in pixel order. x [m] is the pixel's position along the laser line,
+/// `x_min + p x_increment`; y = 0 (the laser plane); z [m] its height. Pixels without
+/// a return (NaN heights) are left out, so `is_dense` is true for any scan whose
+/// positions are finite. The header (stamp, frame `profiler`) is the scan's.
+///
+/// # Panics
+/// With more than `u32::MAX / 12` pixels, which a PointCloud2 cannot describe.
+pub fn profile_points(scan: &ProfileScan) -> PointCloud2 {
+    let mut data = Vec::with_capacity(scan.heights.len() * PROFILE_POINT_STEP as usize);
+    let mut dense = true;
+    for (p, &z) in scan.heights.iter().enumerate() {
+        if z.is_nan() {
+            continue;
+        }
+        // In f64, then rounded once: what a reader computing x_min + p x_increment
+        // from the scan's own float32 fields gets.
+        let x = (f64::from(scan.x_min) + p as f64 * f64::from(scan.x_increment)) as f32;
+        dense &= x.is_finite() && z.is_finite();
+        for v in [x, 0.0, z] {
+            data.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    unordered_cloud(
+        scan.header.clone(),
+        f32_fields(&["x", "y", "z"]),
+        PROFILE_POINT_STEP,
+        data,
+        dense,
+    )
+}
+
+/// Scalar float32 fields named `names`, packed 4 bytes apart from offset 0.
+fn f32_fields(names: &[&str]) -> Vec<PointField> {
+    names
+        .iter()
+        .zip((0u32..).step_by(4))
+        .map(|(name, offset)| PointField {
+            name: (*name).to_string(),
+            offset,
+            datatype: PointField::FLOAT32,
+            count: 1,
+        })
+        .collect()
+}
+
+/// An unordered (height 1), little-endian cloud of the points packed in `data`,
+/// `point_step` bytes each.
+///
+/// # Panics
+/// When the points do not fit a PointCloud2's uint32 width and row_step.
+fn unordered_cloud(
+    header: Header,
+    fields: Vec<PointField>,
+    point_step: u32,
+    data: Vec<u8>,
+    is_dense: bool,
+) -> PointCloud2 {
+    let row_step = u32::try_from(data.len()).expect("too many points for one PointCloud2");
     PointCloud2 {
         header,
         height: 1,
-        width,
+        width: row_step / point_step,
         fields,
         is_bigendian: false,
-        point_step: GRAIN_POINT_STEP,
-        row_step: GRAIN_POINT_STEP * width,
+        point_step,
+        row_step,
         data,
-        is_dense: grains
-            .iter()
-            .all(|g| g.x.is_finite() && g.y.is_finite() && g.z.is_finite()),
+        is_dense,
     }
 }
 
@@ -827,5 +882,68 @@ mod tests {
         }];
         assert!(!grains_cloud(Header::default(), &g).is_dense);
         assert!(grains_cloud(Header::default(), &[]).is_dense);
+    }
+
+    #[test]
+    fn profile_points_are_the_pixels_with_a_return_at_x_and_their_height() {
+        let heights = vec![1e-3, f32::NAN, -2e-5, f32::NAN, 4.5e-3];
+        let scan = ProfileScan {
+            header: Header {
+                stamp: Time {
+                    sec: 3,
+                    nanosec: 20_000_000,
+                },
+                frame_id: "profiler".into(),
+            },
+            x_min: 1e-3,
+            x_increment: 50e-6,
+            intensities: ProfileScan::return_intensities(&heights),
+            heights,
+            ..Default::default()
+        };
+        let c = profile_points(&scan);
+        assert_eq!(c.header, scan.header);
+        assert_eq!(
+            (c.height, c.width, c.point_step, c.row_step),
+            (1, 3, 12, 36)
+        );
+        assert!(!c.is_bigendian && c.is_dense);
+        let fields: Vec<(&str, u32, u8, u32)> = c
+            .fields
+            .iter()
+            .map(|f| (f.name.as_str(), f.offset, f.datatype, f.count))
+            .collect();
+        assert_eq!(
+            fields,
+            [
+                ("x", 0, PointField::FLOAT32, 1),
+                ("y", 4, PointField::FLOAT32, 1),
+                ("z", 8, PointField::FLOAT32, 1)
+            ]
+        );
+        let f = |k: usize| f32::from_le_bytes(c.data[4 * k..4 * k + 4].try_into().unwrap());
+        let points: Vec<[f32; 3]> = (0..3)
+            .map(|i| [f(3 * i), f(3 * i + 1), f(3 * i + 2)])
+            .collect();
+        let x = |p: f64| (1e-3f32 as f64 + p * 50e-6f32 as f64) as f32;
+        assert_eq!(
+            points,
+            [
+                [x(0.0), 0.0, 1e-3],
+                [x(2.0), 0.0, -2e-5],
+                [x(4.0), 0.0, 4.5e-3]
+            ]
+        );
+    }
+
+    #[test]
+    fn profile_points_of_a_scan_without_returns_is_empty_and_dense() {
+        let scan = ProfileScan {
+            heights: vec![f32::NAN; 4],
+            ..Default::default()
+        };
+        let c = profile_points(&scan);
+        assert_eq!((c.width, c.row_step, c.data.len()), (0, 0, 0));
+        assert!(c.is_dense);
     }
 }

@@ -5,6 +5,8 @@ use crate::io::bag::Qos;
 
 /// Laser profiler scans.
 pub const PROFILE: &str = "/profile";
+/// The same scans as sensor_msgs/PointCloud2 (`profiler.points`).
+pub const PROFILE_POINTS: &str = "/profile/points";
 /// Base vibration state.
 pub const VIBRATION: &str = "/vibration";
 /// Simulated time.

@@ -59,8 +59,8 @@ fn topic<T: RosMessage>(node: &mut Node, name: &str) -> anyhow::Result<rustdds::
     let (pkg, ty) = T::TYPE_NAME
         .split_once("/msg/")
         .with_context(|| format!("type name {}", T::TYPE_NAME))?;
-    let n = Name::new("/", name.trim_start_matches('/'))
-        .map_err(|e| anyhow::anyhow!("topic {name}: {e:?}"))?;
+    // `parse`: names with a namespace (`/profile/points`) too.
+    let n = Name::parse(name).map_err(|e| anyhow::anyhow!("topic {name}: {e:?}"))?;
     let type_name = MessageTypeName::new(pkg, ty).with_type_hash(&crate::io::type_hash::of::<T>());
     node.create_topic(&n, type_name, &topic_qos())
         .with_context(|| format!("creating topic {name}"))

@@ -127,6 +127,7 @@ pub struct Recorder {
     vibration: Channel<VibrationState>,
     clock: Channel<Clock>,
     grains: Channel<PointCloud2>,
+    points: Channel<PointCloud2>,
     flow: Channel<FlowEstimate>,
     ndt_fit: Channel<NdtFit>,
     velocity_profile: Channel<VelocityProfile>,
@@ -162,6 +163,7 @@ impl Recorder {
             topics::VIBRATION,
             topics::CLOCK,
             topics::GRAINS,
+            topics::PROFILE_POINTS,
             topics::FLOW,
             topics::NDT_FIT,
             topics::VELOCITY_PROFILE,
@@ -192,6 +194,7 @@ impl Recorder {
         let vibration = channel(&mut node, topics::VIBRATION)?;
         let clock = channel(&mut node, topics::CLOCK)?;
         let grains = channel(&mut node, topics::GRAINS)?;
+        let points = channel(&mut node, topics::PROFILE_POINTS)?;
         let flow = channel(&mut node, topics::FLOW)?;
         let ndt_fit = channel(&mut node, topics::NDT_FIT)?;
         let velocity_profile = channel(&mut node, topics::VELOCITY_PROFILE)?;
@@ -205,6 +208,7 @@ impl Recorder {
             vibration,
             clock,
             grains,
+            points,
             flow,
             ndt_fit,
             velocity_profile,
@@ -232,6 +236,7 @@ impl Recorder {
             + self.vibration.drain(b, node, |m| ns(&m.header.stamp))?
             + self.clock.drain(b, node, |m| ns(&m.clock))?
             + self.grains.drain(b, node, |m| ns(&m.header.stamp))?
+            + self.points.drain(b, node, |m| ns(&m.header.stamp))?
             + self.flow.drain(b, node, |m| ns(&m.header.stamp))?
             + self.ndt_fit.drain(b, node, |m| ns(&m.header.stamp))?
             + self
@@ -404,6 +409,7 @@ impl Recorder {
             clock: self.clock.count,
             grains: self.grains.count,
             velocity_profile: self.velocity_profile.count,
+            points: self.points.count,
         }
     }
 
@@ -413,6 +419,7 @@ impl Recorder {
             + self.vibration.bad.count
             + self.clock.bad.count
             + self.grains.bad.count
+            + self.points.bad.count
             + self.flow.bad.count
             + self.ndt_fit.bad.count
             + self.velocity_profile.bad.count

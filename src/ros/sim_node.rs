@@ -1,13 +1,16 @@
 //! The simulation node `heapflow_sim`: runs a scene and publishes its outputs live on
-//! `/profile`, `/vibration`, `/clock`, `/grains` when enabled, and `/velocity_profile`
-//! when enabled or, by default, while something subscribes to it; stamped with
+//! `/profile`, `/vibration`, `/clock`, `/profile/points` and `/grains` when enabled, and
+//! `/velocity_profile` when enabled or, by default, while something subscribes to it;
+//! stamped with
 //! simulated time. By default it runs as fast as it can; with `realtime` it is paced to
 //! the wall clock, like the hardware profiler, and says when it cannot keep up.
 
 use super::param_services::{ParamCheck, ParamHooks, ParamServices, ParamThread, scene_spec};
 use super::{publisher, spawn_spinner};
 use crate::dem::dim::Dim;
-use crate::io::msgs::{Clock, PointCloud2, ProfileScan, VelocityProfile, VibrationState};
+use crate::io::msgs::{
+    Clock, PointCloud2, ProfileScan, VelocityProfile, VibrationState, profile_points,
+};
 use crate::io::topics;
 use crate::par::pool::in_pool;
 use crate::run::{Bar, BarProgress};
@@ -55,12 +58,19 @@ pub struct Published {
     pub grains: u64,
     /// `/velocity_profile`.
     pub velocity_profile: u64,
+    /// `/profile/points`.
+    pub points: u64,
 }
 
 impl Published {
     /// All topics.
     pub fn total(&self) -> u64 {
-        self.profile + self.vibration + self.clock + self.grains + self.velocity_profile
+        self.profile
+            + self.vibration
+            + self.clock
+            + self.grains
+            + self.velocity_profile
+            + self.points
     }
 }
 
@@ -70,6 +80,8 @@ struct Pubs {
     clock: Publisher<Clock>,
     grains: Option<Publisher<PointCloud2>>,
     velocity_profile: Option<Publisher<VelocityProfile>>,
+    /// `profiler.points` is fixed at start: no publisher (and no topic) when off.
+    points: Option<Publisher<PointCloud2>>,
 }
 
 /// The simulation node.
@@ -175,6 +187,11 @@ impl SimNode {
             } else {
                 None
             },
+            points: if scene.profiler.points {
+                Some(publisher(&mut node, topics::PROFILE_POINTS)?)
+            } else {
+                None
+            },
         };
         let services = ParamServices::new(
             ctx,
@@ -224,7 +241,12 @@ impl SimNode {
                 .velocity_profile
                 .as_ref()
                 .map_or(1, |p| p.get_subscription_count(&self.node));
-            if p >= min && (!all_topics || n.min(g).min(v) >= 1) {
+            let pts = self
+                .pubs
+                .points
+                .as_ref()
+                .map_or(1, |p| p.get_subscription_count(&self.node));
+            if p >= min && (!all_topics || n.min(g).min(v).min(pts) >= 1) {
                 return Ok(());
             }
             if t0.elapsed() > timeout {
@@ -402,13 +424,18 @@ impl SimNode {
             LogLevel::Info,
             opts.quiet,
             &format!(
-                "{how} at t = {:.3} s: published {} profiles, {} vibration states, {} clocks, {} grain clouds, {} velocity profiles",
+                "{how} at t = {:.3} s: published {} profiles, {} vibration states, {} clocks, {} grain clouds, {} velocity profiles{}",
                 sim.bag_time_s(),
                 published.profile,
                 published.vibration,
                 published.clock,
                 published.grains,
-                published.velocity_profile
+                published.velocity_profile,
+                if self.pubs.points.is_some() {
+                    format!(", {} profile point clouds", published.points)
+                } else {
+                    String::new()
+                }
             ),
         );
         Ok(published)
@@ -417,11 +444,18 @@ impl SimNode {
     fn publish(&self, o: Output, n: &mut Published) -> Result<()> {
         match o {
             Output::Profile(m) => {
+                let points = self.pubs.points.as_ref().map(|p| (p, profile_points(&m)));
                 self.pubs
                     .profile
                     .publish(m)
                     .map_err(|e| anyhow::anyhow!("publishing {}: {e:?}", topics::PROFILE))?;
                 n.profile += 1;
+                if let Some((p, cloud)) = points {
+                    p.publish(cloud).map_err(|e| {
+                        anyhow::anyhow!("publishing {}: {e:?}", topics::PROFILE_POINTS)
+                    })?;
+                    n.points += 1;
+                }
             }
             Output::Vibration(m) => {
                 self.pubs
@@ -469,6 +503,9 @@ impl SimNode {
         }
         if let Some(p) = &self.pubs.velocity_profile {
             pubs.push((topics::VELOCITY_PROFILE, p));
+        }
+        if let Some(p) = &self.pubs.points {
+            pubs.push((topics::PROFILE_POINTS, p));
         }
         if let Some(w) = super::await_acks(&pubs) {
             self.log(LogLevel::Warn, false, &w);

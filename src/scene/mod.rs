@@ -134,6 +134,8 @@ pub struct ProfilerCfg {
     pub z_min_mm: f64,
     /// Measuring range upper end, mm.
     pub z_max_mm: f64,
+    /// Also publish each scan as sensor_msgs/PointCloud2 on `/profile/points`.
+    pub points: bool,
 }
 
 /// The time-averaged internal velocity profiles (`/velocity_profile`, paper Sec. IV B).
@@ -371,6 +373,7 @@ impl Scene {
                 dropout_prob: 0.0,
                 z_min_mm: 0.0,
                 z_max_mm: 0.0,
+                points: false,
             },
             velocity_profile: VelocityProfileCfg {
                 enabled: None,

@@ -826,6 +826,18 @@ static DESCRIPTORS: &[ParamDescriptor] = &[
         "upper end of the measuring range, above z_min_mm",
         |s| s.profiler.z_max_mm
     ),
+    param!(
+        "profiler.points",
+        Bool(false),
+        "",
+        ParamRange::ANY,
+        FIXED,
+        "also publish each scan as sensor_msgs/PointCloud2 on /profile/points (x along the \
+         laser line and z the height, in m; y = 0; frame profiler; pixels without a return \
+         left out), which RViz2 and Foxglove show without heapflow_msgs; recorded in the bag \
+         when on",
+        |s| s.profiler.points
+    ),
     ParamDescriptor {
         name: "velocity_profile.enabled",
         kind: ParamKind::Bool,

@@ -11,3 +11,4 @@ mod common;
 mod analysis_io;
 mod analysis_synthetic;
 mod bag_readers;
+mod profile_points;

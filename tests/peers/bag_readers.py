@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Read a rosbag2 bag with two independent third-party readers and summarise it.
 
-  bag_readers.py BAG [--summary FILE]
+  bag_readers.py BAG [--summary FILE] [--every-scan]
 
 BAG is a bag folder (metadata.yaml + .mcap) or a single .mcap file. The readers:
 
@@ -33,7 +33,12 @@ per-topic counts; with --summary writes strict JSON:
                             occupancy_bits} (float32 bit patterns)
             ShearBand:      "first": {a_bits, a_err_bits (uint64), n_points, valid,
                             r_bits, slope_bits, height_bits, v_t0_bits, h_s_bits,
-                            h_s_over_h_bits}}
+                            h_s_over_h_bits}
+            with --every-scan, also "every": one entry per message, in bag order:
+            ProfileScan:    {stamp, frame_id, x_min_bits, x_increment_bits, heights_bits}
+            PointCloud2:    {stamp, frame_id, height, width, point_step, row_step,
+                            is_dense, is_bigendian, fields, x_bits, y_bits, z_bits}
+                            (float32 bit patterns of each point's x, y, z)}
 
 Exit status 0 only when both readers decode every message, agree on the counts and
 on every summarised value, and (for a folder) match the counts in metadata.yaml."""
@@ -98,11 +103,37 @@ def cloud_summary(msg):
             "data_len": len(data), "n_points": n, "first_points": first}
 
 
+def every_entry(short, msg):
+    """One message of --every-scan, exactly (bit patterns), or None for other types."""
+    if short == "ProfileScan":
+        return {"stamp": stamp_of(msg), "frame_id": msg.header.frame_id,
+                "x_min_bits": f32_bits([msg.x_min])[0],
+                "x_increment_bits": f32_bits([msg.x_increment])[0],
+                "heights_bits": f32_bits(msg.heights)}
+    if short == "PointCloud2":
+        import numpy as np
+        c = cloud_summary(msg)
+        order = ">" if msg.is_bigendian else "<"
+        dtype = np.dtype({"names": [f["name"] for f in c["fields"]],
+                          "formats": [order + DTYPES[f["datatype"]] for f in c["fields"]],
+                          "offsets": [f["offset"] for f in c["fields"]],
+                          "itemsize": c["point_step"]})
+        n, data = c["n_points"], bytes(msg.data)
+        points = np.frombuffer(data[: n * c["point_step"]], dtype=dtype)
+        out = {"stamp": stamp_of(msg), "frame_id": msg.header.frame_id}
+        out.update({k: c[k] for k in ("height", "width", "point_step", "row_step",
+                                      "is_dense", "is_bigendian", "fields")})
+        for axis in ("x", "y", "z"):
+            out[axis + "_bits"] = f32_bits(points[axis]) if axis in dtype.names else None
+        return out
+    return None
+
+
 def new_reader_summary():
     return {"count": 0, "first_stamp": None, "last_stamp": None, "lengths": {}}
 
 
-def summarise(rs, msgtype, msg):
+def summarise(rs, msgtype, msg, every=False):
     """Fold one decoded message into a reader summary."""
     first = rs["count"] == 0
     rs["count"] += 1
@@ -122,6 +153,10 @@ def summarise(rs, msgtype, msg):
             lens.append(len(v))
             lens.sort()
     short = msgtype.split("/")[-1]
+    if every:
+        e = every_entry(short, msg)
+        if e is not None:
+            rs.setdefault("every", []).append(e)
     if short == "ProfileScan" and first:
         rs["first_heights_bits"] = f32_bits(msg.heights)
         rs["first_intensities"] = [finite_or_none(v) for v in msg.intensities]
@@ -164,7 +199,7 @@ def topic_entry(out, topic, msgtype):
                                   "mcap": new_reader_summary()})
 
 
-def read_rosbags(bag, out, errors):
+def read_rosbags(bag, out, errors, every):
     from rosbags.highlevel import AnyReader
     try:
         with AnyReader([bag]) as r:
@@ -183,12 +218,12 @@ def read_rosbags(bag, out, errors):
                 except Exception as e:  # a message that does not decode is the finding
                     errors.append(f"rosbags could not decode a {c.msgtype} on {c.topic}: {e}")
                     continue
-                summarise(t["rosbags"], c.msgtype, msg)
+                summarise(t["rosbags"], c.msgtype, msg, every)
     except Exception as e:
         errors.append(f"rosbags could not read {bag}: {type(e).__name__}: {e}")
 
 
-def read_mcap(files, out, errors):
+def read_mcap(files, out, errors, every):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
     for f in files:
@@ -209,7 +244,7 @@ def read_mcap(files, out, errors):
                         errors.append(f"{f.name}: channel {ch.topic} has no offered_qos_profiles")
                 for schema, channel, _, msg in reader.iter_decoded_messages():
                     t = topic_entry(out, channel.topic, schema.name)
-                    summarise(t["mcap"], schema.name, msg)
+                    summarise(t["mcap"], schema.name, msg, every)
         except Exception as e:
             errors.append(f"mcap reader failed in {f.name}: {type(e).__name__}: {e}")
 
@@ -218,6 +253,8 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("bag", type=pathlib.Path)
     p.add_argument("--summary", type=pathlib.Path)
+    p.add_argument("--every-scan", action="store_true",
+                   help="also list every ProfileScan and PointCloud2, bit for bit")
     a = p.parse_args()
     bag = a.bag
     if not bag.exists():
@@ -226,8 +263,8 @@ def main():
     out, errors = {}, []
     if not files:
         errors.append(f"no .mcap file in {bag}")
-    read_rosbags(bag, out, errors)
-    read_mcap(files, out, errors)
+    read_rosbags(bag, out, errors, a.every_scan)
+    read_mcap(files, out, errors, a.every_scan)
 
     for topic, t in sorted(out.items()):
         nr, nm = t["rosbags"]["count"], t["mcap"]["count"]

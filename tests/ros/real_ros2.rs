@@ -444,3 +444,167 @@ fn record_topic_of_an_rclpy_sensor_msgs_type() {
         "{printed}"
     );
 }
+
+/// launch_configs/default.yaml with 10 % dropouts (pixels without a return, to be left
+/// out of /profile/points) and `profiler.points` as given, written to `dir/NAME`.
+fn points_scene(dir: &Path, name: &str, points: bool) -> std::path::PathBuf {
+    const LINE: &str = "profiler: {pixels: 800, pitch_um: 50.0, rate_hz: 50.0, noise_um: 0.0}";
+    let text = std::fs::read_to_string(common::launch_config("default.yaml")).unwrap();
+    assert!(text.contains(LINE), "default.yaml changed:\n{text}");
+    let path = dir.join(name);
+    let line = format!(
+        "profiler: {{pixels: 800, pitch_um: 50.0, rate_hz: 50.0, noise_um: 0.0, \
+         dropout_prob: 0.1, points: {points}}}"
+    );
+    std::fs::write(&path, text.replace(LINE, &line)).unwrap();
+    path
+}
+
+/// The sim node's closing line: (profiles, profile point clouds) it published.
+fn published_profiles(log: &str) -> (u64, Option<u64>) {
+    let line = log
+        .lines()
+        .find(|l| l.contains("published") && l.contains("profiles,"))
+        .unwrap_or_else(|| panic!("no `published` line in the sim node's log:\n{log}"));
+    let count = |after: &str| -> Option<u64> {
+        let head = line.split(after).next()?;
+        head.rsplit(|c: char| !c.is_ascii_digit())
+            .find(|w| !w.is_empty())?
+            .parse()
+            .ok()
+    };
+    let profiles = count(" profiles,").unwrap();
+    (
+        profiles,
+        line.contains(" profile point clouds")
+            .then(|| count(" profile point clouds").unwrap()),
+    )
+}
+
+/// `profiler.points` on: rclpy receives /profile/points (sensor_msgs/PointCloud2, as RViz2
+/// and Foxglove subscribe to it) from `heapflow sim-node --realtime`, every cloud published
+/// since its first, each equal to the /profile scan of its stamp reduced to the pixels with
+/// a return; the topic has one type and heapflow_sim's publisher announces rclpy's hash.
+#[test]
+fn rclpy_receives_profile_points_from_the_sim_node() {
+    let dir = ScratchDir::new("real_ros2_points");
+    let d = dir.path();
+    points_scene(d, "on.yaml", true);
+    let out = run_ros2(
+        d,
+        r#"judge watch --out "$DIR/watch.json" --ready "$DIR/ready" --stop "$DIR/stop" \
+            --nodes heapflow_sim --points /profile=/profile/points \
+            /profile=heapflow_msgs/msg/ProfileScan /profile/points=sensor_msgs/msg/PointCloud2 \
+            > "$DIR/judge.log" 2>&1 &
+        J=$!
+        wait_file "$DIR/ready"
+        "$HEAPFLOW" sim-node "$DIR/on.yaml" --duration 2.0 --realtime > "$DIR/sim.log" 2>&1
+        echo sim=$?
+        touch "$DIR/stop"; wait $J; echo judge=$?"#,
+    );
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        text.contains("sim=0") && text.contains("judge=0"),
+        "{}\n{}",
+        describe(&out),
+        logs(d)
+    );
+    let w = read_json(&d.join("watch.json"), &out);
+    let g = &w["graph"];
+    assert!(g.is_object(), "rclpy never saw heapflow_sim:\n{w:#}");
+    assert_eq!(
+        g["topics"]["/profile/points"],
+        serde_json::json!([PointCloud2::TYPE_NAME]),
+        "{:#}",
+        g["topics"]
+    );
+    let publishers = g["publishers"]["/profile/points"].as_array().unwrap();
+    let ours = publishers
+        .iter()
+        .find(|e| e["node"] == "heapflow_sim")
+        .unwrap_or_else(|| panic!("no heapflow_sim publisher: {publishers:?}"));
+    let hash = type_hash::of::<PointCloud2>();
+    assert_eq!(ours["hash"].as_str(), Some(hash.as_str()), "{ours}");
+    let rclpy = &g["subscriptions"]["/profile/points"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|e| e["node"].as_str().unwrap().starts_with("judge_"))
+        .cloned()
+        .expect("rclpy's own /profile/points reader");
+    assert_eq!(rclpy["hash"], ours["hash"], "rclpy's hash");
+
+    // Every message published from rclpy's first on, on both topics: 50 Hz from t = 0.
+    let log = std::fs::read_to_string(d.join("sim.log")).unwrap();
+    let (profiles, clouds) = published_profiles(&log);
+    assert_eq!(clouds, Some(profiles), "{log}");
+    // 2.0 s after the 0.25 s ramp at 50 Hz, the first at 0.
+    assert_eq!(profiles, 2_250_000_000 / common::PROFILE_NS + 1, "{log}");
+    for topic in ["/profile", "/profile/points"] {
+        let first = w["topics"][topic]["first"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("rclpy received no {topic}\n{w:#}"));
+        let skipped = (first * 1e9 / common::PROFILE_NS as f64).round() as u64;
+        assert_eq!(
+            w["topics"][topic]["count"].as_u64(),
+            Some(profiles - skipped),
+            "{topic}: rclpy's count from its first message at {first} s\n{log}"
+        );
+    }
+    let p = &w["points"];
+    let received = w["topics"]["/profile/points"]["count"].as_u64().unwrap();
+    assert_eq!(p["mismatches"], serde_json::json!([]), "{p:#}");
+    assert_eq!(p["compared"].as_u64(), Some(received), "{p:#}");
+    assert_eq!(p["equal"], p["compared"], "{p:#}");
+    assert_eq!(p["clouds_without_scan"], 0, "{p:#}");
+    assert_eq!(p["scans_without_cloud"], 0, "{p:#}");
+    assert!(
+        p["points"].as_u64() > Some(0) && p["left_out"].as_u64() > Some(0),
+        "{p:#}"
+    );
+    eprintln!(
+        "rclpy: {received} of {profiles} /profile/points from t = {} s, each its scan's: {} \
+         points, {} pixels left out",
+        w["topics"]["/profile/points"]["first"], p["points"], p["left_out"]
+    );
+}
+
+/// `profiler.points` off (the default): rclpy sees heapflow_sim's /profile but no
+/// /profile/points topic at all.
+#[test]
+fn no_profile_points_on_the_graph_when_off() {
+    let dir = ScratchDir::new("real_ros2_points_off");
+    let d = dir.path();
+    points_scene(d, "off.yaml", false);
+    let out = run_ros2(
+        d,
+        r#"judge watch --out "$DIR/watch.json" --ready "$DIR/ready" --stop "$DIR/stop" \
+            --nodes heapflow_sim /profile=heapflow_msgs/msg/ProfileScan > "$DIR/judge.log" 2>&1 &
+        J=$!
+        wait_file "$DIR/ready"
+        "$HEAPFLOW" sim-node "$DIR/off.yaml" --duration 1.0 --realtime > "$DIR/sim.log" 2>&1
+        echo sim=$?
+        touch "$DIR/stop"; wait $J; echo judge=$?"#,
+    );
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        text.contains("sim=0") && text.contains("judge=0"),
+        "{}\n{}",
+        describe(&out),
+        logs(d)
+    );
+    let w = read_json(&d.join("watch.json"), &out);
+    let topics = &w["graph"]["topics"];
+    let publishers = w["graph"]["publishers"]["/profile"].as_array().unwrap();
+    assert!(
+        publishers.iter().any(|e| e["node"] == "heapflow_sim"),
+        "the graph was seen without heapflow_sim's /profile: {publishers:?}"
+    );
+    assert!(
+        topics.get("/profile/points").is_none(),
+        "/profile/points on the graph with profiler.points off:\n{topics:#}"
+    );
+    let log = std::fs::read_to_string(d.join("sim.log")).unwrap();
+    assert_eq!(published_profiles(&log).1, None, "{log}");
+    assert!(w["topics"]["/profile"]["count"].as_u64() > Some(0), "{w:#}");
+}

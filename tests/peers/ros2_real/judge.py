@@ -3,13 +3,19 @@
 heapflow_msgs package colcon built from msg/. Driven by tests/ros/real_ros2.rs, inside a
 loopback-only network namespace, with the env file of setup.sh sourced.
 
-  judge.py watch --out F --ready F --stop F --nodes N,N.. [--set NODE NAME VALUE] TOPIC=TYPE ...
+  judge.py watch --out F --ready F --stop F --nodes N,N.. [--set NODE NAME VALUE]
+                [--points SCANS=CLOUDS] TOPIC=TYPE ...
       Subscribes at once (reliable, volatile, deep history), writes READY, then counts what
       arrives and, every 0.2 s, records the graph (node names, topic types, services, every
       endpoint's type and type hash) while all NODES are up; once they are, sets the
       parameter (SetParameters, then GetParameters). Once STOP appears, takes what is still
       queued (the publishers waited for our acknowledgements, not for our callbacks) and
-      ends after 1 s without a message.
+      ends after 1 s without a message. With --points, compares each PointCloud2 on CLOUDS
+      with the ProfileScan of the same stamp on SCANS (both among the TOPICs): it must hold
+      that scan's pixels with a return, in order, as float32 x = x_min + p x_increment,
+      y = 0, z = the height, fields x, y, z at 0, 4, 8, little-endian, dense; written as
+      "points": {compared, equal, mismatches (the first 5), points, left_out,
+      clouds_without_scan, scans_without_cloud (stamps both topics had reached)}.
   judge.py sim-time --out F
       Against `heapflow analysis-node`: sets use_sim_time, publishes rosgraph_msgs/Clock and
       ProfileScan (a heap profile with a known slope), and records /flow and the stamps of
@@ -22,7 +28,7 @@ loopback-only network namespace, with the env file of setup.sh sourced.
   judge.py hashes --out F TYPE ...
       The type hash rclpy's own endpoints announce for each TYPE (pkg/msg/Name), and the
       hash in the installed type description (share/<pkg>/msg/<Name>.json)."""
-import argparse, importlib, json, math, os, sys, time
+import argparse, importlib, json, math, os, struct, sys, time
 import rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, DurabilityPolicy, HistoryPolicy
@@ -70,6 +76,63 @@ def stamp(m):
     return s.sec + s.nanosec * 1e-9
 
 
+def f32_bits(v):
+    """The float32 bit pattern of v (rounded to nearest, as a C cast does)."""
+    return struct.unpack("<I", struct.pack("<f", v))[0]
+
+
+def scan_points(m):
+    """What the cloud of ProfileScan m must hold: (x, y, z) float32 bits per pixel with a
+    return (ProfileScan.msg: pixel p lies at x = x_min + p x_increment)."""
+    return [(f32_bits(m.x_min + p * m.x_increment), f32_bits(0.0), f32_bits(h))
+            for p, h in enumerate(m.heights) if not math.isnan(h)]
+
+
+XYZ = [("x", 0, 7, 1), ("y", 4, 7, 1), ("z", 8, 7, 1)]   # 7: PointField.FLOAT32
+
+
+def cloud_problem(m, want):
+    """Why PointCloud2 m is not the cloud `want` (from scan_points), or None."""
+    fields = [(f.name, f.offset, f.datatype, f.count) for f in m.fields]
+    if fields != XYZ:
+        return f"fields {fields}"
+    if (m.height, m.point_step, m.is_bigendian, m.is_dense) != (1, 12, False, True):
+        return f"height {m.height} point_step {m.point_step} big-endian {m.is_bigendian} " \
+               f"dense {m.is_dense}"
+    if m.header.frame_id != "profiler":
+        return f"frame_id {m.header.frame_id!r}"
+    data = bytes(m.data)
+    if m.width != len(want) or m.row_step != 12 * m.width or len(data) != m.row_step:
+        return f"width {m.width} row_step {m.row_step} {len(data)} bytes, " \
+               f"the scan has {len(want)} pixels with a return"
+    got = list(struct.iter_unpack("<III", data))
+    if got != want:
+        k = next(i for i, (g, w) in enumerate(zip(got, want)) if g != w)
+        return f"point {k}: {got[k]} != {want[k]} (bits)"
+    return None
+
+
+def compare_points(scans, clouds, first):
+    """--points: each cloud against the scan of its stamp."""
+    start = max(first)
+    out = {"compared": 0, "equal": 0, "mismatches": [], "points": 0, "left_out": 0,
+           "clouds_without_scan": sum(1 for t in clouds if t >= start and t not in scans),
+           "scans_without_cloud": sum(1 for t in scans if t >= start and t not in clouds)}
+    for t, m in sorted(clouds.items()):
+        if t not in scans:
+            continue
+        want, n_pixels = scans[t]
+        out["compared"] += 1
+        why = cloud_problem(m, want)
+        if why is None:
+            out["equal"] += 1
+            out["points"] += len(want)
+            out["left_out"] += n_pixels - len(want)
+        elif len(out["mismatches"]) < 5:
+            out["mismatches"].append(f"stamp {t[0]}.{t[1]:09d}: {why}")
+    return out
+
+
 def watch(node, a):
     want = set(a.nodes.split(","))
     got = {}
@@ -79,8 +142,15 @@ def watch(node, a):
         node.create_subscription(msg_class(ty), topic,
                                  lambda m, t=topic: on(got[t], m), reliable())
     last_msg = [time.monotonic()]
+    scan_topic, cloud_topic = a.points.split("=") if a.points else (None, None)
+    scans, clouds = {}, {}
     def on(g, m):
         last_msg[0] = time.monotonic()
+        key = (m.header.stamp.sec, m.header.stamp.nanosec) if hasattr(m, "header") else None
+        if g is got.get(scan_topic):
+            scans[key] = (scan_points(m), len(m.heights))
+        elif g is got.get(cloud_topic):
+            clouds[key] = m
         g["count"] += 1
         s = stamp(m)
         g["first"] = s if g["first"] is None else g["first"]
@@ -104,6 +174,9 @@ def watch(node, a):
             stop_at = now
         if stop_at is not None and now - max(stop_at, last_msg[0]) > 1.0:
             break
+    if a.points:
+        firsts = [min(d) if d else (1 << 31, 0) for d in (scans, clouds)]
+        extra["points"] = compare_points(scans, clouds, firsts)
     write(a.out, {"topics": got, "graph": snap, "stopped": stop_at is not None, **extra})
 
 
@@ -236,6 +309,7 @@ def main():
         w.add_argument("--" + k, required=True)
     w.add_argument("--timeout", type=float, default=180)
     w.add_argument("--set", nargs=3, metavar=("NODE", "NAME", "VALUE"))
+    w.add_argument("--points", metavar="SCANS=CLOUDS")
     s = sub.add_parser("sim-time")
     s.add_argument("--out", required=True)
     sp = sub.add_parser("set-param")
