@@ -40,9 +40,6 @@ pub const BACKLOG: usize = 1024;
 /// The name the server gives itself, and the bridge node's name on the graph.
 pub const NODE_NAME: &str = "heapflow_foxglove";
 
-/// The opt-in surface cloud of the profiler (`sensor_msgs/msg/PointCloud2`).
-pub const PROFILE_POINTS: &str = "/profile/points";
-
 /// Every topic heapflow publishes, with its type: what the live view advertises.
 pub fn live_topics() -> Vec<(&'static str, &'static MsgDef)> {
     vec![
@@ -50,7 +47,7 @@ pub fn live_topics() -> Vec<(&'static str, &'static MsgDef)> {
         (topics::VIBRATION, &defs::VIBRATION_STATE),
         (topics::CLOCK, &defs::CLOCK),
         (topics::GRAINS, &defs::POINT_CLOUD2),
-        (PROFILE_POINTS, &defs::POINT_CLOUD2),
+        (topics::PROFILE_POINTS, &defs::POINT_CLOUD2),
         (topics::FLOW, &defs::FLOW_ESTIMATE),
         (topics::NDT_FIT, &defs::NDT_FIT),
         (topics::VELOCITY_PROFILE, &defs::VELOCITY_PROFILE),
@@ -350,7 +347,7 @@ impl Bridge {
             feed::<VibrationState>(n, topics::VIBRATION, |m| ns(&m.header.stamp))?,
             feed::<Clock>(n, topics::CLOCK, |m| ns(&m.clock))?,
             feed::<PointCloud2>(n, topics::GRAINS, |m| ns(&m.header.stamp))?,
-            feed::<PointCloud2>(n, PROFILE_POINTS, |m| ns(&m.header.stamp))?,
+            feed::<PointCloud2>(n, topics::PROFILE_POINTS, |m| ns(&m.header.stamp))?,
             feed::<FlowEstimate>(n, topics::FLOW, |m| ns(&m.header.stamp))?,
             feed::<NdtFit>(n, topics::NDT_FIT, |m| ns(&m.header.stamp))?,
             feed::<VelocityProfile>(n, topics::VELOCITY_PROFILE, |m| ns(&m.header.stamp))?,
