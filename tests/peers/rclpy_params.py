@@ -19,6 +19,7 @@ send to the reply is recorded.  No request is ever resent.
 Run it inside the loopback-only namespace (tests/common/netns.rs, netns_run.sh)."""
 import argparse
 import json
+import math
 import statistics
 import sys
 import time
@@ -41,8 +42,19 @@ FIELD = {ParameterType.PARAMETER_BOOL: "bool_value",
          ParameterType.PARAMETER_DOUBLE_ARRAY: "double_array_value"}
 
 
+def finite(v):
+    """v with NaN and infinities as None: JSON has no NaN (an unfitted mu is NaN)."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: finite(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [finite(x) for x in v]
+    return v
+
+
 def emit(a, out):
-    text = json.dumps(out, indent=1, sort_keys=True)
+    text = json.dumps(finite(out), indent=1, sort_keys=True, allow_nan=False)
     if a.summary:
         with open(a.summary, "w") as f:
             f.write(text + "\n")
