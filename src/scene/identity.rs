@@ -58,7 +58,7 @@ const KEYS_V1: [&str; 45] = [
 
 impl Scene {
     /// The (key, value) pairs that identify this scene's run, in table order: every
-    /// key of [`KEYS_V1`], and each later key whose value differs from its default.
+    /// key of the first table (`KEYS_V1`), and each later key whose value differs from its default.
     pub fn identity_params(&self) -> Vec<(String, ParamValue)> {
         descriptors()
             .iter()
