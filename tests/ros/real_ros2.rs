@@ -56,6 +56,20 @@ fn read_json(path: &Path, out: &Output) -> Value {
 }
 
 /// The `*.log` files in `dir`, for failure messages.
+/// Asserts that the script printed `NAME=0` for each of `names` (each step it ran
+/// succeeded), showing the output and the logs in `d` otherwise.
+fn expect_ok(out: &Output, d: &Path, names: &[&str]) {
+    let text = String::from_utf8_lossy(&out.stdout);
+    for n in names {
+        assert!(
+            text.contains(&format!("{n}=0")),
+            "{n}: {}\n{}",
+            describe(out),
+            logs(d)
+        );
+    }
+}
+
 fn logs(dir: &Path) -> String {
     let mut s = String::new();
     for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
@@ -131,13 +145,7 @@ fn rclpy_sees_the_launch_graph_and_every_message() {
         echo launch=$?
         touch "$DIR/stop"; wait $J; echo judge=$?"#,
     );
-    let text = String::from_utf8_lossy(&out.stdout).to_string();
-    assert!(
-        text.contains("launch=0") && text.contains("judge=0"),
-        "{}\n{}",
-        describe(&out),
-        logs(d)
-    );
+    expect_ok(&out, d, &["launch", "judge"]);
     let w = read_json(&d.join("watch.json"), &out);
     let g = &w["graph"];
     assert!(
@@ -289,13 +297,7 @@ fn analysis_node_follows_a_fast_dds_clock_and_returns_flow() {
         echo judge=$?
         kill -INT $A; wait $A; echo analysis=$?"#,
     );
-    let text = String::from_utf8_lossy(&out.stdout).to_string();
-    assert!(
-        text.contains("judge=0") && text.contains("analysis=0"),
-        "{}\n{}",
-        describe(&out),
-        logs(d)
-    );
+    expect_ok(&out, d, &["judge", "analysis"]);
     let r = read_json(&d.join("sim_time.json"), &out);
     assert_eq!(r["set_on"]["successful"], true, "{r:#}");
     assert_eq!(r["set_on"]["bool"], true, "{r:#}");
@@ -365,8 +367,8 @@ fn type_hashes_equal_the_ones_rclpy_announces() {
             types.join(" ")
         ),
     );
-    let text = String::from_utf8_lossy(&out.stdout).to_string();
-    assert!(text.contains("judge=0"), "{}\n{}", describe(&out), logs(d));
+    expect_ok(&out, d, &["judge"]);
+    let text = String::from_utf8_lossy(&out.stdout);
     let r = read_json(&d.join("hashes.json"), &out);
     let prefixes: Vec<std::path::PathBuf> = text
         .lines()
@@ -415,13 +417,7 @@ fn record_topic_of_an_rclpy_sensor_msgs_type() {
         echo judge=$?
         kill -INT $R; wait $R; echo record=$?"#,
     );
-    let text = String::from_utf8_lossy(&out.stdout).to_string();
-    assert!(
-        text.contains("judge=0") && text.contains("record=0"),
-        "{}\n{}",
-        describe(&out),
-        logs(d)
-    );
+    expect_ok(&out, d, &["judge", "record"]);
     let p = read_json(&d.join("publish.json"), &out);
     assert_eq!(p["sent"], 40, "{p}");
     let bag = common::bag_in(&d.join("bag"));
@@ -502,13 +498,7 @@ fn rclpy_receives_profile_points_from_the_sim_node() {
         echo sim=$?
         touch "$DIR/stop"; wait $J; echo judge=$?"#,
     );
-    let text = String::from_utf8_lossy(&out.stdout).to_string();
-    assert!(
-        text.contains("sim=0") && text.contains("judge=0"),
-        "{}\n{}",
-        describe(&out),
-        logs(d)
-    );
+    expect_ok(&out, d, &["sim", "judge"]);
     let w = read_json(&d.join("watch.json"), &out);
     let g = &w["graph"];
     assert!(g.is_object(), "rclpy never saw heapflow_sim:\n{w:#}");
@@ -586,13 +576,7 @@ fn no_profile_points_on_the_graph_when_off() {
         echo sim=$?
         touch "$DIR/stop"; wait $J; echo judge=$?"#,
     );
-    let text = String::from_utf8_lossy(&out.stdout).to_string();
-    assert!(
-        text.contains("sim=0") && text.contains("judge=0"),
-        "{}\n{}",
-        describe(&out),
-        logs(d)
-    );
+    expect_ok(&out, d, &["sim", "judge"]);
     let w = read_json(&d.join("watch.json"), &out);
     let topics = &w["graph"]["topics"];
     let publishers = w["graph"]["publishers"]["/profile"].as_array().unwrap();
