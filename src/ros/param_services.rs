@@ -17,13 +17,12 @@
 use crate::scene::{ParamDescriptor, ParamKind, ParamRange};
 use anyhow::{Context as _, Result};
 use futures::{FutureExt as _, StreamExt as _};
+use ros2_client::builtin_topics::parameter_services;
 use ros2_client::parameters::raw;
 use ros2_client::qos::History as RosHistory;
 use ros2_client::rcl_interfaces as rcl;
 use ros2_client::service::Server;
-use ros2_client::{
-    Context, Name, Node, Parameter, ParameterValue, QosProfile, ServiceMapping, ServiceTypeName,
-};
+use ros2_client::{Context, Name, Node, Parameter, ParameterValue, QosProfile, ServiceMapping};
 use rustdds::no_key::{DataReader, DataWriter};
 use rustdds::policy::{Durability, History, Reliability};
 use rustdds::{CDRDeserializerAdapter, CDRSerializerAdapter, QosPolicyBuilder, TopicKind};
@@ -309,7 +308,7 @@ impl ParamServices {
                 node.create_server(
                     ServiceMapping::Enhanced,
                     &Name::new(&fq, $service).map_err(|e| anyhow::anyhow!("{e:?}"))?,
-                    &ServiceTypeName::new("rcl_interfaces", $ty),
+                    &parameter_services::service_type($ty),
                     service_qos(),
                     service_qos(),
                 )
@@ -563,6 +562,18 @@ impl Cyclone {
                 "Request"
             } else {
                 "Response"
+            };
+            // The message's type hash in USER_DATA, as the Enhanced servers announce it.
+            let hash = parameter_services::type_hashes(ty).map(|(request, response)| {
+                if suffix == "Request" {
+                    request
+                } else {
+                    response
+                }
+            });
+            let qos = match hash {
+                Some(hash) => ros2_client::context::with_type_hash(qos.clone(), hash),
+                None => qos.clone(),
             };
             dp.create_topic(
                 format!("{prefix}/{node_name}/{service}{suffix}"),

@@ -178,6 +178,48 @@ fn rclpy_sees_the_launch_graph_and_every_message() {
             );
         }
     }
+    // The parameter services' request and reply endpoints announce the hashes of the
+    // request and response messages (`rcl_interfaces/srv/T_Request`, `_Response`), as
+    // rclpy's own node's do.
+    let judge = nodes
+        .iter()
+        .find(|n| n.starts_with("judge_"))
+        .expect("rclpy's node in the graph");
+    let sides = ["request_readers", "reply_writers"];
+    for s in [
+        "describe_parameters",
+        "get_parameter_types",
+        "get_parameters",
+        "list_parameters",
+        "set_parameters",
+        "set_parameters_atomically",
+    ] {
+        for side in sides {
+            let hashes = |node: &str| -> Vec<String> {
+                g["service_endpoints"][format!("/{node}/{s}")][side]
+                    .as_array()
+                    .cloned()
+                    .unwrap_or_default()
+                    .iter()
+                    .map(|x| x["hash"].as_str().unwrap_or_default().to_string())
+                    .collect()
+            };
+            let want = hashes(judge);
+            assert!(
+                want.len() == 1 && want[0].starts_with("RIHS01_"),
+                "rclpy's {s} {side}: {want:?}"
+            );
+            for n in ["heapflow_sim", "heapflow_analysis", "heapflow_recorder"] {
+                let got = hashes(n);
+                // The rmw_fastrtps framing's and the rmw_cyclonedds framing's endpoints.
+                assert!(!got.is_empty(), "/{n}/{s} {side}: none");
+                for h in &got {
+                    assert_eq!(h, &want[0], "/{n}/{s} {side}: {got:?}, rclpy's {want:?}");
+                }
+            }
+        }
+    }
+
     // One type per topic; /clock is rosgraph_msgs/Clock (no builtin_interfaces/Time).
     for (topic, types) in g["topics"].as_object().unwrap() {
         assert_eq!(

@@ -7,7 +7,8 @@ loopback-only network namespace, with the env file of setup.sh sourced.
                 [--points SCANS=CLOUDS] TOPIC=TYPE ...
       Subscribes at once (reliable, volatile, deep history), writes READY, then counts what
       arrives and, every 0.2 s, records the graph (node names, topic types, services, every
-      endpoint's type and type hash) while all NODES are up; once they are, sets the
+      endpoint's type and type hash, those of the services' request and reply topics too)
+      while all NODES are up; once they are, sets the
       parameter (SetParameters, then GetParameters). Once STOP appears, takes what is still
       queued (the publishers waited for our acknowledgements, not for our callbacks) and
       ends after 1 s without a message. With --points, compares each PointCloud2 on CLOUDS
@@ -60,11 +61,23 @@ def endpoint(e):
     return {"node": e.node_name, "type": e.topic_type, "hash": str(e.topic_type_hash)}
 
 
+def service_endpoints(node, s):
+    """The endpoints of service S's DDS topics (rq/S Request, rr/S Reply)."""
+    rq, rr = f"rq{s}Request", f"rr{s}Reply"
+    return {k: [endpoint(e) for e in f(t, no_mangle=True)] for k, f, t in (
+        ("request_readers", node.get_subscriptions_info_by_topic, rq),
+        ("request_writers", node.get_publishers_info_by_topic, rq),
+        ("reply_writers", node.get_publishers_info_by_topic, rr),
+        ("reply_readers", node.get_subscriptions_info_by_topic, rr))}
+
+
 def graph(node):
     topics = node.get_topic_names_and_types()
+    services = node.get_service_names_and_types()
     return {"nodes": sorted(n for n, _ in node.get_node_names_and_namespaces()),
             "topics": {t: types for t, types in topics},
-            "services": {s: types for s, types in node.get_service_names_and_types()},
+            "services": {s: types for s, types in services},
+            "service_endpoints": {s: service_endpoints(node, s) for s, _ in services},
             "publishers": {t: [endpoint(e) for e in node.get_publishers_info_by_topic(t)]
                            for t, _ in topics},
             "subscriptions": {t: [endpoint(e) for e in node.get_subscriptions_info_by_topic(t)]
