@@ -40,6 +40,34 @@ pub const BACKLOG: usize = 1024;
 /// The name the server gives itself, and the bridge node's name on the graph.
 pub const NODE_NAME: &str = "heapflow_foxglove";
 
+/// A channel of the live view only (not on the graph, not in bags): each `/profile` scan
+/// as JSON arrays `x_mm` (pixel position along the line, 0 = the disk's centre) and
+/// `h_mm` (height), the pixels with a return only, so that a Foxglove Plot draws h
+/// against x (Fig. 1c) from the latest message. Computed only while a client subscribes.
+pub const PROFILE_XY: &str = "/profile/xy";
+
+/// The JSON Schema of [`PROFILE_XY`]'s messages.
+pub const PROFILE_XY_SCHEMA: &str = r#"{"type":"object","title":"heapflow profile in mm","properties":{"stamp_ns":{"type":"integer","description":"scan time [ns], simulated"},"x_mm":{"type":"array","items":{"type":"number"},"description":"pixel position along the line [mm]"},"h_mm":{"type":"array","items":{"type":"number"},"description":"height above the disk [mm]"}},"required":["stamp_ns","x_mm","h_mm"]}"#;
+
+/// [`PROFILE_XY`]'s message for `scan`: JSON text.
+pub fn profile_xy(scan: &ProfileScan) -> String {
+    let mut x = Vec::with_capacity(scan.heights.len());
+    let mut h = Vec::with_capacity(scan.heights.len());
+    for (i, z) in scan.heights.iter().enumerate() {
+        if z.is_finite() {
+            // f32 as the scan holds it, in mm; JSON has no NaN, so no-return pixels go.
+            x.push(f64::from(scan.x_min + i as f32 * scan.x_increment) * 1e3);
+            h.push(f64::from(*z) * 1e3);
+        }
+    }
+    serde_json::json!({
+        "stamp_ns": scan.header.stamp.to_nanos(),
+        "x_mm": x,
+        "h_mm": h,
+    })
+    .to_string()
+}
+
 /// Every topic heapflow publishes, with its type: what the live view advertises.
 pub fn live_topics() -> Vec<(&'static str, &'static MsgDef)> {
     vec![
@@ -107,6 +135,8 @@ impl ServerListener for Stats {
 pub struct LiveServer {
     handle: Option<WebSocketServerHandle>,
     channels: BTreeMap<String, Arc<RawChannel>>,
+    /// [`PROFILE_XY`], where `/profile` is served.
+    profile_xy: Option<Arc<RawChannel>>,
     stats: Arc<Stats>,
     addr: SocketAddr,
     /// The channels' context: the server and the channels only hold weak references.
@@ -121,6 +151,7 @@ impl std::fmt::Debug for LiveServer {
         f.debug_struct("LiveServer")
             .field("addr", &self.addr)
             .field("topics", &self.channels.keys().collect::<Vec<_>>())
+            .field("profile_xy", &self.profile_xy.is_some())
             .finish_non_exhaustive()
     }
 }
@@ -150,6 +181,20 @@ impl LiveServer {
                 .with_context(|| format!("advertising {topic}"))?;
             channels.insert(topic.clone(), ch);
         }
+        let profile_xy = match channels.contains_key(topics::PROFILE) {
+            true => Some(
+                ctx.channel_builder(PROFILE_XY)
+                    .message_encoding("json")
+                    .schema(Schema::new(
+                        "heapflow/ProfileXY",
+                        "jsonschema",
+                        PROFILE_XY_SCHEMA.as_bytes().to_vec(),
+                    ))
+                    .build_raw()
+                    .with_context(|| format!("advertising {PROFILE_XY}"))?,
+            ),
+            false => None,
+        };
         let stats = Arc::new(Stats::default());
         let handle = WebSocketServer::new()
             .name(NODE_NAME)
@@ -176,6 +221,7 @@ impl LiveServer {
         Ok(LiveServer {
             handle: Some(handle),
             channels,
+            profile_xy,
             stats,
             addr,
             _ctx: ctx,
@@ -204,14 +250,23 @@ impl LiveServer {
 
     /// Sends the CDR message `cdr` (encapsulation header included) of `topic`, logged
     /// at `log_time_ns` (simulated time), to the clients subscribed to it; never waits.
+    /// A `/profile` scan also goes to [`PROFILE_XY`]'s subscribers.
     pub fn send(&self, topic: &str, log_time_ns: u64, cdr: &[u8]) {
+        let meta = PartialMetadata {
+            log_time: Some(log_time_ns),
+        };
         if let Some(ch) = self.channels.get(topic) {
-            ch.log_with_meta(
-                cdr,
-                PartialMetadata {
-                    log_time: Some(log_time_ns),
-                },
-            );
+            ch.log_with_meta(cdr, meta);
+        }
+        if topic != topics::PROFILE {
+            return;
+        }
+        if let Some(xy) = self.profile_xy.as_ref().filter(|c| c.has_sinks()) {
+            // The bytes came from heapflow's own encoder or a bag it read; a scan that
+            // does not decode has nothing to plot.
+            if let Ok(scan) = crate::io::cdr::from_slice::<ProfileScan>(cdr) {
+                xy.log_with_meta(profile_xy(&scan).as_bytes(), meta);
+            }
         }
     }
 
@@ -225,6 +280,7 @@ impl LiveServer {
     /// Whether some client subscribes to some channel.
     pub fn has_subscribers(&self) -> bool {
         self.channels.values().any(|c| c.has_sinks())
+            || self.profile_xy.as_ref().is_some_and(|c| c.has_sinks())
     }
 
     /// Messages dropped so far from the queues of clients that read too slowly.

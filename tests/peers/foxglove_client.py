@@ -15,6 +15,8 @@ Modes:
   garbage    connect, send bytes that are no protocol message, report whether the server
              closed the connection.
 
+A channel with encoding "json" (heapflow's /profile/xy) is decoded with json.loads.
+
 Exit code 0 when the mode ran (the Rust test judges the report), 2 on connection failure.
 """
 
@@ -123,6 +125,9 @@ async def listen(args):
     factory = DecoderFactory()
     decoders = {}
     for sub_id, c in subs.items():
+        if c["encoding"] == "json":
+            decoders[sub_id] = lambda payload: json.loads(payload)
+            continue
         schema = Schema(
             id=c["id"], name=c["schemaName"], encoding=c["schemaEncoding"],
             data=c["schema"].encode(),
@@ -164,9 +169,17 @@ async def listen(args):
                 got[c["topic"]].append(entry)
                 continue
             d = decoders[sub_id](payload)
+            if c["encoding"] == "json":
+                entry["stamp"] = d.get("stamp_ns")
+                entry["json"] = d
+                got[c["topic"]].append(entry)
+                continue
             entry["stamp"] = stamp_of(d)
             if c["topic"] == "/profile":
                 entry["pixels"] = len(d.heights)
+                entry["returns"] = sum(1 for h in d.heights if h == h)
+                entry["x_min"] = d.x_min
+                entry["first_h"] = next((h for h in d.heights if h == h), None)
                 entry["frame_id"] = d.header.frame_id
                 entry["x_increment"] = d.x_increment
             if c["topic"] == "/vibration":

@@ -7,7 +7,7 @@ use crate::common::netns::netns_script_with_env;
 use crate::common::{ScratchDir, describe};
 use heapflow::BagReader;
 use heapflow::io::msgs::{MsgDef, NdtFit, defs};
-use heapflow::ros::foxglove::live_topics;
+use heapflow::ros::foxglove::{PROFILE_XY, PROFILE_XY_SCHEMA, live_topics};
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -69,7 +69,15 @@ fn check_channels(v: &Value) {
             "{topic}: the schema is not the bag's"
         );
     }
-    assert_eq!(ch.len(), live_topics().len(), "{ch:?}");
+    // And the view's own channel: each profile as x and h in mm, JSON.
+    let xy = &ch[PROFILE_XY];
+    assert_eq!(xy["encoding"], "json", "{xy}");
+    assert_eq!(xy["schemaEncoding"], "jsonschema", "{xy}");
+    assert_eq!(
+        xy["schema_len"].as_u64(),
+        Some(PROFILE_XY_SCHEMA.len() as u64)
+    );
+    assert_eq!(ch.len(), live_topics().len() + 1, "{ch:?}");
     let caps = v["serverInfo"]["capabilities"].as_array().unwrap();
     assert!(caps.iter().any(|c| c == "time"), "{caps:?}");
 }
@@ -82,7 +90,7 @@ fn a_client_gets_every_topic_advertised_and_100_profiles_in_2_s() {
         d,
         r#""$HEAPFLOW" sim-node "$REPO/launch_configs/ndt_2d.yaml" --realtime --duration 6 \
               --foxglove > "$DIR/node.log" 2>&1 & S=$!
-           "$PEER_PY" "$CLIENT" listen --topics /profile,/vibration --count 100 \
+           "$PEER_PY" "$CLIENT" listen --topics /profile,/vibration,/profile/xy --count 100 \
               --decode-max 100 --out "$DIR/client.json"; echo client=$?
            wait $S; echo node=$?"#,
         180,
@@ -124,6 +132,38 @@ fn a_client_gets_every_topic_advertised_and_100_profiles_in_2_s() {
         assert_eq!(p["pixels"], 800);
         assert_eq!(p["frame_id"], "profiler");
     }
+    // /profile/xy: the same scans, the pixels with a return, in mm.
+    let xy = v["messages"][PROFILE_XY].as_array().unwrap();
+    assert!(xy.len() >= 90, "{} /profile/xy messages", xy.len());
+    let mut matched = 0;
+    for m in xy {
+        let Some(p) = profiles.iter().find(|p| p["stamp"] == m["stamp"]) else {
+            continue;
+        };
+        let j = &m["json"];
+        let (x, h) = (j["x_mm"].as_array().unwrap(), j["h_mm"].as_array().unwrap());
+        assert_eq!(x.len(), h.len());
+        assert_eq!(Some(h.len() as u64), p["returns"].as_u64(), "{p}");
+        assert!(!h.is_empty(), "a scan with no return: {p}");
+        let first_h = p["first_h"].as_f64().unwrap() * 1e3;
+        assert!((h[0].as_f64().unwrap() - first_h).abs() < 1e-6, "{m} {p}");
+        // Positions in mm along the line, increasing by whole pixels of 0.05 mm.
+        let x_min = p["x_min"].as_f64().unwrap() * 1e3;
+        for w in x.windows(2) {
+            let step = (w[1].as_f64().unwrap() - w[0].as_f64().unwrap()) / 0.05;
+            assert!(
+                step > 0.5 && (step - step.round()).abs() < 1e-3,
+                "step {step}"
+            );
+        }
+        assert!(x[0].as_f64().unwrap() >= x_min - 1e-6);
+        assert_eq!(m["log_time"], p["log_time"]);
+        matched += 1;
+    }
+    assert!(
+        matched >= 90,
+        "{matched} /profile/xy matched a /profile scan"
+    );
     let vib = v["messages"]["/vibration"].as_array().unwrap();
     assert!(vib.len() >= 100, "{} vibration states", vib.len());
     assert!(vib[..100].iter().all(|m| m["frequency"] == 200.0));
@@ -366,6 +406,22 @@ const NUMERIC: [&str; 12] = [
     "bool", "byte",
 ];
 
+/// Checks that `field` (`name[:]`) of [`PROFILE_XY`]'s JSON Schema is an array of numbers.
+fn json_array_of_numbers(field: &str) -> Result<(), String> {
+    let name = field
+        .strip_suffix("[:]")
+        .ok_or_else(|| format!("{field}: not a whole-array path (name[:])"))?;
+    let schema: Value = serde_json::from_str(PROFILE_XY_SCHEMA).unwrap();
+    let prop = &schema["properties"][name];
+    if prop["type"] == "array" && prop["items"]["type"] == "number" {
+        Ok(())
+    } else {
+        Err(format!(
+            "{name} is not an array of numbers in the schema: {prop}"
+        ))
+    }
+}
+
 #[test]
 fn the_shipped_layout_plots_only_what_heapflow_publishes() {
     let path = crate::common::repo_root().join("assets/foxglove/heapflow.json");
@@ -387,8 +443,17 @@ fn the_shipped_layout_plots_only_what_heapflow_publishes() {
             "Plot" => {
                 let paths = cfg["paths"].as_array().unwrap();
                 assert!(!paths.is_empty(), "{id}");
-                for p in paths {
-                    let p = p["value"].as_str().unwrap();
+                let x_path = cfg["xAxisPath"]["value"].as_str();
+                for p in paths
+                    .iter()
+                    .filter_map(|p| p["value"].as_str())
+                    .chain(x_path)
+                {
+                    if let Some(field) = p.strip_prefix(&format!("{PROFILE_XY}.")) {
+                        json_array_of_numbers(field).unwrap_or_else(|e| panic!("{id}: {p}: {e}"));
+                        checked.push(p.to_string());
+                        continue;
+                    }
                     let (_, def, field) = topic_of(p);
                     let leaf = resolve(def, &field).unwrap_or_else(|e| panic!("{id}: {p}: {e}"));
                     assert!(NUMERIC.contains(&leaf.as_str()), "{id}: {p} is {leaf}");
@@ -416,7 +481,8 @@ fn the_shipped_layout_plots_only_what_heapflow_publishes() {
     }
     // What the issue asks the layout to show.
     for want in [
-        "/profile.heights",
+        "/profile/xy.h_mm[:]",
+        "/profile/xy.x_mm[:]",
         "/flow.slope[0]",
         "/flow.v_mean[0]",
         "/ndt_fit.c",
@@ -437,4 +503,7 @@ fn the_shipped_layout_plots_only_what_heapflow_publishes() {
     assert!(resolve(&defs::FLOW_ESTIMATE, "slopes[0]").is_err());
     assert!(resolve(&defs::NDT_FIT, "c[0]").is_err());
     assert!(resolve(&defs::PROFILE_SCAN, "header.stamp.sec").is_ok());
+    assert!(json_array_of_numbers("x_mm[:]").is_ok());
+    assert!(json_array_of_numbers("stamp_ns[:]").is_err());
+    assert!(json_array_of_numbers("x_mm").is_err());
 }
