@@ -201,6 +201,11 @@ pub enum Command {
         /// default: the embedded default.
         launch: Option<PathBuf>,
     },
+    /// Bag maintenance.
+    Bag {
+        #[command(subcommand)]
+        action: BagAction,
+    },
     /// Republish a bag on the ROS 2 graph with its original timing.
     Play {
         /// The bag directory (or .mcap file).
@@ -442,6 +447,18 @@ impl From<NdtStartArg> for NdtStart {
             NdtStartArg::Dem => NdtStart::Dem,
         }
     }
+}
+
+/// `heapflow bag ...`.
+#[derive(Subcommand)]
+pub enum BagAction {
+    /// Finalize a bag whose writer was killed (no metadata.yaml, no MCAP summary): its
+    /// MCAP file is kept as `<file>.unfinished`, and a finished MCAP file and
+    /// metadata.yaml are written in the directory from every complete message.
+    Repair {
+        /// The bag directory.
+        dir: PathBuf,
+    },
 }
 
 /// `heapflow param get|set`.

@@ -5,7 +5,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use cli::{AnalyzeArgs, CampaignArgs, Cli, Command, NodeArgs, ParamAction, SimArgs};
+use cli::{AnalyzeArgs, BagAction, CampaignArgs, Cli, Command, NodeArgs, ParamAction, SimArgs};
 use heapflow::ros::context::RosEnv;
 use heapflow::ros::foxglove::{LiveServer, RunningBridge};
 use heapflow::ros::sim_node::{SimNode, SimNodeOptions};
@@ -632,6 +632,9 @@ fn run(cli: Cli) -> Result<()> {
                 ),
             }
         }
+        Some(Command::Bag {
+            action: BagAction::Repair { dir },
+        }) => bag_repair(&dir),
         Some(Command::AnalysisNode { launch }) => analysis_node(launch.as_deref()),
         Some(Command::Play {
             bag,
@@ -792,4 +795,30 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// `heapflow bag repair DIR`.
+fn bag_repair(dir: &std::path::Path) -> Result<()> {
+    use heapflow::io::bag::{Repaired, repair};
+    match repair(dir)? {
+        Repaired::AlreadyFinished => {
+            println!("{} is already finished; nothing to repair", dir.display());
+        }
+        Repaired::Rewritten {
+            recovery,
+            backup,
+            summary,
+        } => {
+            println!("{recovery}");
+            println!(
+                "repaired {}: {} messages in {} ({} s of log time); the old file is {}",
+                dir.display(),
+                summary.message_count,
+                summary.mcap_path.display(),
+                summary.duration_ns as f64 * 1e-9,
+                backup.display()
+            );
+        }
+    }
+    Ok(())
 }

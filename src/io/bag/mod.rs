@@ -11,7 +11,8 @@
 //!   channel, message encoding `cdr`, with channel metadata `offered_qos_profiles`.
 //! - Messages are CDR payloads ([`crate::io::cdr`]); log time = publish time, in ns on the
 //!   bag's clock (simulated time).
-//! - Chunks of about 1 MiB, zstd compressed inside the MCAP. That is not rosbag2's
+//! - Chunks of at most about 1 MiB or 1 s of log time ([`CHUNK_INTERVAL_NS`]), zstd
+//!   compressed inside the MCAP. That is not rosbag2's
 //!   file or message compression, so `compression_format` and `compression_mode` stay
 //!   empty in metadata.yaml.
 //! - metadata.yaml in rosbag2's version 9 format, written when the bag is finished.
@@ -22,10 +23,12 @@
 
 mod metadata;
 mod read;
+mod repair;
 mod write;
 
 pub use metadata::{Durability, Qos, Reliability};
-pub use read::{BagReader, RawMessage, TopicInfo};
+pub use read::{BagReader, RawMessage, Recovery, TopicInfo};
+pub use repair::{Repaired, repair};
 pub use write::{BagPosition, BagSummary, BagWriter, TopicHandle, TopicSummary, Untyped};
 
 use crate::io::cdr::CdrError;
@@ -38,6 +41,9 @@ pub const METADATA_VERSION: u32 = 9;
 pub const METADATA_FILE: &str = "metadata.yaml";
 /// [bytes] uncompressed size at which a chunk is closed.
 pub const CHUNK_SIZE: u64 = 1024 * 1024;
+/// [ns] bag (log) time after which a chunk is closed whatever its size, bounding what
+/// a killed writer loses to about this much of the bag.
+pub const CHUNK_INTERVAL_NS: u64 = 1_000_000_000;
 /// The ROS 2 distribution whose bag format is written.
 pub const ROS_DISTRO: &str = "jazzy";
 
@@ -95,11 +101,17 @@ pub enum BagError {
         #[source]
         source: CdrError,
     },
-    #[error(
-        "{0} has no metadata.yaml, so it is not a complete rosbag2 bag (a writer that \
-         was killed leaves none); open its .mcap file directly instead"
-    )]
+    #[error("{0} has no metadata.yaml and no .mcap file, so it is not a rosbag2 bag")]
     MissingMetadata(PathBuf),
+    #[error(
+        "{path} has no metadata.yaml and {count} .mcap files; a killed bag has one (open \
+         the one you mean directly)"
+    )]
+    ManyMcap { path: PathBuf, count: usize },
+    #[error("{0} is not an MCAP file (it does not start with the MCAP magic bytes)")]
+    NotMcapFile(PathBuf),
+    #[error("{path}: cannot repair the bag: {detail}")]
+    Repair { path: PathBuf, detail: String },
     #[error("{path}: invalid rosbag2 metadata: {detail}")]
     BadMetadata { path: PathBuf, detail: String },
     #[error("{0}: the bag lists no .mcap file")]

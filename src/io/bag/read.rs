@@ -1,6 +1,8 @@
 //! The bag reader: [`BagReader`] opens a rosbag2 MCAP bag directory (through its
-//! metadata.yaml) or a lone `.mcap` file (through its summary, or a scan when it has
-//! none), and yields its messages raw ([`RawMessage`]) or decoded.
+//! metadata.yaml) or a lone `.mcap` file (through its summary), and yields its messages
+//! raw ([`RawMessage`]) or decoded. A bag whose writer was killed (no metadata.yaml, an
+//! MCAP file without summary or footer) is read by scanning its complete records; a
+//! truncated last record is skipped, and what was recovered is said ([`Recovery`]).
 
 use super::metadata::{MetadataFile, Qos};
 use super::{BagError, METADATA_FILE, io_err, mcap_err};
@@ -39,34 +41,117 @@ pub struct RawMessage {
     pub data: Vec<u8>,
 }
 
+/// What a scan of an MCAP file that was not finalized (no summary or footer: its writer
+/// was killed) recovered.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Recovery {
+    /// The MCAP file.
+    pub path: PathBuf,
+    /// [1] complete messages recovered.
+    pub messages: u64,
+    /// [ns] earliest and latest log time recovered; None when no message was.
+    pub span_ns: Option<(u64, u64)>,
+    /// [bytes] where the last complete record ends; what follows was skipped.
+    pub complete_bytes: u64,
+    /// [bytes] the file's length.
+    pub file_bytes: u64,
+}
+
+impl std::fmt::Display for Recovery {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} was not finalized (no summary: its writer was killed?); recovered {} \
+             messages",
+            self.path.display(),
+            self.messages
+        )?;
+        if let Some((lo, hi)) = self.span_ns {
+            write!(
+                f,
+                ", log time {:.3} s to {:.3} s",
+                lo as f64 * 1e-9,
+                hi as f64 * 1e-9
+            )?;
+        }
+        if self.complete_bytes < self.file_bytes {
+            write!(
+                f,
+                "; skipped a truncated last record at byte {} ({} bytes)",
+                self.complete_bytes,
+                self.file_bytes - self.complete_bytes
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// One MCAP file of a bag, in memory.
+#[derive(Debug)]
+pub(super) struct BagFile {
+    pub(super) path: PathBuf,
+    /// The file, or for an unfinalized one its complete records and a Data End record.
+    data: Vec<u8>,
+    /// Set when the file was not finalized.
+    pub(super) recovery: Option<Recovery>,
+}
+
 /// Reads a rosbag2 MCAP bag: a bag directory (with metadata.yaml) or one `.mcap` file.
-/// The files are read into memory when the bag is opened.
+/// The files are read into memory when the bag is opened. A bag that was not
+/// finalized is read as far as its records are complete, with one warning line on
+/// stderr saying what was recovered ([`BagReader::recovery`]).
 #[derive(Debug)]
 pub struct BagReader {
     path: PathBuf,
-    files: Vec<(PathBuf, Vec<u8>)>,
+    files: Vec<BagFile>,
     topics: Vec<TopicInfo>,
     custom_data: BTreeMap<String, String>,
 }
 
 impl BagReader {
     /// Opens a bag directory, taking the topics and counts from its metadata.yaml, or a
-    /// single `.mcap` file, taking them from its summary (or, lacking one, a scan).
+    /// single `.mcap` file, taking them from its summary. A directory without
+    /// metadata.yaml but with one `.mcap` file, or a `.mcap` file without summary, is
+    /// scanned (see [`BagReader::recovery`]).
     pub fn open(path: &Path) -> Result<BagReader, BagError> {
+        let reader = Self::open_quiet(path)?;
+        for r in reader.recovery() {
+            eprintln!("heapflow: warning: {r}; `heapflow bag repair` finalizes it");
+        }
+        Ok(reader)
+    }
+
+    /// [`BagReader::open`] without the warning line.
+    pub fn open_quiet(path: &Path) -> Result<BagReader, BagError> {
         let meta = fs::metadata(path).map_err(io_err(path))?;
         if meta.is_dir() {
             Self::open_dir(path)
         } else {
-            let data = fs::read(path).map_err(io_err(path))?;
-            let topics = mcap_topics(path, &data)?;
-            let custom_data = mcap_custom_data(path, &data)?;
-            Ok(BagReader {
-                path: path.to_path_buf(),
-                files: vec![(path.to_path_buf(), data)],
-                topics,
-                custom_data,
-            })
+            Self::open_mcap(path.to_path_buf(), path)
         }
+    }
+
+    /// Opens the lone MCAP file `file`; the bag is known as `path`.
+    fn open_mcap(file: PathBuf, path: &Path) -> Result<BagReader, BagError> {
+        let f = load(file)?;
+        let topics = mcap_topics(&f)?;
+        let custom_data = match f.recovery {
+            // The rosbag2 metadata record is written when the bag is finished.
+            Some(_) => BTreeMap::new(),
+            None => mcap_custom_data(&f.path, &f.data)?,
+        };
+        Ok(BagReader {
+            path: path.to_path_buf(),
+            files: vec![f],
+            topics,
+            custom_data,
+        })
+    }
+
+    /// What was recovered from each file that was not finalized; empty for a
+    /// finished bag.
+    pub fn recovery(&self) -> impl Iterator<Item = &Recovery> {
+        self.files.iter().filter_map(|f| f.recovery.as_ref())
     }
 
     fn open_dir(dir: &Path) -> Result<BagReader, BagError> {
@@ -74,7 +159,22 @@ impl BagReader {
         let text = match fs::read_to_string(&meta_path) {
             Ok(t) => t,
             Err(e) if e.kind() == io::ErrorKind::NotFound => {
-                return Err(BagError::MissingMetadata(dir.to_path_buf()));
+                // A killed writer leaves its MCAP file alone in the directory.
+                let mut mcaps = Vec::new();
+                for e in fs::read_dir(dir).map_err(io_err(dir))? {
+                    let p = e.map_err(io_err(dir))?.path();
+                    if p.extension().is_some_and(|x| x == "mcap") && p.is_file() {
+                        mcaps.push(p);
+                    }
+                }
+                return match mcaps.len() {
+                    0 => Err(BagError::MissingMetadata(dir.to_path_buf())),
+                    1 => Self::open_mcap(mcaps.pop().expect("one file"), dir),
+                    count => Err(BagError::ManyMcap {
+                        path: dir.to_path_buf(),
+                        count,
+                    }),
+                };
             }
             Err(e) => return Err(io_err(&meta_path)(e)),
         };
@@ -96,9 +196,7 @@ impl BagReader {
         let custom_data = info.custom_data.unwrap_or_default();
         let mut files = Vec::new();
         for rel in &info.relative_file_paths {
-            let p = dir.join(rel);
-            let data = fs::read(&p).map_err(io_err(&p))?;
-            files.push((p, data));
+            files.push(load(dir.join(rel))?);
         }
         let topics = info
             .topics_with_message_count
@@ -158,8 +256,9 @@ impl BagReader {
     /// Every message of every file, in file order (rosbag2 bags are written in time
     /// order).
     pub fn messages(&self) -> impl Iterator<Item = Result<RawMessage, BagError>> + '_ {
-        self.files.iter().flat_map(|(path, data)| {
-            let stream = mcap::MessageStream::new(data).map_err(mcap_err(path));
+        self.files.iter().flat_map(|f| {
+            let path = &f.path;
+            let stream = message_stream(f);
             let (stream, first_err) = match stream {
                 Ok(s) => (Some(s), None),
                 Err(e) => (None, Some(Err(e))),
@@ -261,10 +360,91 @@ fn mcap_custom_data(path: &Path, data: &[u8]) -> Result<BTreeMap<String, String>
     Ok(BTreeMap::new())
 }
 
+/// Reads an MCAP file; one that does not end in the MCAP magic (its writer was killed)
+/// is cut after its last complete record, and the cut said in its [`Recovery`].
+pub(super) fn load(path: PathBuf) -> Result<BagFile, BagError> {
+    let mut data = fs::read(&path).map_err(io_err(&path))?;
+    if !data.starts_with(mcap::MAGIC) {
+        return Err(BagError::NotMcapFile(path));
+    }
+    if data.len() >= 2 * mcap::MAGIC.len() && data.ends_with(mcap::MAGIC) {
+        return Ok(BagFile {
+            path,
+            data,
+            recovery: None,
+        });
+    }
+    let file_bytes = data.len() as u64;
+    let complete = complete_records(&data);
+    data.truncate(complete);
+    // A Data End record (data section CRC 0: not computed) ends the stream there, as a
+    // finished writer would have.
+    data.push(0x0F);
+    data.extend_from_slice(&4u64.to_le_bytes());
+    data.extend_from_slice(&0u32.to_le_bytes());
+    let mut f = BagFile {
+        recovery: Some(Recovery {
+            path: path.clone(),
+            messages: 0,
+            span_ns: None,
+            complete_bytes: complete as u64,
+            file_bytes,
+        }),
+        path,
+        data,
+    };
+    let mut messages = 0;
+    let mut span_ns: Option<(u64, u64)> = None;
+    for m in message_stream(&f)? {
+        let m = m.map_err(mcap_err(&f.path))?;
+        messages += 1;
+        span_ns = Some(match span_ns {
+            None => (m.log_time, m.log_time),
+            Some((lo, hi)) => (lo.min(m.log_time), hi.max(m.log_time)),
+        });
+    }
+    if let Some(r) = f.recovery.as_mut() {
+        r.messages = messages;
+        r.span_ns = span_ns;
+    }
+    Ok(f)
+}
+
+/// [bytes] the length of the leading complete records of an MCAP file (magic, then
+/// records of opcode u8, length u64 LE, body): where a killed writer's output stops
+/// being whole.
+fn complete_records(data: &[u8]) -> usize {
+    let mut pos = mcap::MAGIC.len();
+    while let Some(head) = data.get(pos..pos + 9) {
+        let len = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
+        // Checked against what remains before it is trusted.
+        match (pos as u64 + 9).checked_add(len) {
+            Some(end) if end <= data.len() as u64 => pos = end as usize,
+            _ => break,
+        }
+    }
+    pos
+}
+
+/// The messages of one file: a finalized one through its end magic, an unfinalized
+/// one through its complete records only.
+pub(super) fn message_stream(f: &BagFile) -> Result<mcap::MessageStream<'_>, BagError> {
+    let stream = if f.recovery.is_some() {
+        mcap::MessageStream::new_with_options(&f.data, mcap::read::Options::IgnoreEndMagic.into())
+    } else {
+        mcap::MessageStream::new(&f.data)
+    };
+    stream.map_err(mcap_err(&f.path))
+}
+
 /// Topics of a lone MCAP file: channels and counts from its summary, or from a scan of
-/// all messages when the file has no summary (its writer did not finish).
-fn mcap_topics(path: &Path, data: &[u8]) -> Result<Vec<TopicInfo>, BagError> {
-    let summary = mcap::Summary::read(data).map_err(mcap_err(path))?;
+/// its messages when the file was not finalized.
+fn mcap_topics(f: &BagFile) -> Result<Vec<TopicInfo>, BagError> {
+    let (path, data) = (&f.path, &f.data);
+    let summary = match f.recovery {
+        Some(_) => None,
+        None => mcap::Summary::read(data).map_err(mcap_err(path))?,
+    };
     let mut channels: BTreeMap<u16, (TopicInfo, u64)> = BTreeMap::new();
     let mut add = |c: &mcap::Channel<'_>| {
         channels.entry(c.id).or_insert_with(|| {
@@ -302,7 +482,7 @@ fn mcap_topics(path: &Path, data: &[u8]) -> Result<Vec<TopicInfo>, BagError> {
         }
         None => {
             let mut counts: HashMap<u16, u64> = HashMap::new();
-            for m in mcap::MessageStream::new(data).map_err(mcap_err(path))? {
+            for m in message_stream(f)? {
                 let m = m.map_err(mcap_err(path))?;
                 add(&m.channel);
                 *counts.entry(m.channel.id).or_default() += 1;

@@ -1,13 +1,16 @@
 //! The bag writer: [`BagWriter`] creates a bag directory, adds typed topics
 //! ([`TopicHandle`]), writes CDR messages into zstd-compressed MCAP chunks of about
-//! [`super::CHUNK_SIZE`] bytes, and finishes the MCAP (summary, indexes, rosbag2
+//! [`super::CHUNK_SIZE`] bytes or [`super::CHUNK_INTERVAL_NS`] of log time (so that a
+//! kill loses at most the open chunk), and finishes the MCAP (summary, indexes, rosbag2
 //! metadata record) and metadata.yaml.
 
 use super::metadata::{
     BagInfo, FileInfo, Nanoseconds, Qos, SinceEpoch, TopicMetadata, TopicWithCount,
     write_metadata_yaml,
 };
-use super::{BagError, CHUNK_SIZE, METADATA_VERSION, ROS_DISTRO, io_err, mcap_err};
+use super::{
+    BagError, CHUNK_INTERVAL_NS, CHUNK_SIZE, METADATA_VERSION, ROS_DISTRO, io_err, mcap_err,
+};
 use crate::io::cdr;
 use crate::io::msgs::RosMessage;
 use std::collections::{BTreeMap, HashMap};
@@ -90,6 +93,8 @@ pub struct BagWriter {
     topics: Vec<WriterTopic>,
     /// (earliest, latest) log time written.
     bounds: Option<(u64, u64)>,
+    /// [ns] log time of the open chunk's first message; None when no chunk is open.
+    chunk_start_ns: Option<u64>,
     message_count: u64,
     /// Reused for every message's CDR payload.
     buf: Vec<u8>,
@@ -143,7 +148,7 @@ impl BagWriter {
     }
 
     /// The MCAP file's name in `dir`: `<dir name>_0.mcap`, as rosbag2 names it.
-    fn mcap_name(dir: &Path) -> Result<String, BagError> {
+    pub(super) fn mcap_name(dir: &Path) -> Result<String, BagError> {
         // "." or "a/.." have no file name of their own; the resolved path has.
         let name = match dir.file_name() {
             Some(n) => n.to_os_string(),
@@ -157,7 +162,7 @@ impl BagWriter {
     }
 
     /// Starts the MCAP file in the existing directory `dir`.
-    fn start(dir: &Path) -> Result<BagWriter, BagError> {
+    pub(super) fn start(dir: &Path) -> Result<BagWriter, BagError> {
         let mcap_name = Self::mcap_name(dir)?;
         let mcap_path = dir.join(&mcap_name);
         let file = File::create_new(&mcap_path).map_err(io_err(&mcap_path))?;
@@ -183,6 +188,7 @@ impl BagWriter {
             schemas: HashMap::new(),
             topics: Vec::new(),
             bounds: None,
+            chunk_start_ns: None,
             message_count: 0,
             buf: Vec::with_capacity(4096),
             custom_data: BTreeMap::new(),
@@ -322,6 +328,7 @@ impl BagWriter {
     pub fn checkpoint(&mut self) -> Result<BagPosition, BagError> {
         let mcap = self.mcap.as_mut().ok_or(BagError::Finished)?;
         mcap.flush().map_err(mcap_err(&self.mcap_path))?;
+        self.chunk_start_ns = None;
         self.sync.sync_data().map_err(io_err(&self.mcap_path))?;
         self.breaks.push(self.message_count);
         Ok(BagPosition {
@@ -380,7 +387,7 @@ impl BagWriter {
         self.add_topic_with(topic, type_name, definition, qos)
     }
 
-    fn add_topic_with<T>(
+    pub(super) fn add_topic_with<T>(
         &mut self,
         topic: &str,
         type_name: &str,
@@ -466,7 +473,7 @@ impl BagWriter {
     }
 
     /// Writes a payload to topic number `index`.
-    fn write_raw_at(
+    pub(super) fn write_raw_at(
         &mut self,
         index: usize,
         log_time_ns: u64,
@@ -484,6 +491,15 @@ impl BagWriter {
         };
         mcap.write_to_known_channel(&header, cdr_payload)
             .map_err(mcap_err(&self.mcap_path))?;
+        // Closing the chunk on log time alone keeps a resumed bag's replay
+        // (`BagWriter::replay`) byte-identical: it writes the same times.
+        let start = *self.chunk_start_ns.get_or_insert(log_time_ns);
+        if log_time_ns.saturating_sub(start) >= CHUNK_INTERVAL_NS {
+            // Closes the chunk and writes it through to the file (no sync: a killed
+            // process's writes survive in the page cache).
+            mcap.flush().map_err(mcap_err(&self.mcap_path))?;
+            self.chunk_start_ns = None;
+        }
         t.count += 1;
         self.message_count += 1;
         self.bounds = Some(match self.bounds {

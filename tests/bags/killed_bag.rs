@@ -1,0 +1,162 @@
+//! A bag whose writer was killed with SIGKILL: `heapflow sim` of the default scene is
+//! killed mid-run; its closed chunks each span at most about 1 s of bag time
+//! (`CHUNK_INTERVAL_NS`), [`BagReader`] recovers their messages, and `heapflow bag
+//! repair` finalizes the bag so that the third-party readers (rosbags, mcap) open it.
+
+use crate::common;
+use heapflow::io::bag::{BagReader, CHUNK_INTERVAL_NS, repair};
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+/// (start, end) log times [ns] of each complete chunk record of an MCAP file.
+fn chunk_spans(data: &[u8]) -> Vec<(u64, u64)> {
+    let mut spans = Vec::new();
+    let mut pos = 8;
+    while let Some(head) = data.get(pos..pos + 9) {
+        let len = u64::from_le_bytes(head[1..9].try_into().unwrap());
+        let Some(end) = (pos as u64 + 9)
+            .checked_add(len)
+            .filter(|&e| e <= data.len() as u64)
+        else {
+            break;
+        };
+        if head[0] == 0x06 {
+            let t = |o: usize| u64::from_le_bytes(data[pos + o..pos + o + 8].try_into().unwrap());
+            spans.push((t(9), t(17)));
+        }
+        pos = end as usize;
+    }
+    spans
+}
+
+/// Runs `heapflow sim` until its MCAP file holds `bytes`, then kills it with SIGKILL.
+fn killed_sim(bag: &Path, bytes: u64) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_heapflow"))
+        .args([
+            "sim",
+            "--quiet",
+            "--threads",
+            "1",
+            "--duration",
+            "600",
+            "--out",
+        ])
+        .arg(bag)
+        .spawn()
+        .expect("heapflow sim starts");
+    let mcap = bag.join(format!(
+        "{}_0.mcap",
+        bag.file_name().unwrap().to_string_lossy()
+    ));
+    let t0 = Instant::now();
+    while std::fs::metadata(&mcap).map(|m| m.len()).unwrap_or(0) < bytes {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "heapflow sim ended before it was killed"
+        );
+        assert!(
+            t0.elapsed() < Duration::from_secs(300),
+            "sim wrote too little"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+}
+
+#[test]
+fn a_killed_sim_bag_is_read_and_repaired() {
+    let work = common::ScratchDir::new("killed_bag");
+    let bag = work.path().join("killed");
+    killed_sim(&bag, 600_000);
+    assert!(
+        !bag.join("metadata.yaml").exists(),
+        "the kill left a finished bag"
+    );
+    let mcap = bag.join("killed_0.mcap");
+    let data = std::fs::read(&mcap).unwrap();
+    let spans = chunk_spans(&data);
+    assert!(spans.len() >= 3, "only {} chunks closed", spans.len());
+    for (lo, hi) in &spans {
+        // One message interval (at most 50 ms in the default scene) past the limit.
+        assert!(
+            hi - lo <= CHUNK_INTERVAL_NS + 50_000_000,
+            "a chunk spans {} ns",
+            hi - lo
+        );
+    }
+
+    let reader = BagReader::open(&bag).expect("heapflow reads a killed bag");
+    let rec: Vec<_> = reader.recovery().cloned().collect();
+    assert_eq!(rec.len(), 1);
+    let rec = &rec[0];
+    let counted: u64 = reader.topics().iter().map(|t| t.message_count).sum();
+    assert_eq!(reader.messages().count() as u64, rec.messages);
+    assert_eq!(counted, rec.messages);
+    // Every closed chunk is recovered: the last message is the last chunk's end.
+    assert_eq!(
+        rec.span_ns.unwrap().1,
+        spans.iter().map(|s| s.1).max().unwrap()
+    );
+    assert!(rec.complete_bytes <= rec.file_bytes);
+
+    // The open chunk (or a message index) cut by the kill, cut shorter still.
+    let cut = bag.parent().unwrap().join("cut");
+    std::fs::create_dir(&cut).unwrap();
+    std::fs::write(cut.join("cut_0.mcap"), &data[..data.len() - 7]).unwrap();
+    let r = BagReader::open_quiet(&cut).expect("a truncated bag is read");
+    assert!(r.recovery().next().unwrap().messages <= rec.messages);
+
+    let out = Command::new(env!("CARGO_BIN_EXE_heapflow"))
+        .args(["bag", "repair"])
+        .arg(&bag)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(text.contains(&format!(
+        "repaired {}: {} messages",
+        bag.display(),
+        rec.messages
+    )));
+    assert!(bag.join("killed_0.mcap.unfinished").is_file());
+    let repaired = BagReader::open_quiet(&bag).unwrap();
+    assert_eq!(repaired.recovery().count(), 0);
+    assert_eq!(repaired.messages().count() as u64, rec.messages);
+
+    let (v, printed) = common::bag_readers_agree(&bag, &work.path().join("repaired.json"));
+    let total: u64 = v["topics"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|t| t["rosbags"]["count"].as_u64().unwrap())
+        .sum();
+    assert_eq!(total, rec.messages, "{printed}");
+    // A second repair has nothing to do.
+    assert!(matches!(
+        repair(&bag),
+        Ok(heapflow::io::bag::Repaired::AlreadyFinished)
+    ));
+}
+
+#[test]
+fn bag_repair_refuses_a_file_that_is_not_mcap() {
+    let work = common::ScratchDir::new("repair_refuses");
+    let dir = work.path().join("junk");
+    std::fs::create_dir(&dir).unwrap();
+    std::fs::write(dir.join("junk_0.mcap"), b"this is not an MCAP file at all").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_heapflow"))
+        .args(["bag", "repair"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("is not an MCAP file"), "{err}");
+    assert!(dir.join("junk_0.mcap").is_file(), "the input was moved");
+}
