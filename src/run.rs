@@ -620,7 +620,7 @@ fn record(
         Some(pos) => BagWriter::reopen(out, pos)?,
         None => BagWriter::create(out)?,
     };
-    bag.set_custom_data(SCENE_CUSTOM_DATA_KEY, &scene.to_yaml());
+    bag.set_custom_data(SCENE_CUSTOM_DATA_KEY, &scene.to_yaml())?;
     let topics = Topics {
         profile: bag.add_topic(topics::PROFILE, TOPIC_QOS)?,
         vibration: bag.add_topic(topics::VIBRATION, TOPIC_QOS)?,

@@ -30,21 +30,18 @@ fn chunk_spans(data: &[u8]) -> Vec<(u64, u64)> {
     spans
 }
 
-/// Runs `heapflow sim` until its MCAP file holds `bytes`, then kills it with SIGKILL.
-fn killed_sim(bag: &Path, bytes: u64) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_heapflow"))
-        .args([
-            "sim",
-            "--quiet",
-            "--threads",
-            "1",
-            "--duration",
-            "600",
-            "--out",
-        ])
-        .arg(bag)
-        .spawn()
-        .expect("heapflow sim starts");
+/// Runs `heapflow sim` of the default scene on `threads` threads (from the settled
+/// `pile`, if given) until its MCAP file holds `bytes`, then kills it with SIGKILL.
+fn killed_sim(bag: &Path, bytes: u64, threads: u32, pile: Option<&Path>) {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_heapflow"));
+    cmd.args(["sim", "--quiet", "--threads"])
+        .arg(threads.to_string())
+        .args(["--duration", "600", "--out"])
+        .arg(bag);
+    if let Some(p) = pile {
+        cmd.arg("--pile").arg(p);
+    }
+    let mut child = cmd.spawn().expect("heapflow sim starts");
     let mcap = bag.join(format!(
         "{}_0.mcap",
         bag.file_name().unwrap().to_string_lossy()
@@ -69,7 +66,7 @@ fn killed_sim(bag: &Path, bytes: u64) {
 fn a_killed_sim_bag_is_read_and_repaired() {
     let work = common::ScratchDir::new("killed_bag");
     let bag = work.path().join("killed");
-    killed_sim(&bag, 600_000);
+    killed_sim(&bag, 600_000, 1, None);
     assert!(
         !bag.join("metadata.yaml").exists(),
         "the kill left a finished bag"
@@ -88,6 +85,15 @@ fn a_killed_sim_bag_is_read_and_repaired() {
     }
 
     let reader = BagReader::open(&bag).expect("heapflow reads a killed bag");
+    // The scene was written into the MCAP file before the first message.
+    let scene = reader.custom_data().get("heapflow_scene").cloned();
+    assert!(
+        scene
+            .as_deref()
+            .is_some_and(|s| s.contains("ros__parameters")),
+        "{:?}",
+        reader.custom_data()
+    );
     let rec: Vec<_> = reader.recovery().cloned().collect();
     assert_eq!(rec.len(), 1);
     let rec = &rec[0];
@@ -128,6 +134,8 @@ fn a_killed_sim_bag_is_read_and_repaired() {
     let repaired = BagReader::open_quiet(&bag).unwrap();
     assert_eq!(repaired.recovery().count(), 0);
     assert_eq!(repaired.messages().count() as u64, rec.messages);
+    // The scene, which `analyze` takes its geometry from, survives the repair.
+    assert_eq!(repaired.custom_data().get("heapflow_scene"), scene.as_ref());
 
     let (v, printed) = common::bag_readers_agree(&bag, &work.path().join("repaired.json"));
     let total: u64 = v["topics"]
@@ -159,4 +167,74 @@ fn bag_repair_refuses_a_file_that_is_not_mcap() {
     assert!(!out.status.success());
     assert!(err.contains("is not an MCAP file"), "{err}");
     assert!(dir.join("junk_0.mcap").is_file(), "the input was moved");
+}
+
+/// SIGKILL at 20 moments, on 1 and 2 threads by turns: the MCAP file's size at the kill
+/// drawn from a fixed sequence (printed, so a failure can be rerun) between 20 kB and
+/// 400 kB. Each time every closed chunk is recovered (the recovered messages end where
+/// the last complete chunk ends), and the repaired bag opens in rosbags and mcap with
+/// every recovered message.
+#[test]
+fn twenty_kills_at_random_moments_lose_only_the_open_chunk() {
+    let work = common::ScratchDir::new("killed_bags");
+    // Settled once: each trial then spends its time writing the bag.
+    let pile = work.path().join("default.hfpile");
+    let out = Command::new(env!("CARGO_BIN_EXE_heapflow"))
+        .args(["pile", "--quiet", "--out"])
+        .arg(&pile)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut state: u64 = 0x2545_f491_4f6c_dd1d;
+    for trial in 0..20u32 {
+        // xorshift64: a fixed sequence of kill sizes.
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        let bytes = 20_000 + state % 380_000;
+        let threads = 1 + trial % 2;
+        let bag = work.path().join(format!("k{trial}"));
+        eprintln!("trial {trial}: kill at {bytes} bytes, {threads} threads");
+        killed_sim(&bag, bytes, threads, Some(&pile));
+        let data = std::fs::read(bag.join(format!("k{trial}_0.mcap"))).unwrap();
+        let spans = chunk_spans(&data);
+        let reader = BagReader::open_quiet(&bag).expect("heapflow reads a killed bag");
+        let rec = reader.recovery().next().expect("recovered").clone();
+        match spans.iter().map(|s| s.1).max() {
+            Some(end) => assert_eq!(
+                rec.span_ns.map(|s| s.1),
+                Some(end),
+                "trial {trial}: the recovered messages stop before the last closed chunk"
+            ),
+            None => assert_eq!(rec.messages, 0, "trial {trial}: no chunk closed"),
+        }
+        assert!(
+            reader.custom_data().contains_key("heapflow_scene"),
+            "trial {trial}"
+        );
+        drop(reader);
+        if rec.messages == 0 {
+            continue;
+        }
+        match repair(&bag) {
+            Ok(heapflow::io::bag::Repaired::Rewritten { summary, .. }) => {
+                assert_eq!(summary.message_count, rec.messages, "trial {trial}")
+            }
+            other => panic!("trial {trial}: {other:?}"),
+        }
+        let (v, printed) =
+            common::bag_readers_agree(&bag, &work.path().join(format!("k{trial}.json")));
+        let total: u64 = v["topics"]
+            .as_object()
+            .unwrap()
+            .values()
+            .map(|t| t["rosbags"]["count"].as_u64().unwrap())
+            .sum();
+        assert_eq!(total, rec.messages, "trial {trial}: {printed}");
+        std::fs::remove_dir_all(&bag).unwrap();
+    }
 }

@@ -15,7 +15,9 @@
 //!   compressed inside the MCAP. That is not rosbag2's
 //!   file or message compression, so `compression_format` and `compression_mode` stay
 //!   empty in metadata.yaml.
-//! - metadata.yaml in rosbag2's version 9 format, written when the bag is finished.
+//! - metadata.yaml in rosbag2's version 9 format, written when the bag is finished;
+//!   `custom_data` set before the first message is also written at once into the MCAP
+//!   file ([`EARLY_CUSTOM_DATA`]), so that a killed bag keeps its scene.
 //!
 //! The QoS of a topic appears twice, in the channel metadata and in metadata.yaml;
 //! `rosbags` silently yields no messages for a topic whose two copies do not parse
@@ -44,6 +46,9 @@ pub const CHUNK_SIZE: u64 = 1024 * 1024;
 /// [ns] bag (log) time after which a chunk is closed whatever its size, bounding what
 /// a killed writer loses to about this much of the bag.
 pub const CHUNK_INTERVAL_NS: u64 = 1_000_000_000;
+/// Name of the MCAP metadata records that hold `custom_data` entries set before the
+/// first message ([`BagWriter::set_custom_data`]), which a killed bag keeps.
+pub const EARLY_CUSTOM_DATA: &str = "heapflow_custom_data";
 /// The ROS 2 distribution whose bag format is written.
 pub const ROS_DISTRO: &str = "jazzy";
 
@@ -283,8 +288,8 @@ mod tests {
         let dir = tmp.path().join("c");
         let mut w = BagWriter::create(&dir).unwrap();
         let scene = "heapflow_sim:\n  ros__parameters:\n    dimension: 3\n";
-        w.set_custom_data("heapflow_scene", "first");
-        w.set_custom_data("heapflow_scene", scene);
+        w.set_custom_data("heapflow_scene", "first").unwrap();
+        w.set_custom_data("heapflow_scene", scene).unwrap();
         let s = w.finish().unwrap();
         for path in [&dir, &s.mcap_path] {
             let r = BagReader::open(path).unwrap();

@@ -5,7 +5,7 @@
 //! truncated last record is skipped, and what was recovered is said ([`Recovery`]).
 
 use super::metadata::{MetadataFile, Qos};
-use super::{BagError, METADATA_FILE, io_err, mcap_err};
+use super::{BagError, EARLY_CUSTOM_DATA, METADATA_FILE, io_err, mcap_err};
 use crate::io::cdr;
 use crate::io::msgs::RosMessage;
 use std::collections::{BTreeMap, HashMap};
@@ -136,8 +136,9 @@ impl BagReader {
         let f = load(file)?;
         let topics = mcap_topics(&f)?;
         let custom_data = match f.recovery {
-            // The rosbag2 metadata record is written when the bag is finished.
-            Some(_) => BTreeMap::new(),
+            // The rosbag2 metadata record is written when the bag is finished; what
+            // was set before the first message is in the early records.
+            Some(_) => early_custom_data(&f)?,
             None => mcap_custom_data(&f.path, &f.data)?,
         };
         Ok(BagReader {
@@ -358,6 +359,25 @@ fn mcap_custom_data(path: &Path, data: &[u8]) -> Result<BTreeMap<String, String>
         });
     }
     Ok(BTreeMap::new())
+}
+
+/// `custom_data` of an unfinished MCAP file: the entries of its
+/// [`EARLY_CUSTOM_DATA`] metadata records, a later one for a key replacing an earlier.
+pub(super) fn early_custom_data(f: &BagFile) -> Result<BTreeMap<String, String>, BagError> {
+    let mut out = BTreeMap::new();
+    let reader = mcap::read::LinearReader::new_with_options(
+        &f.data,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    )
+    .map_err(mcap_err(&f.path))?;
+    for record in reader {
+        if let mcap::records::Record::Metadata(m) = record.map_err(mcap_err(&f.path))?
+            && m.name == EARLY_CUSTOM_DATA
+        {
+            out.extend(m.metadata);
+        }
+    }
+    Ok(out)
 }
 
 /// Reads an MCAP file; one that does not end in the MCAP magic (its writer was killed)

@@ -3,7 +3,7 @@
 //! complete message; the old MCAP file is kept beside it as a backup.
 
 use super::metadata::Qos;
-use super::read::{load, message_stream};
+use super::read::{early_custom_data, load, message_stream};
 use super::{BagError, BagSummary, BagWriter, METADATA_FILE, Recovery, io_err, mcap_err};
 use std::collections::HashMap;
 use std::fs;
@@ -89,6 +89,12 @@ pub fn repair(dir: &Path) -> Result<Repaired, BagError> {
 /// Writes `file`'s messages into a new finished bag in `dir`.
 fn rewrite(dir: &Path, file: &super::read::BagFile) -> Result<BagSummary, BagError> {
     let mut w = BagWriter::start(dir)?;
+    // The scene and other entries the killed writer set before its first message.
+    for (key, value) in early_custom_data(file)? {
+        if key != "heapflow_version" {
+            w.set_custom_data(&key, &value)?;
+        }
+    }
     // Channel id -> topic index in `w`.
     let mut topics: HashMap<u16, usize> = HashMap::new();
     let mut next = 0;

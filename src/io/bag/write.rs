@@ -9,7 +9,8 @@ use super::metadata::{
     write_metadata_yaml,
 };
 use super::{
-    BagError, CHUNK_INTERVAL_NS, CHUNK_SIZE, METADATA_VERSION, ROS_DISTRO, io_err, mcap_err,
+    BagError, CHUNK_INTERVAL_NS, CHUNK_SIZE, EARLY_CUSTOM_DATA, METADATA_VERSION, ROS_DISTRO,
+    io_err, mcap_err,
 };
 use crate::io::cdr;
 use crate::io::msgs::RosMessage;
@@ -360,8 +361,22 @@ impl BagWriter {
     /// metadata record), e.g. the scene that made the bag, so that readers can know
     /// what no topic says. Set before [`BagWriter::finish`]; a later value for the same
     /// key replaces the earlier one. `heapflow_version` is always written.
-    pub fn set_custom_data(&mut self, key: &str, value: &str) {
+    ///
+    /// Set before the first message, the entry is also written at once into the MCAP
+    /// file, as a metadata record named [`EARLY_CUSTOM_DATA`]: the rosbag2 record is
+    /// written only when the bag is finished, and a bag whose writer was killed keeps
+    /// this one ([`BagReader`](super::BagReader), `heapflow bag repair`).
+    pub fn set_custom_data(&mut self, key: &str, value: &str) -> Result<(), BagError> {
         self.custom_data.insert(key.to_string(), value.to_string());
+        if self.message_count > 0 {
+            return Ok(());
+        }
+        let mcap = self.mcap.as_mut().ok_or(BagError::Finished)?;
+        mcap.write_metadata(&mcap::records::Metadata {
+            name: EARLY_CUSTOM_DATA.to_string(),
+            metadata: BTreeMap::from([(key.to_string(), value.to_string())]),
+        })
+        .map_err(mcap_err(&self.mcap_path))
     }
 
     /// Adds topic `topic` (e.g. `/profile`) carrying `T`, offered with `qos`.
