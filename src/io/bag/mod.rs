@@ -11,10 +11,13 @@
 //!   channel, message encoding `cdr`, with channel metadata `offered_qos_profiles`.
 //! - Messages are CDR payloads ([`crate::io::cdr`]); log time = publish time, in ns on the
 //!   bag's clock (simulated time).
-//! - Chunks of about 1 MiB, zstd compressed inside the MCAP. That is not rosbag2's
+//! - Chunks of at most about 1 MiB or 1 s of log time ([`CHUNK_INTERVAL_NS`]), zstd
+//!   compressed inside the MCAP. That is not rosbag2's
 //!   file or message compression, so `compression_format` and `compression_mode` stay
 //!   empty in metadata.yaml.
-//! - metadata.yaml in rosbag2's version 9 format, written when the bag is finished.
+//! - metadata.yaml in rosbag2's version 9 format, written when the bag is finished;
+//!   `custom_data` set before the first message is also written at once into the MCAP
+//!   file ([`EARLY_CUSTOM_DATA`]), so that a killed bag keeps its scene.
 //!
 //! The QoS of a topic appears twice, in the channel metadata and in metadata.yaml;
 //! `rosbags` silently yields no messages for a topic whose two copies do not parse
@@ -22,10 +25,12 @@
 
 mod metadata;
 mod read;
+mod repair;
 mod write;
 
 pub use metadata::{Durability, Qos, Reliability};
-pub use read::{BagReader, RawMessage, TopicInfo};
+pub use read::{BagReader, RawMessage, Recovery, TopicInfo};
+pub use repair::{Repaired, repair};
 pub use write::{BagPosition, BagSummary, BagWriter, TopicHandle, TopicSummary, Untyped};
 
 use crate::io::cdr::CdrError;
@@ -38,6 +43,12 @@ pub const METADATA_VERSION: u32 = 9;
 pub const METADATA_FILE: &str = "metadata.yaml";
 /// [bytes] uncompressed size at which a chunk is closed.
 pub const CHUNK_SIZE: u64 = 1024 * 1024;
+/// [ns] bag (log) time after which a chunk is closed whatever its size, bounding what
+/// a killed writer loses to about this much of the bag.
+pub const CHUNK_INTERVAL_NS: u64 = 1_000_000_000;
+/// Name of the MCAP metadata records that hold `custom_data` entries set before the
+/// first message ([`BagWriter::set_custom_data`]), which a killed bag keeps.
+pub const EARLY_CUSTOM_DATA: &str = "heapflow_custom_data";
 /// The ROS 2 distribution whose bag format is written.
 pub const ROS_DISTRO: &str = "jazzy";
 
@@ -95,11 +106,17 @@ pub enum BagError {
         #[source]
         source: CdrError,
     },
-    #[error(
-        "{0} has no metadata.yaml, so it is not a complete rosbag2 bag (a writer that \
-         was killed leaves none); open its .mcap file directly instead"
-    )]
+    #[error("{0} has no metadata.yaml and no .mcap file, so it is not a rosbag2 bag")]
     MissingMetadata(PathBuf),
+    #[error(
+        "{path} has no metadata.yaml and {count} .mcap files; a killed bag has one (open \
+         the one you mean directly)"
+    )]
+    ManyMcap { path: PathBuf, count: usize },
+    #[error("{0} is not an MCAP file (it does not start with the MCAP magic bytes)")]
+    NotMcapFile(PathBuf),
+    #[error("{path}: cannot repair the bag: {detail}")]
+    Repair { path: PathBuf, detail: String },
     #[error("{path}: invalid rosbag2 metadata: {detail}")]
     BadMetadata { path: PathBuf, detail: String },
     #[error("{0}: the bag lists no .mcap file")]
@@ -271,8 +288,8 @@ mod tests {
         let dir = tmp.path().join("c");
         let mut w = BagWriter::create(&dir).unwrap();
         let scene = "heapflow_sim:\n  ros__parameters:\n    dimension: 3\n";
-        w.set_custom_data("heapflow_scene", "first");
-        w.set_custom_data("heapflow_scene", scene);
+        w.set_custom_data("heapflow_scene", "first").unwrap();
+        w.set_custom_data("heapflow_scene", scene).unwrap();
         let s = w.finish().unwrap();
         for path in [&dir, &s.mcap_path] {
             let r = BagReader::open(path).unwrap();
