@@ -833,7 +833,7 @@ impl<T: RosMessage> TopicDecoder<T> {
             type_name: self.type_name.clone(),
             index: self.count,
             log_time_ns: m.log_time_ns,
-            source,
+            cause: source,
         })?;
         self.count += 1;
         Ok(msg)

@@ -11,4 +11,5 @@ mod common;
 mod analysis_io;
 mod analysis_synthetic;
 mod bag_readers;
+mod damaged_bags;
 mod profile_points;

@@ -22,6 +22,7 @@
 
 mod metadata;
 mod read;
+mod verify;
 mod write;
 
 pub use metadata::{Durability, Qos, Reliability};
@@ -44,22 +45,27 @@ pub const ROS_DISTRO: &str = "jazzy";
 /// What went wrong with a bag, naming the file, topic or message concerned.
 #[derive(Debug, thiserror::Error)]
 pub enum BagError {
+    // Causes are shown in the message and are not error sources: anyhow's `{:#}`
+    // would print them twice ("X: Bad magic number: Bad magic number").
     #[error(
         "bag directory {0} already exists and is not empty; refusing to write into it \
          (choose a new directory or remove the old bag)"
     )]
     DirNotEmpty(PathBuf),
-    #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: io::Error,
-    },
-    #[error("{path}: MCAP error: {source}")]
+    #[error("{path}: {cause}")]
+    Io { path: PathBuf, cause: io::Error },
+    #[error("{path}: MCAP error: {cause}")]
     Mcap {
         path: PathBuf,
-        #[source]
-        source: mcap::McapError,
+        cause: mcap::McapError,
+    },
+    #[error("{path}: damaged: the {what} at byte {offset}: {detail}; refusing to read it")]
+    Damaged {
+        path: PathBuf,
+        /// [bytes] where the damaged record starts in the file.
+        offset: u64,
+        what: &'static str,
+        detail: String,
     },
     #[error("{path}: cannot resume the bag from its checkpoint: {detail}")]
     Resume { path: PathBuf, detail: String },
@@ -71,29 +77,26 @@ pub enum BagError {
     ForeignHandle,
     #[error("the bag writer has already been finished")]
     Finished,
-    #[error("topic {topic}: {source}")]
+    #[error("topic {topic}: {cause}")]
     TypeHash {
         topic: String,
-        #[source]
-        source: crate::io::type_hash::TypeHashError,
+        cause: crate::io::type_hash::TypeHashError,
     },
-    #[error("encoding a {type_name} for {topic}: {source}")]
+    #[error("encoding a {type_name} for {topic}: {cause}")]
     Encode {
         topic: String,
         type_name: &'static str,
-        #[source]
-        source: CdrError,
+        cause: CdrError,
     },
     #[error(
-        "decoding message {index} of {topic} ({type_name}, log time {log_time_ns} ns): {source}"
+        "decoding message {index} of {topic} ({type_name}, log time {log_time_ns} ns): {cause}"
     )]
     Decode {
         topic: String,
         type_name: String,
         index: usize,
         log_time_ns: u64,
-        #[source]
-        source: CdrError,
+        cause: CdrError,
     },
     #[error(
         "{0} has no metadata.yaml, so it is not a complete rosbag2 bag (a writer that \
@@ -121,16 +124,16 @@ pub enum BagError {
 }
 
 fn io_err(path: &Path) -> impl FnOnce(io::Error) -> BagError + '_ {
-    move |source| BagError::Io {
+    move |cause| BagError::Io {
         path: path.to_path_buf(),
-        source,
+        cause,
     }
 }
 
 fn mcap_err(path: &Path) -> impl FnOnce(mcap::McapError) -> BagError + '_ {
-    move |source| BagError::Mcap {
+    move |cause| BagError::Mcap {
         path: path.to_path_buf(),
-        source,
+        cause,
     }
 }
 
@@ -439,6 +442,18 @@ mod tests {
 
         let err = BagReader::open(&tmp.path().join("nope")).unwrap_err();
         assert!(err.to_string().contains("nope"), "{err}");
+        // As `main` prints it ({:#}, the causes too): the path and the cause once each.
+        let not_mcap = tmp.path().join("x.mcap");
+        fs::write(&not_mcap, b"not an mcap file").unwrap();
+        for p in [tmp.path().join("nope"), not_mcap] {
+            let shown = format!(
+                "{:#}",
+                anyhow::Error::from(BagReader::open(&p).unwrap_err())
+            );
+            let tail = shown.rsplit(": ").next().unwrap();
+            assert_eq!(shown.matches(tail).count(), 1, "{shown}");
+            assert_eq!(shown.matches(&*p.to_string_lossy()).count(), 1, "{shown}");
+        }
 
         let dir = tmp.path().join("bag");
         write_small_bag(&dir);
@@ -451,6 +466,23 @@ mod tests {
         let err = r.read::<Clock>("/profile").unwrap_err();
         assert!(matches!(err, BagError::TypeMismatch { .. }), "{err}");
 
+        // metadata.yaml giving /profile another type than its MCAP schema.
+        let meta = fs::read_to_string(dir.join("metadata.yaml")).unwrap();
+        let wrong = meta.replacen(
+            "type: heapflow_msgs/msg/ProfileScan",
+            "type: heapflow_msgs/msg/VibrationState",
+            1,
+        );
+        assert_ne!(wrong, meta);
+        fs::write(dir.join("metadata.yaml"), wrong).unwrap();
+        let err = BagReader::open(&dir).unwrap_err().to_string();
+        assert!(
+            err.contains("/profile has type heapflow_msgs/msg/VibrationState")
+                && err.contains("but heapflow_msgs/msg/ProfileScan"),
+            "{err}"
+        );
+        fs::write(dir.join("metadata.yaml"), meta).unwrap();
+
         fs::remove_file(dir.join("bag_0.mcap")).unwrap();
         let err = BagReader::open(&dir).unwrap_err();
         assert!(err.to_string().contains("bag_0.mcap"), "{err}");
@@ -462,6 +494,63 @@ mod tests {
         .unwrap();
         let err = BagReader::open(&dir).unwrap_err();
         assert!(matches!(err, BagError::BadMetadata { .. }), "{err}");
+    }
+
+    /// Byte offsets of the top-level records with `opcode` in the MCAP file `data`.
+    fn record_offsets(data: &[u8], opcode: u8) -> Vec<usize> {
+        let (mut pos, mut out) = (mcap::MAGIC.len(), Vec::new());
+        while pos + 9 <= data.len() - mcap::MAGIC.len() {
+            if data[pos] == opcode {
+                out.push(pos);
+            }
+            pos += 9 + u64::from_le_bytes(data[pos + 1..pos + 9].try_into().unwrap()) as usize;
+        }
+        out
+    }
+
+    #[test]
+    fn damaged_chunks_are_refused_naming_their_offset() {
+        let tmp = TempDir::new("damaged");
+        let dir = tmp.path().join("bag");
+        let summary = write_small_bag(&dir);
+        let good = fs::read(&summary.mcap_path).unwrap();
+        let chunks = record_offsets(&good, 0x06);
+        assert_eq!(chunks.len(), 1, "the small bag has one chunk");
+        let chunk = chunks[0];
+        let chunk_len = u64::from_le_bytes(good[chunk + 1..chunk + 9].try_into().unwrap());
+        // One bit of every 11th byte of the chunk record, and of all of its header.
+        let end = chunk + 9 + chunk_len as usize;
+        for at in (chunk + 1..chunk + 80).chain((chunk + 80..end).step_by(11)) {
+            let mut bad = good.clone();
+            bad[at] ^= 1 << (at % 8);
+            fs::write(&summary.mcap_path, &bad).unwrap();
+            match BagReader::open(&dir) {
+                Err(BagError::Damaged { offset, what, .. }) => assert!(
+                    offset == chunk as u64 || what == "data section",
+                    "flip at {at}: {what} at {offset}, not the chunk at {chunk}"
+                ),
+                Err(e) => panic!("flip at {at}: not refused as damaged: {e}"),
+                Ok(_) => panic!("flip at {at} was accepted"),
+            }
+        }
+        // A length claiming 2^49 bytes is refused, not allocated.
+        let mut bad = good.clone();
+        bad[chunk + 7] ^= 0x02;
+        fs::write(&summary.mcap_path, &bad).unwrap();
+        let err = BagReader::open(&dir).unwrap_err().to_string();
+        assert!(
+            err.contains(&format!("chunk at byte {chunk}")) && err.contains("claims"),
+            "{err}"
+        );
+        // A damaged summary too.
+        let mut bad = good.clone();
+        let footer = record_offsets(&good, 0x02)[0];
+        bad[footer - 3] ^= 0x10;
+        fs::write(&summary.mcap_path, &bad).unwrap();
+        let err = BagReader::open(&dir).unwrap_err().to_string();
+        assert!(err.contains("summary section"), "{err}");
+        fs::write(&summary.mcap_path, &good).unwrap();
+        assert_eq!(BagReader::open(&dir).unwrap().messages().count(), 11);
     }
 
     #[test]

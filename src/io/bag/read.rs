@@ -3,7 +3,7 @@
 //! none), and yields its messages raw ([`RawMessage`]) or decoded.
 
 use super::metadata::{MetadataFile, Qos};
-use super::{BagError, METADATA_FILE, io_err, mcap_err};
+use super::{BagError, METADATA_FILE, io_err, mcap_err, verify};
 use crate::io::cdr;
 use crate::io::msgs::RosMessage;
 use std::collections::{BTreeMap, HashMap};
@@ -57,7 +57,7 @@ impl BagReader {
         if meta.is_dir() {
             Self::open_dir(path)
         } else {
-            let data = fs::read(path).map_err(io_err(path))?;
+            let data = verify::read_checked(path)?;
             let topics = mcap_topics(path, &data)?;
             let custom_data = mcap_custom_data(path, &data)?;
             Ok(BagReader {
@@ -97,10 +97,10 @@ impl BagReader {
         let mut files = Vec::new();
         for rel in &info.relative_file_paths {
             let p = dir.join(rel);
-            let data = fs::read(&p).map_err(io_err(&p))?;
+            let data = verify::read_checked(&p)?;
             files.push((p, data));
         }
-        let topics = info
+        let topics: Vec<TopicInfo> = info
             .topics_with_message_count
             .into_iter()
             .map(|t| {
@@ -114,6 +114,9 @@ impl BagReader {
                 }
             })
             .collect();
+        for (p, data) in &files {
+            types_agree(&meta_path, p, data, &topics)?;
+        }
         Ok(BagReader {
             path: dir.to_path_buf(),
             files,
@@ -213,11 +216,48 @@ impl BagReader {
                         type_name: info.type_name.clone(),
                         index,
                         log_time_ns: t,
-                        source,
+                        cause: source,
                     })
             })
             .collect()
     }
+}
+
+/// Refuses a bag whose metadata.yaml (`meta_path`) gives a topic another type than
+/// the schema of its channel in the finished MCAP file `file`: one of the two is wrong,
+/// and decoding by either could read one type's bytes as another's.
+fn types_agree(
+    meta_path: &Path,
+    file: &Path,
+    data: &[u8],
+    topics: &[TopicInfo],
+) -> Result<(), BagError> {
+    if !data.ends_with(mcap::MAGIC) {
+        return Ok(());
+    }
+    let Some(summary) = mcap::Summary::read(data).map_err(mcap_err(file))? else {
+        return Ok(());
+    };
+    for c in summary.channels.values() {
+        let Some(schema) = &c.schema else { continue };
+        if let Some(t) = topics
+            .iter()
+            .find(|t| t.name == c.topic && t.type_name != schema.name)
+        {
+            return Err(BagError::BadMetadata {
+                path: meta_path.to_path_buf(),
+                detail: format!(
+                    "topic {} has type {} here but {} in {} (its MCAP schema); the two \
+                     disagree, so neither is trusted",
+                    t.name,
+                    t.type_name,
+                    schema.name,
+                    file.display()
+                ),
+            });
+        }
+    }
+    Ok(())
 }
 
 fn yaml_text(v: &serde_yaml_ng::Value) -> String {

@@ -407,7 +407,7 @@ impl BagWriter {
         let type_hash = crate::io::type_hash::rihs01(type_name, definition).map_err(|source| {
             BagError::TypeHash {
                 topic: topic.to_string(),
-                source,
+                cause: source,
             }
         })?;
         // As rosbag2 (Jazzy) writes a channel: its QoS and its type's hash.
@@ -446,7 +446,7 @@ impl BagWriter {
             Err(source) => Err(BagError::Encode {
                 topic: self.topic(topic)?.name.clone(),
                 type_name: T::TYPE_NAME,
-                source,
+                cause: source,
             }),
         };
         self.buf = buf;

@@ -1,0 +1,202 @@
+//! Integrity of an MCAP file before anything in it is trusted: every record length is
+//! checked against what remains, and the CRCs its writer stored (each chunk's, the data
+//! section's, the summary's) are recomputed, so that a damaged bag is refused with the
+//! byte offset of the damage instead of being read as other data, and no length from
+//! the file sizes an allocation unchecked.
+
+use super::{BagError, io_err};
+use std::fs;
+use std::path::Path;
+
+const MAGIC_LEN: usize = 8;
+/// opcode u8 + length u64.
+const HEAD_LEN: usize = 9;
+const OP_FOOTER: u8 = 0x02;
+const OP_CHUNK: u8 = 0x06;
+const OP_DATA_END: u8 = 0x0F;
+
+/// Reads the MCAP file `path` and checks it ([`check`]).
+pub(super) fn read_checked(path: &Path) -> Result<Vec<u8>, BagError> {
+    let data = fs::read(path).map_err(io_err(path))?;
+    check(path, &data)?;
+    Ok(data)
+}
+
+/// Walks the records of the MCAP file `data`: lengths against what remains, each
+/// chunk decompressed and its records walked, and every non-zero CRC compared. A file
+/// without the magic at both ends (not MCAP, or its writer was killed) is walked as far
+/// as its records are complete; what follows is left to the reader to judge.
+pub(super) fn check(path: &Path, data: &[u8]) -> Result<(), BagError> {
+    if data.len() < MAGIC_LEN || !data.starts_with(mcap::MAGIC) {
+        return Ok(());
+    }
+    let finalized = data.len() >= 2 * MAGIC_LEN && data.ends_with(mcap::MAGIC);
+    let damaged = |offset: usize, what: &'static str, detail: String| BagError::Damaged {
+        path: path.to_path_buf(),
+        offset: offset as u64,
+        what,
+        detail,
+    };
+    let mut zstd = zstd::bulk::Decompressor::new().map_err(io_err(path))?;
+    // [bytes] where the summary section starts (just after the Data End record).
+    let mut summary_start = None;
+    let mut pos = MAGIC_LEN;
+    loop {
+        let Some(head) = data.get(pos..pos + HEAD_LEN) else {
+            if finalized {
+                return Err(damaged(
+                    pos,
+                    "record",
+                    "the file ends before its footer".into(),
+                ));
+            }
+            return Ok(());
+        };
+        let opcode = head[0];
+        let len = u64::from_le_bytes(head[1..].try_into().expect("8 bytes"));
+        let remain = data.len() - pos - HEAD_LEN;
+        if len > remain as u64 {
+            if finalized {
+                return Err(damaged(
+                    pos,
+                    record_name(opcode),
+                    format!(
+                        "its opcode {opcode:#04x} record claims {len} bytes but only {remain} remain in \
+                         the file"
+                    ),
+                ));
+            }
+            return Ok(());
+        }
+        let end = pos + HEAD_LEN + len as usize;
+        let body = &data[pos + HEAD_LEN..end];
+        match opcode {
+            OP_CHUNK => check_chunk(&mut zstd, body).map_err(|d| damaged(pos, "chunk", d))?,
+            OP_DATA_END => {
+                let saved = read_u32(body, 0).map_err(|d| damaged(pos, "data end record", d))?;
+                let computed = crc32fast::hash(&data[..pos]);
+                if saved != 0 && saved != computed {
+                    return Err(damaged(
+                        pos,
+                        "data section",
+                        format!(
+                            "its CRC is {computed:08X}, the file says {saved:08X}: a byte before \
+                             offset {pos} was changed"
+                        ),
+                    ));
+                }
+                summary_start = Some(end);
+            }
+            OP_FOOTER => {
+                let saved = read_u32(body, 16).map_err(|d| damaged(pos, "footer", d))?;
+                if let Some(start) = summary_start.filter(|_| saved != 0) {
+                    let computed = crc32fast::hash(&data[start..pos + HEAD_LEN + 16]);
+                    if saved != computed {
+                        return Err(damaged(
+                            start,
+                            "summary section",
+                            format!("its CRC is {computed:08X}, the footer says {saved:08X}"),
+                        ));
+                    }
+                }
+                return Ok(());
+            }
+            _ => {}
+        }
+        pos = end;
+    }
+}
+
+/// Checks one chunk record's body: its header fields against its length, its records
+/// decompressed (into no more than the header says, allocated fallibly), their CRC and
+/// their lengths. The error says what is wrong.
+fn check_chunk(zstd: &mut zstd::bulk::Decompressor<'_>, body: &[u8]) -> Result<(), String> {
+    // message_start_time u64, message_end_time u64, uncompressed_size u64,
+    // uncompressed_crc u32, compression (u32 length + text), records (u64 length + bytes).
+    let uncompressed_size = read_u64(body, 16)?;
+    let saved_crc = read_u32(body, 24)?;
+    let name_len = read_u32(body, 28)? as usize;
+    let name = body
+        .get(32..32usize.saturating_add(name_len))
+        .ok_or_else(|| format!("its compression name claims {name_len} bytes, past its end"))?;
+    let at = 32 + name_len;
+    let records_len = read_u64(body, at)?;
+    let records = body
+        .get(at + 8..)
+        .filter(|r| r.len() as u64 == records_len)
+        .ok_or_else(|| {
+            format!(
+                "it claims {records_len} bytes of records, it holds {}",
+                body.len().saturating_sub(at + 8)
+            )
+        })?;
+    let unpacked;
+    let records = match name {
+        b"" => records,
+        b"zstd" => {
+            let size = usize::try_from(uncompressed_size).unwrap_or(usize::MAX);
+            let mut out = Vec::new();
+            out.try_reserve_exact(size).map_err(|_| {
+                format!(
+                    "it claims {uncompressed_size} bytes uncompressed, more than can be allocated"
+                )
+            })?;
+            zstd.decompress_to_buffer(records, &mut out)
+                .map_err(|e| format!("its zstd data does not decompress: {e}"))?;
+            unpacked = out;
+            &unpacked[..]
+        }
+        // Other compressions: the reader says it does not support them.
+        _ => return Ok(()),
+    };
+    if records.len() as u64 != uncompressed_size {
+        return Err(format!(
+            "it holds {} bytes uncompressed, its header says {uncompressed_size}",
+            records.len()
+        ));
+    }
+    let computed = crc32fast::hash(records);
+    if saved_crc != 0 && computed != saved_crc {
+        return Err(format!(
+            "the CRC of its records is {computed:08X}, the chunk says {saved_crc:08X}"
+        ));
+    }
+    let mut pos = 0;
+    while pos < records.len() {
+        let len = read_u64(records, pos + 1)
+            .map_err(|_| format!("its records end inside a record header at byte {pos}"))?;
+        let remain = records.len() - pos - HEAD_LEN;
+        if len > remain as u64 {
+            return Err(format!(
+                "its record at uncompressed byte {pos} claims {len} bytes, {remain} remain"
+            ));
+        }
+        pos += HEAD_LEN + len as usize;
+    }
+    Ok(())
+}
+
+/// What a top-level record with `opcode` is, for errors.
+fn record_name(opcode: u8) -> &'static str {
+    match opcode {
+        OP_FOOTER => "footer",
+        0x03 => "schema",
+        0x04 => "channel",
+        0x05 => "message",
+        OP_CHUNK => "chunk",
+        OP_DATA_END => "data end record",
+        _ => "record",
+    }
+}
+
+fn read_u64(b: &[u8], at: usize) -> Result<u64, String> {
+    b.get(at..at.saturating_add(8))
+        .map(|s| u64::from_le_bytes(s.try_into().expect("8 bytes")))
+        .ok_or_else(|| format!("it is {} bytes long, too short for its fields", b.len()))
+}
+
+fn read_u32(b: &[u8], at: usize) -> Result<u32, String> {
+    b.get(at..at.saturating_add(4))
+        .map(|s| u32::from_le_bytes(s.try_into().expect("4 bytes")))
+        .ok_or_else(|| format!("it is {} bytes long, too short for its fields", b.len()))
+}
