@@ -184,6 +184,19 @@ impl<'a> Dec<'a> {
         }
         Ok(v as usize)
     }
+    /// The length of what follows (a sequence, bytes); refused when larger than the
+    /// bytes left, since each element takes at least one, before it sizes anything.
+    fn len(&mut self) -> Result<usize, CodecError> {
+        let v = self.u64()?;
+        let left = self.b.len() - self.at;
+        if v > left as u64 {
+            return Err(CodecError(format!(
+                "byte {}: length {v} exceeds the {left} bytes left",
+                self.at - 8
+            )));
+        }
+        Ok(v as usize)
+    }
     /// A float from its bits.
     pub fn f64(&mut self) -> Result<f64, CodecError> {
         Ok(f64::from_bits(self.u64()?))
@@ -196,7 +209,7 @@ impl<'a> Dec<'a> {
     }
     /// Length-prefixed bytes.
     pub fn bytes(&mut self) -> Result<&'a [u8], CodecError> {
-        let n = self.usize()?;
+        let n = self.len()?;
         self.take(n)
     }
     /// An optional value.
@@ -211,7 +224,7 @@ impl<'a> Dec<'a> {
         &mut self,
         mut f: impl FnMut(&mut Self) -> Result<T, CodecError>,
     ) -> Result<Vec<T>, CodecError> {
-        let n = self.usize()?;
+        let n = self.len()?;
         let mut out = Vec::with_capacity(n);
         for _ in 0..n {
             out.push(f(self)?);

@@ -151,6 +151,43 @@ impl<D: Dim> Grains<D> {
         g
     }
 
+    /// Why this store, read from a file, cannot be simulated: a repeated id, a
+    /// diameter that is not finite and positive, or a position, velocity, angular
+    /// velocity, force or torque that is not finite. `Ok` when none is.
+    pub fn check(&self) -> Result<(), String> {
+        let mut ids: Vec<(u32, usize)> = self.id.iter().copied().zip(0..).collect();
+        ids.sort_unstable();
+        if let Some(w) = ids.windows(2).find(|w| w[0].0 == w[1].0) {
+            return Err(format!(
+                "grain id {} is used twice (grains {} and {})",
+                w[0].0, w[0].1, w[1].1
+            ));
+        }
+        for i in 0..self.len() {
+            let d = 2.0 * self.radius[i];
+            if !(d.is_finite() && d > 0.0) {
+                return Err(format!(
+                    "grain {} (id {}) has diameter {d}, not a finite positive number",
+                    i, self.id[i]
+                ));
+            }
+            let fields = [
+                ("position", self.pos[i].is_finite()),
+                ("velocity", self.vel[i].is_finite()),
+                ("angular velocity", self.omega[i].is_finite()),
+                ("force", self.force[i].is_finite()),
+                ("torque", self.torque[i].is_finite()),
+            ];
+            if let Some((what, _)) = fields.iter().find(|(_, ok)| !ok) {
+                return Err(format!(
+                    "grain {} (id {}) has a {what} that is not finite",
+                    i, self.id[i]
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// The store with masses and moments of inertia of another [`Body`] (the same
     /// arithmetic as [`Grains::new`] for `Body::of::<D>()`).
     pub fn with_body(mut self, body: Body) -> Self {

@@ -90,7 +90,7 @@ struct In<'a> {
 }
 impl<'a> In<'a> {
     fn take(&mut self, n: usize) -> Result<&'a [u8], SnapshotError> {
-        if self.at + n > self.b.len() {
+        if n > self.b.len() - self.at {
             return Err(SnapshotError::Format {
                 path: self.path.into(),
                 message: format!("truncated at byte {}", self.at),
@@ -99,6 +99,22 @@ impl<'a> In<'a> {
         let s = &self.b[self.at..self.at + n];
         self.at += n;
         Ok(s)
+    }
+    /// A count of records of at least `each` bytes, refused (before anything is
+    /// allocated for them) when the bytes left cannot hold that many.
+    fn count(&mut self, n: u64, each: usize, what: &str) -> Result<usize, SnapshotError> {
+        let room = (self.b.len() - self.at) / each;
+        if n > room as u64 {
+            return Err(SnapshotError::Format {
+                path: self.path.into(),
+                message: format!(
+                    "byte {}: the file says {n} {what}, its {} bytes left hold at most {room}",
+                    self.at,
+                    self.b.len() - self.at
+                ),
+            });
+        }
+        Ok(n as usize)
     }
     fn u8(&mut self) -> Result<u8, SnapshotError> {
         Ok(self.take(1)?[0])
@@ -271,7 +287,8 @@ pub fn load<D: Dim>(
             scene: D::D.to_string(),
         });
     }
-    let nf = i.u32()? as usize;
+    let nf = i.u32()?;
+    let nf = i.count(nf.into(), 8, "fingerprint keys")?;
     let mut saved = Vec::with_capacity(nf);
     for _ in 0..nf {
         saved.push((i.str()?, i.str()?));
@@ -290,7 +307,11 @@ pub fn load<D: Dim>(
             });
         }
     }
-    let n = i.u64()? as usize;
+    // id, kind, diameter, then position, velocity, force (D floats each), angular
+    // velocity and torque (1 float in 2D, 3 in 3D).
+    let w_len = if D::D == 3 { 3 } else { 1 };
+    let n = i.u64()?;
+    let n = i.count(n, 13 + 8 * (3 * D::D + 2 * w_len), "grains")?;
     let mut init = Vec::with_capacity(n);
     let mut forces = Vec::with_capacity(n);
     for _ in 0..n {
@@ -315,7 +336,8 @@ pub fn load<D: Dim>(
             kind,
         });
     }
-    let nh = i.u64()? as usize;
+    let nh = i.u64()?;
+    let nh = i.count(nh, 8 + 8 * D::D, "contact history entries")?;
     let mut hist = Vec::with_capacity(nh);
     for _ in 0..nh {
         let key = i.u64()?;
@@ -333,5 +355,69 @@ pub fn load<D: Dim>(
         grains.force[k] = f;
         grains.torque[k] = t;
     }
+    grains.check().map_err(|m| bad(&m))?;
     Ok((grains, hist))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dem::dim::Dim2;
+
+    /// A 2D pile file of `grains` (id, diameter, x), with a checksum that matches,
+    /// its counts as given (`nkeys` fingerprint keys of which one is written, `n`
+    /// grains).
+    fn crafted(nkeys: u32, n: u64, grains: &[(u32, f64, f64)]) -> Vec<u8> {
+        let mut o = Out(Vec::new());
+        o.0.extend_from_slice(MAGIC);
+        o.u32(2);
+        o.u32(nkeys);
+        o.str("seed");
+        o.str("3");
+        o.u64(n);
+        for &(id, d, x) in grains {
+            o.u32(id);
+            o.u8(0);
+            o.f64(d);
+            // position (x, z), velocity, angular velocity, force, torque
+            for v in [x, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0] {
+                o.f64(v);
+            }
+        }
+        o.u64(0);
+        let sum = fnv1a(&o.0);
+        o.u64(sum);
+        o.0
+    }
+
+    fn load_bytes(bytes: &[u8]) -> Result<usize, String> {
+        let dir = std::env::temp_dir().join(format!("heapflow-snap-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join(format!("{:016x}.hfpile", fnv1a(bytes)));
+        std::fs::write(&p, bytes).unwrap();
+        let r = load::<Dim2>(&p, &[("seed".into(), "3".into())]);
+        let _ = std::fs::remove_file(&p);
+        r.map(|(g, _)| g.len()).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn crafted_pile_files_with_valid_checksums_are_refused_before_allocating() {
+        let two = [(1, 1.0, 0.0), (2, 1.0, 2.0)];
+        assert_eq!(load_bytes(&crafted(1, 2, &two)), Ok(2));
+        let why = |b: Vec<u8>| load_bytes(&b).unwrap_err();
+        let e = why(crafted(u32::MAX, 2, &two));
+        assert!(e.contains("4294967295 fingerprint keys"), "{e}");
+        for n in [4_000_000_000, 1 << 62, u64::MAX] {
+            let e = why(crafted(1, n, &two));
+            assert!(e.contains(&format!("{n} grains")), "{e}");
+        }
+        for d in [-1.0, 0.0, f64::NAN, f64::INFINITY] {
+            let e = why(crafted(1, 2, &[(1, 1.0, 0.0), (2, d, 2.0)]));
+            assert!(e.contains(&format!("diameter {d}")), "{e}");
+        }
+        let e = why(crafted(1, 2, &[(7, 1.0, 0.0), (7, 1.0, 2.0)]));
+        assert!(e.contains("grain id 7 is used twice"), "{e}");
+        let e = why(crafted(1, 2, &[(1, 1.0, f64::INFINITY), (2, 1.0, 2.0)]));
+        assert!(e.contains("position that is not finite"), "{e}");
+    }
 }

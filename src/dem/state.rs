@@ -172,6 +172,7 @@ pub fn decode<D: Dim>(d: &mut Dec) -> Result<World<D>, CodecError> {
         )));
     }
     let grains = decode_grains::<D>(d)?;
+    grains.check().map_err(CodecError)?;
     let nlist = NeighbourList::<D>::decode(d)?;
     let near = NearList::<D>::decode(d)?;
     let mut law = ContactLaw {
@@ -327,5 +328,27 @@ mod tests {
         assert!(err.0.contains("truncated"), "{err}");
         let err = decode::<Dim3>(&mut Dec::new(&bytes)).unwrap_err();
         assert!(err.0.contains("2D world"), "{err}");
+    }
+
+    #[test]
+    fn a_state_with_an_impossible_grain_is_refused() {
+        let good = heap::<Dim2>(10);
+        let refused = |edit: &dyn Fn(&mut World<Dim2>)| {
+            let mut w = good.clone();
+            edit(&mut w);
+            decode::<Dim2>(&mut Dec::new(&bits(&w))).unwrap_err().0
+        };
+        let n = good.grains.n_static + 1;
+        assert!(refused(&|w| w.grains.radius[n] = -0.4).contains("diameter -0.8"));
+        assert!(refused(&|w| w.grains.radius[n] = 0.0).contains("diameter 0"));
+        assert!(refused(&|w| w.grains.id[n] = w.grains.id[n + 1]).contains("used twice"));
+        assert!(
+            refused(&|w| w.grains.pos[n].x = f64::INFINITY).contains("position that is not finite")
+        );
+        // A length field that claims more than the rest of the state holds.
+        let mut bytes = bits(&good);
+        bytes[8..16].copy_from_slice(&(1u64 << 62).to_le_bytes());
+        let err = decode::<Dim2>(&mut Dec::new(&bytes)).unwrap_err().0;
+        assert!(err.contains("exceeds the"), "{err}");
     }
 }
