@@ -342,14 +342,16 @@ pub fn parse_profile_csv<R: BufRead>(
                 f32::NAN
             } else {
                 match parse_number(f) {
-                    Some(v) if v.is_finite() => (v / 1000.0) as f32,
+                    // f32 once in metres: a larger value would become inf, no return.
+                    Some(v) if ((v / 1000.0) as f32).is_finite() => (v / 1000.0) as f32,
                     _ => {
                         return Err(InputError::BadField {
                             path: path(),
                             line: line_no,
                             column: k + 2,
                             text: f.to_string(),
-                            what: "a height in mm (empty or nan for no return)",
+                            what: "a height in mm within f32's range, about 3.4e41 mm \
+                                   (empty or nan for no return)",
                         });
                     }
                 }

@@ -64,6 +64,7 @@ impl LaunchFile {
     pub fn analysis_only(text: &str, origin: &str) -> Result<AnalysisConfig> {
         let doc: Value =
             serde_yaml_ng::from_str(text).with_context(|| format!("{origin}: not YAML"))?;
+        check_sections(&doc, origin)?;
         let scene = Scene::from_yaml_value(doc.clone(), origin).ok();
         AnalysisConfig::from_launch_doc(&doc, origin, scene.as_ref())
     }
@@ -77,6 +78,32 @@ pub const NODES: [&str; 3] = [
     super::analysis_node::NODE_NAME,
     super::recorder::NODE_NAME,
 ];
+
+/// The node sections a launch file may hold for heapflow.
+pub const SECTIONS: [&str; 4] = [LAUNCH_SECTION, NODES[0], NODES[1], NODES[2]];
+
+/// Refuses a top-level section whose name is a near miss of one in [`SECTIONS`]
+/// (`heapflow_analysiss`), which would otherwise be ignored as another node's section,
+/// suggesting the name meant. Other nodes' sections and ROS 2 wildcards (`/**`) pass.
+fn check_sections(doc: &Value, origin: &str) -> Result<()> {
+    let Value::Mapping(top) = doc else {
+        return Ok(());
+    };
+    for k in top.keys().filter_map(Value::as_str) {
+        let name = k.strip_prefix('/').unwrap_or(k);
+        if SECTIONS.contains(&name) || name.contains('*') {
+            continue;
+        }
+        if let Some(best) = crate::scene::closest(name, &SECTIONS) {
+            bail!(
+                "{origin}: section `{k}` is not one heapflow reads: did you mean `{best}`? \
+                 (heapflow reads {}; other nodes' sections are ignored)",
+                SECTIONS.join(", ")
+            );
+        }
+    }
+    Ok(())
+}
 
 /// The `ros__parameters` map of node section `node` in a launch file, if there is one:
 /// [`crate::scene::node_params`], its error shown without the word "scene key" (the
@@ -152,6 +179,7 @@ impl LaunchPlan {
     /// three) and `heapflow_recorder` (keys `topics`, `msg_path`) of a launch file.
     /// `dir` is the file's directory, for relative `msg_path` entries.
     pub fn from_launch_doc(doc: &Value, origin: &str, dir: &Path) -> Result<LaunchPlan> {
+        check_sections(doc, origin)?;
         let mut plan = LaunchPlan::default();
         if let Some(m) = node_params(doc, LAUNCH_SECTION, origin)? {
             for (k, v) in m {
@@ -529,6 +557,16 @@ mod tests {
     }
 
     #[test]
+    fn other_nodes_sections_and_wildcards_are_ignored() {
+        let p = plan(
+            "heapflow_sim:\n  ros__parameters: {}\ntalker:\n  ros__parameters: {}\n\
+             /**:\n  ros__parameters: {use_sim_time: true}\n",
+        )
+        .unwrap();
+        assert_eq!(p, LaunchPlan::default());
+    }
+
+    #[test]
     fn an_empty_ros_parameters_map_gives_the_defaults() {
         let p = plan("heapflow_launch:\n  ros__parameters:\n").unwrap();
         assert_eq!(p, LaunchPlan::default());
@@ -575,6 +613,16 @@ mod tests {
                 "heapflow_recorder:\n  ros__parameters: {}\n  topics: [/a]\n",
                 "t.yaml: key `heapflow_recorder.topics`: unknown key in node section \
                  `heapflow_recorder`",
+            ),
+            // A misspelt section would be ignored as another node's.
+            (
+                "heapflow_sim:\n  ros__parameters: {}\nheapflow_analysiss:\n  ros__parameters: {}\n",
+                "t.yaml: section `heapflow_analysiss` is not one heapflow reads: did you mean \
+                 `heapflow_analysis`?",
+            ),
+            (
+                "/heapflow_recordr:\n  ros__parameters: {}\n",
+                "did you mean `heapflow_recorder`?",
             ),
             (
                 "heapflow_launch:\n  ros__parameters: [heapflow_sim]\n",

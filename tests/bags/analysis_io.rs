@@ -69,6 +69,18 @@ fn every_bad_csv_is_refused_saying_line_and_column() {
         &csv_error(d, "time_s,0,0.05,0.1\n0,1,1,1\n0.02,1,1,inf\n", 1),
         &["line 3, column 4", "\"inf\""],
     );
+    // Finite in f64 but not in f32, where the heights are kept (it would read as inf,
+    // i.e. no return).
+    for big in ["1e308", "-3.5e41"] {
+        assert_has(
+            &csv_error(
+                d,
+                &format!("time_s,0,0.05,0.1\n0,1,1,1\n0.02,1,{big},1\n"),
+                1,
+            ),
+            &["line 3, column 3", big, "f32"],
+        );
+    }
     assert_has(
         &csv_error(d, "time_s,0,0.05,0.1\n0,1,1,1\nnan,1,1,1\n", 1),
         &["line 3, column 1", "\"nan\"", "time"],

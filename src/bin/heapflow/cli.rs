@@ -235,6 +235,8 @@ pub enum Command {
         quiet: bool,
     },
     /// Read or change a parameter of a running node, as `ros2 param get|set` does.
+    // A negative VALUE (-0.04) is a value, not a flag.
+    #[command(allow_negative_numbers = true)]
     Param {
         /// What to do.
         #[arg(value_enum)]
@@ -539,5 +541,41 @@ impl StudyArgs {
         self.cache_dir
             .clone()
             .unwrap_or_else(heapflow::io::pile_cache::default_cache_dir)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn param_set_takes_a_negative_value() {
+        let args = [
+            "heapflow",
+            "param",
+            "set",
+            "heapflow_sim",
+            "vibration.amplitude_mm",
+        ];
+        for (value, timeout) in [("-0.04", 10.0), ("-3", 2.0)] {
+            let cli = Cli::try_parse_from(args.iter().copied().chain([
+                value,
+                "--timeout",
+                &timeout.to_string(),
+            ]))
+            .unwrap_or_else(|e| panic!("{value}: {e}"));
+            match cli.command {
+                Some(Command::Param {
+                    value: v,
+                    timeout: t,
+                    ..
+                }) => {
+                    assert_eq!((v.as_deref(), t), (Some(value), timeout));
+                }
+                _ => panic!("not parsed as param"),
+            }
+        }
+        // A misspelt flag is still a flag, not a value.
+        assert!(Cli::try_parse_from(args.iter().copied().chain(["--timout", "1"])).is_err());
     }
 }
