@@ -38,8 +38,7 @@ impl LaunchFile {
     /// Parses `text` (from `origin`; `dir` is the file's directory, for relative
     /// `msg_path` entries). Unknown keys and bad values are errors naming the key.
     pub fn parse(text: &str, origin: &str, dir: &Path) -> Result<LaunchFile> {
-        let doc: Value =
-            serde_yaml_ng::from_str(text).with_context(|| format!("{origin}: not YAML"))?;
+        let doc = crate::scene::read_document(text, origin)?;
         let plan = LaunchPlan::from_launch_doc(&doc, origin, dir)?;
         let has_sim = node_params(&doc, crate::scene::DEFAULT_NODE_NAME, origin)
             .ok()
@@ -62,8 +61,7 @@ impl LaunchFile {
     /// Only the analysis node's parameters (`heapflow analysis-node`): the file's
     /// other sections are read only for the grain size, and their errors ignored.
     pub fn analysis_only(text: &str, origin: &str) -> Result<AnalysisConfig> {
-        let doc: Value =
-            serde_yaml_ng::from_str(text).with_context(|| format!("{origin}: not YAML"))?;
+        let doc = crate::scene::read_document(text, origin)?;
         check_sections(&doc, origin)?;
         let scene = Scene::from_yaml_value(doc.clone(), origin).ok();
         AnalysisConfig::from_launch_doc(&doc, origin, scene.as_ref())

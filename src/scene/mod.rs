@@ -36,7 +36,7 @@ pub use grains::{GrainField, GrainSpec, grain_fields};
 pub use params::{
     DefaultValue, ParamDescriptor, ParamKind, ParamRange, ParamValue, descriptor, descriptors,
 };
-pub use yaml::node_params;
+pub use yaml::{MAX_DEPTH, MAX_FILE_BYTES, node_params, read_document};
 
 use params::fmt_num;
 
@@ -994,6 +994,41 @@ mod tests {
         assert_eq!(ParamRange::at_least(0.0).to_string(), "[0, inf)");
         assert_eq!(fmt_num(1e-5), "1e-5");
         assert_eq!(fmt_num(-5.0), "-5");
+    }
+
+    #[test]
+    fn deep_or_huge_yaml_is_refused_before_parsing() {
+        let t = std::time::Instant::now();
+        let nested = "{a: ".repeat(100_000);
+        let e = Scene::from_yaml_str(&nested, "deep.yaml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("deep.yaml") && e.contains("limited to 64 levels"),
+            "{e}"
+        );
+        let mut block = String::new();
+        for k in 0..70 {
+            block.push_str(&format!("{}k{k}:\n", " ".repeat(k)));
+        }
+        let e = Scene::from_yaml_str(&block, "block.yaml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("line 65: nesting 65 deep"), "{e}");
+        let e = crate::ros::launch_file::LaunchFile::parse(&nested, "l.yaml", Path::new("."))
+            .unwrap_err();
+        assert!(format!("{e:#}").contains("limited to 64 levels"), "{e:#}");
+        let huge = format!("# {}\n", "x".repeat(MAX_FILE_BYTES));
+        let e = Scene::from_yaml_str(&huge, "huge.yaml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("limited to 67108864"), "{e}");
+        assert!(t.elapsed().as_secs_f64() < 1.0, "took {:?}", t.elapsed());
+        // Quoted brackets and comments do not count; 64 levels are read.
+        let ok = "heapflow_sim:\n  ros__parameters: {seed: 3} # {{{{\n";
+        Scene::from_yaml_str(ok, "ok.yaml").unwrap();
+        let flow64 = format!("{}1{}", "[".repeat(63), "]".repeat(63));
+        assert!(read_document(&flow64, "x").is_ok());
     }
 
     #[test]

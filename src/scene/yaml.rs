@@ -104,8 +104,77 @@ fn section_params<'a>(
 /// Parses `text`; `want` picks a node section by name, `None` takes the only section
 /// or else the `heapflow_sim` one.
 pub(super) fn parse(text: &str, origin: &str, want: Option<&str>) -> Result<Scene, SceneError> {
-    let doc: Value = serde_yaml_ng::from_str(text).map_err(|e| syntax_error(origin, &e))?;
-    parse_value(doc, origin, want)
+    parse_value(read_document(text, origin)?, origin, want)
+}
+
+/// [bytes] the largest scene or launch file read (a `grains` list of 10^5 grains
+/// takes about 10 MB).
+pub const MAX_FILE_BYTES: usize = 64 << 20;
+/// The deepest nesting of maps and lists read; heapflow's own files nest 3 deep.
+pub const MAX_DEPTH: usize = 64;
+
+/// The YAML document of a scene or launch file, refused before the parser sees it when
+/// it is larger than [`MAX_FILE_BYTES`] or nests deeper than [`MAX_DEPTH`] (the parser
+/// takes time superlinear in the depth: 10^5 nested `{a:` took 56 s).
+pub fn read_document(text: &str, origin: &str) -> Result<Value, SceneError> {
+    if text.len() > MAX_FILE_BYTES {
+        return Err(SceneError::new(
+            origin,
+            None,
+            format!(
+                "the file is {} bytes; scene and launch files are limited to {MAX_FILE_BYTES}",
+                text.len()
+            ),
+        ));
+    }
+    if let Some((depth, line)) = too_deep(text) {
+        return Err(SceneError::new(
+            origin,
+            None,
+            format!(
+                "line {line}: nesting {depth} deep; scene and launch files are limited to \
+                 {MAX_DEPTH} levels of maps and lists"
+            ),
+        ));
+    }
+    serde_yaml_ng::from_str(text).map_err(|e| syntax_error(origin, &e))
+}
+
+/// The first (depth, line) past [`MAX_DEPTH`]: flow brackets (`{`, `[`) outside quotes
+/// and comments, plus the block indentation levels open at that line. One pass, so
+/// that a hostile file costs what its length does.
+fn too_deep(text: &str) -> Option<(usize, usize)> {
+    let mut indents: Vec<usize> = Vec::new();
+    let mut flow = 0usize;
+    for (n, line) in text.lines().enumerate() {
+        let body = line.trim_start_matches(' ');
+        if flow == 0 && !body.is_empty() && !body.starts_with('#') {
+            let indent = line.len() - body.len();
+            while indents.last().is_some_and(|&i| i >= indent) {
+                indents.pop();
+            }
+            indents.push(indent);
+        }
+        let mut quote = None;
+        for c in body.chars() {
+            match (quote, c) {
+                (Some(q), c) if c == q => quote = None,
+                (Some(_), _) => {}
+                (None, '\'' | '"') => quote = Some(c),
+                (None, '#') => break,
+                (None, '{' | '[') => flow += 1,
+                (None, '}' | ']') => flow = flow.saturating_sub(1),
+                _ => {}
+            }
+            if indents.len() + flow > MAX_DEPTH {
+                return Some((indents.len() + flow, n + 1));
+            }
+        }
+        if indents.len() + flow > MAX_DEPTH {
+            return Some((indents.len() + flow, n + 1));
+        }
+    }
+    None
 }
 
 /// [`parse`] on a document already read (a launch file's, read once for all its nodes).
