@@ -4,6 +4,7 @@
 //! run stopped by Ctrl-C or SIGTERM ([`Interrupt`]).
 
 use crate::dem::dim::Dim;
+use crate::io::atomic::Replace;
 use crate::io::bag::{BagPosition, BagSummary, BagWriter, TopicHandle};
 use crate::io::msgs::{
     Clock, PointCloud2, ProfileScan, VelocityProfile, VibrationState, profile_points,
@@ -34,6 +35,9 @@ pub struct RunOptions {
     pub load_pile: Option<PathBuf>,
     /// Save the settled pile here before vibrating.
     pub save_pile: Option<PathBuf>,
+    /// Replace a file already at `save_pile` (`--force`); else it is refused before
+    /// the run starts.
+    pub overwrite: bool,
     /// [s] simulated time of the vibration run between checkpoints
     /// (`--checkpoint-every`, [`crate::io::checkpoint`]); `None`: no checkpoints.
     pub checkpoint_every_s: Option<f64>,
@@ -404,6 +408,9 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
     // only created once the scene has been accepted and the pile is ready, so a refused
     // run leaves nothing behind.
     check_output_dir(out)?;
+    if let Some(p) = &opts.save_pile {
+        check_pile_target(p, opts.overwrite)?;
+    }
     let mut ck = checkpointing(opts, 0, 0)?;
     let mut bar = Bar::new(opts.quiet);
     let t_settle = Instant::now();
@@ -417,7 +424,7 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
         bar.warn(w);
     }
     if let Some(p) = &opts.save_pile {
-        sim.save_pile(p)?;
+        sim.save_pile(p, replace(opts.overwrite))?;
     }
     if let Some(c) = &mut ck {
         c.grains_at_start = sim.world.grains.n_free() as u64;
@@ -838,6 +845,45 @@ fn run_ndt(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunReport, Ru
     })
 }
 
+/// [bytes] `MemAvailable` of /proc/meminfo: what the machine can give a new run
+/// without swapping; `None` where it cannot be read (not Linux).
+pub fn mem_available() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024.0)
+}
+
+/// Refuses `scene` when building its world ([`crate::tier::dem::footprint`]) would
+/// take more memory than the machine has available, naming the estimate and the key
+/// that sets it, unless `force`. Returns the estimate.
+pub fn check_memory(scene: &Scene, force: bool) -> Result<crate::tier::dem::Footprint, RunError> {
+    let f = crate::tier::dem::footprint(scene);
+    let Some(avail) = mem_available() else {
+        return Ok(f);
+    };
+    if f.bytes > avail && !force {
+        let value = match f.key {
+            "grains" => format!("{} grains", scene.grains.as_ref().map_or(0, |g| g.len())),
+            "pile.fill_radius_mm" => format!("{} mm", scene.fill_radius_mm()),
+            _ => format!("{} mm", scene.base.radius_mm),
+        };
+        return Err(RunError::Output(format!(
+            "scene key `{}` = {value} ({}D, grain.diameter_mm = {}) makes about {:.2e} grains, \
+             an estimated {:.1} GB to build and run; this machine has {:.1} GB available \
+             (MemAvailable); choose a smaller `{}`, or pass --force to try anyway",
+            f.key,
+            scene.dimension,
+            scene.grain.diameter_mm,
+            f.grains,
+            f.bytes / 1e9,
+            avail / 1e9,
+            f.key
+        )));
+    }
+    Ok(f)
+}
+
 /// Builds and settles the scene's pile and saves it to `out`. Returns (grains, settling
 /// time [s]).
 pub fn build_pile(
@@ -845,12 +891,13 @@ pub fn build_pile(
     out: &Path,
     threads: usize,
     quiet: bool,
+    overwrite: bool,
 ) -> Result<(usize, f64), RunError> {
-    struct Job<'a>(&'a Scene, &'a Path, bool);
+    struct Job<'a>(&'a Scene, &'a Path, bool, bool);
     impl TierJob for Job<'_> {
         type Output = Result<(usize, f64), RunError>;
         fn dem<D: Dim>(self) -> Self::Output {
-            build_pile_dim::<D>(self.0, self.1, self.2)
+            build_pile_dim::<D>(self.0, self.1, self.2, self.3)
         }
         fn ndt(self) -> Self::Output {
             unreachable!("the pile is built on the scene as model: dem")
@@ -861,21 +908,38 @@ pub fn build_pile(
     if dem.model() == Model::Ndt {
         dem.set_param_str("model", "dem").map_err(SimError::from)?;
     }
-    in_pool(threads, || tier_for(&dem, Job(&dem, out, quiet)))?
+    in_pool(threads, || tier_for(&dem, Job(&dem, out, quiet, overwrite)))?
+}
+
+/// [`Replace`] for an output the user named: replaced only with `--force`.
+fn replace(overwrite: bool) -> Replace {
+    if overwrite {
+        Replace::Allow
+    } else {
+        Replace::Refuse
+    }
+}
+
+/// Refuses, before settling, a pile output that would be refused after it.
+fn check_pile_target(path: &Path, overwrite: bool) -> Result<(), RunError> {
+    crate::io::atomic::check_target(path, replace(overwrite))
+        .map_err(|e| RunError::Output(format!("pile file {e}")))
 }
 
 fn build_pile_dim<D: Dim>(
     scene: &Scene,
     out: &Path,
     quiet: bool,
+    overwrite: bool,
 ) -> Result<(usize, f64), RunError> {
+    check_pile_target(out, overwrite)?;
     let mut bar = Bar::new(quiet);
     let sim = {
         let mut prog = BarProgress::new(&mut bar);
         Simulation::<D>::prepare(scene, Start::Build, &mut prog)?
     };
     bar.finish();
-    sim.save_pile(out)?;
+    sim.save_pile(out, replace(overwrite))?;
     let t = sim.settled.map_or(0.0, |s| s.time * sim.units.time_s);
     Ok((sim.world.grains.n_free(), t))
 }

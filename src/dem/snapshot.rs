@@ -13,7 +13,6 @@ use super::dim::Dim;
 use super::grains::{GrainInit, Grains, Kind};
 use super::neighbours::HistoryEntry;
 use super::world::World;
-use std::io::Write;
 use std::path::Path;
 
 const MAGIC: &[u8; 8] = b"HFPILE01";
@@ -153,12 +152,9 @@ fn get_v<D: Dim>(i: &mut In) -> Result<D::V, SnapshotError> {
     Ok(D::vec(x, y, z))
 }
 
-/// Writes the world's grains and contact history with the scene fingerprint.
-pub fn save<D: Dim>(
-    path: &Path,
-    w: &World<D>,
-    fingerprint: &[(String, String)],
-) -> Result<(), SnapshotError> {
+/// The pile file's bytes: the world's grains and contact history with the scene
+/// fingerprint (the caller writes them, `crate::io::atomic`).
+pub fn encode<D: Dim>(w: &World<D>, fingerprint: &[(String, String)]) -> Vec<u8> {
     // A deferred kick would save velocities half a step behind.
     assert!(
         !w.kick_pending(),
@@ -208,16 +204,7 @@ pub fn save<D: Dim>(
     }
     let sum = fnv1a(&o.0);
     o.u64(sum);
-    let tmp = path.with_extension("tmp");
-    let io = |e| SnapshotError::Io {
-        path: path.display().to_string(),
-        error: e,
-    };
-    let mut f = std::fs::File::create(&tmp).map_err(io)?;
-    f.write_all(&o.0).map_err(io)?;
-    f.sync_all().map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)?;
-    Ok(())
+    o.0
 }
 
 fn put_w<D: Dim>(o: &mut Out, w: &D::W) {

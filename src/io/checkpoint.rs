@@ -13,16 +13,15 @@
 //! | ... | the tier's state, opaque here (`Simulation::encode_state`) |
 //! | 8 | FNV-1a 64 of everything before it |
 //!
-//! It is written beside as `.heapflow-checkpoint.bin.tmp`, synced, renamed over the
-//! old one and the directory synced, so a kill at any moment leaves the previous
+//! It is written beside under a unique temporary name, synced, renamed over the
+//! old one and the directory synced ([`crate::io::atomic`]), so a kill at any moment leaves the previous
 //! checkpoint or the new one, never half of one. Reading refuses a file that is
 //! truncated or damaged (checksum), of another format version or another heapflow
 //! version, naming the file and the reason.
 
 use crate::dem::codec::{CodecError, Dec, Enc, fnv1a};
 use crate::io::bag::BagPosition;
-use std::fs::{self, File};
-use std::io::Write;
+use std::fs;
 use std::path::{Path, PathBuf};
 
 /// The checkpoint's file name in the bag directory.
@@ -154,20 +153,13 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<Checkpoint, CheckpointError> 
 /// directory synced); returns its size [bytes].
 pub fn write(dir: &Path, c: &Checkpoint) -> Result<usize, CheckpointError> {
     let target = path_in(dir);
-    let tmp = dir.join(format!(".{CHECKPOINT_FILE}.tmp"));
-    let io = |path: &Path| {
-        let path = path.to_path_buf();
-        move |source| CheckpointError::Io { path, source }
-    };
     let bytes = encode(c);
-    let mut f = File::create(&tmp).map_err(io(&tmp))?;
-    f.write_all(&bytes).map_err(io(&tmp))?;
-    f.sync_all().map_err(io(&tmp))?;
-    drop(f);
-    fs::rename(&tmp, &target).map_err(io(&target))?;
-    File::open(dir)
-        .and_then(|d| d.sync_all())
-        .map_err(io(dir))?;
+    crate::io::atomic::write_file(&target, &bytes, crate::io::atomic::Replace::Allow).map_err(
+        |source| CheckpointError::Io {
+            path: target.clone(),
+            source,
+        },
+    )?;
     Ok(bytes.len())
 }
 

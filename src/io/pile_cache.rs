@@ -2,6 +2,7 @@
 //! them, shared by bench, tradeoff, compare-tiers and campaigns, written atomically.
 
 use crate::dem::dim::Dim;
+use crate::io::atomic::{Replace, write_file};
 use crate::scene::Scene;
 use crate::tier::core::{Quiet, Start};
 use crate::tier::dem::{Simulation, pile_fingerprint};
@@ -123,21 +124,16 @@ pub fn prepare_cached<D: Dim>(
         .map_or(0.0, |r| r.time * sim.units.time_s);
     let dir = pile.parent().unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    // Written beside and renamed, so a killed run never leaves half a pile.
-    let tmp = pile.with_extension(format!("partial-{}", std::process::id()));
-    sim.save_pile(&tmp)?;
+    // Whole or not at all, so a killed run never leaves half a pile; the note first,
+    // so that a pile in the cache has its note. The cache owns its entries.
     let note = SettleNote {
         settle_wall_s: wall,
         settle_sim_s: sim_s,
         threads: rayon::current_num_threads(),
     };
-    let note_tmp = tmp.with_extension(format!("note-{}", std::process::id()));
-    std::fs::write(&note_tmp, serde_json::to_vec(&note).expect("plain JSON"))
-        .with_context(|| format!("writing {}", note_tmp.display()))?;
-    std::fs::rename(&note_tmp, note_path(pile))
-        .with_context(|| format!("renaming {}", note_tmp.display()))?;
-    std::fs::rename(&tmp, pile)
-        .with_context(|| format!("renaming {} to {}", tmp.display(), pile.display()))?;
+    let note_bytes = serde_json::to_vec(&note).expect("plain JSON");
+    write_file(&note_path(pile), &note_bytes, Replace::Allow)?;
+    sim.save_pile(pile, Replace::Allow)?;
     Ok((
         sim,
         CachedPile {
@@ -164,16 +160,9 @@ pub fn default_cache_dir() -> PathBuf {
     PathBuf::from(".heapflow-cache")
 }
 
-/// Writes `path` through `write` beside it and renames it into place, so a killed bench
-/// never leaves half a file in the cache.
-pub(crate) fn save_atomically(
-    dir: &Path,
-    path: &Path,
-    write: impl FnOnce(&Path) -> Result<()>,
-) -> Result<()> {
+/// Writes `bytes` as the cache entry `path` in `dir` (created if need be), whole or
+/// not at all, replacing an entry already there.
+pub(crate) fn save_atomically(dir: &Path, path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let tmp = path.with_extension(format!("partial-{}", std::process::id()));
-    write(&tmp)?;
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+    Ok(write_file(path, bytes, Replace::Allow)?)
 }

@@ -6,6 +6,7 @@
 //! vibration settings) do not settle again.
 
 use crate::dem::dim::Dim;
+use crate::io::atomic::Replace;
 use crate::io::pile_cache::pile_cache_path;
 use crate::io::pile_cache::prepare_cached;
 use crate::io::pile_cache::ramped_cache_path;
@@ -170,13 +171,12 @@ fn bench_dim<D: Dim>(
         while sim.world.steps < ramp_steps && !sim.finished() {
             sim.advance()?;
         }
-        save_atomically(&opts.cache_dir, &ramped, |p| Ok(sim.save_pile(p)?))?;
+        std::fs::create_dir_all(&opts.cache_dir)
+            .with_context(|| format!("creating {}", opts.cache_dir.display()))?;
+        sim.save_pile(&ramped, Replace::Allow)?;
         // Drive time (world time since the drive started), full precision.
         let t = sim.world.time - sim.world.drive.start.unwrap_or(0.0);
-        save_atomically(&opts.cache_dir, &ramped_time, |p| {
-            std::fs::write(p, format!("{t:?}\n"))
-                .with_context(|| format!("writing {}", p.display()))
-        })?;
+        save_atomically(&opts.cache_dir, &ramped_time, format!("{t:?}\n").as_bytes())?;
     }
     let grains = sim.world.grains.n_free();
     let timers0 = sim.world.timers;

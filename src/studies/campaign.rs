@@ -750,10 +750,13 @@ fn finite(x: f64) -> Option<f64> {
 }
 
 fn write_json_atomically(path: &Path, value: &impl Serialize) -> Result<()> {
-    let tmp = path.with_extension(format!("json.partial-{}", std::process::id()));
     let text = serde_json::to_string_pretty(value).expect("plain JSON");
-    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming {}", tmp.display()))
+    // The campaign store owns its files.
+    Ok(crate::io::atomic::write_file(
+        path,
+        text.as_bytes(),
+        crate::io::atomic::Replace::Allow,
+    )?)
 }
 
 // ---------------------------------------------------------------------------------
@@ -1670,9 +1673,7 @@ fn write_tables(
     let mut files = Vec::new();
     let put = |name: &str, text: &str, files: &mut Vec<PathBuf>| -> Result<()> {
         let p = out.join(name);
-        let tmp = out.join(format!(".{name}.partial-{}", std::process::id()));
-        std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-        std::fs::rename(&tmp, &p).with_context(|| format!("writing {}", p.display()))?;
+        crate::io::atomic::write_file(&p, text.as_bytes(), crate::io::atomic::Replace::Allow)?;
         files.push(p);
         Ok(())
     };

@@ -14,6 +14,7 @@ use crate::instruments::laser;
 use crate::instruments::laser::Profiler;
 use crate::instruments::velocity::velocity_profile_positions;
 use crate::instruments::velocity::{VelocityProfileSpec, VelocityProfiler};
+use crate::io::atomic::Replace;
 use crate::io::msgs::{Clock, GrainPoint, PointCloud2, VibrationState, grains_cloud};
 use crate::scene::{Scene, SceneError};
 use crate::tier::core::Output;
@@ -419,9 +420,16 @@ impl<D: Dim> Simulation<D> {
         Ok(sim)
     }
 
-    /// Saves the current (settled) pile so later runs can start from it.
-    pub fn save_pile(&self, path: &Path) -> Result<(), SimError> {
-        snapshot::save(path, &self.world, &pile_fingerprint(&self.scene))?;
+    /// Saves the current (settled) pile so later runs can start from it; `replace`
+    /// says whether a file already at `path` may be replaced.
+    pub fn save_pile(&self, path: &Path, replace: Replace) -> Result<(), SimError> {
+        let bytes = snapshot::encode(&self.world, &pile_fingerprint(&self.scene));
+        crate::io::atomic::write_file(path, &bytes, replace).map_err(|error| {
+            snapshot::SnapshotError::Io {
+                path: path.display().to_string(),
+                error,
+            }
+        })?;
         Ok(())
     }
 
@@ -768,6 +776,68 @@ fn pile_error<D: Dim>(e: PileError, units: &Units) -> SimError {
             describe_blowup::<D>(&b, units, 0.0, Default::default())
         ),
     })
+}
+
+/// What building a scene's world would take, estimated from its keys before anything
+/// is allocated ([`footprint`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Footprint {
+    /// [1] grains: the fill (or the `grains` list) and the base.
+    pub grains: f64,
+    /// [bytes] estimated peak memory of building and running them.
+    pub bytes: f64,
+    /// The scene key that sets the grain count.
+    pub key: &'static str,
+}
+
+/// [bytes] peak memory per grain, measured (`/usr/bin/time -f %M heapflow pile`, one
+/// thread): 2D, 177 and 3 837 grains (R = 8 and 40 mm) peaked at 7 700 and 10 764 kB,
+/// 0.85 kB a grain beyond a 7.5 MB base; 3D, 752 grains (R = 4 mm) at 8 336 kB.
+const BYTES_PER_GRAIN: [f64; 2] = [850.0, 1100.0];
+/// [bytes] what a run takes whatever its size (the 2D fit above at no grains).
+const BASE_BYTES: f64 = 7.5e6;
+
+/// The grains and memory of `scene`'s world: its fill ([`crate::dem::pile::fill_count`],
+/// as built) or `grains` list, and its base (a row of 2R/d grains in 2D, a square
+/// lattice of about pi (R/d)^2 in 3D).
+pub fn footprint(scene: &Scene) -> Footprint {
+    let d = scene.grain.diameter_mm;
+    let three = scene.dimension == 3;
+    let base_r = scene.base.radius_mm / d;
+    let base = match (scene.base.enabled, three) {
+        (false, _) => 0.0,
+        (true, false) => (2.0 * base_r).floor(),
+        (true, true) => std::f64::consts::PI * base_r * base_r,
+    };
+    let (free, key) = match &scene.grains {
+        Some(list) => (list.len() as f64, "grains"),
+        None => {
+            let spec = FillSpec {
+                radius: scene.fill_radius_mm() / d,
+                slope: scene.pile.fill_slope,
+                packing_fraction: scene.packing_fraction(),
+                size_ratio: scene.grain.size_ratio,
+                seed: scene.seed,
+            };
+            let n = if three {
+                crate::dem::pile::fill_count::<crate::dem::dim::Dim3>(&spec)
+            } else {
+                crate::dem::pile::fill_count::<crate::dem::dim::Dim2>(&spec)
+            };
+            let key = if scene.pile.fill_radius_mm.is_some() {
+                "pile.fill_radius_mm"
+            } else {
+                "base.radius_mm"
+            };
+            (n as f64, key)
+        }
+    };
+    let grains = free + base;
+    Footprint {
+        grains,
+        bytes: BASE_BYTES + grains * BYTES_PER_GRAIN[usize::from(three)],
+        key,
+    }
 }
 
 /// The scene keys a settled pile depends on, as (key, value) text: a saved pile is only

@@ -16,6 +16,7 @@ mod campaign;
 mod checkpoint_cli;
 mod compare_tiers_cli;
 mod docs_cli;
+mod output_and_size_limits;
 mod plots;
 mod scene_errors;
 mod sim_e2e;

@@ -42,6 +42,8 @@ pub enum Command {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+        #[command(flatten)]
+        force: ForceArg,
     },
     /// Print the scene keys (unit, default, range) as a Markdown table.
     SceneKeys,
@@ -70,6 +72,8 @@ pub enum Command {
         compare: Vec<String>,
         #[command(flatten)]
         study: StudyArgs,
+        #[command(flatten)]
+        force: ForceArg,
     },
     /// Error against cost: sweep k_n, dt/t_col, k_t/k_n, 2D against 3D and the model
     /// tier one at a time from the scene's settings; for each, settle the pile (cached),
@@ -385,6 +389,18 @@ pub struct NodeArgs {
     #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1,
           default_missing_value = heapflow::ros::foxglove::DEFAULT_ADDR)]
     pub foxglove: Option<String>,
+    #[command(flatten)]
+    pub force: ForceArg,
+}
+
+/// `--force`: the one definition, for every command that builds a scene's world.
+#[derive(clap::Args, Clone, Copy, Debug, Default)]
+pub struct ForceArg {
+    /// Go on when the scene's estimated memory exceeds what this machine has available
+    /// (MemAvailable), and overwrite an existing pile file (`pile --out`,
+    /// `--save-pile`).
+    #[arg(long)]
+    pub force: bool,
 }
 
 #[derive(clap::Args, Default)]
@@ -426,6 +442,8 @@ pub struct SimArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    #[command(flatten)]
+    pub force: ForceArg,
 }
 
 /// `--ndt-start`.

@@ -113,6 +113,7 @@ fn launch(file: Option<&Path>, a: &NodeArgs, bag: Option<PathBuf>) -> Result<()>
         Some(scene) => {
             let mut scene = checked_scene(scene, &origin)?;
             apply_overrides(&mut scene, a.duration, a.seed)?;
+            heapflow::run::check_memory(&scene, a.force.force)?;
             Some(scene)
         }
         None => None,
@@ -178,6 +179,7 @@ fn live_server(a: &NodeArgs) -> Result<Option<Arc<LiveServer>>> {
 fn sim_node(file: Option<&Path>, a: &NodeArgs) -> Result<()> {
     let mut scene = load_scene(file)?;
     apply_overrides(&mut scene, a.duration, a.seed)?;
+    heapflow::run::check_memory(&scene, a.force.force)?;
     let env = RosEnv::from_env()?;
     let live = live_server(a)?;
     let node = SimNode::new(&env.context()?, &scene)?;
@@ -441,6 +443,7 @@ fn sim(args: SimArgs) -> Result<()> {
         quiet: args.quiet,
         load_pile: args.pile,
         save_pile: args.save_pile,
+        overwrite: args.force.force,
         checkpoint_every_s: args.checkpoint_every,
         stop_after_checkpoint: args.stop_after_checkpoint,
     };
@@ -455,6 +458,7 @@ fn sim(args: SimArgs) -> Result<()> {
         None => {
             let mut scene = load_scene(args.scene.as_deref())?;
             apply_overrides(&mut scene, args.duration, args.seed)?;
+            heapflow::run::check_memory(&scene, args.force.force)?;
             let out = bag_dir(args.out)?;
             run_to_bag(&scene, &out, &opts).map(|r| (scene, r))
         }
@@ -552,6 +556,7 @@ fn run(cli: Cli) -> Result<()> {
             seed,
             threads,
             quiet,
+            force,
         }) => {
             let mut scene = load_scene(scene.as_deref())?;
             if let Some(s) = seed {
@@ -561,7 +566,8 @@ fn run(cli: Cli) -> Result<()> {
             if scene.grains.is_some() {
                 bail!("this scene places explicit grains (`grains:`); it has no pile to build");
             }
-            let r = heapflow::run::build_pile(&scene, &out, threads, quiet)?;
+            heapflow::run::check_memory(&scene, force.force)?;
+            let r = heapflow::run::build_pile(&scene, &out, threads, quiet, force.force)?;
             eprintln!(
                 "pile: {} grains settled in {:.3} s simulated; saved to {}",
                 r.0,
@@ -691,8 +697,10 @@ fn run(cli: Cli) -> Result<()> {
             after_ramp,
             compare,
             study,
+            force,
         }) => {
             let sc = load_scene(Some(&scene))?;
+            heapflow::run::check_memory(&sc, force.force)?;
             let opts = heapflow::studies::bench::BenchOptions {
                 steps,
                 threads: study.threads,

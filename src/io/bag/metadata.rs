@@ -5,8 +5,6 @@
 use super::{BagError, METADATA_FILE, io_err};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::fs::{self, File};
-use std::io::Write;
 use std::path::Path;
 
 /// DDS reliability of a topic.
@@ -232,11 +230,8 @@ pub(super) fn write_metadata_yaml(dir: &Path, info: BagInfo) -> Result<(), BagEr
         rosbag2_bagfile_information: info,
     })
     .expect("bag metadata is plain YAML data");
-    let tmp = dir.join(".metadata.yaml.tmp");
     let target = dir.join(METADATA_FILE);
-    let mut f = File::create(&tmp).map_err(io_err(&tmp))?;
-    f.write_all(yaml.as_bytes()).map_err(io_err(&tmp))?;
-    f.sync_all().map_err(io_err(&tmp))?;
-    fs::rename(&tmp, &target).map_err(io_err(&target))?;
-    Ok(())
+    // The bag's own file: a resumed or repaired bag replaces it.
+    crate::io::atomic::write_file(&target, yaml.as_bytes(), crate::io::atomic::Replace::Allow)
+        .map_err(io_err(&target))
 }
