@@ -923,7 +923,7 @@ fn replace(overwrite: bool) -> Replace {
 /// Refuses, before settling, a pile output that would be refused after it.
 fn check_pile_target(path: &Path, overwrite: bool) -> Result<(), RunError> {
     crate::io::atomic::check_target(path, replace(overwrite))
-        .map_err(|e| RunError::Output(format!("pile file {e}")))
+        .map_err(|e| RunError::Output(format!("pile file {}: {e}", path.display())))
 }
 
 fn build_pile_dim<D: Dim>(

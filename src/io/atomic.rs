@@ -17,11 +17,11 @@ pub enum Replace {
     Allow,
 }
 
-/// Writes `bytes` to `path` as described in the module header. Errors name `path`
-/// and, for a target that exists, why it was left alone.
+/// Writes `bytes` to `path` as described in the module header. Errors say, for a
+/// target that exists, why it was left alone; like any `io::Error` they do not name
+/// `path` (the caller does, once).
 pub fn write_file(path: &Path, bytes: &[u8], replace: Replace) -> io::Result<()> {
     check_target(path, replace)?;
-    let named = |e: io::Error| io::Error::new(e.kind(), format!("{}: {e}", path.display()));
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
@@ -30,27 +30,21 @@ pub fn write_file(path: &Path, bytes: &[u8], replace: Replace) -> io::Result<()>
     let mut tmp = tempfile::Builder::new()
         .prefix(&format!(".{}.", name.as_deref().unwrap_or("out")))
         .suffix(".tmp")
-        .tempfile_in(dir)
-        .map_err(named)?;
-    tmp.write_all(bytes).map_err(named)?;
-    tmp.as_file().sync_all().map_err(named)?;
+        .tempfile_in(dir)?;
+    tmp.write_all(bytes)?;
+    tmp.as_file().sync_all()?;
     match replace {
         // Fails, rather than replacing, if a file appeared meanwhile.
-        Replace::Refuse => tmp.persist_noclobber(path).map_err(|e| named(e.error))?,
-        Replace::Allow => tmp.persist(path).map_err(|e| named(e.error))?,
+        Replace::Refuse => tmp.persist_noclobber(path).map_err(|e| e.error)?,
+        Replace::Allow => tmp.persist(path).map_err(|e| e.error)?,
     };
-    File::open(dir).and_then(|d| d.sync_all()).map_err(named)
+    File::open(dir).and_then(|d| d.sync_all())
 }
 
 /// Whether [`write_file`] would write `path`: refuses a non-regular file there, and
 /// with [`Replace::Refuse`] any file; for checking an output before a long run.
 pub fn check_target(path: &Path, replace: Replace) -> io::Result<()> {
-    let refuse = |why: &str| {
-        io::Error::new(
-            io::ErrorKind::AlreadyExists,
-            format!("{}: {why}", path.display()),
-        )
-    };
+    let refuse = |why: &str| io::Error::new(io::ErrorKind::AlreadyExists, why.to_string());
     match fs::symlink_metadata(path) {
         Ok(m) if !m.file_type().is_file() => Err(refuse(
             "exists and is not a regular file (a link, FIFO, device or directory); refusing \
@@ -61,7 +55,7 @@ pub fn check_target(path: &Path, replace: Replace) -> io::Result<()> {
         )),
         Ok(_) => Ok(()),
         Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(()),
-        Err(e) => Err(io::Error::new(e.kind(), format!("{}: {e}", path.display()))),
+        Err(e) => Err(e),
     }
 }
 

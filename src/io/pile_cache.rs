@@ -132,7 +132,9 @@ pub fn prepare_cached<D: Dim>(
         threads: rayon::current_num_threads(),
     };
     let note_bytes = serde_json::to_vec(&note).expect("plain JSON");
-    write_file(&note_path(pile), &note_bytes, Replace::Allow)?;
+    let note = note_path(pile);
+    write_file(&note, &note_bytes, Replace::Allow)
+        .with_context(|| format!("writing {}", note.display()))?;
     sim.save_pile(pile, Replace::Allow)?;
     Ok((
         sim,
@@ -164,5 +166,5 @@ pub fn default_cache_dir() -> PathBuf {
 /// not at all, replacing an entry already there.
 pub(crate) fn save_atomically(dir: &Path, path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    Ok(write_file(path, bytes, Replace::Allow)?)
+    write_file(path, bytes, Replace::Allow).with_context(|| format!("writing {}", path.display()))
 }

@@ -752,11 +752,8 @@ fn finite(x: f64) -> Option<f64> {
 fn write_json_atomically(path: &Path, value: &impl Serialize) -> Result<()> {
     let text = serde_json::to_string_pretty(value).expect("plain JSON");
     // The campaign store owns its files.
-    Ok(crate::io::atomic::write_file(
-        path,
-        text.as_bytes(),
-        crate::io::atomic::Replace::Allow,
-    )?)
+    crate::io::atomic::write_file(path, text.as_bytes(), crate::io::atomic::Replace::Allow)
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 // ---------------------------------------------------------------------------------
@@ -1673,7 +1670,8 @@ fn write_tables(
     let mut files = Vec::new();
     let put = |name: &str, text: &str, files: &mut Vec<PathBuf>| -> Result<()> {
         let p = out.join(name);
-        crate::io::atomic::write_file(&p, text.as_bytes(), crate::io::atomic::Replace::Allow)?;
+        crate::io::atomic::write_file(&p, text.as_bytes(), crate::io::atomic::Replace::Allow)
+            .with_context(|| format!("writing {}", p.display()))?;
         files.push(p);
         Ok(())
     };

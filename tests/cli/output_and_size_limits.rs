@@ -78,6 +78,7 @@ fn pile_out_refuses_to_overwrite_and_leaves_other_files_alone() {
         err.contains("already exists") && err.contains("--force"),
         "{err}"
     );
+    assert_eq!(err.matches("p.hfpile").count(), 1, "the path once: {err}");
     assert!(
         t.elapsed().as_secs_f64() < 1.0,
         "refused only after settling"
