@@ -11,5 +11,6 @@ mod common;
 mod analysis_io;
 mod analysis_synthetic;
 mod bag_readers;
+mod damaged_bags;
 mod killed_bag;
 mod profile_points;

@@ -42,6 +42,8 @@ pub enum Command {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+        #[command(flatten)]
+        force: ForceArg,
     },
     /// Print the scene keys (unit, default, range) as a Markdown table.
     SceneKeys,
@@ -70,6 +72,8 @@ pub enum Command {
         compare: Vec<String>,
         #[command(flatten)]
         study: StudyArgs,
+        #[command(flatten)]
+        force: ForceArg,
     },
     /// Error against cost: sweep k_n, dt/t_col, k_t/k_n, 2D against 3D and the model
     /// tier one at a time from the scene's settings; for each, settle the pile (cached),
@@ -240,6 +244,8 @@ pub enum Command {
         quiet: bool,
     },
     /// Read or change a parameter of a running node, as `ros2 param get|set` does.
+    // A negative VALUE (-0.04) is a value, not a flag.
+    #[command(allow_negative_numbers = true)]
     Param {
         /// What to do.
         #[arg(value_enum)]
@@ -388,6 +394,18 @@ pub struct NodeArgs {
     #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1,
           default_missing_value = heapflow::ros::foxglove::DEFAULT_ADDR)]
     pub foxglove: Option<String>,
+    #[command(flatten)]
+    pub force: ForceArg,
+}
+
+/// `--force`: the one definition, for every command that builds a scene's world.
+#[derive(clap::Args, Clone, Copy, Debug, Default)]
+pub struct ForceArg {
+    /// Go on when the scene's estimated memory exceeds what this machine has available
+    /// (MemAvailable), and overwrite an existing pile file (`pile --out`,
+    /// `--save-pile`).
+    #[arg(long)]
+    pub force: bool,
 }
 
 #[derive(clap::Args, Default)]
@@ -429,6 +447,8 @@ pub struct SimArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    #[command(flatten)]
+    pub force: ForceArg,
 }
 
 /// `--ndt-start`.
@@ -556,5 +576,41 @@ impl StudyArgs {
         self.cache_dir
             .clone()
             .unwrap_or_else(heapflow::io::pile_cache::default_cache_dir)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn param_set_takes_a_negative_value() {
+        let args = [
+            "heapflow",
+            "param",
+            "set",
+            "heapflow_sim",
+            "vibration.amplitude_mm",
+        ];
+        for (value, timeout) in [("-0.04", 10.0), ("-3", 2.0)] {
+            let cli = Cli::try_parse_from(args.iter().copied().chain([
+                value,
+                "--timeout",
+                &timeout.to_string(),
+            ]))
+            .unwrap_or_else(|e| panic!("{value}: {e}"));
+            match cli.command {
+                Some(Command::Param {
+                    value: v,
+                    timeout: t,
+                    ..
+                }) => {
+                    assert_eq!((v.as_deref(), t), (Some(value), timeout));
+                }
+                _ => panic!("not parsed as param"),
+            }
+        }
+        // A misspelt flag is still a flag, not a value.
+        assert!(Cli::try_parse_from(args.iter().copied().chain(["--timout", "1"])).is_err());
     }
 }

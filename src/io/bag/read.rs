@@ -5,7 +5,7 @@
 //! truncated last record is skipped, and what was recovered is said ([`Recovery`]).
 
 use super::metadata::{MetadataFile, Qos};
-use super::{BagError, EARLY_CUSTOM_DATA, METADATA_FILE, io_err, mcap_err};
+use super::{BagError, EARLY_CUSTOM_DATA, METADATA_FILE, io_err, mcap_err, verify};
 use crate::io::cdr;
 use crate::io::msgs::RosMessage;
 use std::collections::{BTreeMap, HashMap};
@@ -199,7 +199,7 @@ impl BagReader {
         for rel in &info.relative_file_paths {
             files.push(load(dir.join(rel))?);
         }
-        let topics = info
+        let topics: Vec<TopicInfo> = info
             .topics_with_message_count
             .into_iter()
             .map(|t| {
@@ -213,6 +213,9 @@ impl BagReader {
                 }
             })
             .collect();
+        for f in &files {
+            types_agree(&meta_path, &f.path, &f.data, &topics)?;
+        }
         Ok(BagReader {
             path: dir.to_path_buf(),
             files,
@@ -313,11 +316,48 @@ impl BagReader {
                         type_name: info.type_name.clone(),
                         index,
                         log_time_ns: t,
-                        source,
+                        cause: source,
                     })
             })
             .collect()
     }
+}
+
+/// Refuses a bag whose metadata.yaml (`meta_path`) gives a topic another type than
+/// the schema of its channel in the finished MCAP file `file`: one of the two is wrong,
+/// and decoding by either could read one type's bytes as another's.
+fn types_agree(
+    meta_path: &Path,
+    file: &Path,
+    data: &[u8],
+    topics: &[TopicInfo],
+) -> Result<(), BagError> {
+    if !data.ends_with(mcap::MAGIC) {
+        return Ok(());
+    }
+    let Some(summary) = mcap::Summary::read(data).map_err(mcap_err(file))? else {
+        return Ok(());
+    };
+    for c in summary.channels.values() {
+        let Some(schema) = &c.schema else { continue };
+        if let Some(t) = topics
+            .iter()
+            .find(|t| t.name == c.topic && t.type_name != schema.name)
+        {
+            return Err(BagError::BadMetadata {
+                path: meta_path.to_path_buf(),
+                detail: format!(
+                    "topic {} has type {} here but {} in {} (its MCAP schema); the two \
+                     disagree, so neither is trusted",
+                    t.name,
+                    t.type_name,
+                    schema.name,
+                    file.display()
+                ),
+            });
+        }
+    }
+    Ok(())
 }
 
 fn yaml_text(v: &serde_yaml_ng::Value) -> String {
@@ -384,6 +424,9 @@ pub(super) fn early_custom_data(f: &BagFile) -> Result<BTreeMap<String, String>,
 /// is cut after its last complete record, and the cut said in its [`Recovery`].
 pub(super) fn load(path: PathBuf) -> Result<BagFile, BagError> {
     let mut data = fs::read(&path).map_err(io_err(&path))?;
+    // Lengths and CRCs of every complete record; a killed writer's torn tail is left to
+    // the scan below.
+    verify::check(&path, &data)?;
     if !data.starts_with(mcap::MAGIC) {
         return Err(BagError::NotMcapFile(path));
     }
