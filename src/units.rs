@@ -58,10 +58,3 @@ pub fn v_vib_m_s(scene: &Scene) -> f64 {
     let v = &scene.vibration;
     v.amplitude_mm * 2.0 * PI * v.frequency_hz * 1e-3
 }
-
-/// The speed no grain of a scene can reach [sqrt(g d)], for a drive of `v_vib`
-/// [sqrt(g d)]: free fall from far above the pile plus many times the base's speed. A
-/// faster grain is a blow-up.
-pub fn max_speed(v_vib: f64) -> f64 {
-    20.0 + 50.0 * v_vib
-}

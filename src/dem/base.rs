@@ -203,6 +203,23 @@ impl Drive {
         self.amplitude.abs().max(a0)
     }
 
+    /// Largest base speed |dz_b/dt| the drive can reach [sqrt(g d)]: A omega at the
+    /// largest amplitude and frequency it has or heads to, plus what the ramps add to
+    /// [`Self::velocity`] (A / T_a for the start-up ramp, |A - A_0| / T_a <= 2 A / T_a
+    /// for a live change).
+    pub fn max_speed(&self) -> f64 {
+        let omega = self
+            .change
+            .map_or(0.0, |c| c.w0.abs())
+            .max(self.omega.abs());
+        let ramps = if self.ramp > 0.0 {
+            3.0 * self.reach() / self.ramp
+        } else {
+            0.0
+        };
+        self.reach() * omega + ramps
+    }
+
     /// True while the base is being driven with a non-zero amplitude.
     pub fn active(&self, t: f64) -> bool {
         self.reach() != 0.0

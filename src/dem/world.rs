@@ -404,25 +404,35 @@ impl<D: Dim> World<D> {
             + self.elastic_energy()
     }
 
-    /// Overlap of every listed pair that touches, as (pair index, delta [d]).
-    fn touching(&self) -> impl Iterator<Item = (usize, f64)> + '_ {
+    /// Every listed pair that touches, as (grain i, grain j, pair index, overlap delta
+    /// [d]).
+    pub(crate) fn touching(&self) -> impl Iterator<Item = (usize, usize, usize, f64)> + '_ {
         let g = &self.grains;
         let nl = &self.nlist;
         // A stale list (right after a removal) no longer matches the store.
         let pairs = nl.valid.then(|| nl.pairs()).into_iter().flatten();
         pairs.filter_map(move |(i, j, k)| {
             let delta = g.radius[i] + g.radius[j] - (g.pos[i] - g.pos[j]).norm2().sqrt();
-            (delta > 0.0).then_some((k, delta))
+            (delta > 0.0).then_some((i, j, k, delta))
         })
     }
 
     /// Energy stored in the contact springs [m g d].
     pub fn elastic_energy(&self) -> f64 {
         self.touching()
-            .map(|(k, d)| {
-                0.5 * self.law.kn * d * d + 0.5 * self.law.kt * self.nlist.history[k].norm2()
-            })
+            .map(|(_, _, k, d)| self.spring_energy(k, d))
             .sum()
+    }
+
+    /// Energy in the springs of listed pair `k` at overlap `delta` [m g d].
+    pub(crate) fn spring_energy(&self, k: usize, delta: f64) -> f64 {
+        0.5 * self.law.kn * delta * delta + 0.5 * self.law.kt * self.nlist.history[k].norm2()
+    }
+
+    /// The speed no free grain can reach within `duration` [sqrt(d/g)] from now with the
+    /// base driven by `drive` [sqrt(g d)] (see [`super::step::checks::speed_bound`]).
+    pub fn speed_bound(&self, drive: &Drive, duration: f64) -> f64 {
+        super::step::checks::speed_bound(self, drive, duration)
     }
 
     /// Pairs the force stage's near list holds now (all force blocks).

@@ -5,6 +5,7 @@
 //!
 //! This is the one place that knows both the scene and the DEM core; the bag writer,
 //! the ROS 2 sim node and the studies only consume [`Output`]s.
+use crate::dem::base::Drive;
 use crate::dem::codec::{CodecError, Dec, Enc};
 use crate::dem::dim::{Dim, Quantity};
 use crate::dem::grains::{GrainInit, Grains, Kind};
@@ -25,9 +26,9 @@ use crate::tier::core::Tier;
 use crate::tier::time_step::TimeStep;
 use crate::tier::time_step::time_step;
 use crate::tier::warnings::scene_warnings;
+use crate::units::Units;
 use crate::units::header;
 use crate::units::stamp;
-use crate::units::{Units, max_speed, v_vib_m_s};
 use std::f64::consts::PI;
 use std::path::Path;
 
@@ -265,6 +266,8 @@ impl<D: Dim> Simulation<D> {
                         };
                         let max_s = scene.pile.max_settle_s;
                         let t0 = w.time;
+                        // The base rests while the pile settles.
+                        w.limits.max_speed = w.speed_bound(&Drive::off(), s.max_time);
                         let report =
                             settle(&mut w, &s, |t, ke| progress.settling(t * tau, ke, max_s))
                                 .map_err(|e| match e {
@@ -295,9 +298,10 @@ impl<D: Dim> Simulation<D> {
         settled: Option<SettleReport>,
     ) -> Result<Self, SimError> {
         let (tau, dt) = (units.time_s, world.dt);
-        world.limits.max_speed = max_speed(v_vib_m_s(scene) / units.velocity_m_s());
         let total = scene.vibration.ramp_s + scene.duration_s;
         let total_steps = (total / tau / dt).round() as u64;
+        let drive = scene_drive(scene, &units);
+        world.limits.max_speed = world.speed_bound(&drive, total_steps as f64 * dt);
         Ok(Simulation {
             world,
             scene: scene.clone(),
@@ -455,13 +459,8 @@ impl<D: Dim> Simulation<D> {
     }
 
     fn start(&mut self) {
-        let v = &self.scene.vibration;
-        let (l, tau) = (self.units.length_m, self.units.time_s);
-        self.world.start_drive(
-            v.amplitude_mm * 1e-3 / l,
-            2.0 * PI * v.frequency_hz * tau,
-            v.ramp_s / tau,
-        );
+        let d = scene_drive(&self.scene, &self.units);
+        self.world.start_drive(d.amplitude, d.omega, d.ramp);
         self.removed_at_start = self.world.removed.len();
         self.vib_started = true;
     }
@@ -585,8 +584,9 @@ impl<D: Dim> Simulation<D> {
             "vibration.amplitude_mm" | "vibration.frequency_hz" if self.vib_started => {
                 let (a, w) = (v.amplitude_mm * 1e-3 / l, 2.0 * PI * v.frequency_hz * tau);
                 self.world.retarget_drive(a, w);
-                let v_vib = v_vib_m_s(&self.scene) / self.units.velocity_m_s();
-                self.world.limits.max_speed = self.world.limits.max_speed.max(max_speed(v_vib));
+                let left = self.total_steps.saturating_sub(self.run_steps()) as f64 * self.world.dt;
+                let bound = self.world.speed_bound(&self.world.drive, left);
+                self.world.limits.max_speed = self.world.limits.max_speed.max(bound);
             }
             "profiler.noise_um" => self.profiler.noise = self.scene.profiler.noise_um * 1e-6,
             "profiler.dropout_prob" => self.profiler.dropout = self.scene.profiler.dropout_prob,
@@ -677,6 +677,17 @@ fn timing(scene: &Scene) -> Result<(Units, TimeStep, u64, f64), SimError> {
     let steps_per_scan = (scan_period / step.dt).ceil().max(1.0) as u64;
     let dt = scan_period / steps_per_scan as f64;
     Ok((units, step, steps_per_scan, dt))
+}
+
+/// The drive of a scene's vibration run, dimensionless, from the start of its ramp.
+fn scene_drive(scene: &Scene, units: &Units) -> Drive {
+    let v = &scene.vibration;
+    Drive::new(
+        v.amplitude_mm * 1e-3 / units.length_m,
+        2.0 * PI * v.frequency_hz * units.time_s,
+        v.ramp_s / units.time_s,
+        0.0,
+    )
 }
 
 /// Refuses explicit grains placed overlapping each other or the base by more than the

@@ -420,3 +420,98 @@ fn deferred_kicks_still_report_a_runaway_grain() {
         deferred.step
     );
 }
+
+/// Issue 16, item 7: two grains colliding with no base fall freely for the whole run
+/// (0.25 s of ramp and 0.3 s). The fixed limit `20 + 50 v_vib` stopped them at
+/// t = 0.399 s, at exactly g t ("speed 3.913 m/s, above the 3.913 m/s nothing in this
+/// scene can produce"); the limit from the scene's physics lets them fall to the end.
+#[test]
+fn two_grains_in_free_fall_are_not_a_blowup() {
+    use heapflow::Simulation;
+    use heapflow::scene::{GrainSpec, Scene};
+    use heapflow::tier::core::{Quiet, Start};
+    let mut s = Scene::default();
+    for (k, v) in [
+        ("dimension", "2"),
+        ("duration_s", "0.3"),
+        ("vibration.ramp_s", "0.25"),
+    ] {
+        s.set_param_str(k, v).unwrap();
+    }
+    let mut a = GrainSpec::at(-0.5, 10.0, 0.5);
+    a.vx_mm_s = 10.0;
+    let mut b = GrainSpec::at(0.5, 10.0, 0.5);
+    b.vx_mm_s = -10.0;
+    s.grains = Some(vec![a, b]);
+    s.base.enabled = false;
+    s.validate().unwrap();
+    let mut sim = Simulation::<Dim2>::prepare(&s, Start::Build, &mut Quiet).unwrap();
+    while !sim.finished() {
+        sim.advance().unwrap_or_else(|e| panic!("{e}"));
+    }
+    let v = sim.units.velocity_m_s();
+    let g_t = s.gravity_m_s2 * 0.55;
+    for vel in &sim.world.grains.vel {
+        let vz = Dim2::z(vel) * v;
+        assert!(
+            (vz + g_t).abs() < 1e-3 * g_t,
+            "vz = {vz} m/s, g t = {g_t} m/s"
+        );
+    }
+    // Above the free fall, and not so far above it that it catches nothing.
+    let limit = sim.world.limits.max_speed * v;
+    eprintln!("limit {limit:.2} m/s, free fall to {g_t:.2} m/s");
+    assert!((g_t..3.0 * g_t).contains(&limit), "limit {limit} m/s");
+}
+
+/// The speed bound alone (the energy check off) still stops a contact that creates
+/// energy: a negative dashpot sends two grains apart at 3.3 times the speed they met
+/// with, above twice anything the scene can give them.
+#[test]
+fn a_contact_that_creates_energy_breaks_the_speed_bound() {
+    use heapflow::dem::BlowUpKind;
+    use heapflow::dem::base::Drive;
+    let mut w = two_grains(0.5, 1e4, -50.0);
+    w.limits.energy_every = 0;
+    w.limits.max_speed = w.speed_bound(&Drive::off(), 1.0);
+    assert!((w.limits.max_speed - 1.0).abs() < 1e-12, "{:?}", w.limits);
+    let b = first_blowup(&mut w, 10_000);
+    assert!(
+        matches!(b.kind, BlowUpKind::Runaway { speed, limit } if speed > limit),
+        "{b:?}"
+    );
+}
+
+/// The bound's parts on a pile at rest over a base: twice the fall from the top grain
+/// to the floor below the base, and, with the base driven at up to V, twice the
+/// (1 + e) V / (1 - e) that bounces off it can add, e being the restitution of the
+/// heaviest grain against a fixed one.
+#[test]
+fn the_speed_bound_counts_the_fall_and_the_bases_kicks() {
+    use heapflow::dem::base::Drive;
+    use heapflow::dem::contact::restitution;
+    let w = collapsing_pile::<Dim2>(6.0, 0.3, 2);
+    let g = &w.grains;
+    let free = g.n_static..g.len();
+    assert!(free.clone().all(|i| g.vel[i].norm2() == 0.0));
+    let top = free
+        .clone()
+        .map(|i| Dim2::z(&g.pos[i]) + g.radius[i])
+        .fold(f64::NEG_INFINITY, f64::max);
+    // Base grains' bottoms at -1, the floor 1 d below them.
+    let still = w.speed_bound(&Drive::off(), 100.0);
+    let fall = (2.0 * (top + 2.0)).sqrt();
+    assert!((still - 2.0 * fall).abs() < 1e-9, "{still} for {fall}");
+
+    let drive = Drive::new(0.5, 3.0, 0.0, 0.0);
+    assert_eq!(drive.max_speed(), 1.5);
+    let m_max = free.map(|i| g.mass[i]).fold(0.0, f64::max);
+    let e = restitution(w.law.kn, w.law.eta_n, m_max).unwrap();
+    assert!(e > 0.8 && e < 0.9, "{e}");
+    // 100 time units hold thousands of contacts: the series has converged.
+    let want = 2.0 * ((2.0 * (top + 2.5)).sqrt() + (1.0 + e) * 1.5 / (1.0 - e));
+    let driven = w.speed_bound(&drive, 100.0);
+    assert!((driven - want).abs() < 1e-9 * want, "{driven}, not {want}");
+    // A short run holds few bounces: fewer kicks.
+    assert!(w.speed_bound(&drive, 0.1) < driven);
+}

@@ -10,10 +10,14 @@ use crate::dem::world::World;
 /// Where a free grain has left: (squared edge radius [d^2], floor height [d]).
 /// `None` when the scene has no edge.
 pub(crate) fn exits<D: Dim>(w: &World<D>) -> Option<(f64, f64)> {
-    // The floor is below the bottom of the base grains (centres at -1/2, radius 1/2) at
-    // their lowest.
-    w.edge
-        .map(|edge| (edge * edge, -1.0 - w.drive.reach() - 1.0))
+    w.edge.map(|edge| (edge * edge, floor(w.drive.reach())))
+}
+
+/// Height below which a free grain has left [d], for a drive that reaches `reach` [d]:
+/// one d below the bottom of the base grains (centres at -1/2, radius 1/2) at their
+/// lowest.
+pub(crate) fn floor(reach: f64) -> f64 {
+    -1.0 - reach - 1.0
 }
 
 /// Whether a free grain at `p` has left, for the edge and floor of [`exits`]. Without

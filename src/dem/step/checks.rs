@@ -2,12 +2,90 @@
 //! not keep producing plausible-looking output: non-finite states (every step), grains
 //! faster than the scene can make them (every step), and the energy balance (every
 //! `energy_every` steps): the mechanical energy may grow by at most the work the
-//! vibrating base did on the grains, since collisions and friction only dissipate.
+//! vibrating base did on the grains, since collisions and friction only dissipate. The
+//! speed limit comes from the same energy accounting, per grain ([`speed_bound`]).
 
+use crate::dem::base::Drive;
+use crate::dem::contact::{collision_time, restitution};
 use crate::dem::dim::{Dim, Quantity};
 use crate::dem::grains::Grains;
 use crate::dem::world::{BlowUp, BlowUpKind, World};
 use rayon::prelude::*;
+
+/// Factor on the one-grain bound of [`speed_bound`]: collisions share energy between
+/// grains, and a light grain struck head-on by a much heavier one leaves with up to
+/// twice the striker's speed.
+pub const SPEED_MARGIN: f64 = 2.0;
+
+/// The speed no free grain of `w` can reach within `duration` [sqrt(d/g)] from now, with
+/// the base driven by `drive` [sqrt(g d)]; a faster grain is a blow-up. What one grain
+/// can have, times [`SPEED_MARGIN`]:
+///
+/// - its energy now as a speed: translation, rotation and the springs of its contacts
+///   (the largest over the grains);
+/// - the fall from the top of the highest grain to the lowest place a grain can reach:
+///   the floor below the base where grains leave, or, with no edge, the lowest grain
+///   falling freely for `duration`;
+/// - the base's kicks: a bounce off a base moving at up to V adds at most (1 + e) V and
+///   keeps e of the rest, so n bounces add (1 + e) V (1 - e^n) / (1 - e), with e the
+///   restitution against a fixed grain of the heaviest free grain (the largest) and n
+///   the bounces of the lightest (the shortest contact) in `duration`. (Clamping the
+///   dashpot's pull, `LawVariant::no_attraction`, raises e by under 1 %: 0.8585 for
+///   0.8542 at e = 0.8 between two grains, within the margin.)
+pub fn speed_bound<D: Dim>(w: &World<D>, drive: &Drive, duration: f64) -> f64 {
+    let g = &w.grains;
+    let free = g.n_static..g.len();
+    if free.is_empty() {
+        return 0.0;
+    }
+    let mut spring = vec![0.0; g.len()];
+    for (i, j, k, delta) in w.touching() {
+        let e = w.spring_energy(k, delta);
+        spring[i] += e;
+        spring[j] += e;
+    }
+    let own2 = free
+        .clone()
+        .map(|i| 2.0 * (g.kinetic_energy_of(i) + spring[i]) / g.mass[i])
+        .fold(0.0, f64::max);
+    let gravity = w.gravity.norm2().sqrt();
+    let top = free
+        .clone()
+        .map(|i| D::z(&g.pos[i]) + g.radius[i])
+        .fold(f64::NEG_INFINITY, f64::max);
+    let lowest = match w.edge {
+        Some(_) => super::boundary::floor(drive.reach()),
+        None => {
+            let bottom = free
+                .clone()
+                .map(|i| D::z(&g.pos[i]) - g.radius[i])
+                .fold(f64::INFINITY, f64::min);
+            bottom - own2.sqrt() * duration - 0.5 * gravity * duration * duration
+        }
+    };
+    let fall = (own2 + 2.0 * gravity * (top - lowest).max(0.0)).sqrt();
+
+    let v_base = drive.max_speed();
+    let kicks = if g.n_static > 0 && v_base > 0.0 {
+        let masses = free.clone().map(|i| g.mass[i]);
+        let m_max = masses.clone().fold(0.0, f64::max);
+        let m_min = masses.fold(f64::INFINITY, f64::min);
+        let (kn, eta) = (w.law.kn, w.law.eta_n);
+        let e = restitution(kn, eta, m_max).unwrap_or(0.0).min(1.0);
+        let t_col =
+            collision_time(kn, eta, m_min).unwrap_or(std::f64::consts::PI * (m_min / kn).sqrt());
+        let n = (duration / t_col).ceil().max(1.0);
+        let series = if e < 1.0 {
+            (1.0 - e.powf(n)) / (1.0 - e)
+        } else {
+            n
+        };
+        (1.0 + e) * v_base * series
+    } else {
+        0.0
+    };
+    SPEED_MARGIN * (fall + kicks)
+}
 
 /// Whether the energy balance is checked at the end of step number `step`.
 pub(crate) fn energy_due<D: Dim>(w: &World<D>, step: u64) -> bool {
