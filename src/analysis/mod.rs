@@ -43,7 +43,7 @@ pub enum AnalysisError {
     /// A setting of [`FlowConfig`] (or a fit) is out of range.
     #[error("analysis setting `{name}`: {why}")]
     Config { name: &'static str, why: String },
-    /// A scan whose pixel grid cannot be used or differs from the first one's.
+    /// A scan whose pixel grid cannot be used or differs from the analysis's.
     #[error("scan at t = {t} s: {why}")]
     Scan { t: f64, why: String },
     /// Scans must arrive in strictly increasing stamp order.

@@ -53,6 +53,9 @@ pub struct FlowConfig {
     pub fcc_threshold: f64,
     /// [m/s] the pattern search covers |Δr| <= this times Δt_k (0.1 m/s).
     pub max_surface_speed: f64,
+    /// [m] pattern matching bins finer lines to at least this pitch
+    /// ([`surface::MIN_MATCH_PITCH`], 25 µm).
+    pub min_match_pitch: f64,
     /// [s] how far a scan's stamp may lie from a wanted time (5 ms).
     pub stamp_tolerance: f64,
 }
@@ -74,6 +77,7 @@ impl Default for FlowConfig {
             n_lags: 6,
             fcc_threshold: 0.4,
             max_surface_speed: 0.1,
+            min_match_pitch: surface::MIN_MATCH_PITCH,
             stamp_tolerance: 0.005,
         }
     }
@@ -102,6 +106,7 @@ impl FlowConfig {
             ("surface_half_window", self.surface_half_window),
             ("lag_step", self.lag_step),
             ("max_surface_speed", self.max_surface_speed),
+            ("min_match_pitch", self.min_match_pitch),
             ("stamp_tolerance", self.stamp_tolerance),
         ] {
             if !pos(v) {
@@ -150,11 +155,18 @@ impl FlowConfig {
     }
 }
 
+/// Scans in a row on one new pixel grid after which the analysis takes that grid
+/// ([`FlowAnalyzer::push`]): 0.1 s at 50 Hz, so that a stray scan does not end the
+/// analysis on the grid every other scan has, and a first bad scan does not decide the
+/// grid forever.
+pub const REGRID_AFTER: u32 = 5;
+
 /// One buffered scan, prepared once.
 struct Frame {
     t: f64,
     header: Header,
-    raw: Vec<f32>,
+    /// The heights as pattern matching sees them ([`surface::coarsen`]).
+    matched: Vec<f32>,
     /// Gaps bridged and smoothed, for the flux.
     prepared: Vec<f64>,
     fits: Vec<LocalFit>,
@@ -169,9 +181,15 @@ pub struct FlowAnalyzer {
     ahead: f64,
     behind: f64,
     grid: Option<Grid>,
+    /// The grid of the frames' `matched` heights.
+    match_grid: Option<Grid>,
     frames: VecDeque<Frame>,
     /// Index in `frames` of the oldest scan not yet given out.
     next: usize,
+    /// A grid other than `grid` and the scans in a row that had it.
+    new_grid: Option<(Grid, u32)>,
+    /// What the last push did besides estimating (a re-grid), for the caller to log.
+    notice: Option<String>,
     stats: StreamStats,
 }
 
@@ -207,8 +225,11 @@ impl FlowAnalyzer {
             base_lags,
             cfg,
             grid: None,
+            match_grid: None,
             frames: VecDeque::new(),
             next: 0,
+            new_grid: None,
+            notice: None,
             stats: StreamStats::default(),
         })
     }
@@ -229,8 +250,11 @@ impl FlowAnalyzer {
     }
 
     /// Feeds one scan (in time order). Returns the estimates that became complete (their
-    /// later profiles have arrived), oldest first. A stamp not after the previous one, or
-    /// a pixel grid unlike the first scan's, is an error and the scan is not taken.
+    /// later profiles have arrived), oldest first. A stamp not after the previous one is
+    /// an error and the scan is not taken. So is a pixel grid unlike the analysis's,
+    /// until [`REGRID_AFTER`] scans in a row have had it: that scan re-grids the
+    /// analysis (the estimates of the scans on the old grid are given out, their later
+    /// profiles missing, and [`Self::take_notice`] says so).
     pub fn push(&mut self, scan: &ProfileScan) -> Result<Vec<FlowEstimate>, AnalysisError> {
         let t = scan.header.stamp.as_secs_f64();
         let grid = Grid::of(scan)?;
@@ -239,19 +263,47 @@ impl FlowAnalyzer {
         {
             return Err(AnalysisError::OutOfOrder { t, last: last.t });
         }
+        let mut out = Vec::new();
         match self.grid {
             None => self.grid = Some(grid),
-            Some(g) if g == grid => {}
+            Some(g) if g == grid => self.new_grid = None,
             Some(g) => {
-                return Err(AnalysisError::Scan {
-                    t,
-                    why: format!(
-                        "pixel grid (x_min {} m, pitch {} m, {} pixels) differs from the first scan's ({} m, {} m, {})",
-                        grid.x0, grid.dx, grid.n, g.x0, g.dx, g.n
-                    ),
-                });
+                let run = match self.new_grid {
+                    Some((n, k)) if n == grid => k + 1,
+                    _ => 1,
+                };
+                let describe =
+                    |g: Grid| format!("x_min {} m, pitch {} m, {} pixels", g.x0, g.dx, g.n);
+                if run < REGRID_AFTER {
+                    self.new_grid = Some((grid, run));
+                    return Err(AnalysisError::Scan {
+                        t,
+                        why: format!(
+                            "pixel grid ({}) differs from the analysis's ({}); {run} of \
+                             {REGRID_AFTER} scans in a row on it re-grid the analysis",
+                            describe(grid),
+                            describe(g)
+                        ),
+                    });
+                }
+                out = (self.next..self.frames.len())
+                    .map(|i| self.estimate(i))
+                    .collect();
+                self.frames.clear();
+                self.next = 0;
+                self.new_grid = None;
+                self.grid = Some(grid);
+                self.notice = Some(format!(
+                    "re-gridded at the scan stamped {t} s, the {REGRID_AFTER}th in a row on \
+                     ({}), from ({}); {} estimates of the old grid given out",
+                    describe(grid),
+                    describe(g),
+                    out.len()
+                ));
             }
         }
+        let (match_grid, matched) = surface::coarsen(grid, &scan.heights, self.cfg.min_match_pitch);
+        self.match_grid = Some(match_grid);
         let fits = self
             .cfg
             .positions
@@ -262,10 +314,9 @@ impl FlowAnalyzer {
             t,
             header: scan.header.clone(),
             prepared: flux::prepare(&scan.heights, grid, self.cfg.max_gap, self.cfg.flux_smooth),
-            raw: scan.heights.clone(),
+            matched,
             fits,
         });
-        let mut out = Vec::new();
         let tol = self.cfg.stamp_tolerance;
         while self.next < self.frames.len() && t >= self.frames[self.next].t + self.ahead + tol {
             out.push(self.estimate(self.next));
@@ -273,6 +324,11 @@ impl FlowAnalyzer {
         }
         self.prune();
         Ok(out)
+    }
+
+    /// What the last [`Self::push`] did besides estimating, once: a re-grid.
+    pub fn take_notice(&mut self) -> Option<String> {
+        self.notice.take()
     }
 
     /// End of data: the remaining estimates, with flux and surface velocity invalid where
@@ -285,6 +341,8 @@ impl FlowAnalyzer {
         self.frames.clear();
         self.next = 0;
         self.grid = None;
+        self.match_grid = None;
+        self.new_grid = None;
         out
     }
 
@@ -327,6 +385,7 @@ impl FlowAnalyzer {
     fn estimate_at(&self, i: usize) -> (FlowEstimate, bool, u64) {
         let cfg = &self.cfg;
         let grid = self.grid.expect("a frame implies a grid");
+        let match_grid = self.match_grid.expect("a frame implies a grid");
         let f = &self.frames[i];
         let np = cfg.positions.len();
         let (ta, tb) = match cfg.flux_stencil {
@@ -388,9 +447,9 @@ impl FlowAnalyzer {
                     let dt = later.t - f.t;
                     (dt > 0.0).then(|| {
                         let m = surface::match_window(
-                            grid,
-                            &f.raw,
-                            &later.raw,
+                            match_grid,
+                            &f.matched,
+                            &later.matched,
                             r,
                             cfg.surface_half_window,
                             cfg.max_surface_speed * dt,
@@ -667,6 +726,54 @@ mod tests {
         );
         let st = a.stats();
         assert_eq!(st, StreamStats::default(), "finish resets the counts");
+    }
+
+    /// Issue 16, item 5: a first scan of 2 pixels at a 1 m pitch made the analysis
+    /// refuse every later scan (100 of 100, no /flow). Five good scans in a row now
+    /// re-grid it, and the rest are analysed as in a stream without the bad scan.
+    #[test]
+    fn a_bad_first_grid_gives_way_to_a_sustained_good_one() {
+        let times: Vec<f64> = (0..101).map(|k| k as f64 * 0.02).collect();
+        let good = scans(&times, 1e-3);
+        let bad = |s: &ProfileScan| {
+            let mut b = s.clone();
+            b.heights = vec![0.01, 0.01];
+            b.x_increment = 1.0;
+            b
+        };
+        let mut a = FlowAnalyzer::new(FlowConfig::default()).unwrap();
+        assert!(a.push(&bad(&good[0])).unwrap().is_empty());
+        let mut out = Vec::new();
+        let mut refused = 0;
+        for s in &good[1..] {
+            match a.push(s) {
+                Ok(e) => out.extend(e),
+                Err(e) => {
+                    refused += 1;
+                    assert!(e.to_string().contains("re-grid"), "{e}");
+                }
+            }
+            if let Some(n) = a.take_notice() {
+                assert!(n.contains("re-gridded") && n.contains("800 pixels"), "{n}");
+                assert_eq!(out.len(), 1, "the bad scan's estimate is given out");
+            }
+        }
+        out.extend(a.finish());
+        assert_eq!(refused, REGRID_AFTER as usize - 1);
+        // One for the bad scan, one per good scan taken; the middle ones complete.
+        assert_eq!(out.len(), 1 + 100 - refused);
+        let mid = &out[50];
+        assert!(
+            mid.surface_valid.iter().all(|&v| v) && mid.flux_valid[1],
+            "{mid:?}"
+        );
+        // A stray scan on another grid is refused and the analysis stays on its grid.
+        let mut a = FlowAnalyzer::new(FlowConfig::default()).unwrap();
+        for (k, s) in good.iter().enumerate().take(30) {
+            let r = if k == 10 { a.push(&bad(s)) } else { a.push(s) };
+            assert_eq!(r.is_err(), k == 10, "scan {k}");
+            assert!(a.take_notice().is_none());
+        }
     }
 
     #[test]

@@ -23,7 +23,13 @@
 //!   the same pairs, and a shift with fewer than half the window's pixels paired is
 //!   skipped, as is a window of t with fewer than half its pixels returned;
 //! - a window of t whose detrended RMS is below [`MIN_TEXTURE_RMS`] has no pattern to
-//!   follow (a smooth surface: what would match is f32 rounding) and gives no match.
+//!   follow (a smooth surface: what would match is f32 rounding) and gives no match;
+//! - profiles finer than [`MIN_MATCH_PITCH`] are matched on bins of whole pixels at
+//!   least that wide ([`coarsen`]): the cost of a match grows with the square of the
+//!   pixels in the window and the search range, both fixed in mm, so without a floor a
+//!   20 000-pixel line took 89 s; relief finer than the floor is not what the grains'
+//!   pattern is made of, and the peak is found to a fraction of the bin anyway. Lines at
+//!   the floor or coarser (the LJ-V7080's 50 µm) are matched pixel by pixel, as before.
 
 use super::Grid;
 
@@ -34,6 +40,43 @@ pub const TABLE_II: [(f64, f64); 4] = [(0.005, 0.12), (0.015, 0.08), (0.025, 0.0
 /// rounding of heights of centimetres (~1 nm) and far below grain texture or sensor
 /// noise (tens of µm).
 pub const MIN_TEXTURE_RMS: f64 = 1e-7;
+
+/// [m] finest pitch pattern matching works on: 25 µm, d/20 for the paper's 0.5 mm
+/// grains and half the LJ-V7080's pitch. A window of 10 mm then holds at most 400 bins
+/// and a search of ±24 mm (0.1 m/s over the longest lag, 0.24 s) 1 900 shifts.
+pub const MIN_MATCH_PITCH: f64 = 25e-6;
+
+/// The profile `h` on `grid` as pattern matching sees it: bins of k whole pixels, k the
+/// fewest that make a bin at least `min_pitch` [m] wide (1 for a line that coarse
+/// already, which is returned as it is). A bin's height is the mean of its returns, NaN
+/// where fewer than half of its pixels returned; it sits at the centre of its pixels,
+/// and pixels left over at the end are dropped.
+pub fn coarsen(grid: Grid, h: &[f32], min_pitch: f64) -> (Grid, Vec<f32>) {
+    let k = ((min_pitch / grid.dx) * (1.0 - 1e-9)).ceil().max(1.0) as usize;
+    if k == 1 || grid.n < 2 * k {
+        return (grid, h.to_vec());
+    }
+    let bins: Vec<f32> = h
+        .chunks_exact(k)
+        .map(|c| {
+            let (n, sum) = c
+                .iter()
+                .filter(|v| v.is_finite())
+                .fold((0usize, 0.0f64), |(n, s), &v| (n + 1, s + v as f64));
+            if 2 * n >= k {
+                (sum / n as f64) as f32
+            } else {
+                f32::NAN
+            }
+        })
+        .collect();
+    let coarse = Grid {
+        x0: grid.x0 + 0.5 * (k - 1) as f64 * grid.dx,
+        dx: k as f64 * grid.dx,
+        n: bins.len(),
+    };
+    (coarse, bins)
+}
 
 /// [s] Δt_0 at `r` [m] from a table of (r, Δt_0) sorted by r: linear between entries,
 /// clamped outside, never negative. An empty table gives 0.
@@ -263,6 +306,87 @@ mod tests {
         // Search range 0.3 mm < 0.5 mm displacement: the maximum sits on the edge.
         let m = match_window(GRID, &before, &after, 0.02, 0.005, 3e-4);
         assert!(m.is_none_or(|m| m.shift.abs() <= 3.5e-4), "{m:?}");
+    }
+
+    /// Issue 16, item 4: a line of 20 000 pixels (2 µm) took 89 s to analyse, the
+    /// matches growing with the square of the pixels. Binned to the matching floor, the
+    /// same texture shifted by 0.33 mm is found as on the 800-pixel line, to a tenth of
+    /// a 50 µm pixel, at no more than 4 times the cost of a match there (625 times
+    /// unbinned).
+    #[test]
+    fn a_dense_line_is_matched_on_bins_as_fast_as_the_paper_grid() {
+        let dense = Grid {
+            x0: 0.0,
+            dx: 2e-6,
+            n: 20_000,
+        };
+        let profile_on = |g: Grid, d: f64| -> Vec<f32> {
+            (0..g.n)
+                .map(|p| {
+                    let x = g.x(p) - d;
+                    let tex = 2e-4 * (x * 6283.0).sin()
+                        + 1e-4 * (x * 2900.0 + 1.0).sin()
+                        + 8e-5 * (x * 11000.0 + 2.0).cos();
+                    (0.012 - 0.3 * g.x(p) + tex) as f32
+                })
+                .collect()
+        };
+        let d = 3.3e-4;
+        let (cg, before) = coarsen(dense, &profile_on(dense, 0.0), MIN_MATCH_PITCH);
+        let (cg2, after) = coarsen(dense, &profile_on(dense, d), MIN_MATCH_PITCH);
+        assert_eq!(cg, cg2);
+        assert_eq!((cg.dx / dense.dx).round(), 13.0);
+        assert!(cg.n <= 20_000 / 13 && cg.dx >= MIN_MATCH_PITCH, "{cg:?}");
+        // What a match costs: pixels in the window times shifts searched.
+        let cost = |g: Grid| g.window(0.02, 0.005).0.len() * (2 * (0.024 / g.dx) as usize + 3);
+        assert!(
+            cost(cg) <= 4 * cost(GRID),
+            "{} for {}",
+            cost(cg),
+            cost(GRID)
+        );
+        let m = match_window(cg, &before, &after, 0.02, 0.005, 0.024).unwrap();
+        assert!((m.shift - d).abs() < 0.1 * GRID.dx, "{m:?}");
+        assert!(m.fcc > 0.95, "{m:?}");
+        // The paper's grid is not binned.
+        let keyence = profile(0.0);
+        let (g, same) = coarsen(GRID, &keyence, MIN_MATCH_PITCH);
+        assert_eq!(g, GRID);
+        assert!(
+            same.iter()
+                .zip(&keyence)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+        );
+    }
+
+    #[test]
+    fn coarsen_averages_returns_and_drops_bins_mostly_without() {
+        let g = Grid {
+            x0: 1e-3,
+            dx: 1e-5,
+            n: 10,
+        };
+        let h = [
+            1.0,
+            3.0,
+            f32::NAN,
+            5.0,
+            f32::NAN,
+            f32::NAN,
+            2.0,
+            2.0,
+            2.0,
+            9.0,
+        ];
+        let (c, b) = coarsen(g, &h, 25e-6);
+        assert_eq!(c.n, 3);
+        assert!(
+            (c.dx - 3e-5).abs() < 1e-18 && (c.x0 - 1.01e-3).abs() < 1e-15,
+            "{c:?}"
+        );
+        assert_eq!(b[0], 2.0);
+        assert!(b[1].is_nan());
+        assert_eq!(b[2], 2.0);
     }
 
     #[test]
