@@ -12,7 +12,7 @@
 //! the same stamp.
 
 use super::param_services::{ParamCheck, ParamHooks, ParamServices, ParamSpec, ParamThread};
-use super::{publisher, spawn_spinner, subscription};
+use super::{BoundedQueue, publisher, spawn_spinner, subscription};
 use crate::analysis::shear_band::ShearBandAnalysis;
 use crate::analysis::{
     FlowAnalyzer, FlowConfig, FluxForm, Geometry, MuMode, NdtAccumulator, local_fit,
@@ -24,9 +24,20 @@ use crate::scene::{ParamKind, ParamRange};
 use anyhow::{Context as _, Result, bail};
 use ros2_client::ros2::LogLevel;
 use ros2_client::{Context, Node, NodeName, NodeOptions, ParameterValue, Publisher, Subscription};
-use std::collections::VecDeque;
 use std::sync::{Arc, Mutex, mpsc};
 use std::thread::JoinHandle;
+
+/// Longest a [`AnalysisNode::poll`] goes on taking profiles before it returns, so that
+/// its caller sees Ctrl-C between batches however many are waiting.
+pub const POLL_BUDGET: std::time::Duration = std::time::Duration::from_millis(100);
+
+/// Most bytes of heights [`AnalysisNode`] keeps in its recent scans, and of velocity
+/// profiles waiting for their scan: 64 MiB each, whatever the scans' pixel count.
+pub const QUEUE_BYTES: usize = 64 << 20;
+
+/// Velocity profiles kept waiting for the scan of their stamp: as many as the recent
+/// scans, which a velocity profile that waited longer could no longer find.
+const PENDING_VELOCITY_PROFILES: usize = RECENT_SCANS;
 
 /// The node's name on the graph.
 pub const NODE_NAME: &str = "heapflow_analysis";
@@ -404,9 +415,9 @@ pub struct AnalysisNode {
     shear_band: Publisher<ShearBand>,
     shear: Option<ShearBandAnalysis>,
     /// The latest scans, for the slopes of a velocity profile of the same stamp.
-    recent: VecDeque<ProfileScan>,
+    recent: BoundedQueue<ProfileScan>,
     /// Velocity profiles whose scan has not arrived yet.
-    pending_vp: VecDeque<VelocityProfile>,
+    pending_vp: BoundedQueue<VelocityProfile>,
     /// `/shear_band` messages published.
     pub shear_bands: u64,
     /// `/velocity_profile` messages received.
@@ -477,6 +488,9 @@ impl AnalysisNode {
         let vibration = subscription(&mut node, crate::io::topics::VIBRATION)?;
         let flow = publisher(&mut node, FLOW_TOPIC)?;
         let ndt_fit = publisher(&mut node, NDT_FIT_TOPIC)?;
+        // At READER_DEPTH: a shallower reader loses velocity profiles in DDS when the
+        // analysis lags a fast simulation (`launch_loses_nothing_in_a_60_s_run`). RustDDS
+        // keeps that many samples in its cache even once taken: 180 MB at 18 kB.
         let velocity_profiles = subscription(&mut node, crate::io::topics::VELOCITY_PROFILE)?;
         let shear_band = publisher(&mut node, SHEAR_BAND_TOPIC)?;
         let shear = match cfg.grain_diameter {
@@ -508,8 +522,10 @@ impl AnalysisNode {
             velocity_profiles,
             shear_band,
             shear,
-            recent: VecDeque::with_capacity(RECENT_SCANS + 1),
-            pending_vp: VecDeque::new(),
+            recent: BoundedQueue::new(RECENT_SCANS, QUEUE_BYTES, |s| 4 * s.heights.len()),
+            pending_vp: BoundedQueue::new(PENDING_VELOCITY_PROFILES, QUEUE_BYTES, |v| {
+                4 * (v.r.len() + v.height.len() + v.depth.len() + v.v_t.len() + v.occupancy.len())
+            }),
             shear_bands: 0,
             velocity_profiles_received: 0,
             warned_no_d: false,
@@ -609,9 +625,11 @@ impl AnalysisNode {
         }
     }
 
-    /// Takes every profile waiting and publishes the `/flow` that became complete;
-    /// returns how many profiles were taken.
+    /// Takes the profiles waiting, for up to [`POLL_BUDGET`] (and the one under way),
+    /// and publishes the `/flow` that became complete; returns how many profiles were
+    /// taken.
     pub fn poll(&mut self) -> Result<u64> {
+        let started = std::time::Instant::now();
         self.apply_changes();
         self.log_flow_readers();
         while let Some(v) = super::take_decodable(
@@ -626,15 +644,14 @@ impl AnalysisNode {
         // One profile at a time, taking the velocity profiles in between: the two
         // topics arrive on separate readers, and a long batch of one would push the
         // other's partners out of `recent`.
-        loop {
-            while let Some(vp) = super::take_decodable(
-                &self.velocity_profiles,
-                crate::io::topics::VELOCITY_PROFILE,
-                &mut self.undecodable,
-                (&self.node, NODE_NAME),
-            )? {
-                self.velocity_profiles_received += 1;
-                self.pending_vp.push_back(vp);
+        while started.elapsed() < POLL_BUDGET {
+            // While profiles come, velocity profiles are taken only as far as the queue
+            // has room (the rest wait in the reader), so none is dropped that a later
+            // profile would have matched.
+            while self.pending_vp.len() < PENDING_VELOCITY_PROFILES {
+                if !self.take_velocity_profile()? {
+                    break;
+                }
             }
             let Some(scan) = super::take_decodable(
                 &self.profiles,
@@ -643,16 +660,22 @@ impl AnalysisNode {
                 (&self.node, NODE_NAME),
             )?
             else {
+                // No profile waiting: the velocity profiles waiting beyond the queue
+                // push its oldest out.
+                while started.elapsed() < POLL_BUDGET && self.take_velocity_profile()? {}
                 break;
             };
             n += 1;
             self.received += 1;
-            self.recent.push_back(scan.clone());
-            if self.recent.len() > RECENT_SCANS {
-                self.recent.pop_front();
-            }
+            // Old scans go as a matter of course: only what velocity profiles would
+            // still want is kept, so their going is not logged.
+            self.recent.push(scan.clone());
             self.analyse_velocity_profiles(false)?;
-            match self.analyzer.push(&scan) {
+            let pushed = self.analyzer.push(&scan);
+            if let Some(n) = self.analyzer.take_notice() {
+                self.log(LogLevel::Info, &format!("/profile: {n}"));
+            }
+            match pushed {
                 Ok(flows) => self.publish_flows(flows)?,
                 Err(e) => {
                     self.rejected += 1;
@@ -666,6 +689,31 @@ impl AnalysisNode {
         }
         self.analyse_velocity_profiles(false)?;
         Ok(n)
+    }
+
+    /// Takes one velocity profile into the queue (its oldest dropped, and logged once
+    /// per burst, when full); false when none was waiting.
+    fn take_velocity_profile(&mut self) -> Result<bool> {
+        let Some(vp) = super::take_decodable(
+            &self.velocity_profiles,
+            crate::io::topics::VELOCITY_PROFILE,
+            &mut self.undecodable,
+            (&self.node, NODE_NAME),
+        )?
+        else {
+            return Ok(false);
+        };
+        self.velocity_profiles_received += 1;
+        if let Some(line) = self.pending_vp.push(vp) {
+            self.log(
+                LogLevel::Warn,
+                &format!(
+                    "{}: waiting for their /profile, {line}",
+                    crate::io::topics::VELOCITY_PROFILE
+                ),
+            );
+        }
+        Ok(true)
     }
 
     /// Fits the velocity profiles whose scan (same stamp) has arrived; with `end`, the
@@ -767,6 +815,11 @@ impl AnalysisNode {
                 &format!("parameter {name} = {v}: used from the next /ndt_fit on"),
             );
         }
+    }
+
+    /// Velocity profiles dropped unanalysed because too many waited for their scan.
+    pub fn velocity_profiles_dropped(&self) -> u64 {
+        self.pending_vp.dropped
     }
 
     /// Stops the spinner and leaves the graph.

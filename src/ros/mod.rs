@@ -76,6 +76,8 @@ pub fn publisher<T: RosMessage>(node: &mut Node, name: &str) -> anyhow::Result<P
 }
 
 /// A subscription to `T` on `name`, with heapflow's QoS and a [`READER_DEPTH`] history.
+/// RustDDS keeps that many of the topic's latest samples in its cache even once they
+/// are taken: the depth times the message's size is memory the reader holds.
 pub fn subscription<T: RosMessage + 'static>(
     node: &mut Node,
     name: &str,
@@ -187,6 +189,93 @@ impl Undecodable {
     }
 }
 
+/// A queue of at most `cap` items and `max_bytes` bytes (as `size` counts an item) that
+/// drops its oldest to take a new one when full: what a node holds for later is bounded
+/// whatever its inputs do. The drops are counted, and the first of each burst (again
+/// after a second without one) is reported for the caller to log.
+pub struct BoundedQueue<T> {
+    items: std::collections::VecDeque<T>,
+    bytes: usize,
+    cap: usize,
+    max_bytes: usize,
+    size: fn(&T) -> usize,
+    /// Items dropped so far.
+    pub dropped: u64,
+    last_drop: Option<std::time::Instant>,
+}
+
+impl<T> BoundedQueue<T> {
+    /// An empty queue of at most `cap` items and `max_bytes` bytes.
+    pub fn new(cap: usize, max_bytes: usize, size: fn(&T) -> usize) -> Self {
+        BoundedQueue {
+            items: std::collections::VecDeque::new(),
+            bytes: 0,
+            cap: cap.max(1),
+            max_bytes,
+            size,
+            dropped: 0,
+            last_drop: None,
+        }
+    }
+
+    /// Appends `item`, dropping the oldest while a limit is passed (the new item is
+    /// kept even if it alone is larger than `max_bytes`). Returns a line to log when
+    /// this drop starts a burst.
+    pub fn push(&mut self, item: T) -> Option<String> {
+        self.bytes += (self.size)(&item);
+        self.items.push_back(item);
+        let mut now = 0;
+        while self.items.len() > 1 && (self.items.len() > self.cap || self.bytes > self.max_bytes) {
+            self.pop_front();
+            now += 1;
+        }
+        if now == 0 {
+            return None;
+        }
+        self.dropped += now;
+        let burst = self
+            .last_drop
+            .is_none_or(|at| at.elapsed() > Duration::from_secs(1));
+        self.last_drop = Some(std::time::Instant::now());
+        burst.then(|| {
+            format!(
+                "dropped the oldest (the queue holds at most {} messages and {} MiB); {} \
+                 dropped so far",
+                self.cap,
+                self.max_bytes >> 20,
+                self.dropped
+            )
+        })
+    }
+
+    /// Removes and returns the oldest item.
+    pub fn pop_front(&mut self) -> Option<T> {
+        let item = self.items.pop_front()?;
+        self.bytes -= (self.size)(&item);
+        Some(item)
+    }
+
+    /// The oldest item.
+    pub fn front(&self) -> Option<&T> {
+        self.items.front()
+    }
+
+    /// The items, oldest first.
+    pub fn iter(&self) -> impl DoubleEndedIterator<Item = &T> {
+        self.items.iter()
+    }
+
+    /// Items held.
+    pub fn len(&self) -> usize {
+        self.items.len()
+    }
+
+    /// Whether it holds nothing.
+    pub fn is_empty(&self) -> bool {
+        self.items.is_empty()
+    }
+}
+
 /// The next sample of `sub` (topic `topic`) that decodes, passing over those that do
 /// not: each is counted in `bad`, and the first of each burst is logged as a warning of
 /// node `name` (`node`, see [`log`]). Other read errors are returned.
@@ -227,4 +316,30 @@ pub fn spawn_spinner(node: &mut ros2_client::Node) -> anyhow::Result<std::thread
                 eprintln!("ROS spinner stopped with an error: {e:?}");
             }
         })?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::BoundedQueue;
+
+    #[test]
+    fn a_bounded_queue_drops_its_oldest_and_reports_a_burst_once() {
+        let mut q: BoundedQueue<Vec<u8>> = BoundedQueue::new(3, 10, |v| v.len());
+        for k in 0..3u8 {
+            assert!(q.push(vec![k; 2]).is_none());
+        }
+        let line = q.push(vec![3; 2]).expect("the first drop is reported");
+        assert!(line.contains("1 dropped so far"), "{line}");
+        assert_eq!(q.front(), Some(&vec![1; 2]));
+        // By bytes: 6 held and 7 more pass 10; two go.
+        assert!(q.push(vec![4; 7]).is_none(), "the same burst");
+        assert_eq!(q.len(), 2);
+        assert_eq!(q.dropped, 3);
+        assert_eq!(q.iter().map(|v| v[0]).collect::<Vec<_>>(), vec![3, 4]);
+        // One larger than the byte limit is kept, alone.
+        q.push(vec![5; 20]);
+        assert_eq!(q.len(), 1);
+        assert_eq!(q.pop_front(), Some(vec![5; 20]));
+        assert!(q.is_empty());
+    }
 }

@@ -1167,3 +1167,114 @@ fn malformed_samples_do_not_stop_a_launch() {
     assert_eq!(v["topics"]["/profile"]["mcap"]["count"], 10, "{printed}");
     assert_eq!(v["topics"]["/flow"]["mcap"]["count"], 10, "{printed}");
 }
+
+/// What broke (issue 16): the analysis node kept every /velocity_profile waiting for the
+/// /profile of its stamp, without bound: 20 000 with no /profile grew its RSS from 17 to
+/// 362 MB. Now at most 500 (and 64 MiB) wait; the oldest go, are counted and logged once
+/// per burst. Here a bag of one scan (t = 0) and 20 000 velocity profiles of 18 kB
+/// (3 positions x 500 bins), 20 ms apart, is played at 20 times its speed into
+/// `analysis-node`, whose peak RSS (VmHWM) is read before it is stopped. (RustDDS's
+/// reader cache still holds the last 10 000, 180 MB of them: see READER_DEPTH.)
+#[test]
+fn velocity_profiles_without_their_profiles_keep_the_analysis_node_bounded() {
+    use heapflow::io::bag::{BagWriter, Qos};
+    use heapflow::io::msgs::{Header, ProfileScan, Time, VelocityProfile};
+    const N: u64 = 20_000;
+    let dir = ScratchDir::new("ros_vp_flood");
+    let src = dir.path().join("src");
+    let mut w = BagWriter::create(&src).unwrap();
+    let scans = w
+        .add_topic::<ProfileScan>("/profile", Qos::reliable_volatile(10))
+        .unwrap();
+    let vps = w
+        .add_topic::<VelocityProfile>("/velocity_profile", Qos::reliable_volatile(10))
+        .unwrap();
+    let header = |ns: u64| Header {
+        stamp: Time::from_nanos(ns).unwrap(),
+        frame_id: "profiler".into(),
+    };
+    let heights = vec![0.01f32; 800];
+    let scan = ProfileScan {
+        header: header(0),
+        x_min: 0.0,
+        x_increment: 50e-6,
+        scan_time: 0.02,
+        z_min: -0.01,
+        z_max: 0.05,
+        intensities: ProfileScan::return_intensities(&heights),
+        heights,
+        ..ProfileScan::default()
+    };
+    w.write(&scans, 0, &scan).unwrap();
+    let bins = 500;
+    for k in 1..=N {
+        let ns = k * PROFILE_NS;
+        let vp = VelocityProfile {
+            header: header(ns),
+            r: vec![0.01, 0.02, 0.03],
+            height: vec![0.01; 3],
+            half_width: 5e-4,
+            bin_size: 5e-4,
+            n_bins: bins,
+            depth: vec![1e-3; 3 * bins as usize],
+            v_t: vec![1e-3; 3 * bins as usize],
+            occupancy: vec![1.0; 3 * bins as usize],
+            interval: 0.02,
+            steps: 100,
+        };
+        w.write(&vps, ns, &vp).unwrap();
+    }
+    w.finish().unwrap();
+    let out = run_in_netns(
+        dir.path(),
+        r#"
+        "$HEAPFLOW" analysis-node > "$DIR/analysis.log" 2>&1 & A=$!
+        peer nodes --until heapflow_analysis --timeout 60 > /dev/null; echo nodes=$?
+        wait_line "$DIR/analysis.log" "Ctrl-C to stop"
+        "$HEAPFLOW" play "$DIR/src" --rate 20 --wait-for-subscribers 1 \
+            > "$DIR/play.log" 2>&1; echo play=$?
+        # play returned once the node's readers had acknowledged everything; the node
+        # takes what its readers hold within a few polls.
+        sleep 2
+        grep VmHWM /proc/$A/status > "$DIR/hwm"
+        stop $A analysis
+        "#,
+    );
+    let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
+    for name in ["nodes", "play", "analysis"] {
+        assert_eq!(rc(&out, name), 0, "{name}\n{}", ctx());
+    }
+    let hwm = std::fs::read_to_string(dir.path().join("hwm")).unwrap();
+    let kb: u64 = hwm
+        .split_whitespace()
+        .nth(1)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("VmHWM: {hwm}\n{}", ctx()));
+    eprintln!("analysis-node VmHWM {kb} kB after {N} velocity profiles");
+    let log = std::fs::read_to_string(dir.path().join("analysis.log")).unwrap();
+    let received: u64 = log
+        .split(" velocity profiles received")
+        .next()
+        .and_then(|s| s.rsplit(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no count\n{}", ctx()));
+    // Reliable delivery: every one (play waited for the reader); the node's own queue
+    // holds the last 500 and drops the rest, counted.
+    assert_eq!(received, N, "{}", ctx());
+    assert!(
+        log.contains(&format!(
+            "{} dropped waiting for their /profile",
+            received - 500
+        )),
+        "{}",
+        ctx()
+    );
+    // Unbounded, the queue held all 20 000 (454 MB VmHWM, measured); bounded, 500 of
+    // 18 kB wait and the reader's cache holds 10 000 (219 MB measured).
+    assert!(kb < 320_000, "VmHWM {kb} kB\n{}", ctx());
+    // Dropping is logged once per burst (again after a second without a drop).
+    let lines = log
+        .matches("waiting for their /profile, dropped the oldest")
+        .count();
+    assert!((1..=20).contains(&lines), "{lines} lines\n{}", ctx());
+}

@@ -266,12 +266,21 @@ fn analysis_node(file: Option<&Path>) -> Result<()> {
             std::thread::sleep(std::time::Duration::from_millis(1));
         }
     }
-    node.poll()?;
+    // What is waiting, for at most half a second: Ctrl-C ends a busy node too.
+    let draining = std::time::Instant::now();
+    while node.poll()? > 0 && draining.elapsed() < std::time::Duration::from_millis(500) {}
     node.flush()?;
     eprintln!(
         "[heapflow_analysis] received {} profiles, analysed {} ({} refused), published {} \
-         /ndt_fit; {} input samples did not decode",
-        node.received, node.analysed, node.rejected, node.fits_published, node.undecodable.count
+         /ndt_fit; {} input samples did not decode; {} velocity profiles received, {} \
+         dropped waiting for their /profile",
+        node.received,
+        node.analysed,
+        node.rejected,
+        node.fits_published,
+        node.undecodable.count,
+        node.velocity_profiles_received,
+        node.velocity_profiles_dropped()
     );
     node.shutdown();
     Ok(())
