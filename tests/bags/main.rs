@@ -12,5 +12,6 @@ mod analysis_io;
 mod analysis_synthetic;
 mod bag_readers;
 mod damaged_bags;
+mod fuzz_inputs;
 mod killed_bag;
 mod profile_points;
