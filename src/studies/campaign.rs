@@ -660,6 +660,9 @@ pub struct RunStatus {
     pub fit: RunFit,
     /// The cost.
     pub cost: RunCost,
+    /// The run's directory, where it was read from (not stored).
+    #[serde(skip)]
+    pub dir: PathBuf,
 }
 
 impl RunStatus {
@@ -682,6 +685,7 @@ impl RunStatus {
                 threads: order.threads,
                 ..RunCost::default()
             },
+            dir: PathBuf::new(),
         }
     }
 }
@@ -1070,7 +1074,8 @@ fn finished_runs(runs: &Path) -> Result<HashMap<String, RunStatus>> {
         }
         let status = e.path().join("status.json");
         if status.is_file() {
-            let s = read_status(&status)?;
+            let mut s = read_status(&status)?;
+            s.dir = e.path();
             map.insert(s.id.clone(), s);
         }
     }
@@ -1842,7 +1847,126 @@ fn write_tables(
         )?;
         files.extend([f.png, f.svg]);
     }
+    files.extend(pooled_velocity_figures(&fig_dir, record, found)?);
     Ok(files)
+}
+
+/// The pooled analogue of Fig. 4(a), one figure per condition: every finished seed's
+/// (|∇h|, v̄) at the paper's times (the estimates the fit of c takes), one set per
+/// analysis position, with the paper's NDT curve (c = 0.068, μ = 0.28 in 2D or 0.35 in
+/// 3D) at the condition's v_vib. Read from each run's `analysis/flow.csv`; a run
+/// without one (an older store) is left out.
+fn pooled_velocity_figures(
+    fig_dir: &Path,
+    record: &CampaignRecord,
+    found: &HashMap<String, RunStatus>,
+) -> Result<Vec<PathBuf>> {
+    let mut files = Vec::new();
+    for (ci, cond) in record.conditions.iter().enumerate() {
+        let mut by_r: BTreeMap<u64, Vec<(f64, f64)>> = BTreeMap::new();
+        let (mut v_vib, mut seeds) = (f64::NAN, 0);
+        for (id, c, _) in &record.runs {
+            let Some(s) = found
+                .get(id)
+                .filter(|s| *c == ci && s.status == RunState::Done)
+            else {
+                continue;
+            };
+            let flow = s.dir.join("analysis").join("flow.csv");
+            if !flow.is_file() {
+                continue;
+            }
+            paper_time_points(&flow, &mut by_r)?;
+            v_vib = s.v_vib_mm_s * 1e-3;
+            seeds += 1;
+        }
+        if seeds == 0 {
+            continue;
+        }
+        let label = if cond.is_empty() {
+            "one condition".to_string()
+        } else {
+            // The keys' last part, so that the title fits.
+            cond.iter()
+                .map(|(k, v)| format!("{} = {v}", k.rsplit('.').next().unwrap_or(k)))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let sets: Vec<plots::PointSet> = by_r
+            .into_iter()
+            .map(|(r_um, pts)| plots::PointSet::new(format!("r = {} mm", r_um as f64 / 1e3), pts))
+            .collect();
+        let title = format!("v̄ vs |∇h|: {label} ({seeds} seeds)");
+        let mu = crate::analysis::protocol::paper_mu(record.dimension).unwrap_or(f64::NAN);
+        let f = plots::velocity_vs_slope(
+            &fig_dir.join(format!("pooled_velocity_slope_{}", ci + 1)),
+            &plots::VelocitySlopeFigure {
+                title: &title,
+                velocity: "v̄",
+                efficiency: "paper's c",
+                sets: &sets,
+                fit: Some(plots::NdtCurve {
+                    c: crate::scene::ndt_defaults::PAPER_C,
+                    c_err: f64::NAN,
+                    mu,
+                    mu_err: None,
+                    v_vib,
+                }),
+            },
+        )?;
+        files.extend([f.png, f.svg]);
+    }
+    Ok(files)
+}
+
+/// Adds `flow`'s (|∇h|, v̄ [m/s]) at the paper's times to `by_r` (keyed by r in µm),
+/// from the rows whose flux is valid.
+fn paper_time_points(flow: &Path, by_r: &mut BTreeMap<u64, Vec<(f64, f64)>>) -> Result<()> {
+    let text =
+        std::fs::read_to_string(flow).with_context(|| format!("reading {}", flow.display()))?;
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+    let col = |name: &str| {
+        head.iter()
+            .position(|h| *h == name)
+            .with_context(|| format!("{}: no {name} column", flow.display()))
+    };
+    let (ct, cr, cs, cv, cf) = (
+        col("t_s")?,
+        col("r_m")?,
+        col("slope")?,
+        col("v_mean_m_s")?,
+        col("flux_valid")?,
+    );
+    // Per position: (t, |slope|, v) of the valid rows, in time order.
+    let mut rows: BTreeMap<u64, Vec<(f64, f64, f64)>> = BTreeMap::new();
+    for line in lines {
+        let f: Vec<&str> = line.split(',').collect();
+        let num = |i: usize| f.get(i).and_then(|x| x.parse::<f64>().ok());
+        if f.get(cf) != Some(&"1") {
+            continue;
+        }
+        if let (Some(t), Some(r), Some(sl), Some(v)) = (num(ct), num(cr), num(cs), num(cv))
+            && t >= 0.0
+            && v.is_finite()
+            && sl.is_finite()
+        {
+            rows.entry((r * 1e6).round() as u64)
+                .or_default()
+                .push((t, sl.abs(), v));
+        }
+    }
+    for (r, v) in rows {
+        if v.len() < 2 {
+            continue;
+        }
+        let times: Vec<f64> = v.iter().map(|x| x.0).collect();
+        let out = by_r.entry(r).or_default();
+        for i in crate::analysis::protocol::select_paper_times(&times) {
+            out.push((v[i].1, v[i].2));
+        }
+    }
+    Ok(())
 }
 
 fn x_of(record: &CampaignRecord, cond: &Condition, s: Option<&RunStatus>) -> f64 {

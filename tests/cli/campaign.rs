@@ -155,6 +155,12 @@ fn a_tiny_campaign_resumes_after_ctrl_c_and_kill_and_shards_aggregate_to_the_sam
         }
     }
     assert!(whole.join("figures/c_vs_contact_restitution.png").is_file());
+    // The pooled velocity-slope figure of each of the two conditions.
+    for k in 1..=2 {
+        let f = whole.join(format!("figures/pooled_velocity_slope_{k}.svg"));
+        let svg = std::fs::read_to_string(&f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+        assert!(svg.contains("(2 seeds)"), "{}", f.display());
+    }
 
     // A second start without --resume is refused; with it, nothing is run again.
     let again = heapflow_run(&campaign_args(&file, &whole, &cache));
