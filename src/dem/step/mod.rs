@@ -28,11 +28,12 @@ macro_rules! timed {
 }
 
 /// Below this many force blocks the per-block stages run on one thread (the blocks, and
-/// so the results, are the same). A few small blocks are not worth a second thread: it
-/// would take half the grains to move right after the first computed all their forces,
-/// and the lines would cross between the cores every step (the 2D bench pile, two
-/// blocks: 2 threads ran at 0.73 of 1 thread's speed).
-pub const PARALLEL_BLOCKS: usize = 4;
+/// so the results, are the same for any thread count). One block is not worth a second
+/// thread. Two are: on the 2D bench pile (3 393 disks, two blocks) 2 threads ran at
+/// 1.31-1.56 times 1 thread's speed with 2, against 1.03 times with the earlier 4
+/// (`bench launch_configs/bench_2d.yaml --steps 20000 --after-ramp`, an idle 2-vCPU AMD
+/// EPYC, docs/performance.md); an older build had measured 0.73 times on two blocks.
+pub const PARALLEL_BLOCKS: usize = 2;
 
 /// Whether the per-block stages share `nb` force blocks between threads.
 pub(crate) fn shares_blocks(nb: usize) -> bool {
