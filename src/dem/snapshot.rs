@@ -9,6 +9,7 @@
 //! of everything before it, so truncated or damaged files are refused instead of
 //! loading a different pile.
 
+use super::codec::fnv1a;
 use super::dim::Dim;
 use super::grains::{GrainInit, Grains, Kind};
 use super::neighbours::HistoryEntry;
@@ -51,15 +52,6 @@ pub enum SnapshotError {
         /// Its value in the scene.
         scene: String,
     },
-}
-
-fn fnv1a(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    h
 }
 
 struct Out(Vec<u8>);

@@ -11,6 +11,7 @@
 //! target (default 300; docs/reliability.md records a longer run).
 
 use crate::common;
+use heapflow::dem::codec::fnv1a;
 use heapflow::dem::dim::Dim2;
 use heapflow::io::bag::BagReader;
 use heapflow::io::msgs::{
@@ -87,14 +88,8 @@ fn mutate(rng: &mut Rng, seed: &[u8]) -> Vec<u8> {
     v
 }
 
-/// FNV-1a 64, the checksum pile and checkpoint files end with.
-fn fnv1a(b: &[u8]) -> u64 {
-    b.iter().fold(0xcbf2_9ce4_8422_2325, |h, &x| {
-        (h ^ u64::from(x)).wrapping_mul(0x0000_0100_0000_01b3)
-    })
-}
-
-/// The body mutated and the trailing checksum made right again.
+/// The body mutated and the trailing checksum (FNV-1a, as pile and checkpoint files end
+/// with) made right again.
 fn mutate_summed(rng: &mut Rng, file: &[u8]) -> Vec<u8> {
     let mut body = mutate(rng, &file[..file.len() - 8]);
     let sum = fnv1a(&body);
@@ -149,16 +144,8 @@ fn peak_rss_kb() -> u64 {
 }
 
 fn heapflow(args: &[&str], dir: &Path) {
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_heapflow"))
-        .args(args)
-        .current_dir(dir)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "heapflow {args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let r = common::heapflow_in(dir, args);
+    assert!(r.ok(), "{}", r.text());
 }
 
 /// A CDR decoder under test: whether the bytes decode.

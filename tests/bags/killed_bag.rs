@@ -62,6 +62,19 @@ fn killed_sim(bag: &Path, bytes: u64, threads: u32, pile: Option<&Path>) {
     child.wait().unwrap();
 }
 
+/// The messages rosbags reads from `bag` over all topics, once rosbags, mcap and
+/// metadata.yaml agree ([`common::bag_readers_agree`]), and what the readers printed.
+fn third_party_count(bag: &Path, json: &Path) -> (u64, String) {
+    let (v, printed) = common::bag_readers_agree(bag, json);
+    let total = v["topics"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|t| t["rosbags"]["count"].as_u64().unwrap())
+        .sum();
+    (total, printed)
+}
+
 #[test]
 fn a_killed_sim_bag_is_read_and_repaired() {
     let work = common::ScratchDir::new("killed_bag");
@@ -137,13 +150,7 @@ fn a_killed_sim_bag_is_read_and_repaired() {
     // The scene, which `analyze` takes its geometry from, survives the repair.
     assert_eq!(repaired.custom_data().get("heapflow_scene"), scene.as_ref());
 
-    let (v, printed) = common::bag_readers_agree(&bag, &work.path().join("repaired.json"));
-    let total: u64 = v["topics"]
-        .as_object()
-        .unwrap()
-        .values()
-        .map(|t| t["rosbags"]["count"].as_u64().unwrap())
-        .sum();
+    let (total, printed) = third_party_count(&bag, &work.path().join("repaired.json"));
     assert_eq!(total, rec.messages, "{printed}");
     // A second repair has nothing to do.
     assert!(matches!(
@@ -226,14 +233,7 @@ fn twenty_kills_at_random_moments_lose_only_the_open_chunk() {
             }
             other => panic!("trial {trial}: {other:?}"),
         }
-        let (v, printed) =
-            common::bag_readers_agree(&bag, &work.path().join(format!("k{trial}.json")));
-        let total: u64 = v["topics"]
-            .as_object()
-            .unwrap()
-            .values()
-            .map(|t| t["rosbags"]["count"].as_u64().unwrap())
-            .sum();
+        let (total, printed) = third_party_count(&bag, &work.path().join(format!("k{trial}.json")));
         assert_eq!(total, rec.messages, "trial {trial}: {printed}");
         std::fs::remove_dir_all(&bag).unwrap();
     }
