@@ -246,8 +246,10 @@ pub struct LaunchReport {
     pub bag: Option<BagSummary>,
 }
 
-/// How long the recorder may take, after the simulation ends, to receive what is still
-/// in flight.
+/// How long the analysis and the recorder may go, after the simulation ends, without
+/// taking a message before what is still in flight counts as lost. A backlog that is
+/// being worked through is waited for however long it takes: on a loaded machine the
+/// analysis of a fast continuum run can end many seconds behind it.
 const DRAIN_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// Runs the nodes of `plan`: `scene` as the simulation node, the analysis node with
@@ -447,8 +449,9 @@ impl Nodes {
     /// estimates still waiting for later profiles) and the recorder holds every message
     /// published, /flow and /ndt_fit included.
     fn drain(&self, published: &Published) -> Result<()> {
-        let t0 = Instant::now();
+        let mut t0 = Instant::now();
         let mut flushed = false;
+        let mut last_counts = None;
         loop {
             self.poll_all()?;
             let mut analysis = None;
@@ -466,6 +469,7 @@ impl Nodes {
                     a.analysed,
                     a.fits_published,
                     a.shear_bands,
+                    (a.received, a.velocity_profiles_received, a.rejected),
                 ));
             }
             let analysed = analysis.is_none_or(|(n, ..)| flushed && n == published.profile);
@@ -479,8 +483,9 @@ impl Nodes {
                         r.received_shear_band(),
                     );
                     let done = got == *published
-                        && analysis
-                            .is_none_or(|(_, f, n, b)| flushed && flow == f && fit == n && sb == b);
+                        && analysis.is_none_or(|(_, f, n, b, _)| {
+                            flushed && flow == f && fit == n && sb == b
+                        });
                     (
                         done,
                         format!("recorded {got:?}, {flow} /flow, {fit} /ndt_fit, {sb} /shear_band"),
@@ -491,6 +496,12 @@ impl Nodes {
             if analysed && recorded {
                 return Ok(());
             }
+            // Progress is anything taken since the last look.
+            let counts = (analysis.map(|a| (a.0, a.4)), missing.clone());
+            if last_counts.as_ref() != Some(&counts) {
+                last_counts = Some(counts);
+                t0 = Instant::now();
+            }
             if t0.elapsed() > DRAIN_TIMEOUT {
                 let held = match &self.recorder {
                     Some(r) => format!(
@@ -500,10 +511,22 @@ impl Nodes {
                     None => String::new(),
                 };
                 let sent = match analysis {
-                    Some((_, f, n, b)) => format!("{f} /flow, {n} /ndt_fit, {b} /shear_band"),
+                    Some((_, f, n, b, (p, v, r))) => format!(
+                        "{f} /flow, {n} /ndt_fit, {b} /shear_band (the analysis took {p} \
+                         /profile, refused {r}, took {v} /velocity_profile{})",
+                        if flushed {
+                            ""
+                        } else {
+                            ", and waits for the rest"
+                        }
+                    ),
                     None => "no analysis".to_string(),
                 };
-                bail!("messages were lost: published {published:?}, {sent}; {missing}{held}");
+                bail!(
+                    "messages were lost (nothing more arrived in {} s): published \
+                     {published:?}, {sent}; {missing}{held}",
+                    DRAIN_TIMEOUT.as_secs()
+                );
             }
             std::thread::sleep(Duration::from_millis(2));
         }
