@@ -15,7 +15,7 @@ use crate::io::topics::TOPIC_QOS;
 use crate::par::pool::in_pool;
 use crate::scene::{Model, Scene};
 use crate::tier::core::{Output, Progress, SimError, Start, Tier};
-use crate::tier::dem::Simulation;
+use crate::tier::dem::{SettleSaver, Simulation};
 use crate::tier::ndt::ContinuumSim;
 use crate::tier::select::{TierJob, tier_for};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -236,6 +236,17 @@ pub enum RunError {
         /// Bag directory.
         bag: String,
     },
+    /// A pile's settling stopped after a checkpoint, as `--stop-after-checkpoint` asked.
+    #[error(
+        "stopped after settling checkpoint {index} as --stop-after-checkpoint asked; the \
+         pile {pile} is not written yet: continue it with `heapflow pile --resume {pile}`"
+    )]
+    SettlingStopped {
+        /// The checkpoint's number.
+        index: u64,
+        /// The pile file.
+        pile: String,
+    },
     /// Ctrl-C or SIGTERM ([`Interrupt`]) stopped the run; the bag was finalized.
     #[error(
         "interrupted at t = {t_s:.3} s of {total_s:.3} s: the bag {bag} was finalized with \
@@ -271,7 +282,8 @@ struct Checkpointing {
     grains_at_start: u64,
 }
 
-/// The progress bar on stderr (none when quiet).
+/// The progress bar on stderr (none when quiet). A clone shows on the same bar.
+#[derive(Clone)]
 pub(crate) struct Bar {
     bar: Option<ProgressBar>,
     phase: &'static str,
@@ -884,20 +896,31 @@ pub fn check_memory(scene: &Scene, force: bool) -> Result<crate::tier::dem::Foot
     Ok(f)
 }
 
-/// Builds and settles the scene's pile and saves it to `out`. Returns (grains, settling
-/// time [s]).
+/// How `heapflow pile` saves its settling as it goes.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct PileCheckpoints {
+    /// [s] simulated settling time between checkpoints (`--checkpoint-every`); `None`:
+    /// none.
+    pub every_s: Option<f64>,
+    /// For tests: stop right after writing checkpoint N, as a kill would.
+    pub stop_after: Option<u64>,
+}
+
+/// Builds and settles the scene's pile and saves it to `out`, checkpointing the settling
+/// to `OUT.settling` as `ck` asks. Returns (grains, settling time [s]).
 pub fn build_pile(
     scene: &Scene,
     out: &Path,
     threads: usize,
     quiet: bool,
     overwrite: bool,
+    ck: PileCheckpoints,
 ) -> Result<(usize, f64), RunError> {
-    struct Job<'a>(&'a Scene, &'a Path, bool, bool);
+    struct Job<'a>(&'a Scene, &'a Path, bool, bool, PileCheckpoints);
     impl TierJob for Job<'_> {
         type Output = Result<(usize, f64), RunError>;
         fn dem<D: Dim>(self) -> Self::Output {
-            build_pile_dim::<D>(self.0, self.1, self.2, self.3)
+            build_pile_dim::<D>(self.0, self.1, self.2, self.3, self.4, None)
         }
         fn ndt(self) -> Self::Output {
             unreachable!("the pile is built on the scene as model: dem")
@@ -908,7 +931,120 @@ pub fn build_pile(
     if dem.model() == Model::Ndt {
         dem.set_param_str("model", "dem").map_err(SimError::from)?;
     }
-    in_pool(threads, || tier_for(&dem, Job(&dem, out, quiet, overwrite)))?
+    if let Some(every) = ck.every_s
+        && !(every.is_finite() && every > 0.0)
+    {
+        return Err(RunError::Output(format!(
+            "--checkpoint-every must be a positive number of seconds, got {every}"
+        )));
+    }
+    let settling = crate::io::checkpoint::settling_path(out);
+    if ck.every_s.is_some() && settling.exists() && !overwrite {
+        return Err(RunError::Output(format!(
+            "{} holds an unfinished settling of this pile: continue it with `heapflow pile \
+             --resume {}`, or start afresh with --force",
+            settling.display(),
+            out.display()
+        )));
+    }
+    in_pool(threads, || {
+        tier_for(&dem, Job(&dem, out, quiet, overwrite, ck))
+    })?
+}
+
+/// Continues the settling saved beside the pile file `pile` (`heapflow pile --resume`)
+/// and saves the pile there. The scene and the interval are the checkpoint's. Returns
+/// (scene, grains, settling time [s]).
+pub fn resume_pile(
+    pile: &Path,
+    threads: usize,
+    quiet: bool,
+    stop_after: Option<u64>,
+) -> Result<(Scene, usize, f64), RunError> {
+    use crate::io::checkpoint;
+    let path = checkpoint::settling_path(pile);
+    if !path.exists() {
+        return Err(RunError::Resume(if pile.exists() {
+            format!(
+                "{} is a finished pile ({} is absent): there is nothing to resume",
+                pile.display(),
+                path.display()
+            )
+        } else {
+            format!(
+                "no settling checkpoint {} (`heapflow pile --out {} --checkpoint-every S` \
+                 writes it): there is nothing to resume",
+                path.display(),
+                pile.display()
+            )
+        }));
+    }
+    let c = checkpoint::read_at(&path)?;
+    let scene =
+        Scene::from_yaml_str(&c.scene_yaml, &path.display().to_string()).map_err(SimError::from)?;
+    struct Job<'a>(
+        &'a Scene,
+        &'a Path,
+        bool,
+        PileCheckpoints,
+        checkpoint::Checkpoint,
+    );
+    impl TierJob for Job<'_> {
+        type Output = Result<(usize, f64), RunError>;
+        fn dem<D: Dim>(self) -> Self::Output {
+            build_pile_dim::<D>(self.0, self.1, self.2, true, self.3, Some(self.4))
+        }
+        fn ndt(self) -> Self::Output {
+            unreachable!("a settling checkpoint holds a model: dem scene")
+        }
+    }
+    let ck = PileCheckpoints {
+        every_s: Some(c.every_s),
+        stop_after,
+    };
+    let (n, t) = in_pool(threads, || {
+        tier_for(&scene, Job(&scene, pile, quiet, ck, c))
+    })??;
+    Ok((scene, n, t))
+}
+
+/// Saves a settling to `OUT.settling` every `every_s` (the [`SettleSaver`] of
+/// `heapflow pile`).
+struct PileSaver {
+    path: PathBuf,
+    scene_yaml: String,
+    every_s: f64,
+    done: u64,
+    stop_after: Option<u64>,
+    /// For its notes.
+    bar: Bar,
+}
+
+impl SettleSaver for PileSaver {
+    fn every_s(&self) -> f64 {
+        self.every_s
+    }
+    fn save(&mut self, state: Vec<u8>, settled_s: f64) -> Result<bool, SimError> {
+        let t0 = Instant::now();
+        let c = crate::io::checkpoint::Checkpoint {
+            heapflow_version: env!("CARGO_PKG_VERSION").into(),
+            scene_yaml: self.scene_yaml.clone(),
+            every_s: self.every_s,
+            index: self.done + 1,
+            grains_at_start: 0,
+            bag: BagPosition::default(),
+            tier: state,
+        };
+        let bytes = crate::io::checkpoint::write_at(&self.path, &c)
+            .map_err(|e| SimError::State(e.to_string()))?;
+        self.done += 1;
+        self.bar.note(&format!(
+            "settling checkpoint {} at t = {settled_s:.3} s: {bytes} bytes in {:.1} ms",
+            self.done,
+            t0.elapsed().as_secs_f64() * 1e3
+        ));
+        Ok(self.stop_after != Some(self.done))
+    }
 }
 
 /// [`Replace`] for an output the user named: replaced only with `--force`.
@@ -931,15 +1067,57 @@ fn build_pile_dim<D: Dim>(
     out: &Path,
     quiet: bool,
     overwrite: bool,
+    ck: PileCheckpoints,
+    resume: Option<crate::io::checkpoint::Checkpoint>,
 ) -> Result<(usize, f64), RunError> {
     check_pile_target(out, overwrite)?;
     let mut bar = Bar::new(quiet);
-    let sim = {
-        let mut prog = BarProgress::new(&mut bar);
-        Simulation::<D>::prepare(scene, Start::Build, &mut prog)?
+    let settling = crate::io::checkpoint::settling_path(out);
+    let sim = match ck.every_s {
+        None => {
+            let mut prog = BarProgress::new(&mut bar);
+            Simulation::<D>::prepare(scene, Start::Build, &mut prog)?
+        }
+        Some(every_s) => {
+            let done = resume.as_ref().map_or(0, |c| c.index);
+            let mut saver = PileSaver {
+                path: settling.clone(),
+                scene_yaml: scene.to_yaml(),
+                every_s,
+                done,
+                stop_after: ck.stop_after,
+                bar: bar.clone(),
+            };
+            let mut prog = BarProgress::new(&mut bar);
+            let sim = match &resume {
+                None => Simulation::<D>::build_settling(scene, &mut saver, &mut prog)?,
+                Some(c) => {
+                    Simulation::<D>::continue_settling(scene, &c.tier, &mut saver, &mut prog)?
+                }
+            };
+            let done = saver.done;
+            match sim {
+                Some(sim) => sim,
+                None => {
+                    bar.finish();
+                    return Err(RunError::SettlingStopped {
+                        index: done,
+                        pile: out.display().to_string(),
+                    });
+                }
+            }
+        }
     };
     bar.finish();
-    sim.save_pile(out, replace(overwrite))?;
+    sim.save_pile(out, replace(overwrite || resume.is_some()))?;
+    if ck.every_s.is_some() {
+        match std::fs::remove_file(&settling) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                return Err(RunError::Output(format!("{}: {e}", settling.display())));
+            }
+            _ => {}
+        }
+    }
     let t = sim.settled.map_or(0.0, |s| s.time * sim.units.time_s);
     Ok((sim.world.grains.n_free(), t))
 }

@@ -229,16 +229,63 @@ pub struct SettleReport {
     pub lost: usize,
 }
 
+/// Where a settling began: the world's time, step count and removals then. A settling
+/// continued from a saved world goes on with the origin it started with, so it ends
+/// where and how the uninterrupted one would.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SettleOrigin {
+    /// [sqrt(d/g)] `World::time` at the start.
+    pub time: f64,
+    /// `World::steps` at the start.
+    pub steps: u64,
+    /// `World::removed.len()` at the start.
+    pub lost: usize,
+}
+
+impl SettleOrigin {
+    /// The origin of a settling that starts with `w` as it is.
+    pub fn of<D: Dim>(w: &World<D>) -> Self {
+        SettleOrigin {
+            time: w.time,
+            steps: w.steps,
+            lost: w.removed.len(),
+        }
+    }
+}
+
+/// What the watcher of a settling asks after a step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Watch {
+    /// Go on.
+    Go,
+    /// Stop here, unsettled; the world is at a step boundary.
+    Stop,
+}
+
 /// Integrates `w` with the base at rest until the pile is at rest. `progress` is called
 /// about every 1 % of `max_time` with (time, ke per grain).
 pub fn settle<D: Dim>(
     w: &mut World<D>,
     spec: &SettleSpec,
-    mut progress: impl FnMut(f64, f64),
+    progress: impl FnMut(f64, f64),
 ) -> Result<SettleReport, PileError> {
-    let t0 = w.time;
-    let s0 = w.steps;
-    let lost0 = w.removed.len();
+    let origin = SettleOrigin::of(w);
+    let r = settle_watched(w, spec, origin, progress, |_| Watch::Go)?;
+    Ok(r.expect("an unwatched settling does not stop"))
+}
+
+/// [`settle`] from `origin` (the world may be one saved part way), with `watch` called
+/// after every step; `Ok(None)` when `watch` stopped it. The world after each step
+/// depends only on the world before it, so a settling stopped, saved and continued
+/// from the same origin is the uninterrupted one.
+pub fn settle_watched<D: Dim>(
+    w: &mut World<D>,
+    spec: &SettleSpec,
+    origin: SettleOrigin,
+    mut progress: impl FnMut(f64, f64),
+    mut watch: impl FnMut(&World<D>) -> Watch,
+) -> Result<Option<SettleReport>, PileError> {
+    let (t0, s0, lost0) = (origin.time, origin.steps, origin.lost);
     let check_every = ((0.05 / w.dt).ceil() as u64).max(1);
     let report_every = ((0.01 * spec.max_time / w.dt).ceil() as u64).max(1);
     let ke = loop {
@@ -262,11 +309,14 @@ pub fn settle<D: Dim>(
                 });
             }
         }
+        if watch(w) == Watch::Stop {
+            return Ok(None);
+        }
     };
-    Ok(SettleReport {
+    Ok(Some(SettleReport {
         time: w.time - t0,
         steps: w.steps - s0,
         ke_per_grain: ke,
         lost: w.removed.len() - lost0,
-    })
+    }))
 }

@@ -13,6 +13,10 @@
 //! | ... | the tier's state, opaque here (`Simulation::encode_state`) |
 //! | 8 | FNV-1a 64 of everything before it |
 //!
+//! `heapflow pile --checkpoint-every` writes the same file, `PILE.settling` beside the
+//! pile it settles ([`settling_path`]), with an empty bag position and the settling's
+//! state as the tier's; it is removed once the pile is saved.
+//!
 //! It is written beside under a unique temporary name, synced, renamed over the
 //! old one and the directory synced ([`crate::io::atomic`]), so a kill at any moment leaves the previous
 //! checkpoint or the new one, never half of one. Reading refuses a file that is
@@ -149,10 +153,24 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<Checkpoint, CheckpointError> 
     Ok(c)
 }
 
+/// The settling checkpoint of the pile file `pile` (`heapflow pile --checkpoint-every`):
+/// `PILE.settling` beside it.
+pub fn settling_path(pile: &Path) -> PathBuf {
+    let mut name = pile.file_name().unwrap_or_default().to_os_string();
+    name.push(".settling");
+    pile.with_file_name(name)
+}
+
 /// Writes `c` as the checkpoint of `dir`, atomically (beside, synced, renamed over,
 /// directory synced); returns its size [bytes].
 pub fn write(dir: &Path, c: &Checkpoint) -> Result<usize, CheckpointError> {
-    let target = path_in(dir);
+    write_at(&path_in(dir), c)
+}
+
+/// Writes `c` to the file `target`, atomically, as [`write`] does; returns its size
+/// [bytes].
+pub fn write_at(target: &Path, c: &Checkpoint) -> Result<usize, CheckpointError> {
+    let target = target.to_path_buf();
     let bytes = encode(c);
     crate::io::atomic::write_file(&target, &bytes, crate::io::atomic::Replace::Allow).map_err(
         |source| CheckpointError::Io {
@@ -165,7 +183,12 @@ pub fn write(dir: &Path, c: &Checkpoint) -> Result<usize, CheckpointError> {
 
 /// Reads the checkpoint of `dir`.
 pub fn read(dir: &Path) -> Result<Checkpoint, CheckpointError> {
-    let path = path_in(dir);
+    read_at(&path_in(dir))
+}
+
+/// Reads the checkpoint file `path`.
+pub fn read_at(path: &Path) -> Result<Checkpoint, CheckpointError> {
+    let path = path.to_path_buf();
     let bytes = fs::read(&path).map_err(|source| CheckpointError::Io {
         path: path.clone(),
         source,

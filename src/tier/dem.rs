@@ -9,7 +9,9 @@ use crate::dem::base::Drive;
 use crate::dem::codec::{CodecError, Dec, Enc};
 use crate::dem::dim::{Dim, Quantity};
 use crate::dem::grains::{GrainInit, Grains, Kind};
-use crate::dem::pile::{FillSpec, PileError, SettleReport, SettleSpec, random_fill, settle};
+use crate::dem::pile::{
+    FillSpec, PileError, SettleOrigin, SettleReport, SettleSpec, Watch, random_fill, settle_watched,
+};
 use crate::dem::{BlowUp, BlowUpKind, World, base, snapshot};
 use crate::instruments::laser;
 use crate::instruments::laser::Profiler;
@@ -164,6 +166,130 @@ pub fn describe_blowup<D: Dim>(
     )
 }
 
+/// Saves a settling as it goes (`heapflow pile --checkpoint-every`), so that a killed
+/// settling continues from its last save ([`Simulation::continue_settling`]).
+pub trait SettleSaver {
+    /// [s] simulated settling time between two saves.
+    fn every_s(&self) -> f64;
+    /// Saves `state` (a settling part way, for [`Simulation::continue_settling`]) after
+    /// `settled_s` [s] of settling. `Ok(false)` stops the settling there.
+    fn save(&mut self, state: Vec<u8>, settled_s: f64) -> Result<bool, SimError>;
+}
+
+/// Version of a settling's saved state ([`SettleSaver::save`]); bumped with any change
+/// to it or to the world's encoding.
+pub const SETTLE_STATE_VERSION: u32 = 1;
+
+/// The scene's random fill: `init` (the base grains) and the grains poured above it.
+fn fill<D: Dim>(
+    scene: &Scene,
+    units: &Units,
+    first_free: u32,
+    mut init: Vec<GrainInit<D>>,
+) -> Result<Grains<D>, SimError> {
+    let len_mm = scene.grain.diameter_mm;
+    let spec = FillSpec {
+        radius: scene.fill_radius_mm() / len_mm,
+        slope: scene.pile.fill_slope,
+        packing_fraction: scene.packing_fraction(),
+        size_ratio: scene.grain.size_ratio,
+        seed: scene.seed,
+    };
+    init.extend(random_fill::<D>(&spec, first_free).map_err(|e| pile_error::<D>(e, units))?);
+    Ok(Grains::new(&init))
+}
+
+/// Settles `w` from `origin` by the scene's criteria, saving it through `saver` every
+/// `saver.every_s()`; `Ok(None)` when the saver stopped it.
+fn settle_scene<D: Dim>(
+    scene: &Scene,
+    units: &Units,
+    step: &TimeStep,
+    mut w: World<D>,
+    origin: SettleOrigin,
+    progress: &mut dyn Progress,
+    mut saver: Option<&mut dyn SettleSaver>,
+) -> Result<Option<(World<D>, SettleReport)>, SimError> {
+    let tau = units.time_s;
+    let s = SettleSpec {
+        ke_per_grain: scene.pile.settle_ke,
+        min_time: scene.pile.min_settle_s / tau,
+        max_time: scene.pile.max_settle_s / tau,
+    };
+    let max_s = scene.pile.max_settle_s;
+    w.edge = scene
+        .base
+        .enabled
+        .then(|| scene.base.radius_mm / scene.grain.diameter_mm);
+    if w.steps == origin.steps {
+        // The base rests while the pile settles. (A continued settling keeps the bound
+        // it was saved with.)
+        w.limits.max_speed = w.speed_bound(&Drive::off(), s.max_time);
+    }
+    // Saves fall on whole multiples of the interval since the origin, so a continued
+    // settling saves where the uninterrupted one would.
+    let every = saver.as_ref().map(|s| s.every_s() / tau);
+    let mut next_save = every.map(|e| (((w.time - origin.time) / e).floor() + 1.0) * e);
+    let mut failed = None;
+    let report = settle_watched(
+        &mut w,
+        &s,
+        origin,
+        |t, ke| progress.settling(t * tau, ke, max_s),
+        |w| {
+            let (Some(saver), Some(at), Some(e)) = (saver.as_deref_mut(), next_save, every) else {
+                return Watch::Go;
+            };
+            let t = w.time - origin.time;
+            if t < at {
+                return Watch::Go;
+            }
+            next_save = Some((t / e).floor() * e + e);
+            match saver.save(settling_state(w, &origin), t * tau) {
+                Ok(true) => Watch::Go,
+                Ok(false) => Watch::Stop,
+                Err(err) => {
+                    failed = Some(err);
+                    Watch::Stop
+                }
+            }
+        },
+    )
+    .map_err(|e| match e {
+        PileError::BlowUp(b) => SimError::BlowUp(format!(
+            "while settling: {}",
+            describe_blowup::<D>(&b, units, origin.time, step.law.variant)
+        )),
+        other => pile_error::<D>(other, units),
+    })?;
+    if let Some(err) = failed {
+        return Err(err);
+    }
+    Ok(report.map(|r| (w, r)))
+}
+
+/// `g` with the masses and inertias the scene asks for, when they are not the
+/// dimension's own.
+fn scene_body<D: Dim>(scene: &Scene, g: Grains<D>) -> Grains<D> {
+    let b = scene.body::<D>();
+    if b == crate::dem::grains::Body::of::<D>() {
+        g
+    } else {
+        g.with_body(b)
+    }
+}
+
+/// A settling part way: its version, the world and the origin it started from.
+fn settling_state<D: Dim>(w: &World<D>, origin: &SettleOrigin) -> Vec<u8> {
+    let mut e = Enc::default();
+    e.u32(SETTLE_STATE_VERSION);
+    crate::dem::state::encode(w, &mut e);
+    e.f64(origin.time);
+    e.u64(origin.steps);
+    e.usize(origin.lost);
+    e.0
+}
+
 impl<D: Dim> Simulation<D> {
     /// Prepares the scene: time step, grains (built and settled, explicit, or loaded).
     pub fn prepare(
@@ -192,15 +318,7 @@ impl<D: Dim> Simulation<D> {
         let tau = units.time_s;
 
         let edge = scene.base.enabled.then(|| scene.base.radius_mm / len_mm);
-        // Masses and inertias other than the dimension's own when the scene asks.
-        let body = |g: Grains<D>| {
-            let b = scene.body::<D>();
-            if b == crate::dem::grains::Body::of::<D>() {
-                g
-            } else {
-                g.with_body(b)
-            }
-        };
+        let body = |g: Grains<D>| scene_body(scene, g);
         let mut settled = None;
         let world = match start {
             Start::Load(path) => {
@@ -242,42 +360,16 @@ impl<D: Dim> Simulation<D> {
                         w
                     }
                     None => {
-                        let spec = FillSpec {
-                            radius: scene.fill_radius_mm() / len_mm,
-                            slope: scene.pile.fill_slope,
-                            packing_fraction: scene.packing_fraction(),
-                            size_ratio: scene.grain.size_ratio,
-                            seed: scene.seed,
-                        };
-                        init.extend(
-                            random_fill::<D>(&spec, first_free)
-                                .map_err(|e| pile_error::<D>(e, &units))?,
-                        );
-                        let mut w = World::new(
-                            body(Grains::new(&init)),
+                        let w = World::new(
+                            body(fill(scene, &units, first_free, init)?),
                             step.law,
                             dt,
                             scene.integrator.skin_d,
                         );
-                        w.edge = edge;
-                        let s = SettleSpec {
-                            ke_per_grain: scene.pile.settle_ke,
-                            min_time: scene.pile.min_settle_s / tau,
-                            max_time: scene.pile.max_settle_s / tau,
-                        };
-                        let max_s = scene.pile.max_settle_s;
-                        let t0 = w.time;
-                        // The base rests while the pile settles.
-                        w.limits.max_speed = w.speed_bound(&Drive::off(), s.max_time);
-                        let report =
-                            settle(&mut w, &s, |t, ke| progress.settling(t * tau, ke, max_s))
-                                .map_err(|e| match e {
-                                    PileError::BlowUp(b) => SimError::BlowUp(format!(
-                                        "while settling: {}",
-                                        describe_blowup::<D>(&b, &units, t0, step.law.variant)
-                                    )),
-                                    other => pile_error::<D>(other, &units),
-                                })?;
+                        let origin = SettleOrigin::of(&w);
+                        let (w, report) =
+                            settle_scene(scene, &units, &step, w, origin, progress, None)?
+                                .expect("an unsaved settling does not stop");
                         settled = Some(report);
                         w
                     }
@@ -287,6 +379,77 @@ impl<D: Dim> Simulation<D> {
         let mut world = world;
         world.edge = edge;
         Self::assemble(scene, units, step, steps_per_scan, world, settled)
+    }
+
+    /// Builds the scene's pile and settles it like [`Self::prepare`] with
+    /// [`Start::Build`], saving the settling through `saver` as it goes. `Ok(None)` when
+    /// the saver stopped it.
+    pub fn build_settling(
+        scene: &Scene,
+        saver: &mut dyn SettleSaver,
+        progress: &mut dyn Progress,
+    ) -> Result<Option<Self>, SimError> {
+        let (units, step, steps_per_scan, dt) = timing(scene)?;
+        if scene.grains.is_some() {
+            return Err(SimError::Pile(
+                "this scene places explicit grains (`grains:`); it has no pile to settle".into(),
+            ));
+        }
+        let mut init: Vec<GrainInit<D>> = Vec::new();
+        if scene.base.enabled {
+            init.extend(base::base_grains::<D>(
+                scene.base.radius_mm / scene.grain.diameter_mm,
+                0,
+            ));
+        }
+        let first_free = init.len() as u32;
+        let grains = scene_body(scene, fill(scene, &units, first_free, init)?);
+        let w = World::new(grains, step.law, dt, scene.integrator.skin_d);
+        let origin = SettleOrigin::of(&w);
+        let Some((w, r)) = settle_scene(scene, &units, &step, w, origin, progress, Some(saver))?
+        else {
+            return Ok(None);
+        };
+        Self::assemble(scene, units, step, steps_per_scan, w, Some(r)).map(Some)
+    }
+
+    /// Continues a settling saved by [`Self::build_settling`] (`state`, for the same
+    /// scene: the caller checks that), saving it on through `saver`; it ends as the
+    /// uninterrupted settling would, bit for bit.
+    pub fn continue_settling(
+        scene: &Scene,
+        state: &[u8],
+        saver: &mut dyn SettleSaver,
+        progress: &mut dyn Progress,
+    ) -> Result<Option<Self>, SimError> {
+        let bad = |e: CodecError| SimError::State(format!("the settling state: {e}"));
+        let (units, step, steps_per_scan, dt) = timing(scene)?;
+        let mut d = Dec::new(state);
+        let version = d.u32().map_err(bad)?;
+        if version != SETTLE_STATE_VERSION {
+            return Err(SimError::State(format!(
+                "the settling state is of version {version}, this heapflow reads version \
+                 {SETTLE_STATE_VERSION}"
+            )));
+        }
+        let w = crate::dem::state::decode::<D>(&mut d).map_err(bad)?;
+        let origin = SettleOrigin {
+            time: d.f64().map_err(bad)?,
+            steps: d.u64().map_err(bad)?,
+            lost: d.usize().map_err(bad)?,
+        };
+        d.end().map_err(bad)?;
+        if w.dt.to_bits() != dt.to_bits() {
+            return Err(SimError::State(format!(
+                "the saved time step {:e} differs from this scene's {dt:e}",
+                w.dt
+            )));
+        }
+        let Some((w, r)) = settle_scene(scene, &units, &step, w, origin, progress, Some(saver))?
+        else {
+            return Ok(None);
+        };
+        Self::assemble(scene, units, step, steps_per_scan, w, Some(r)).map(Some)
     }
 
     /// The simulation of `scene` around a prepared `world`, before the vibration run.

@@ -3,7 +3,9 @@
 //! uninterrupted run, bit for bit, at any thread count, in a bag the third-party readers
 //! open; damaged, foreign and finished checkpoints are refused with the file and the
 //! reason. Small piles (2D: about 180 disks, 3D: about 90 spheres), settled once per
-//! test and loaded with `--pile`.
+//! test and loaded with `--pile`. `heapflow pile --checkpoint-every` and `pile --resume`
+//! the same way: a settling stopped or killed and resumed saves the uninterrupted pile,
+//! byte for byte.
 
 use crate::common::{self, ScratchDir, heapflow_command, heapflow_run};
 use heapflow::io::bag::BagReader;
@@ -356,4 +358,167 @@ fn damaged_foreign_and_finished_checkpoints_are_refused() {
     ])
     .expect_err();
     assert!(err.contains("DEM-only"), "{err}");
+}
+
+/// `heapflow pile SCENE --out PILE --quiet --threads T EXTRA...`.
+fn pile(scene: &Path, out: &Path, threads: u32, extra: &[&str]) -> common::Run {
+    let mut args = vec![
+        "pile".to_string(),
+        scene.display().to_string(),
+        "--out".into(),
+        out.display().to_string(),
+        "--quiet".into(),
+        "--threads".into(),
+        threads.to_string(),
+    ];
+    args.extend(extra.iter().map(|s| s.to_string()));
+    heapflow_run(&args)
+}
+
+/// `heapflow pile --resume PILE --quiet --threads T`.
+fn resume_pile(out: &Path, threads: u32) -> common::Run {
+    heapflow_run(&[
+        "pile",
+        "--resume",
+        out.to_str().unwrap(),
+        "--quiet",
+        "--threads",
+        &threads.to_string(),
+    ])
+}
+
+#[test]
+fn a_settling_stopped_or_killed_and_resumed_saves_the_uninterrupted_pile() {
+    let tmp = ScratchDir::new("ckpt-settle");
+    for (dim, text) in [("2d", common::SMALL_PILE_SCENE), ("3d", SMALL_3D_SCENE)] {
+        let scene = tmp.path().join(format!("{dim}.yaml"));
+        std::fs::write(&scene, text).unwrap();
+        let plain = tmp.path().join(format!("{dim}-plain.pile"));
+        pile(&scene, &plain, 2, &[]).expect_ok();
+        let want = std::fs::read(&plain).unwrap();
+
+        // Stopped after its second checkpoint, on 1 thread; resumed on 2.
+        let stopped = tmp.path().join(format!("{dim}-stopped.pile"));
+        let settling = checkpoint::settling_path(&stopped);
+        let err = pile(
+            &scene,
+            &stopped,
+            1,
+            &["--checkpoint-every", "0.02", "--stop-after-checkpoint", "2"],
+        )
+        .expect_err();
+        assert!(
+            err.contains("settling checkpoint 2") && err.contains("heapflow pile --resume"),
+            "{err}"
+        );
+        assert!(!stopped.exists() && settling.exists(), "{dim}");
+        assert_eq!(checkpoint::read_at(&settling).unwrap().index, 2);
+        resume_pile(&stopped, 2).expect_ok();
+        assert!(
+            std::fs::read(&stopped).unwrap() == want,
+            "{dim}: the resumed pile differs"
+        );
+        assert!(!settling.exists(), "{dim}: the settling checkpoint is left");
+
+        // Killed (SIGKILL) after its second checkpoint.
+        let killed = tmp.path().join(format!("{dim}-killed.pile"));
+        let settling = checkpoint::settling_path(&killed);
+        let mut child = heapflow_command(&[
+            "pile",
+            scene.to_str().unwrap(),
+            "--out",
+            killed.to_str().unwrap(),
+            "--quiet",
+            "--threads",
+            "2",
+            "--checkpoint-every",
+            "0.01",
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+        let t0 = Instant::now();
+        while !checkpoint::read_at(&settling).is_ok_and(|c| c.index >= 2) {
+            assert!(
+                child.try_wait().unwrap().is_none(),
+                "{dim}: the settling ended before its second checkpoint was seen"
+            );
+            assert!(
+                t0.elapsed() < Duration::from_secs(120),
+                "no second checkpoint"
+            );
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        // Kill it right after its second checkpoint: some 18 more were to come.
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "{dim}: the settling ended before the kill"
+        );
+        child.kill().unwrap(); // SIGKILL
+        child.wait().unwrap();
+        assert!(!killed.exists(), "{dim}: a killed settling wrote its pile");
+        resume_pile(&killed, 1).expect_ok();
+        assert!(
+            std::fs::read(&killed).unwrap() == want,
+            "{dim}: the resumed pile differs"
+        );
+        assert!(!settling.exists());
+    }
+}
+
+#[test]
+fn finished_missing_damaged_and_clashing_settling_checkpoints_are_refused() {
+    let tmp = ScratchDir::new("ckpt-settle-refuse");
+    let scene = tmp.path().join("scene.yaml");
+    std::fs::write(&scene, common::SMALL_PILE_SCENE).unwrap();
+    let out = tmp.path().join("p.pile");
+    let settling = checkpoint::settling_path(&out);
+    for bad in ["0", "-1", "nan"] {
+        let err = pile(&scene, &out, 1, &["--checkpoint-every", bad]).expect_err();
+        assert!(err.contains("--checkpoint-every"), "{bad}: {err}");
+    }
+    let err = resume_pile(&out, 1).expect_err();
+    assert!(
+        err.contains("no settling checkpoint") && err.contains("p.pile.settling"),
+        "{err}"
+    );
+    pile(
+        &scene,
+        &out,
+        1,
+        &["--checkpoint-every", "0.05", "--stop-after-checkpoint", "1"],
+    )
+    .expect_err();
+    let good = std::fs::read(&settling).unwrap();
+    // A second settling onto the same pile would overwrite the first one's checkpoint.
+    let err = pile(&scene, &out, 1, &["--checkpoint-every", "0.05"]).expect_err();
+    assert!(
+        err.contains("unfinished settling") && err.contains("--resume"),
+        "{err}"
+    );
+    let mut flipped = good.clone();
+    flipped[good.len() / 2] ^= 0x20;
+    std::fs::write(&settling, &flipped).unwrap();
+    let err = resume_pile(&out, 1).expect_err();
+    assert!(
+        err.contains("checksum mismatch") && err.contains("p.pile.settling"),
+        "{err}"
+    );
+    std::fs::write(&settling, &good).unwrap();
+    resume_pile(&out, 1).expect_ok();
+    let err = resume_pile(&out, 1).expect_err();
+    assert!(
+        err.contains("finished pile") && err.contains("nothing to resume"),
+        "{err}"
+    );
+    // A --resume with a scene or --out is a usage error.
+    let err = heapflow_run(&[
+        "pile",
+        scene.to_str().unwrap(),
+        "--resume",
+        out.to_str().unwrap(),
+    ])
+    .expect_err();
+    assert!(err.contains("cannot be used with"), "{err}");
 }

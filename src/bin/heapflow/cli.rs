@@ -27,15 +27,33 @@ pub enum Command {
     )]
     Sim(SimArgs),
     /// Build and settle a scene's pile and save it for later runs (`sim --pile`).
+    #[command(
+        allow_negative_numbers = true,
+        after_help = "With --checkpoint-every S the settling is saved to OUT.settling every \
+                      S s of simulated settling (atomically, so a kill leaves the last one); \
+                      `heapflow pile --resume OUT` continues it from there, bit for bit, and \
+                      removes OUT.settling once OUT is written."
+    )]
     Pile {
         /// Scene file (YAML, ROS 2 parameter-file form); default: the embedded default.
+        #[arg(conflicts_with = "resume")]
         scene: Option<PathBuf>,
         /// Where to write the pile.
-        #[arg(long)]
-        out: PathBuf,
+        #[arg(long, required_unless_present = "resume", conflicts_with = "resume")]
+        out: Option<PathBuf>,
         /// Override the scene's seed.
-        #[arg(long)]
+        #[arg(long, conflicts_with = "resume")]
         seed: Option<u64>,
+        /// Save the settling every SECS seconds of simulated settling to OUT.settling.
+        #[arg(long, value_name = "SECS", conflicts_with = "resume")]
+        checkpoint_every: Option<f64>,
+        /// Continue the settling saved beside this pile file (PILE.settling) with its
+        /// scene and interval, and write the pile.
+        #[arg(long, value_name = "PILE")]
+        resume: Option<PathBuf>,
+        /// For tests: stop right after writing settling checkpoint N, as a kill would.
+        #[arg(long, value_name = "N", hide = true)]
+        stop_after_checkpoint: Option<u64>,
         /// Worker threads (default: one per core).
         #[arg(long, default_value_t = 0)]
         threads: usize,

@@ -563,24 +563,38 @@ fn run(cli: Cli) -> Result<()> {
             scene,
             out,
             seed,
+            checkpoint_every,
+            resume,
+            stop_after_checkpoint,
             threads,
             quiet,
             force,
         }) => {
-            let mut scene = load_scene(scene.as_deref())?;
-            if let Some(s) = seed {
-                let v = i64::try_from(s).context("--seed is too large")?;
-                override_key(&mut scene, "seed", "--seed", ParamValue::Integer(v))?;
-            }
-            if scene.grains.is_some() {
-                bail!("this scene places explicit grains (`grains:`); it has no pile to build");
-            }
-            heapflow::run::check_memory(&scene, force.force)?;
-            let r = heapflow::run::build_pile(&scene, &out, threads, quiet, force.force)?;
+            let (n, t, out) = if let Some(pile) = resume {
+                let (_, n, t) =
+                    heapflow::run::resume_pile(&pile, threads, quiet, stop_after_checkpoint)?;
+                (n, t, pile)
+            } else {
+                let out = out.expect("clap requires --out without --resume");
+                let mut scene = load_scene(scene.as_deref())?;
+                if let Some(s) = seed {
+                    let v = i64::try_from(s).context("--seed is too large")?;
+                    override_key(&mut scene, "seed", "--seed", ParamValue::Integer(v))?;
+                }
+                if scene.grains.is_some() {
+                    bail!("this scene places explicit grains (`grains:`); it has no pile to build");
+                }
+                heapflow::run::check_memory(&scene, force.force)?;
+                let ck = heapflow::run::PileCheckpoints {
+                    every_s: checkpoint_every,
+                    stop_after: stop_after_checkpoint,
+                };
+                let (n, t) =
+                    heapflow::run::build_pile(&scene, &out, threads, quiet, force.force, ck)?;
+                (n, t, out)
+            };
             eprintln!(
-                "pile: {} grains settled in {:.3} s simulated; saved to {}",
-                r.0,
-                r.1,
+                "pile: {n} grains settled in {t:.3} s simulated; saved to {}",
                 out.display()
             );
             Ok(())

@@ -108,7 +108,7 @@ pub struct BagWriter {
 }
 
 /// Where a bag stands at a checkpoint ([`BagWriter::checkpoint`]).
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct BagPosition {
     /// [1] messages written (and on disk).
     pub messages: u64,
