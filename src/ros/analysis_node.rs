@@ -490,7 +490,7 @@ impl AnalysisNode {
         let ndt_fit = publisher(&mut node, NDT_FIT_TOPIC)?;
         // At READER_DEPTH: a shallower reader loses velocity profiles in DDS when the
         // analysis lags a fast simulation (`launch_loses_nothing_in_a_60_s_run`). RustDDS
-        // keeps that many samples in its cache even once taken: 180 MB at 18 kB.
+        // keeps them in its cache even once taken, up to 64 MiB (3700 of 18 kB).
         let velocity_profiles = subscription(&mut node, crate::io::topics::VELOCITY_PROFILE)?;
         let shear_band = publisher(&mut node, SHEAR_BAND_TOPIC)?;
         let shear = match cfg.grain_diameter {
@@ -522,7 +522,9 @@ impl AnalysisNode {
             velocity_profiles,
             shear_band,
             shear,
-            recent: BoundedQueue::new(RECENT_SCANS, QUEUE_BYTES, |s| 4 * s.heights.len()),
+            recent: BoundedQueue::new(RECENT_SCANS, QUEUE_BYTES, |s| {
+                4 * (s.heights.len() + s.intensities.len())
+            }),
             pending_vp: BoundedQueue::new(PENDING_VELOCITY_PROFILES, QUEUE_BYTES, |v| {
                 4 * (v.r.len() + v.height.len() + v.depth.len() + v.v_t.len() + v.occupancy.len())
             }),

@@ -52,6 +52,10 @@ pub fn dds_qos(q: &Qos) -> QosProfile {
 
 /// Reader history of heapflow's own subscribers: deep, so a simulation running faster
 /// than real time waits in the reader instead of being overwritten before it is taken.
+/// RustDDS keeps a topic's latest samples in its cache even once taken, by this count
+/// and, in heapflow's vendored copy, by at most 64 MiB of payload a topic
+/// (`MAX_CACHED_BYTES_PER_TOPIC`, vendor/rustdds/HEAPFLOW_PATCH.md): 10 000 scans of
+/// 800 px (32 MB), but 3700 velocity profiles of 18 kB and 8 scans of 1e6 px.
 pub const READER_DEPTH: usize = 10_000;
 
 /// The topic `name` (e.g. `/profile`) carrying `T`, with heapflow's QoS; the ROS type
@@ -77,7 +81,7 @@ pub fn publisher<T: RosMessage>(node: &mut Node, name: &str) -> anyhow::Result<P
 
 /// A subscription to `T` on `name`, with heapflow's QoS and a [`READER_DEPTH`] history.
 /// RustDDS keeps that many of the topic's latest samples in its cache even once they
-/// are taken: the depth times the message's size is memory the reader holds.
+/// are taken, and at most 64 MiB of them: the memory the reader holds.
 pub fn subscription<T: RosMessage + 'static>(
     node: &mut Node,
     name: &str,

@@ -1174,7 +1174,7 @@ fn malformed_samples_do_not_stop_a_launch() {
 /// per burst. Here a bag of one scan (t = 0) and 20 000 velocity profiles of 18 kB
 /// (3 positions x 500 bins), 20 ms apart, is played at 20 times its speed into
 /// `analysis-node`, whose peak RSS (VmHWM) is read before it is stopped. (RustDDS's
-/// reader cache still holds the last 10 000, 180 MB of them: see READER_DEPTH.)
+/// reader cache holds the last of them, 64 MiB at most: see READER_DEPTH.)
 #[test]
 fn velocity_profiles_without_their_profiles_keep_the_analysis_node_bounded() {
     use heapflow::io::bag::{BagWriter, Qos};
@@ -1244,12 +1244,7 @@ fn velocity_profiles_without_their_profiles_keep_the_analysis_node_bounded() {
     for name in ["nodes", "play", "analysis"] {
         assert_eq!(rc(&out, name), 0, "{name}\n{}", ctx());
     }
-    let hwm = std::fs::read_to_string(dir.path().join("hwm")).unwrap();
-    let kb: u64 = hwm
-        .split_whitespace()
-        .nth(1)
-        .and_then(|v| v.parse().ok())
-        .unwrap_or_else(|| panic!("VmHWM: {hwm}\n{}", ctx()));
+    let kb = vm_hwm_kb(&dir.path().join("hwm"), &ctx);
     eprintln!("analysis-node VmHWM {kb} kB after {N} velocity profiles");
     let log = std::fs::read_to_string(dir.path().join("analysis.log")).unwrap();
     let received: u64 = log
@@ -1270,11 +1265,104 @@ fn velocity_profiles_without_their_profiles_keep_the_analysis_node_bounded() {
         ctx()
     );
     // Unbounded, the queue held all 20 000 (454 MB VmHWM, measured); bounded, 500 of
-    // 18 kB wait and the reader's cache holds 10 000 (219 MB measured).
-    assert!(kb < 320_000, "VmHWM {kb} kB\n{}", ctx());
+    // 18 kB wait, and the reader's cache held 10 000 (211-241 MB) before it was
+    // bounded at 64 MiB a topic (99 MB measured).
+    assert!(kb < 150_000, "VmHWM {kb} kB\n{}", ctx());
     // Dropping is logged once per burst (again after a second without a drop).
     let lines = log
         .matches("waiting for their /profile, dropped the oldest")
         .count();
     assert!((1..=20).contains(&lines), "{lines} lines\n{}", ctx());
+}
+
+/// Pixels of a dense scan: 1e6 across 40 mm (40 nm apart), as in issue 16's probe.
+const DENSE_PIXELS: usize = 1_000_000;
+
+/// A bag of `n` dense scans (20 ms apart) of a textured pile flank that moves down the
+/// slope at 1 mm/s, so the pattern matching has work to do on every scan.
+fn dense_scan_bag(dir: &Path, n: u64) {
+    use heapflow::io::bag::{BagWriter, Qos};
+    use heapflow::io::msgs::{Header, ProfileScan, Time};
+    let mut w = BagWriter::create(dir).unwrap();
+    let scans = w
+        .add_topic::<ProfileScan>("/profile", Qos::reliable_volatile(10))
+        .unwrap();
+    let pitch = 0.04 / DENSE_PIXELS as f64;
+    for k in 0..n {
+        let ns = k * PROFILE_NS;
+        let shift = 1e-3 * ns as f64 * 1e-9;
+        let heights: Vec<f32> = (0..DENSE_PIXELS)
+            .map(|p| {
+                let x = p as f64 * pitch;
+                let u = x - shift;
+                (0.02 - 0.35 * x
+                    + 2e-5 * (u / 3.1e-4 * std::f64::consts::TAU).sin()
+                    + 1e-5 * (u / 1.7e-3 * std::f64::consts::TAU).sin()) as f32
+            })
+            .collect();
+        let scan = ProfileScan {
+            header: Header {
+                stamp: Time::from_nanos(ns).unwrap(),
+                frame_id: "profiler".into(),
+            },
+            x_min: 0.0,
+            x_increment: pitch as f32,
+            scan_time: 0.02,
+            z_min: -0.01,
+            z_max: 0.05,
+            intensities: ProfileScan::return_intensities(&heights),
+            heights,
+            ..ProfileScan::default()
+        };
+        w.write(&scans, ns, &scan).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+/// VmHWM in kB from a saved `grep VmHWM /proc/PID/status`.
+fn vm_hwm_kb(path: &Path, ctx: &dyn Fn() -> String) -> u64 {
+    let hwm = std::fs::read_to_string(path).unwrap_or_default();
+    hwm.split_whitespace()
+        .nth(1)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("VmHWM: {hwm}\n{}", ctx()))
+}
+
+/// What broke (issue 16): under dense input the analysis node's memory was bounded by
+/// message count only. RustDDS kept the 10 000 latest samples
+/// of a topic in its reader cache even once taken (8 MB each for a 1e6-px scan); the
+/// vendored copy now keeps at most 64 MiB a topic, and the node's own queue of recent
+/// scans counts their intensities too. Here 32 scans of 1e6 px (8 MB each) are played
+/// into `analysis-node` at a fifth of their speed; once 12 /flow came back, the node's
+/// peak RSS (VmHWM) is read. (Measured before the fix: 572 MB VmHWM; after: 360-369 MB,
+/// of which about 160 MB are the analyzer's prepared scans.)
+#[test]
+fn dense_scans_keep_the_analysis_node_bounded() {
+    const N: u64 = 32;
+    let dir = ScratchDir::new("ros_dense_flood");
+    dense_scan_bag(&dir.path().join("src"), N);
+    let out = run_in_netns(
+        dir.path(),
+        r#"
+        "$HEAPFLOW" analysis-node > "$DIR/analysis.log" 2>&1 & A=$!
+        peer nodes --until heapflow_analysis --timeout 60 > /dev/null; echo nodes=$?
+        peer echo /flow heapflow_msgs/msg/FlowEstimate --count 12 --timeout 120 \
+            --summary "$DIR/flow.json" --matched-file "$DIR/matched" & E=$!
+        wait_file "$DIR/matched"; wait_line "$DIR/analysis.log" "/flow: 1 subscriber"
+        "$HEAPFLOW" play "$DIR/src" --rate 0.2 --wait-for-subscribers 1 \
+            > "$DIR/play.log" 2>&1 & P=$!
+        wait $E; echo echo=$?
+        grep VmHWM /proc/$A/status > "$DIR/hwm"
+        stop $A analysis
+        wait $P
+        "#,
+    );
+    let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
+    for name in ["nodes", "echo", "analysis"] {
+        assert_eq!(rc(&out, name), 0, "{name}\n{}", ctx());
+    }
+    let kb = vm_hwm_kb(&dir.path().join("hwm"), &ctx);
+    eprintln!("analysis-node VmHWM {kb} kB with {N} scans of {DENSE_PIXELS} px");
+    // 572 MB before the byte bound; 369 MB with it.
+    assert!(kb < 460_000, "VmHWM {kb} kB\n{}", ctx());
 }
