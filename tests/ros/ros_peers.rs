@@ -1329,22 +1329,31 @@ fn vm_hwm_kb(path: &Path, ctx: &dyn Fn() -> String) -> u64 {
 }
 
 /// What broke (issue 16): under dense input the analysis node's memory was bounded by
-/// message count only. RustDDS kept the 10 000 latest samples
+/// message count only, and it ignored Ctrl-C for 10 s (15 scans of 1e6 px). RustDDS kept the 10 000 latest samples
 /// of a topic in its reader cache even once taken (8 MB each for a 1e6-px scan); the
 /// vendored copy now keeps at most 64 MiB a topic, and the node's own queue of recent
 /// scans counts their intensities too. Here 32 scans of 1e6 px (8 MB each) are played
 /// into `analysis-node` at a fifth of their speed; once 12 /flow came back, the node's
-/// peak RSS (VmHWM) is read. (Measured before the fix: 572 MB VmHWM; after: 360-369 MB,
-/// of which about 160 MB are the analyzer's prepared scans.)
+/// peak RSS (VmHWM) is read and it gets SIGINT while scans still arrive: it exits 0
+/// within a few seconds, having published its last /ndt_fit and printed its counts.
+/// (Measured with main's binary: 572 MB VmHWM, exit 336 ms after SIGINT, as the
+/// pattern matching was made linear before; now 353-369 MB, of which about 160 MB are
+/// the analyzer's prepared scans, and 250-1300 ms under load.)
 #[test]
-fn dense_scans_keep_the_analysis_node_bounded() {
+fn dense_scans_keep_the_analysis_node_bounded_and_ctrl_c_ends_it() {
     const N: u64 = 32;
     let dir = ScratchDir::new("ros_dense_flood");
     dense_scan_bag(&dir.path().join("src"), N);
+    // A v_vib, so that the node fits and its last /ndt_fit comes at the end.
+    std::fs::write(
+        dir.path().join("analysis.yaml"),
+        "heapflow_analysis:\n  ros__parameters:\n    v_vib_mm_s: 50.0\n",
+    )
+    .unwrap();
     let out = run_in_netns(
         dir.path(),
         r#"
-        "$HEAPFLOW" analysis-node > "$DIR/analysis.log" 2>&1 & A=$!
+        "$HEAPFLOW" analysis-node "$DIR/analysis.yaml" > "$DIR/analysis.log" 2>&1 & A=$!
         peer nodes --until heapflow_analysis --timeout 60 > /dev/null; echo nodes=$?
         peer echo /flow heapflow_msgs/msg/FlowEstimate --count 12 --timeout 120 \
             --summary "$DIR/flow.json" --matched-file "$DIR/matched" & E=$!
@@ -1353,7 +1362,10 @@ fn dense_scans_keep_the_analysis_node_bounded() {
             > "$DIR/play.log" 2>&1 & P=$!
         wait $E; echo echo=$?
         grep VmHWM /proc/$A/status > "$DIR/hwm"
+        kill -0 $P 2>/dev/null; echo playing=$?
+        T0=$(date +%s%N)
         stop $A analysis
+        echo "exit_ms=$(( ($(date +%s%N) - T0) / 1000000 ))"
         wait $P
         "#,
     );
@@ -1362,7 +1374,31 @@ fn dense_scans_keep_the_analysis_node_bounded() {
         assert_eq!(rc(&out, name), 0, "{name}\n{}", ctx());
     }
     let kb = vm_hwm_kb(&dir.path().join("hwm"), &ctx);
-    eprintln!("analysis-node VmHWM {kb} kB with {N} scans of {DENSE_PIXELS} px");
-    // 572 MB before the byte bound; 369 MB with it.
+    let exit_ms = rc(&out, "exit_ms");
+    let playing = rc(&out, "playing") == 0;
+    eprintln!(
+        "analysis-node VmHWM {kb} kB with {N} scans of {DENSE_PIXELS} px; exited \
+         {exit_ms} ms after SIGINT (play still running: {playing})"
+    );
+    let log = std::fs::read_to_string(dir.path().join("analysis.log")).unwrap();
+    // Finalized: the counts line comes after the last /ndt_fit was acknowledged.
+    let counts = log
+        .lines()
+        .find_map(|l| l.strip_prefix("[heapflow_analysis] received "))
+        .unwrap_or_else(|| panic!("no counts line\n{}", ctx()));
+    let count_before = |what: &str| -> u64 {
+        counts
+            .split(what)
+            .next()
+            .and_then(|s| s.rsplit(' ').next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("no `N{what}` in {counts}"))
+    };
+    let received = count_before(" profiles,");
+    assert!((12..=N).contains(&received), "{received}\n{}", ctx());
+    assert!(count_before(" /ndt_fit;") >= 1, "{}", ctx());
+    assert!(!log.contains("did not acknowledge"), "{}", ctx());
+    assert!(exit_ms < 5_000, "{exit_ms} ms after SIGINT\n{}", ctx());
+    // 572 MB before the byte bound; 353-369 MB with it.
     assert!(kb < 460_000, "VmHWM {kb} kB\n{}", ctx());
 }
