@@ -11,6 +11,12 @@ use std::time::{Duration, Instant};
 
 /// (start, end) log times [ns] of each complete chunk record of an MCAP file.
 fn chunk_spans(data: &[u8]) -> Vec<(u64, u64)> {
+    chunks(data).into_iter().map(|c| (c.1, c.2)).collect()
+}
+
+/// (offset [bytes], start and end log times [ns], record length [bytes]) of each
+/// complete chunk record of an MCAP file.
+fn chunks(data: &[u8]) -> Vec<(usize, u64, u64, usize)> {
     let mut spans = Vec::new();
     let mut pos = 8;
     while let Some(head) = data.get(pos..pos + 9) {
@@ -23,7 +29,7 @@ fn chunk_spans(data: &[u8]) -> Vec<(u64, u64)> {
         };
         if head[0] == 0x06 {
             let t = |o: usize| u64::from_le_bytes(data[pos + o..pos + o + 8].try_into().unwrap());
-            spans.push((t(9), t(17)));
+            spans.push((pos, t(9), t(17), len as usize));
         }
         pos = end as usize;
     }
@@ -157,6 +163,93 @@ fn a_killed_sim_bag_is_read_and_repaired() {
         repair(&bag),
         Ok(heapflow::io::bag::Repaired::AlreadyFinished)
     ));
+    damaged_chunks_are_dropped_by_repair(work.path(), &data, &bag);
+}
+
+/// (topic, log time) of every message of the bag at `dir`.
+fn message_keys(dir: &Path) -> Vec<(String, u64)> {
+    BagReader::open_quiet(dir)
+        .unwrap()
+        .messages()
+        .map(|m| {
+            let m = m.unwrap();
+            (m.topic, m.log_time_ns)
+        })
+        .collect()
+}
+
+/// Flips a byte inside the second chunk of the killed MCAP file `killed` (a copy in
+/// `work`), runs `heapflow bag repair` on it and checks that exactly that chunk's
+/// messages are gone, that the line saying so names the chunk's offset and its message
+/// count, and that rosbags and mcap read the rest; then the same for a chunk of the
+/// finished bag `finished`.
+fn damaged_chunks_are_dropped_by_repair(work: &Path, killed: &[u8], finished: &Path) {
+    let whole = work.join("whole");
+    std::fs::create_dir(&whole).unwrap();
+    std::fs::write(whole.join("whole_0.mcap"), killed).unwrap();
+    let all = message_keys(&whole);
+    let mut cases = vec![("damaged", killed.to_vec())];
+    let repaired = std::fs::read(finished.join("killed_0.mcap")).unwrap();
+    cases.push(("damaged_finished", repaired));
+    for (name, bytes) in cases {
+        let found = chunks(&bytes);
+        assert!(found.len() >= 3, "{name}: {} chunks", found.len());
+        let (offset, lo, hi, len) = found[1];
+        let mut bytes = bytes;
+        bytes[offset + len / 2] ^= 0x10;
+        let dir = work.join(name);
+        std::fs::create_dir(&dir).unwrap();
+        if name == "damaged_finished" {
+            // As its metadata.yaml names it.
+            std::fs::write(dir.join("killed_0.mcap"), &bytes).unwrap();
+            std::fs::copy(finished.join("metadata.yaml"), dir.join("metadata.yaml")).unwrap();
+        } else {
+            std::fs::write(dir.join(format!("{name}_0.mcap")), &bytes).unwrap();
+        }
+        let refused = BagReader::open_quiet(&dir).unwrap_err().to_string();
+        assert!(
+            refused.contains(&format!("the chunk at byte {offset}")),
+            "{name}: {refused}"
+        );
+        let out = Command::new(env!("CARGO_BIN_EXE_heapflow"))
+            .args(["bag", "repair"])
+            .arg(&dir)
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        eprintln!("{name}: {text}");
+        assert!(
+            out.status.success(),
+            "{name}: {text}{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        // What is left is every message but one run: the damaged chunk's, in its span.
+        let kept = message_keys(&dir);
+        let first = all.iter().zip(&kept).take_while(|(a, b)| a == b).count();
+        let lost = all.len() - kept.len();
+        assert!(lost > 0, "{name}: nothing dropped\n{text}");
+        assert_eq!(
+            kept[first..],
+            all[first + lost..],
+            "{name}: more than one run lost"
+        );
+        assert_eq!(
+            (all[first].1, all[first + lost - 1].1),
+            (lo, hi),
+            "{name}: the run lost is not the chunk's"
+        );
+        assert!(
+            text.contains(&format!(
+                "dropped the damaged chunk at byte {offset} ({lost} messages, log time {:.3} s \
+                 to {:.3} s): ",
+                lo as f64 * 1e-9,
+                hi as f64 * 1e-9
+            )),
+            "{name}: {text}"
+        );
+        let (total, printed) = third_party_count(&dir, &work.join(format!("{name}.json")));
+        assert_eq!(total, kept.len() as u64, "{name}: {printed}");
+    }
 }
 
 #[test]

@@ -474,7 +474,9 @@ impl From<NdtStartArg> for NdtStart {
 pub enum BagAction {
     /// Finalize a bag whose writer was killed (no metadata.yaml, no MCAP summary): its
     /// MCAP file is kept as `<file>.unfinished`, and a finished MCAP file and
-    /// metadata.yaml are written in the directory from every complete message.
+    /// metadata.yaml are written in the directory from every complete message. A chunk
+    /// that fails its CRC or length checks, in a killed bag or a finished one, is left
+    /// out and reported with its byte offset and message count; every good one is kept.
     Repair {
         /// The bag directory.
         dir: PathBuf,

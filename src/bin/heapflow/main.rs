@@ -823,10 +823,16 @@ fn bag_repair(dir: &std::path::Path) -> Result<()> {
         }
         Repaired::Rewritten {
             recovery,
+            dropped,
             backup,
             summary,
         } => {
-            println!("{recovery}");
+            if let Some(r) = recovery {
+                println!("{r}");
+            }
+            for d in &dropped {
+                println!("{d}");
+            }
             println!(
                 "repaired {}: {} messages in {} ({} s of log time); the old file is {}",
                 dir.display(),

@@ -31,7 +31,7 @@ mod write;
 
 pub use metadata::{Durability, Qos, Reliability};
 pub use read::{BagReader, RawMessage, Recovery, TopicInfo};
-pub use repair::{Repaired, repair};
+pub use repair::{DroppedChunk, Repaired, repair};
 pub use write::{BagPosition, BagSummary, BagWriter, TopicHandle, TopicSummary, Untyped};
 
 use crate::io::cdr::CdrError;

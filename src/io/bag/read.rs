@@ -423,7 +423,36 @@ pub(super) fn early_custom_data(f: &BagFile) -> Result<BTreeMap<String, String>,
 /// Reads an MCAP file; one that does not end in the MCAP magic (its writer was killed)
 /// is cut after its last complete record, and the cut said in its [`Recovery`].
 pub(super) fn load(path: PathBuf) -> Result<BagFile, BagError> {
-    let mut data = fs::read(&path).map_err(io_err(&path))?;
+    let data = fs::read(&path).map_err(io_err(&path))?;
+    load_bytes(path, data)
+}
+
+/// [`load`] for `bag repair`: the chunks that fail their checks are cut out of the file
+/// (with their message indexes, and its summary if it had one) instead of refusing it.
+/// Returns the file, the chunks dropped, and whether the file had been finalized (then
+/// its [`BagFile::recovery`] is only what was read past the cut).
+pub(super) fn load_salvaging(
+    path: PathBuf,
+) -> Result<(BagFile, Vec<verify::DroppedChunk>, bool), BagError> {
+    let data = fs::read(&path).map_err(io_err(&path))?;
+    let Some(salvaged) = verify::salvage(&data) else {
+        let f = load_bytes(path, data)?;
+        let finalized = f.recovery.is_none();
+        return Ok((f, Vec::new(), finalized));
+    };
+    let file_bytes = data.len() as u64;
+    drop(data);
+    let mut f = load_bytes(path, salvaged.data)?;
+    if let Some(r) = f.recovery.as_mut() {
+        // In the original file's bytes.
+        r.file_bytes = file_bytes;
+        r.complete_bytes = salvaged.complete_bytes;
+    }
+    Ok((f, salvaged.dropped, salvaged.finalized))
+}
+
+/// [`load`] of the bytes `data` read from `path`.
+fn load_bytes(path: PathBuf, mut data: Vec<u8>) -> Result<BagFile, BagError> {
     // Lengths and CRCs of every complete record; a killed writer's torn tail is left to
     // the scan below.
     verify::check(&path, &data)?;

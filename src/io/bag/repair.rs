@@ -1,9 +1,12 @@
 //! `heapflow bag repair`: rewrites a bag whose writer was killed (an MCAP file without
 //! summary, no metadata.yaml) into a finished one, through [`BagWriter`], keeping every
-//! complete message; the old MCAP file is kept beside it as a backup.
+//! complete message; the old MCAP file is kept beside it as a backup. A chunk that fails
+//! its CRC or length checks, in a killed bag or a finished one, is dropped and reported
+//! ([`DroppedChunk`]); every good chunk is kept.
 
 use super::metadata::Qos;
-use super::read::{early_custom_data, load, message_stream};
+use super::read::{early_custom_data, load_salvaging, message_stream};
+pub use super::verify::DroppedChunk;
 use super::{BagError, BagSummary, BagWriter, METADATA_FILE, Recovery, io_err, mcap_err};
 use std::collections::HashMap;
 use std::fs;
@@ -16,19 +19,23 @@ pub enum Repaired {
     AlreadyFinished,
     /// The bag was rewritten.
     Rewritten {
-        /// What the scan of the old file recovered.
-        recovery: Recovery,
+        /// What the scan of the old file recovered; None when it had been finalized
+        /// (and was rewritten to drop damaged chunks).
+        recovery: Option<Recovery>,
+        /// The damaged chunks left out, in file order.
+        dropped: Vec<DroppedChunk>,
         /// The old MCAP file, renamed.
         backup: PathBuf,
         /// The finished bag.
-        summary: BagSummary,
+        summary: Box<BagSummary>,
     },
 }
 
 /// Rewrites the unfinished bag directory `dir` in place: its MCAP file is renamed to
 /// `<file>.unfinished`, and a finished `<dir name>_0.mcap` (summary, indexes) and
 /// metadata.yaml are written from the old file's complete messages, in their order.
-/// Refuses a file that is not MCAP, a directory with no or several MCAP files, and a
+/// Chunks that fail their checks are left out and listed; a finished bag with such a
+/// chunk is rewritten the same way. Refuses a file that is not MCAP, a directory with no or several MCAP files, and a
 /// topic whose QoS is not one profile heapflow can write.
 pub fn repair(dir: &Path) -> Result<Repaired, BagError> {
     let refuse = |detail: String| BagError::Repair {
@@ -49,7 +56,7 @@ pub fn repair(dir: &Path) -> Result<Repaired, BagError> {
         1 => mcaps.pop().expect("one file"),
         n => return Err(refuse(format!("it holds {n} .mcap files, not one"))),
     };
-    let file = load(old.clone())?;
+    let (file, dropped, finalized) = load_salvaging(old.clone())?;
     let Some(recovery) = file.recovery.clone() else {
         if dir.join(METADATA_FILE).is_file() {
             return Ok(Repaired::AlreadyFinished);
@@ -69,9 +76,10 @@ pub fn repair(dir: &Path) -> Result<Repaired, BagError> {
     fs::rename(&old, &backup).map_err(io_err(&old))?;
     match rewrite(dir, &file) {
         Ok(summary) => Ok(Repaired::Rewritten {
-            recovery,
+            recovery: (!finalized).then_some(recovery),
+            dropped,
             backup,
-            summary,
+            summary: Box::new(summary),
         }),
         Err(e) => {
             // Put the old file back as it was.

@@ -2,7 +2,8 @@
 //! checked against what remains, and the CRCs its writer stored (each chunk's, the data
 //! section's, the summary's) are recomputed, so that a damaged bag is refused with the
 //! byte offset of the damage instead of being read as other data, and no length from
-//! the file sizes an allocation unchecked.
+//! the file sizes an allocation unchecked. For `bag repair`, [`salvage`] cuts the
+//! chunks that fail these checks out of a file and says what they held.
 
 use super::{BagError, io_err};
 use std::path::Path;
@@ -12,6 +13,7 @@ const MAGIC_LEN: usize = 8;
 const HEAD_LEN: usize = 9;
 const OP_FOOTER: u8 = 0x02;
 const OP_CHUNK: u8 = 0x06;
+const OP_MESSAGE_INDEX: u8 = 0x07;
 const OP_DATA_END: u8 = 0x0F;
 
 /// Walks the records of the MCAP file `data`: lengths against what remains, each
@@ -97,6 +99,133 @@ pub(super) fn check(path: &Path, data: &[u8]) -> Result<(), BagError> {
         }
         pos = end;
     }
+}
+
+/// A chunk that failed its checks and was cut out of a file by `heapflow bag repair`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct DroppedChunk {
+    /// [bytes] where the chunk record starts in the file.
+    pub offset: u64,
+    /// [1] messages the chunk held, from the message index records its writer put after
+    /// it (outside the damaged bytes); None when it had none (written without indexes).
+    pub messages: Option<u64>,
+    /// [ns] earliest and latest log time in those indexes.
+    pub span_ns: Option<(u64, u64)>,
+    /// What is wrong with it.
+    pub reason: String,
+}
+
+impl std::fmt::Display for DroppedChunk {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "dropped the damaged chunk at byte {}", self.offset)?;
+        match self.messages {
+            Some(n) => write!(f, " ({n} messages")?,
+            None => write!(f, " (its message count is unknown: no message index")?,
+        }
+        if let Some((lo, hi)) = self.span_ns {
+            write!(
+                f,
+                ", log time {:.3} s to {:.3} s",
+                lo as f64 * 1e-9,
+                hi as f64 * 1e-9
+            )?;
+        }
+        write!(f, "): {}", self.reason)
+    }
+}
+
+/// What [`salvage`] kept of a file.
+pub(super) struct Salvaged {
+    /// The file without its damaged chunks and their message indexes, and without its
+    /// summary: it ends where its data section ended or its complete records did.
+    pub data: Vec<u8>,
+    /// The chunks cut out, in file order.
+    pub dropped: Vec<DroppedChunk>,
+    /// Whether the file had a Data End record (it was finalized, not killed).
+    pub finalized: bool,
+    /// [bytes] where in the original file the copied records stopped being complete
+    /// (the file's length when they all were).
+    pub complete_bytes: u64,
+}
+
+/// Walks the records of the MCAP file `data` as [`check`] does, cutting out every chunk
+/// that fails [`check_chunk`] together with the message index records that follow it
+/// (they index the dropped chunk). None when no chunk fails (the file is then read as
+/// it is) or when `data` is not MCAP.
+pub(super) fn salvage(data: &[u8]) -> Option<Salvaged> {
+    if data.len() < MAGIC_LEN || !data.starts_with(mcap::MAGIC) {
+        return None;
+    }
+    let mut zstd = zstd::bulk::Decompressor::new().ok()?;
+    let mut out = data[..MAGIC_LEN].to_vec();
+    let mut dropped: Vec<DroppedChunk> = Vec::new();
+    // Whether the message indexes being walked follow a dropped chunk.
+    let mut after_dropped = false;
+    let mut finalized = false;
+    let mut pos = MAGIC_LEN;
+    let complete = loop {
+        let Some(head) = data.get(pos..pos + HEAD_LEN) else {
+            break pos;
+        };
+        let opcode = head[0];
+        let len = u64::from_le_bytes(head[1..].try_into().expect("8 bytes"));
+        if len > (data.len() - pos - HEAD_LEN) as u64 {
+            break pos;
+        }
+        let end = pos + HEAD_LEN + len as usize;
+        let body = &data[pos + HEAD_LEN..end];
+        match opcode {
+            OP_DATA_END => {
+                finalized = true;
+                break data.len();
+            }
+            OP_CHUNK => match check_chunk(&mut zstd, body) {
+                Ok(()) => {
+                    after_dropped = false;
+                    out.extend_from_slice(&data[pos..end]);
+                }
+                Err(reason) => {
+                    after_dropped = true;
+                    dropped.push(DroppedChunk {
+                        offset: pos as u64,
+                        messages: None,
+                        span_ns: None,
+                        reason,
+                    });
+                }
+            },
+            OP_MESSAGE_INDEX if after_dropped => {
+                let d = dropped.last_mut().expect("after a dropped chunk");
+                // channel_id u16, then entries (u32 byte length) of log_time u64, offset u64.
+                let entries = read_u32(body, 2)
+                    .ok()
+                    .and_then(|n| body.get(6..6 + n as usize));
+                for e in entries.unwrap_or_default().chunks_exact(16) {
+                    let t = u64::from_le_bytes(e[..8].try_into().expect("8 bytes"));
+                    *d.messages.get_or_insert(0) += 1;
+                    d.span_ns = Some(d.span_ns.map_or((t, t), |(lo, hi)| (lo.min(t), hi.max(t))));
+                }
+            }
+            _ => {
+                after_dropped = false;
+                out.extend_from_slice(&data[pos..end]);
+            }
+        }
+        pos = end;
+    };
+    if dropped.is_empty() {
+        return None;
+    }
+    // A killed writer's torn tail goes along, for the reader to skip and report.
+    if !finalized {
+        out.extend_from_slice(&data[complete..]);
+    }
+    Some(Salvaged {
+        data: out,
+        dropped,
+        finalized,
+        complete_bytes: complete as u64,
+    })
 }
 
 /// Checks one chunk record's body: its header fields against its length, its records
