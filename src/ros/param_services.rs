@@ -25,7 +25,9 @@ use ros2_client::service::Server;
 use ros2_client::{Context, Name, Node, Parameter, ParameterValue, QosProfile, ServiceMapping};
 use rustdds::no_key::{DataReader, DataWriter};
 use rustdds::policy::{Durability, History, Reliability};
-use rustdds::{CDRDeserializerAdapter, CDRSerializerAdapter, QosPolicyBuilder, TopicKind};
+use rustdds::{
+    CDRDeserializerAdapter, CDRSerializerAdapter, QosPolicyBuilder, RTPSEntity as _, TopicKind,
+};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -370,68 +372,68 @@ impl ParamServices {
             let sent = futures::select! {
                 _ = stop => return,
                 r = get.select_next_some() => match r {
-                    Ok((id, q)) => e.get.send_response(id, rcl::GetParametersResponse {
+                    Ok((id, q)) => { h.await_reader(e.get.response_writer_guid(), id.writer_gid.into()); e.get.send_response(id, rcl::GetParametersResponse {
                         values: h.get(&q.names),
-                    }).map_err(|x| format!("{x:?}")),
+                    }).map_err(|x| format!("{x:?}")) },
                     Err(_) => Ok(()),
                 },
                 r = types.select_next_some() => match r {
-                    Ok((id, q)) => e.types.send_response(id, rcl::GetParameterTypesResponse {
+                    Ok((id, q)) => { h.await_reader(e.types.response_writer_guid(), id.writer_gid.into()); e.types.send_response(id, rcl::GetParameterTypesResponse {
                         values: h.types(&q.names),
-                    }).map_err(|x| format!("{x:?}")),
+                    }).map_err(|x| format!("{x:?}")) },
                     Err(_) => Ok(()),
                 },
                 r = set.select_next_some() => match r {
-                    Ok((id, q)) => e.set.send_response(id, rcl::SetParametersResponse {
+                    Ok((id, q)) => { h.await_reader(e.set.response_writer_guid(), id.writer_gid.into()); e.set.send_response(id, rcl::SetParametersResponse {
                         results: h.set(q.parameter),
-                    }).map_err(|x| format!("{x:?}")),
+                    }).map_err(|x| format!("{x:?}")) },
                     Err(_) => Ok(()),
                 },
                 r = atomic.select_next_some() => match r {
-                    Ok((id, q)) => e.atomic.send_response(
+                    Ok((id, q)) => { h.await_reader(e.atomic.response_writer_guid(), id.writer_gid.into()); e.atomic.send_response(
                         id,
                         rcl::SetParametersAtomicallyResponse { result: h.set_atomically(q.parameter) },
-                    ).map_err(|x| format!("{x:?}")),
+                    ).map_err(|x| format!("{x:?}")) },
                     Err(_) => Ok(()),
                 },
                 r = list.select_next_some() => match r {
-                    Ok((id, q)) => e.list.send_response(id, rcl::ListParametersResponse {
+                    Ok((id, q)) => { h.await_reader(e.list.response_writer_guid(), id.writer_gid.into()); e.list.send_response(id, rcl::ListParametersResponse {
                         result: h.list(&q.prefixes, q.depth),
-                    }).map_err(|x| format!("{x:?}")),
+                    }).map_err(|x| format!("{x:?}")) },
                     Err(_) => Ok(()),
                 },
                 r = describe.select_next_some() => match r {
-                    Ok((id, q)) => e.describe.send_response(id, rcl::DescribeParametersResponse {
+                    Ok((id, q)) => { h.await_reader(e.describe.response_writer_guid(), id.writer_gid.into()); e.describe.send_response(id, rcl::DescribeParametersResponse {
                         values: h.describe(&q.names),
-                    }).map_err(|x| format!("{x:?}")),
+                    }).map_err(|x| format!("{x:?}")) },
                     Err(_) => Ok(()),
                 },
                 r = c_get.select_next_some() => match r {
-                    Ok(s) => { let q = s.into_value(); c.get_rep.write(GetResponse {
+                    Ok(s) => { h.await_reader(c.get_rep.guid(), s.sample_info().writer_guid()); let q = s.into_value(); c.get_rep.write(GetResponse {
                         header: q.header, values: h.get(&q.names) }, None)
                         .map_err(|x| format!("{x:?}")) }
                     Err(_) => Ok(()),
                 },
                 r = c_types.select_next_some() => match r {
-                    Ok(s) => { let q = s.into_value(); c.types_rep.write(TypesResponse {
+                    Ok(s) => { h.await_reader(c.types_rep.guid(), s.sample_info().writer_guid()); let q = s.into_value(); c.types_rep.write(TypesResponse {
                         header: q.header, types: h.types(&q.names) }, None)
                         .map_err(|x| format!("{x:?}")) }
                     Err(_) => Ok(()),
                 },
                 r = c_set.select_next_some() => match r {
-                    Ok(s) => { let q = s.into_value(); c.set_rep.write(SetResponse {
+                    Ok(s) => { h.await_reader(c.set_rep.guid(), s.sample_info().writer_guid()); let q = s.into_value(); c.set_rep.write(SetResponse {
                         header: q.header, results: h.set(q.parameters) }, None)
                         .map_err(|x| format!("{x:?}")) }
                     Err(_) => Ok(()),
                 },
                 r = c_list.select_next_some() => match r {
-                    Ok(s) => { let q = s.into_value(); c.list_rep.write(ListResponse {
+                    Ok(s) => { h.await_reader(c.list_rep.guid(), s.sample_info().writer_guid()); let q = s.into_value(); c.list_rep.write(ListResponse {
                         header: q.header, result: h.list(&q.prefixes, q.depth) }, None)
                         .map_err(|x| format!("{x:?}")) }
                     Err(_) => Ok(()),
                 },
                 r = c_describe.select_next_some() => match r {
-                    Ok(s) => { let q = s.into_value(); c.describe_rep.write(DescribeResponse {
+                    Ok(s) => { h.await_reader(c.describe_rep.guid(), s.sample_info().writer_guid()); let q = s.into_value(); c.describe_rep.write(DescribeResponse {
                         header: q.header, descriptors: h.describe(&q.names) }, None)
                         .map_err(|x| format!("{x:?}")) }
                     Err(_) => Ok(()),
@@ -456,7 +458,23 @@ struct Handler<'a> {
     hooks: &'a ParamHooks,
 }
 
+/// Longest a reply waits for the client's response reader to be matched. A reply
+/// written before that is lost (the reply writer is volatile), and a client learns of
+/// the server's endpoints before the server learns of all of the client's: the
+/// request can come first. rmw_fastrtps waits 100 ms; a loaded machine needs longer.
+const REPLY_MATCH_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
+
 impl Handler<'_> {
+    /// Waits (up to [`REPLY_MATCH_WAIT`]) until the reply writer `writer` has matched a
+    /// reader of the participant of `client`, the request's writer. Blocking: requests
+    /// are answered one at a time on this thread anyway.
+    fn await_reader(&self, writer: rustdds::GUID, client: rustdds::GUID) {
+        let t0 = std::time::Instant::now();
+        while !self.node.has_matched_reader_of(writer, client) && t0.elapsed() < REPLY_MATCH_WAIT {
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+    }
+
     fn get(&self, names: &[String]) -> Vec<raw::ParameterValue> {
         names
             .iter()

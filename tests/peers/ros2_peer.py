@@ -577,25 +577,37 @@ def call_service(a, reg, node, service, srv_type, make_request):
         text = f"{csid[0]:02x}" + "".join(f".{b:x}" for b in csid[1:])
         service_qos = Qos(*service_qos, Policy.Userdata(data=f"clientid={text};".encode()))
     writer = DataWriter(dp, Topic(dp, rq, req_t), qos=service_qos)
-    reader = DataReader(dp, Topic(dp, rr, resp_t), qos=service_qos)
+    # --late-reader S: the reply reader is made S s after the first request, so that
+    # the request reaches the service before the service can have matched the reader.
+    late = a.late_reader
+
+    def make_reader():
+        r = DataReader(dp, Topic(dp, rr, resp_t), qos=service_qos)
+        ws.attach(ReadCondition(r, SampleState.Any | ViewState.Any | InstanceState.Any))
+        return r
+
     ws = WaitSet(dp)
-    ws.attach(ReadCondition(reader, SampleState.Any | ViewState.Any | InstanceState.Any))
+    reader = None if late else make_reader()
     facts = {"service": name, "request_topic": rq, "reply_topic": rr,
              "request_type": req_t.__idl_typename__, "framing": a.framing,
              "domain": a.domain}
     t0 = time.time()
     deadline = t0 + a.timeout
-    while time.time() < deadline and not (writer.get_matched_subscriptions()
-                                          and reader.get_matched_publications()):
+    def matched():
+        return bool(writer.get_matched_subscriptions()
+                    and (reader is None or reader.get_matched_publications()))
+
+    while time.time() < deadline and not matched():
         time.sleep(0.02)
-    facts["matched"] = bool(writer.get_matched_subscriptions() and reader.get_matched_publications())
+    facts["matched"] = matched()
     facts["matched_after_s"] = round(time.time() - t0, 3)
     if not facts["matched"]:
         log(f"no service {name} found within {a.timeout} s "
             f"(request readers {len(writer.get_matched_subscriptions())}, "
-            f"reply writers {len(reader.get_matched_publications())})")
+            f"reply writers {len(reader.get_matched_publications()) if reader else '-'})")
         return None, facts
-    time.sleep(0.2)  # the service's side of discovery (its reply writer matching us)
+    if not late:
+        time.sleep(0.2)  # the service's side of discovery (its reply writer matching us)
     # rmw_cyclonedds: header.guid = the client's request-writer instance handle (a
     # uint64; the Python binding may hand it back as a negative int64).
     guid = writer.get_instance_handle() & 0xFFFF_FFFF_FFFF_FFFF
@@ -606,6 +618,9 @@ def call_service(a, reg, node, service, srv_type, make_request):
             sent.add(seq)
             writer.write(make_request(header_t(guid=guid, seq=seq) if cyclone else None))
             next_send = time.time() + a.retry
+            if reader is None:
+                time.sleep(late)
+                reader = make_reader()
         ws.wait(duration(milliseconds=50))
         for r in valid(reader.take(N=16)):
             if not cyclone or (r.header.guid == guid and r.header.seq in sent):
@@ -814,6 +829,8 @@ def main(argv=None):
             sp.add_argument("--prefix", action="append", default=[])
         common(sp, 10.0)
         sp.add_argument("--retry", type=float, default=2.0, help="resend after this many seconds")
+        sp.add_argument("--late-reader", type=float, default=0.0, metavar="S",
+                        help="make the reply reader only S s after the first request")
         sp.add_argument("--framing", choices=["cyclone", "basic"], default="cyclone",
                         help="service request framing: rmw_cyclonedds's (default) or "
                              "rmw_fastrtps's (see call_service)")

@@ -1402,3 +1402,39 @@ fn dense_scans_keep_the_analysis_node_bounded_and_ctrl_c_ends_it() {
     // 572 MB before the byte bound; 353-369 MB with it.
     assert!(kb < 460_000, "VmHWM {kb} kB\n{}", ctx());
 }
+
+/// What broke (issue 16, item 9): a parameter call to a live node now and then got no
+/// reply (1 of 100 fresh `heapflow param` clients under load here, 4 of 92 in the
+/// issue's probe). A client learns of the service's endpoints before the service has
+/// learnt of all of the client's, so a request can arrive before the service's reply
+/// writer has matched the client's reply reader; the reply, written at once on a
+/// volatile writer, was then lost. The services now wait (up to 2 s) for that reader.
+/// Here Cyclone DDS clients of both framings make their reply reader only 0.3 s after
+/// sending their one request (never resent): each gets its reply.
+#[test]
+fn a_parameter_reply_waits_for_the_clients_reply_reader() {
+    let dir = ScratchDir::new("ros_param_late_reader");
+    let out = run_in_netns(
+        dir.path(),
+        r#"
+        "$HEAPFLOW" analysis-node > "$DIR/analysis.log" 2>&1 & A=$!
+        wait_line "$DIR/analysis.log" "Ctrl-C to stop"
+        for f in basic cyclone; do
+            peer param-get heapflow_analysis fit_interval_s --framing $f --late-reader 0.3 \
+                --retry 100 --timeout 10 --summary "$DIR/$f.json" > /dev/null
+            echo $f=$?
+        done
+        stop $A analysis
+        "#,
+    );
+    let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
+    for name in ["basic", "cyclone", "analysis"] {
+        assert_eq!(rc(&out, name), 0, "{name}\n{}", ctx());
+    }
+    for f in ["basic", "cyclone"] {
+        let s = read_json(&dir.path().join(format!("{f}.json")), &out);
+        assert_eq!(s["replied"], true, "{f}: {s}");
+        assert_eq!(s["requests_sent"], 1, "{f}: {s}");
+        assert_eq!(s["value"], 0.5, "{f}: {s}");
+    }
+}
