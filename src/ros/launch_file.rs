@@ -246,8 +246,9 @@ pub struct LaunchReport {
     pub bag: Option<BagSummary>,
 }
 
-/// How long the recorder may take, after the simulation ends, to receive what is still
-/// in flight.
+/// How long the analysis and the recorder may go, after the simulation ends, without
+/// taking anything of what is still in flight: a lag they are working off (a loaded
+/// machine) is waited for, a loss is reported.
 const DRAIN_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// Runs the nodes of `plan`: `scene` as the simulation node, the analysis node with
@@ -447,13 +448,16 @@ impl Nodes {
     /// estimates still waiting for later profiles) and the recorder holds every message
     /// published, /flow and /ndt_fit included.
     fn drain(&self, published: &Published) -> Result<()> {
-        let t0 = Instant::now();
+        let mut t0 = Instant::now();
         let mut flushed = false;
+        let mut progress = String::new();
         loop {
             self.poll_all()?;
             let mut analysis = None;
+            let mut taken = 0;
             if let Some(a) = &self.analysis {
                 let mut a = a.lock().unwrap();
+                taken = a.received + a.velocity_profiles_received;
                 if !flushed
                     && a.received == published.profile
                     && a.velocity_profiles_received == published.velocity_profile
@@ -490,6 +494,12 @@ impl Nodes {
             };
             if analysed && recorded {
                 return Ok(());
+            }
+            // What the nodes have taken so far: the bound runs from its last change.
+            let now = format!("{taken} {analysis:?} {missing}");
+            if now != progress {
+                progress = now;
+                t0 = Instant::now();
             }
             if t0.elapsed() > DRAIN_TIMEOUT {
                 let held = match &self.recorder {

@@ -237,6 +237,12 @@ def sim_time(node, a):
             and time.monotonic() < deadline:
         spin_for(node, 0.05)
     out["clock_subscribers"] = clock.get_subscription_count()
+    # The reader's node name comes with the node's next ros_discovery_info, which can
+    # arrive after the reader's own discovery data: wait for it too.
+    while time.monotonic() < deadline and not any(
+            e.node_name == "heapflow_analysis"
+            for e in node.get_subscriptions_info_by_topic("/clock")):
+        spin_for(node, 0.05)
     out["clock_endpoints"] = [dict(endpoint(e), kind=k) for k, es in
                               (("sub", node.get_subscriptions_info_by_topic("/clock")),
                                ("pub", node.get_publishers_info_by_topic("/clock"))) for e in es]
