@@ -1174,7 +1174,7 @@ fn malformed_samples_do_not_stop_a_launch() {
 /// per burst. Here a bag of one scan (t = 0) and 20 000 velocity profiles of 18 kB
 /// (3 positions x 500 bins), 20 ms apart, is played at 20 times its speed into
 /// `analysis-node`, whose peak RSS (VmHWM) is read before it is stopped. (RustDDS's
-/// reader cache still holds the last 10 000, 180 MB of them: see READER_DEPTH.)
+/// reader cache holds the last of them, 64 MiB at most: see READER_DEPTH.)
 #[test]
 fn velocity_profiles_without_their_profiles_keep_the_analysis_node_bounded() {
     use heapflow::io::bag::{BagWriter, Qos};
@@ -1244,12 +1244,7 @@ fn velocity_profiles_without_their_profiles_keep_the_analysis_node_bounded() {
     for name in ["nodes", "play", "analysis"] {
         assert_eq!(rc(&out, name), 0, "{name}\n{}", ctx());
     }
-    let hwm = std::fs::read_to_string(dir.path().join("hwm")).unwrap();
-    let kb: u64 = hwm
-        .split_whitespace()
-        .nth(1)
-        .and_then(|v| v.parse().ok())
-        .unwrap_or_else(|| panic!("VmHWM: {hwm}\n{}", ctx()));
+    let kb = vm_hwm_kb(&dir.path().join("hwm"), &ctx);
     eprintln!("analysis-node VmHWM {kb} kB after {N} velocity profiles");
     let log = std::fs::read_to_string(dir.path().join("analysis.log")).unwrap();
     let received: u64 = log
@@ -1270,11 +1265,176 @@ fn velocity_profiles_without_their_profiles_keep_the_analysis_node_bounded() {
         ctx()
     );
     // Unbounded, the queue held all 20 000 (454 MB VmHWM, measured); bounded, 500 of
-    // 18 kB wait and the reader's cache holds 10 000 (219 MB measured).
-    assert!(kb < 320_000, "VmHWM {kb} kB\n{}", ctx());
+    // 18 kB wait, and the reader's cache held 10 000 (211-241 MB) before it was
+    // bounded at 64 MiB a topic (99 MB measured).
+    assert!(kb < 150_000, "VmHWM {kb} kB\n{}", ctx());
     // Dropping is logged once per burst (again after a second without a drop).
     let lines = log
         .matches("waiting for their /profile, dropped the oldest")
         .count();
     assert!((1..=20).contains(&lines), "{lines} lines\n{}", ctx());
+}
+
+/// Pixels of a dense scan: 1e6 across 40 mm (40 nm apart), as in issue 16's probe.
+const DENSE_PIXELS: usize = 1_000_000;
+
+/// A bag of `n` dense scans (20 ms apart) of a textured pile flank that moves down the
+/// slope at 1 mm/s, so the pattern matching has work to do on every scan.
+fn dense_scan_bag(dir: &Path, n: u64) {
+    use heapflow::io::bag::{BagWriter, Qos};
+    use heapflow::io::msgs::{Header, ProfileScan, Time};
+    let mut w = BagWriter::create(dir).unwrap();
+    let scans = w
+        .add_topic::<ProfileScan>("/profile", Qos::reliable_volatile(10))
+        .unwrap();
+    let pitch = 0.04 / DENSE_PIXELS as f64;
+    for k in 0..n {
+        let ns = k * PROFILE_NS;
+        let shift = 1e-3 * ns as f64 * 1e-9;
+        let heights: Vec<f32> = (0..DENSE_PIXELS)
+            .map(|p| {
+                let x = p as f64 * pitch;
+                let u = x - shift;
+                (0.02 - 0.35 * x
+                    + 2e-5 * (u / 3.1e-4 * std::f64::consts::TAU).sin()
+                    + 1e-5 * (u / 1.7e-3 * std::f64::consts::TAU).sin()) as f32
+            })
+            .collect();
+        let scan = ProfileScan {
+            header: Header {
+                stamp: Time::from_nanos(ns).unwrap(),
+                frame_id: "profiler".into(),
+            },
+            x_min: 0.0,
+            x_increment: pitch as f32,
+            scan_time: 0.02,
+            z_min: -0.01,
+            z_max: 0.05,
+            intensities: ProfileScan::return_intensities(&heights),
+            heights,
+            ..ProfileScan::default()
+        };
+        w.write(&scans, ns, &scan).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+/// VmHWM in kB from a saved `grep VmHWM /proc/PID/status`.
+fn vm_hwm_kb(path: &Path, ctx: &dyn Fn() -> String) -> u64 {
+    let hwm = std::fs::read_to_string(path).unwrap_or_default();
+    hwm.split_whitespace()
+        .nth(1)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("VmHWM: {hwm}\n{}", ctx()))
+}
+
+/// What broke (issue 16): under dense input the analysis node's memory was bounded by
+/// message count only, and it ignored Ctrl-C for 10 s (15 scans of 1e6 px). RustDDS kept the 10 000 latest samples
+/// of a topic in its reader cache even once taken (8 MB each for a 1e6-px scan); the
+/// vendored copy now keeps at most 64 MiB a topic, and the node's own queue of recent
+/// scans counts their intensities too. Here 32 scans of 1e6 px (8 MB each) are played
+/// into `analysis-node` at a fifth of their speed; once 12 /flow came back, the node's
+/// peak RSS (VmHWM) is read and it gets SIGINT while scans still arrive: it exits 0
+/// within a few seconds, having published its last /ndt_fit and printed its counts.
+/// (Measured with main's binary: 572 MB VmHWM, exit 336 ms after SIGINT, as the
+/// pattern matching was made linear before; now 353-369 MB, of which about 160 MB are
+/// the analyzer's prepared scans, and 250-1300 ms under load.)
+#[test]
+fn dense_scans_keep_the_analysis_node_bounded_and_ctrl_c_ends_it() {
+    const N: u64 = 32;
+    let dir = ScratchDir::new("ros_dense_flood");
+    dense_scan_bag(&dir.path().join("src"), N);
+    // A v_vib, so that the node fits and its last /ndt_fit comes at the end.
+    std::fs::write(
+        dir.path().join("analysis.yaml"),
+        "heapflow_analysis:\n  ros__parameters:\n    v_vib_mm_s: 50.0\n",
+    )
+    .unwrap();
+    let out = run_in_netns(
+        dir.path(),
+        r#"
+        "$HEAPFLOW" analysis-node "$DIR/analysis.yaml" > "$DIR/analysis.log" 2>&1 & A=$!
+        peer nodes --until heapflow_analysis --timeout 60 > /dev/null; echo nodes=$?
+        peer echo /flow heapflow_msgs/msg/FlowEstimate --count 12 --timeout 120 \
+            --summary "$DIR/flow.json" --matched-file "$DIR/matched" & E=$!
+        wait_file "$DIR/matched"; wait_line "$DIR/analysis.log" "/flow: 1 subscriber"
+        "$HEAPFLOW" play "$DIR/src" --rate 0.2 --wait-for-subscribers 1 \
+            > "$DIR/play.log" 2>&1 & P=$!
+        wait $E; echo echo=$?
+        grep VmHWM /proc/$A/status > "$DIR/hwm"
+        kill -0 $P 2>/dev/null; echo playing=$?
+        T0=$(date +%s%N)
+        stop $A analysis
+        echo "exit_ms=$(( ($(date +%s%N) - T0) / 1000000 ))"
+        wait $P
+        "#,
+    );
+    let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
+    for name in ["nodes", "echo", "analysis"] {
+        assert_eq!(rc(&out, name), 0, "{name}\n{}", ctx());
+    }
+    let kb = vm_hwm_kb(&dir.path().join("hwm"), &ctx);
+    let exit_ms = rc(&out, "exit_ms");
+    let playing = rc(&out, "playing") == 0;
+    eprintln!(
+        "analysis-node VmHWM {kb} kB with {N} scans of {DENSE_PIXELS} px; exited \
+         {exit_ms} ms after SIGINT (play still running: {playing})"
+    );
+    let log = std::fs::read_to_string(dir.path().join("analysis.log")).unwrap();
+    // Finalized: the counts line comes after the last /ndt_fit was acknowledged.
+    let counts = log
+        .lines()
+        .find_map(|l| l.strip_prefix("[heapflow_analysis] received "))
+        .unwrap_or_else(|| panic!("no counts line\n{}", ctx()));
+    let count_before = |what: &str| -> u64 {
+        counts
+            .split(what)
+            .next()
+            .and_then(|s| s.rsplit(' ').next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("no `N{what}` in {counts}"))
+    };
+    let received = count_before(" profiles,");
+    assert!((12..=N).contains(&received), "{received}\n{}", ctx());
+    assert!(count_before(" /ndt_fit;") >= 1, "{}", ctx());
+    assert!(!log.contains("did not acknowledge"), "{}", ctx());
+    assert!(exit_ms < 5_000, "{exit_ms} ms after SIGINT\n{}", ctx());
+    // 572 MB before the byte bound; 353-369 MB with it.
+    assert!(kb < 460_000, "VmHWM {kb} kB\n{}", ctx());
+}
+
+/// What broke (issue 16, item 9): a parameter call to a live node now and then got no
+/// reply (1 of 100 fresh `heapflow param` clients under load here, 4 of 92 in the
+/// issue's probe). A client learns of the service's endpoints before the service has
+/// learnt of all of the client's, so a request can arrive before the service's reply
+/// writer has matched the client's reply reader; the reply, written at once on a
+/// volatile writer, was then lost. The services now wait (up to 2 s) for that reader.
+/// Here Cyclone DDS clients of both framings make their reply reader only 0.3 s after
+/// sending their one request (never resent): each gets its reply.
+#[test]
+fn a_parameter_reply_waits_for_the_clients_reply_reader() {
+    let dir = ScratchDir::new("ros_param_late_reader");
+    let out = run_in_netns(
+        dir.path(),
+        r#"
+        "$HEAPFLOW" analysis-node > "$DIR/analysis.log" 2>&1 & A=$!
+        wait_line "$DIR/analysis.log" "Ctrl-C to stop"
+        for f in basic cyclone; do
+            peer param-get heapflow_analysis fit_interval_s --framing $f --late-reader 0.3 \
+                --retry 100 --timeout 10 --summary "$DIR/$f.json" > /dev/null
+            echo $f=$?
+        done
+        stop $A analysis
+        "#,
+    );
+    let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
+    for name in ["basic", "cyclone", "analysis"] {
+        assert_eq!(rc(&out, name), 0, "{name}\n{}", ctx());
+    }
+    for f in ["basic", "cyclone"] {
+        let s = read_json(&dir.path().join(format!("{f}.json")), &out);
+        assert_eq!(s["replied"], true, "{f}: {s}");
+        assert_eq!(s["requests_sent"], 1, "{f}: {s}");
+        assert_eq!(s["value"], 0.5, "{f}: {s}");
+    }
 }
