@@ -22,6 +22,9 @@
 pub const PAPER_MU_2D: f64 = crate::scene::ndt_defaults::PAPER_MU;
 /// [1] mu of the paper's 3D DEM fits (Sec. IV A).
 pub const PAPER_MU_3D: f64 = 0.35;
+/// [1] the paper's a of Eq. (19), h_s/h = a |grad h|, fitted by least squares to its
+/// 2D DEM profiles (Sec. IV B, Fig. 4h).
+pub const PAPER_A: f64 = 2.41;
 /// [s] the first of the paper's times, t_0 = 0.1 s; t_n = t_0 √2ⁿ.
 pub const PAPER_FIRST_TIME_S: f64 = 0.1;
 /// [1] a sample is taken for a paper time when within this fraction of the median

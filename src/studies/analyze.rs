@@ -317,42 +317,7 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
     let surface_note = why_surface.map(|e| e.to_string());
 
     // Shear band, for DEM input with velocity profiles.
-    let mut shear = None;
-    if let Input::Bag(b) = &input_data
-        && let Some(vps) = &b.velocity_profiles
-        && !vps.is_empty()
-    {
-        let d = scene
-            .as_ref()
-            .map(|s| s.grain.diameter_mm * 1e-3)
-            .context("velocity profiles without the scene's grain diameter")?;
-        let mut sb = ShearBandAnalysis::new(d).map_err(anyhow::Error::msg)?;
-        let scans = input_data.scans();
-        // The profiles at the paper's times likewise (each one is averaged over the
-        // steps since the one before, whatever is selected).
-        let vp_t: Vec<f64> = vps
-            .iter()
-            .map(|vp| vp.header.stamp.as_secs_f64() - t0)
-            .collect();
-        for i in times.select(&vp_t) {
-            let (vp, t) = (&vps[i], vps[i].header.stamp.as_secs_f64());
-            if vp_t[i] < fit_start {
-                continue;
-            }
-            let Some(scan) = nearest_scan(scans, t, cfg.stamp_tolerance) else {
-                continue;
-            };
-            let slopes: Vec<f64> =
-                vp.r.iter()
-                    .map(|&r| {
-                        let f = local_fit(scan, r as f64, cfg.half_window);
-                        if f.valid { f.slope } else { f64::NAN }
-                    })
-                    .collect();
-            sb.add(vp, &slopes).map_err(|e| anyhow::anyhow!("{e}"))?;
-        }
-        shear = Some(sb);
-    }
+    let shear = shear_band_of(&input_data, times, fit_start, &cfg)?;
 
     // Write everything beside the target, then move it into place.
     let record = Record {
@@ -427,6 +392,70 @@ fn fit_profile_c0(
         .map(|p| (p.slope, p.v_t0))
         .collect();
     crate::analysis::fit_ndt(&pts, v_vib, MuMode::Fixed(mu)).ok()
+}
+
+/// Eq. (18) fitted to the DEM velocity profiles of `input` and Eq. (19) over them
+/// (paper Sec. IV B), as `heapflow analyze` does: the profiles at the times `times`
+/// selects, from `fit_start` [s] paper time on, each with the slopes at its positions
+/// measured on the scan nearest it (within `cfg.stamp_tolerance`, over
+/// `cfg.half_window`). `None` when the input has no velocity profiles.
+pub fn shear_band_of(
+    input: &Input,
+    times: TimeSampling,
+    fit_start: f64,
+    cfg: &FlowConfig,
+) -> Result<Option<ShearBandAnalysis>> {
+    let Input::Bag(b) = input else {
+        return Ok(None);
+    };
+    let Some(vps) = b.velocity_profiles.as_ref().filter(|v| !v.is_empty()) else {
+        return Ok(None);
+    };
+    let d = b
+        .scene
+        .as_ref()
+        .map(|s| s.grain.diameter_mm * 1e-3)
+        .context("velocity profiles without the scene's grain diameter")?;
+    let t0 = input.t0_s().unwrap_or(0.0);
+    let mut sb = ShearBandAnalysis::new(d).map_err(anyhow::Error::msg)?;
+    // The profiles at the selected times (each one is averaged over the steps since
+    // the one before, whatever is selected).
+    let vp_t: Vec<f64> = vps
+        .iter()
+        .map(|vp| vp.header.stamp.as_secs_f64() - t0)
+        .collect();
+    for i in times.select(&vp_t) {
+        let (vp, t) = (&vps[i], vps[i].header.stamp.as_secs_f64());
+        if vp_t[i] < fit_start {
+            continue;
+        }
+        let Some(scan) = nearest_scan(&b.scans, t, cfg.stamp_tolerance) else {
+            continue;
+        };
+        let slopes: Vec<f64> =
+            vp.r.iter()
+                .map(|&r| {
+                    let f = local_fit(scan, r as f64, cfg.half_window);
+                    if f.valid { f.slope } else { f64::NAN }
+                })
+                .collect();
+        sb.add(vp, &slopes).map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    Ok(Some(sb))
+}
+
+/// [s] the times of the surface profiles the figures show (paper Fig. 1c, 2a): t = 0
+/// (the end of the ramp) and the paper's t = 0.1·√2ⁿ s.
+pub fn profile_figure_times() -> Vec<f64> {
+    let mut times = vec![0.0];
+    times.extend((0..20).map(|n| 0.1 * 2f64.sqrt().powi(n)));
+    times
+}
+
+/// The scan nearest paper time `t` [s] (the scans' clock minus `t0` [s]), when one is
+/// within 11 ms of it (half the profiler's 50 Hz interval, and a margin).
+pub fn scan_at(scans: &[ProfileScan], t0: f64, t: f64) -> Option<&ProfileScan> {
+    nearest_scan(scans, t + t0, 0.011)
 }
 
 fn nearest_scan(scans: &[ProfileScan], t: f64, tol: f64) -> Option<&ProfileScan> {
@@ -634,10 +663,8 @@ fn write_outputs(
     files.extend([f.png, f.svg]);
     // h(r) at the paper's times t = 0.1 sqrt(2)^n s that the input covers, and t = 0.
     let mut profiles = Vec::new();
-    let mut times = vec![0.0];
-    times.extend((0..20).map(|n| 0.1 * 2f64.sqrt().powi(n)));
-    for t in times {
-        if let Some(s) = nearest_scan(scans, t + t0, 0.011) {
+    for t in profile_figure_times() {
+        if let Some(s) = scan_at(scans, t0, t) {
             let x0 = s.x_min as f64;
             let dx = s.x_increment as f64;
             let pts = s
@@ -705,6 +732,7 @@ fn write_outputs(
             "Shear band thickness (paper Fig. 4h)",
             &sets,
             sb.eq19().map(|e| (e.a, e.a_err)),
+            Some(crate::analysis::protocol::PAPER_A),
         )?;
         files.extend([f.png, f.svg]);
     }

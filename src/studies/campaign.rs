@@ -22,6 +22,7 @@ use crate::scene::Scene;
 use crate::studies::analyze::{AnalyzeOptions, MIN_SCANS, analyze};
 use crate::studies::common::{REPOSE_RANGE, process_cpu_s, repose_angle_deg};
 use crate::studies::plots::{self, Reference, SweepFigure};
+use crate::studies::pooled;
 use crate::tier::select::{TierJob, tier_for};
 use anyhow::{Context as _, Result, anyhow, bail};
 use serde::{Deserialize, Serialize};
@@ -161,6 +162,16 @@ pub enum FluxChoice {
 }
 
 impl CampaignAnalysis {
+    /// Which estimates and velocity profiles enter the fits, and the paper time [s]
+    /// from which they do.
+    pub fn options_times(&self) -> (crate::analysis::protocol::TimeSampling, f64) {
+        let times = match self.times {
+            TimesChoice::Paper => crate::analysis::protocol::TimeSampling::Paper,
+            TimesChoice::Every => crate::analysis::protocol::TimeSampling::EveryScan,
+        };
+        (times, self.fit_start_s)
+    }
+
     /// The analysis options of a run of `scene`: the paper's protocol
     /// ([`AnalyzeOptions::paper_protocol`]) with the campaign's choices over it.
     pub fn options(&self, scene: &Scene) -> AnalyzeOptions {
@@ -170,15 +181,13 @@ impl CampaignAnalysis {
             MuChoice::Free => o.mu = Some(MuMode::Free),
             MuChoice::Fixed(v) => o.mu = Some(MuMode::Fixed(v)),
         }
-        o.times = Some(match self.times {
-            TimesChoice::Paper => crate::analysis::protocol::TimeSampling::Paper,
-            TimesChoice::Every => crate::analysis::protocol::TimeSampling::EveryScan,
-        });
+        let (times, fit_start) = self.options_times();
+        o.times = Some(times);
         o.flux_form = Some(match self.flux_form {
             FluxChoice::Signed => crate::analysis::FluxForm::Signed,
             FluxChoice::Absolute => crate::analysis::FluxForm::Absolute,
         });
-        o.fit_start = Some(self.fit_start_s);
+        o.fit_start = Some(fit_start);
         o
     }
 }
@@ -1847,126 +1856,58 @@ fn write_tables(
         )?;
         files.extend([f.png, f.svg]);
     }
-    files.extend(pooled_velocity_figures(&fig_dir, record, found)?);
-    Ok(files)
-}
-
-/// The pooled analogue of Fig. 4(a), one figure per condition: every finished seed's
-/// (|∇h|, v̄) at the paper's times (the estimates the fit of c takes), one set per
-/// analysis position, with the paper's NDT curve (c = 0.068, μ = 0.28 in 2D or 0.35 in
-/// 3D) at the condition's v_vib. Read from each run's `analysis/flow.csv`; a run
-/// without one (an older store) is left out.
-fn pooled_velocity_figures(
-    fig_dir: &Path,
-    record: &CampaignRecord,
-    found: &HashMap<String, RunStatus>,
-) -> Result<Vec<PathBuf>> {
-    let mut files = Vec::new();
-    for (ci, cond) in record.conditions.iter().enumerate() {
-        let mut by_r: BTreeMap<u64, Vec<(f64, f64)>> = BTreeMap::new();
-        let (mut v_vib, mut seeds) = (f64::NAN, 0);
-        for (id, c, _) in &record.runs {
-            let Some(s) = found
-                .get(id)
-                .filter(|s| *c == ci && s.status == RunState::Done)
-            else {
-                continue;
-            };
-            let flow = s.dir.join("analysis").join("flow.csv");
-            if !flow.is_file() {
-                continue;
-            }
-            paper_time_points(&flow, &mut by_r)?;
-            v_vib = s.v_vib_mm_s * 1e-3;
-            seeds += 1;
-        }
-        if seeds == 0 {
-            continue;
-        }
-        let label = if cond.is_empty() {
-            "one condition".to_string()
-        } else {
-            // The keys' last part, so that the title fits.
-            cond.iter()
-                .map(|(k, v)| format!("{} = {v}", k.rsplit('.').next().unwrap_or(k)))
-                .collect::<Vec<_>>()
-                .join(", ")
-        };
-        let sets: Vec<plots::PointSet> = by_r
-            .into_iter()
-            .map(|(r_um, pts)| plots::PointSet::new(format!("r = {} mm", r_um as f64 / 1e3), pts))
-            .collect();
-        let title = format!("v̄ vs |∇h|: {label} ({seeds} seeds)");
-        let mu = crate::analysis::protocol::paper_mu(record.dimension).unwrap_or(f64::NAN);
-        let f = plots::velocity_vs_slope(
-            &fig_dir.join(format!("pooled_velocity_slope_{}", ci + 1)),
-            &plots::VelocitySlopeFigure {
-                title: &title,
-                velocity: "v̄",
-                efficiency: "paper's c",
-                sets: &sets,
-                fit: Some(plots::NdtCurve {
-                    c: crate::scene::ndt_defaults::PAPER_C,
-                    c_err: f64::NAN,
-                    mu,
-                    mu_err: None,
-                    v_vib,
-                }),
-            },
-        )?;
-        files.extend([f.png, f.svg]);
-    }
-    Ok(files)
-}
-
-/// Adds `flow`'s (|∇h|, v̄ [m/s]) at the paper's times to `by_r` (keyed by r in µm),
-/// from the rows whose flux is valid.
-fn paper_time_points(flow: &Path, by_r: &mut BTreeMap<u64, Vec<(f64, f64)>>) -> Result<()> {
-    let text =
-        std::fs::read_to_string(flow).with_context(|| format!("reading {}", flow.display()))?;
-    let mut lines = text.lines();
-    let head: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
-    let col = |name: &str| {
-        head.iter()
-            .position(|h| *h == name)
-            .with_context(|| format!("{}: no {name} column", flow.display()))
-    };
-    let (ct, cr, cs, cv, cf) = (
-        col("t_s")?,
-        col("r_m")?,
-        col("slope")?,
-        col("v_mean_m_s")?,
-        col("flux_valid")?,
+    // The figures pooled over each condition's seeds (Figs. 2a, 4a, 4e, 4h, 5).
+    let conds: Vec<pooled::PooledCondition> = record
+        .conditions
+        .iter()
+        .enumerate()
+        .map(|(ci, cond)| pooled::PooledCondition {
+            keys: cond.clone(),
+            runs: record
+                .runs
+                .iter()
+                .filter(|(_, c, _)| *c == ci)
+                .filter_map(|(id, _, _)| found.get(id))
+                .filter(|s| s.status == RunState::Done)
+                .map(|s| {
+                    let o = s.analysis.options_times();
+                    pooled::PooledRun {
+                        dir: s.dir.clone(),
+                        seed: s.seed,
+                        v_vib: s.v_vib_mm_s * 1e-3,
+                        times: o.0,
+                        fit_start: o.1,
+                        a: s.fit.a,
+                    }
+                })
+                .collect(),
+        })
+        .collect();
+    let (figs, rows) = pooled::pooled_figures(&fig_dir, record.dimension, &conds)?;
+    files.extend(figs);
+    let mut table = String::from(
+        "condition,seeds_flow,seeds_bag,profiles,a_pooled,a_pooled_err,collapse_points,\
+         collapse_rms,runs_a_reproduced,runs_with_a\n",
     );
-    // Per position: (t, |slope|, v) of the valid rows, in time order.
-    let mut rows: BTreeMap<u64, Vec<(f64, f64, f64)>> = BTreeMap::new();
-    for line in lines {
-        let f: Vec<&str> = line.split(',').collect();
-        let num = |i: usize| f.get(i).and_then(|x| x.parse::<f64>().ok());
-        if f.get(cf) != Some(&"1") {
-            continue;
-        }
-        if let (Some(t), Some(r), Some(sl), Some(v)) = (num(ct), num(cr), num(cs), num(cv))
-            && t >= 0.0
-            && v.is_finite()
-            && sl.is_finite()
-        {
-            rows.entry((r * 1e6).round() as u64)
-                .or_default()
-                .push((t, sl.abs(), v));
-        }
+    for (cond, r) in record.conditions.iter().zip(&rows) {
+        writeln!(
+            table,
+            "{},{},{},{},{},{},{},{},{},{}",
+            csv_text(&describe(cond)),
+            r.seeds_flow,
+            r.seeds_bag,
+            r.profiles,
+            cell(r.a),
+            cell(r.a_err),
+            r.collapse_points,
+            cell(r.collapse_rms),
+            r.runs_a_reproduced,
+            r.runs_with_a
+        )
+        .expect("String");
     }
-    for (r, v) in rows {
-        if v.len() < 2 {
-            continue;
-        }
-        let times: Vec<f64> = v.iter().map(|x| x.0).collect();
-        let out = by_r.entry(r).or_default();
-        for i in crate::analysis::protocol::select_paper_times(&times) {
-            out.push((v[i].1, v[i].2));
-        }
-    }
-    Ok(())
+    put("pooled.csv", &table, &mut files)?;
+    Ok(files)
 }
 
 fn x_of(record: &CampaignRecord, cond: &Condition, s: Option<&RunStatus>) -> f64 {
@@ -2011,7 +1952,7 @@ pub fn paper_reference(q: &str, dimension: u8) -> Option<Reference> {
         "c0_over_c" => r(2.0, None, "c₀ ≈"),
         "mu_free" if dimension == 2 => r(0.28, Some(0.02), "μ ="),
         "mu_free" => r(0.35, Some(0.02), "μ ="),
-        "a" => r(2.41, None, "a ="),
+        "a" => r(crate::analysis::protocol::PAPER_A, None, "a ="),
         "repose_tan" if dimension == 2 => r(0.35, None, "tan θc ="),
         "repose_tan" => r(0.40, None, "tan θc ="),
         _ => None,

@@ -1,7 +1,8 @@
 //! The paper's figures as PNG and SVG files, for `heapflow analyze`: velocity against
 //! slope with the NDT fit (Fig. 3a, 3c, 4a, 4f), height profiles h(r) at several times
-//! (Fig. 1c), collapsed internal velocity profiles (Fig. 4e) and the scaled shear-band
-//! thickness h_s/h against the slope (Fig. 4h); and, for `heapflow tradeoff`, error
+//! (Fig. 1c; with a band of their spread over seeds, Fig. 2a), collapsed internal
+//! velocity profiles (Fig. 4e) and the scaled shear-band thickness h_s/h against the
+//! slope with a fitted and the paper's a (Fig. 4h); and, for `heapflow tradeoff`, error
 //! against cost on log-log axes with the Pareto front; and, for `heapflow campaign`, a
 //! fitted quantity against a swept condition (per-run points, condition means with
 //! standard errors, the paper's value and its error as a band).
@@ -139,7 +140,45 @@ pub fn velocity_vs_slope(stem: &Path, fig: &VelocitySlopeFigure<'_>) -> Result<P
 /// Surface profiles h(r) at several times, paper Fig. 1c: one line per set of
 /// (r [m], h [m]) points, labelled e.g. `t = 0.5 s`.
 pub fn height_profiles(stem: &Path, title: &str, profiles: &[PointSet]) -> Result<PlotFiles> {
-    save(stem, &Figure::Heights { title, profiles })
+    save(
+        stem,
+        &Figure::Heights {
+            title,
+            profiles,
+            spread: &[],
+        },
+    )
+}
+
+/// Mean surface profiles with their spread, paper Fig. 2a pooled over runs: the lines
+/// of [`height_profiles`], each in a shaded band of ± `spread[i][j]` [m] about the
+/// point `profiles[i].points[j]` (no band where the spread is not finite). `spread`
+/// has one entry per profile, each as long as its points.
+pub fn height_profile_bands(
+    stem: &Path,
+    title: &str,
+    profiles: &[PointSet],
+    spread: &[Vec<f64>],
+) -> Result<PlotFiles> {
+    if spread.len() != profiles.len()
+        || spread
+            .iter()
+            .zip(profiles)
+            .any(|(s, p)| s.len() != p.points.len())
+    {
+        return Err(anyhow!(
+            "{}: the spread needs one value per profile point",
+            stem.display()
+        ));
+    }
+    save(
+        stem,
+        &Figure::Heights {
+            title,
+            profiles,
+            spread,
+        },
+    )
 }
 
 /// Collapsed internal velocity profiles, paper Fig. 4e: (z'/h_s [1], v_t/v_t0 [1])
@@ -154,14 +193,24 @@ pub fn collapsed_velocity_profiles(
 
 /// Scaled shear-band thickness against slope, paper Fig. 4h: (|grad h| [1], h_s/h
 /// [1]) points per set and, given `fit` = (a, standard error of a), the line
-/// h_s/h = a |grad h| of Eq. (19).
+/// h_s/h = a |grad h| of Eq. (19) (dashed, black); given `paper` = the paper's a, its
+/// line as well (solid, red).
 pub fn shear_band_thickness(
     stem: &Path,
     title: &str,
     sets: &[PointSet],
     fit: Option<(f64, f64)>,
+    paper: Option<f64>,
 ) -> Result<PlotFiles> {
-    save(stem, &Figure::ShearBand { title, sets, fit })
+    save(
+        stem,
+        &Figure::ShearBand {
+            title,
+            sets,
+            fit,
+            paper,
+        },
+    )
 }
 
 /// Error against cost on log-log axes (`heapflow tradeoff`): one line per set of
@@ -223,6 +272,8 @@ enum Figure<'a> {
     Heights {
         title: &'a str,
         profiles: &'a [PointSet],
+        /// Empty, or one band half-width per point of each profile.
+        spread: &'a [Vec<f64>],
     },
     Collapse {
         title: &'a str,
@@ -232,6 +283,7 @@ enum Figure<'a> {
         title: &'a str,
         sets: &'a [PointSet],
         fit: Option<(f64, f64)>,
+        paper: Option<f64>,
     },
     ErrorCost {
         title: &'a str,
@@ -667,9 +719,18 @@ impl Figure<'_> {
     {
         match self {
             Figure::VelocitySlope(f) => draw_velocity_slope(root, f),
-            Figure::Heights { title, profiles } => draw_heights(root, title, profiles),
+            Figure::Heights {
+                title,
+                profiles,
+                spread,
+            } => draw_heights(root, title, profiles, spread),
             Figure::Collapse { title, sets } => draw_collapse(root, title, sets),
-            Figure::ShearBand { title, sets, fit } => draw_shear_band(root, title, sets, *fit),
+            Figure::ShearBand {
+                title,
+                sets,
+                fit,
+                paper,
+            } => draw_shear_band(root, title, sets, *fit, *paper),
             Figure::ErrorCost {
                 title,
                 curves,
@@ -808,6 +869,7 @@ fn draw_heights<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     title: &str,
     profiles: &[PointSet],
+    spread: &[Vec<f64>],
 ) -> Result<()>
 where
     DB::ErrorType: 'static,
@@ -819,16 +881,54 @@ where
             points: s.points.iter().map(|&(r, h)| (r * MM, h * MM)).collect(),
         })
         .collect();
+    // Per profile: the band's (r, low, high) [mm], NaN where there is none.
+    let bands: Vec<Vec<(f64, f64, f64)>> = spread
+        .iter()
+        .zip(&mm)
+        .map(|(sp, set)| {
+            set.points
+                .iter()
+                .zip(sp)
+                .map(|(&(r, h), &e)| (r, h - e * MM, h + e * MM))
+                .collect()
+        })
+        .collect();
     let all = || mm.iter().flat_map(|s| finite(&s.points));
+    let band_ends = || {
+        bands
+            .iter()
+            .flatten()
+            .filter(|b| b.0.is_finite())
+            .flat_map(|b| [b.1, b.2])
+    };
     let has_data = all().next().is_some();
     let ax = Axes {
         title,
         x_desc: "r [mm]".into(),
         y_desc: "h [mm]".into(),
         x: axis_range(all().map(|p| p.0), true, 0.02),
-        y: axis_range(all().map(|p| p.1), true, 0.08),
+        y: axis_range(all().map(|p| p.1).chain(band_ends()), true, 0.08),
     };
     let mut chart = chart(root, &ax)?;
+    // Bands first, so that every line stays visible above them.
+    for (i, band) in bands.iter().enumerate() {
+        let c = colour(i);
+        let pts: Vec<(f64, f64)> = band.iter().map(|b| (b.0, b.1)).collect();
+        for run in runs(&pts) {
+            // The run's stretch of the band: the upper edge out, the lower one back.
+            let (r0, r1) = (run[0].0, run[run.len() - 1].0);
+            let seg: Vec<&(f64, f64, f64)> = band
+                .iter()
+                .filter(|b| b.0 >= r0 && b.0 <= r1 && b.2.is_finite())
+                .collect();
+            let poly: Vec<(f64, f64)> = seg
+                .iter()
+                .map(|b| (b.0, b.2))
+                .chain(seg.iter().rev().map(|b| (b.0, b.1)))
+                .collect();
+            chart.draw_series(std::iter::once(Polygon::new(poly, c.mix(0.2).filled())))?;
+        }
+    }
     for (i, set) in mm.iter().enumerate() {
         let c = colour(i);
         let mut first = true;
@@ -1011,6 +1111,7 @@ fn draw_shear_band<DB: DrawingBackend>(
     title: &str,
     sets: &[PointSet],
     fit: Option<(f64, f64)>,
+    paper: Option<f64>,
 ) -> Result<()>
 where
     DB::ErrorType: 'static,
@@ -1018,11 +1119,16 @@ where
     let all = || sets.iter().flat_map(|s| finite(&s.points));
     let has_data = all().next().is_some();
     let fit = fit.filter(|(a, _)| a.is_finite());
+    let paper = paper.filter(|a| a.is_finite());
     let x = axis_range(all().map(|p| p.0), true, 0.05);
     let y = axis_range(
-        all()
-            .map(|p| p.1)
-            .chain(fit.map(|(a, _)| a * x.1).filter(|_| !has_data)),
+        all().map(|p| p.1).chain(
+            fit.map(|(a, _)| a)
+                .into_iter()
+                .chain(paper)
+                .map(|a| a * x.1)
+                .filter(|_| !has_data),
+        ),
         true,
         0.1,
     );
@@ -1035,8 +1141,8 @@ where
     };
     let mut chart = chart(root, &ax)?;
     scatter(&mut chart, sets)?;
-    if let Some((a, err)) = fit {
-        // a |grad h| from 0 to the right edge or the top, whichever comes first.
+    // a |grad h| from 0 to the right edge or the top, whichever comes first.
+    let ends = |a: f64| {
         let x0 = x.0.max(0.0);
         let mut x1 = x.1;
         if a > 0.0 && a * x1 > y.1 {
@@ -1044,18 +1150,23 @@ where
         } else if a < 0.0 && a * x1 < y.0 {
             x1 = y.0 / a;
         }
+        [(x0, a * x0), (x1, a * x1)]
+    };
+    if let Some(a) = paper {
+        let red = RGBColor(214, 39, 40);
+        chart
+            .draw_series(LineSeries::new(ends(a), red.stroke_width(2)))?
+            .label(format!("paper: a = {a}"))
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], red.stroke_width(2)));
+    }
+    if let Some((a, err)) = fit {
         let label = format!("a|∇h|, a = {}", value_pm(a, err, 2));
         chart
-            .draw_series(DashedLineSeries::new(
-                [(x0, a * x0), (x1, a * x1)],
-                10,
-                6,
-                BLACK.stroke_width(2),
-            ))?
+            .draw_series(DashedLineSeries::new(ends(a), 10, 6, BLACK.stroke_width(2)))?
             .label(label)
             .legend(|(x, y)| PathElement::new([(x, y), (x + 8, y)], BLACK.stroke_width(2)));
     }
-    if !sets.is_empty() || fit.is_some() {
+    if !sets.is_empty() || fit.is_some() || paper.is_some() {
         legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
     }
     if !has_data {

@@ -161,6 +161,43 @@ fn a_tiny_campaign_resumes_after_ctrl_c_and_kill_and_shards_aggregate_to_the_sam
         let svg = std::fs::read_to_string(&f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
         assert!(svg.contains("(2 seeds)"), "{}", f.display());
     }
+    // The figures pooled from the bags (Figs. 2a, 4e, 4h) per condition, and the two
+    // conditions overlaid (Fig. 5), each a non-empty PNG and SVG.
+    let mut pooled: Vec<String> = (1..=2)
+        .flat_map(|k| {
+            ["height_profiles", "velocity_profiles", "shear_band"]
+                .map(|f| format!("pooled_{f}_{k}"))
+        })
+        .collect();
+    pooled.extend([
+        "conditions_velocity_slope".into(),
+        "conditions_shear_band".into(),
+    ]);
+    for stem in &pooled {
+        for ext in ["png", "svg"] {
+            let f = whole.join(format!("figures/{stem}.{ext}"));
+            let len = std::fs::metadata(&f).map_or(0, |m| m.len());
+            assert!(len > 0, "{} is missing or empty", f.display());
+        }
+    }
+    let svg = read(&whole.join("figures/pooled_height_profiles_1.svg"));
+    assert!(
+        svg.contains("mean ± σ of 2 seeds"),
+        "no title in Fig. 2a's SVG"
+    );
+    // pooled.csv: a row per condition, every run's own a found again from its bag.
+    let pooled_csv = read(&whole.join("pooled.csv"));
+    let rows: Vec<Vec<&str>> = pooled_csv.lines().map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 3, "{pooled_csv}");
+    let col = |name: &str| rows[0].iter().position(|h| *h == name).unwrap();
+    for r in &rows[1..] {
+        assert_eq!(r[col("seeds_bag")], "2", "{pooled_csv}");
+        assert_eq!(
+            r[col("runs_a_reproduced")],
+            r[col("runs_with_a")],
+            "{pooled_csv}"
+        );
+    }
 
     // A second start without --resume is refused; with it, nothing is run again.
     let again = heapflow_run(&campaign_args(&file, &whole, &cache));
@@ -234,6 +271,7 @@ fn a_tiny_campaign_resumes_after_ctrl_c_and_kill_and_shards_aggregate_to_the_sam
     let r = heapflow_run(&args);
     assert!(r.ok(), "{}", r.text());
     assert_eq!(read(&merged.join("summary.csv")), summary);
+    assert_eq!(read(&merged.join("pooled.csv")), pooled_csv);
     assert_eq!(
         physics_columns(&read(&merged.join("runs.csv"))),
         physics_columns(&runs_csv)

@@ -6,7 +6,7 @@
 use crate::common::ScratchDir;
 use heapflow::studies::plots::{
     HEIGHT, NdtCurve, PlotFiles, PointSet, VelocitySlopeFigure, WIDTH, collapsed_velocity_profiles,
-    height_profiles, shear_band_thickness, velocity_vs_slope,
+    height_profile_bands, height_profiles, shear_band_thickness, velocity_vs_slope,
 };
 use std::path::Path;
 
@@ -249,6 +249,50 @@ fn height_profiles_at_several_times() {
 }
 
 #[test]
+fn mean_height_profiles_with_their_spread() {
+    let work = ScratchDir::new("plots_height_bands");
+    let (mut profiles, mut spread) = (Vec::new(), Vec::new());
+    for (k, t) in [0.1, 1.0].iter().enumerate() {
+        let h0 = 0.012 - 0.003 * k as f64;
+        let pts: Vec<(f64, f64)> = (0..800)
+            .map(|p| {
+                let r = p as f64 * 50e-6;
+                (r, if p == 400 { f64::NAN } else { h0 - 0.2 * r })
+            })
+            .collect();
+        // A spread everywhere but the first tenth (one seed there, say).
+        spread.push(
+            (0..800)
+                .map(|p| if p < 80 { f64::NAN } else { 3e-4 })
+                .collect(),
+        );
+        profiles.push(PointSet::new(format!("t = {t} s"), pts));
+    }
+    let stem = work.path().join("fig2a");
+    let files = height_profile_bands(&stem, "Mean profiles (Fig. 2a)", &profiles, &spread).unwrap();
+    assert_texts(&check(&files, &stem), &["t = 0.1 s", "t = 1 s", "h [mm]"]);
+    // The bands are drawn: many more tinted pixels than the lines alone have.
+    let tinted = |png: &Path| {
+        let img = image::open(png).unwrap().to_rgb8();
+        img.pixels()
+            .filter(|p| {
+                let [r, g, b] = p.0;
+                r.max(g).max(b) - r.min(g).min(b) > 15
+            })
+            .count()
+    };
+    let stem = work.path().join("fig2a_lines");
+    let lines = height_profiles(&stem, "lines", &profiles).unwrap();
+    let (with, without) = (tinted(&files.png), tinted(&lines.png));
+    assert!(
+        with > 3 * without,
+        "bands {with} against lines {without} tinted pixels"
+    );
+    let e = height_profile_bands(&stem, "short", &profiles, &spread[..1]).unwrap_err();
+    assert!(format!("{e:#}").contains("spread"), "{e:#}");
+}
+
+#[test]
 fn collapsed_velocity_profiles_with_the_exponential() {
     let work = ScratchDir::new("plots_collapse");
     let sets: Vec<PointSet> = [10, 20, 30]
@@ -292,19 +336,31 @@ fn shear_band_thickness_with_the_linear_law() {
         })
         .collect();
     let stem = work.path().join("fig4h");
-    let files =
-        shear_band_thickness(&stem, "Shear band (Fig. 4h)", &sets, Some((2.41, 0.05))).unwrap();
+    let files = shear_band_thickness(
+        &stem,
+        "Shear band (Fig. 4h)",
+        &sets,
+        Some((2.2, 0.05)),
+        None,
+    )
+    .unwrap();
+    let texts = check(&files, &stem);
     assert_texts(
-        &check(&files, &stem),
-        &["r = 20 mm", "a|∇h|, a = 2.41 ± 0.05", "|∇h|", "hₛ/h"],
+        &texts,
+        &["r = 20 mm", "a|∇h|, a = 2.20 ± 0.05", "|∇h|", "hₛ/h"],
     );
-    for (name, sets, fit) in [
-        ("fig4h_empty", &[][..], None),
-        ("fig4h_fit_only", &[][..], Some((2.41, f64::NAN))),
-        ("fig4h_flat", &sets[..1], Some((0.0, 0.0))),
+    assert!(!texts.iter().any(|t| t.starts_with("paper")), "{texts:?}");
+    let stem = work.path().join("fig4h_paper");
+    let files = shear_band_thickness(&stem, "with the paper's a", &sets, None, Some(2.41)).unwrap();
+    assert_texts(&check(&files, &stem), &["r = 10 mm", "paper: a = 2.41"]);
+    for (name, sets, fit, paper) in [
+        ("fig4h_empty", &[][..], None, None),
+        ("fig4h_fit_only", &[][..], Some((2.41, f64::NAN)), None),
+        ("fig4h_paper_only", &[][..], None, Some(2.41)),
+        ("fig4h_flat", &sets[..1], Some((0.0, 0.0)), Some(f64::NAN)),
     ] {
         let stem = work.path().join(name);
-        let files = shear_band_thickness(&stem, name, sets, fit)
+        let files = shear_band_thickness(&stem, name, sets, fit, paper)
             .unwrap_or_else(|e| panic!("{name}: {e:#}"));
         check(&files, &stem);
     }
