@@ -1016,6 +1016,8 @@ struct PileSaver {
     every_s: f64,
     done: u64,
     stop_after: Option<u64>,
+    /// [m g d] the scene's `pile.settle_ke`, for the notes.
+    settle_ke: f64,
     /// For its notes.
     bar: Bar,
 }
@@ -1024,7 +1026,7 @@ impl SettleSaver for PileSaver {
     fn every_s(&self) -> f64 {
         self.every_s
     }
-    fn save(&mut self, state: Vec<u8>, settled_s: f64) -> Result<bool, SimError> {
+    fn save(&mut self, state: Vec<u8>, settled_s: f64, ke: f64) -> Result<bool, SimError> {
         let t0 = Instant::now();
         let c = crate::io::checkpoint::Checkpoint {
             heapflow_version: env!("CARGO_PKG_VERSION").into(),
@@ -1039,8 +1041,10 @@ impl SettleSaver for PileSaver {
             .map_err(|e| SimError::State(e.to_string()))?;
         self.done += 1;
         self.bar.note(&format!(
-            "settling checkpoint {} at t = {settled_s:.3} s: {bytes} bytes in {:.1} ms",
+            "settling checkpoint {} at t = {settled_s:.3} s, KE/grain = {ke:.2e} m g d \
+             (settled below {:.0e}): {bytes} bytes in {:.1} ms",
             self.done,
+            self.settle_ke,
             t0.elapsed().as_secs_f64() * 1e3
         ));
         Ok(self.stop_after != Some(self.done))
@@ -1086,6 +1090,7 @@ fn build_pile_dim<D: Dim>(
                 every_s,
                 done,
                 stop_after: ck.stop_after,
+                settle_ke: scene.pile.settle_ke,
                 bar: bar.clone(),
             };
             let mut prog = BarProgress::new(&mut bar);

@@ -172,8 +172,10 @@ pub trait SettleSaver {
     /// [s] simulated settling time between two saves.
     fn every_s(&self) -> f64;
     /// Saves `state` (a settling part way, for [`Simulation::continue_settling`]) after
-    /// `settled_s` [s] of settling. `Ok(false)` stops the settling there.
-    fn save(&mut self, state: Vec<u8>, settled_s: f64) -> Result<bool, SimError>;
+    /// `settled_s` [s] of settling, with the kinetic energy per free grain then
+    /// `ke_per_grain` [m g d]. `Ok(false)` stops the settling there.
+    fn save(&mut self, state: Vec<u8>, settled_s: f64, ke_per_grain: f64)
+    -> Result<bool, SimError>;
 }
 
 /// Version of a settling's saved state ([`SettleSaver::save`]); bumped with any change
@@ -245,7 +247,8 @@ fn settle_scene<D: Dim>(
                 return Watch::Go;
             }
             next_save = Some((t / e).floor() * e + e);
-            match saver.save(settling_state(w, &origin), t * tau) {
+            let ke = w.grains.kinetic_energy() / w.grains.n_free().max(1) as f64;
+            match saver.save(settling_state(w, &origin), t * tau, ke) {
                 Ok(true) => Watch::Go,
                 Ok(false) => Watch::Stop,
                 Err(err) => {
