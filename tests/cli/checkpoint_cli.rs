@@ -67,6 +67,38 @@ fn resume(dir: &Path, threads: u32, extra: &[&str]) -> common::Run {
     heapflow_run(&args)
 }
 
+/// Starts `heapflow ARGS...` and SIGKILLs it as soon as `index` (the number of the
+/// checkpoint on disk, if any) reaches 2, asserting that it was still running then.
+fn kill_after_second_checkpoint<S: AsRef<std::ffi::OsStr>>(
+    args: &[S],
+    index: impl Fn() -> Option<u64>,
+    what: &str,
+) {
+    let mut child = heapflow_command(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while index().is_none_or(|i| i < 2) {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "{what} ended before its second checkpoint was seen"
+        );
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "no second checkpoint"
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    assert!(
+        child.try_wait().unwrap().is_none(),
+        "{what} ended before the kill"
+    );
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+}
+
 /// Every message of the bag in `dir`: (topic, log time, publish time, payload), in
 /// file order.
 fn messages(dir: &Path) -> Vec<(String, u64, u64, Vec<u8>)> {
@@ -212,33 +244,12 @@ fn a_run_killed_mid_run_resumes_without_duplicates() {
         ]
         .map(String::from),
     );
-    let mut child = heapflow_command(&args)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    // Kill it right after its second checkpoint: ten more were to come.
-    let t0 = Instant::now();
-    loop {
-        if checkpoint::read(&k).is_ok_and(|c| c.index >= 2) {
-            break;
-        }
-        assert!(
-            child.try_wait().unwrap().is_none(),
-            "the run ended before its second checkpoint was seen"
-        );
-        assert!(
-            t0.elapsed() < Duration::from_secs(120),
-            "no second checkpoint"
-        );
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    assert!(
-        child.try_wait().unwrap().is_none(),
-        "the run ended before the kill"
+    // Ten more checkpoints were to come.
+    kill_after_second_checkpoint(
+        &args,
+        || checkpoint::read(&k).ok().map(|c| c.index),
+        "the run",
     );
-    child.kill().unwrap(); // SIGKILL
-    child.wait().unwrap();
     assert!(!k.join("metadata.yaml").exists());
     let ck = checkpoint::read(&k).unwrap();
     assert!(ck.index >= 2, "{}", ck.index);
@@ -423,40 +434,22 @@ fn a_settling_stopped_or_killed_and_resumed_saves_the_uninterrupted_pile() {
         // Killed (SIGKILL) after its second checkpoint.
         let killed = tmp.path().join(format!("{dim}-killed.pile"));
         let settling = checkpoint::settling_path(&killed);
-        let mut child = heapflow_command(&[
-            "pile",
-            scene.to_str().unwrap(),
-            "--out",
-            killed.to_str().unwrap(),
-            "--quiet",
-            "--threads",
-            "2",
-            "--checkpoint-every",
-            "0.01",
-        ])
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-        let t0 = Instant::now();
-        while !checkpoint::read_at(&settling).is_ok_and(|c| c.index >= 2) {
-            assert!(
-                child.try_wait().unwrap().is_none(),
-                "{dim}: the settling ended before its second checkpoint was seen"
-            );
-            assert!(
-                t0.elapsed() < Duration::from_secs(120),
-                "no second checkpoint"
-            );
-            std::thread::sleep(Duration::from_millis(2));
-        }
-        // Kill it right after its second checkpoint: some 18 more were to come.
-        assert!(
-            child.try_wait().unwrap().is_none(),
-            "{dim}: the settling ended before the kill"
+        // Some 18 more checkpoints were to come.
+        kill_after_second_checkpoint(
+            &[
+                "pile",
+                scene.to_str().unwrap(),
+                "--out",
+                killed.to_str().unwrap(),
+                "--quiet",
+                "--threads",
+                "2",
+                "--checkpoint-every",
+                "0.01",
+            ],
+            || checkpoint::read_at(&settling).ok().map(|c| c.index),
+            &format!("{dim}: the settling"),
         );
-        child.kill().unwrap(); // SIGKILL
-        child.wait().unwrap();
         assert!(!killed.exists(), "{dim}: a killed settling wrote its pile");
         resume_pile(&killed, 1).expect_ok();
         assert!(

@@ -66,14 +66,7 @@ impl std::fmt::Display for Recovery {
             self.path.display(),
             self.messages
         )?;
-        if let Some((lo, hi)) = self.span_ns {
-            write!(
-                f,
-                ", log time {:.3} s to {:.3} s",
-                lo as f64 * 1e-9,
-                hi as f64 * 1e-9
-            )?;
-        }
+        verify::write_span(f, self.span_ns)?;
         if self.complete_bytes < self.file_bytes {
             write!(
                 f,
@@ -490,10 +483,7 @@ fn load_bytes(path: PathBuf, mut data: Vec<u8>) -> Result<BagFile, BagError> {
     for m in message_stream(&f)? {
         let m = m.map_err(mcap_err(&f.path))?;
         messages += 1;
-        span_ns = Some(match span_ns {
-            None => (m.log_time, m.log_time),
-            Some((lo, hi)) => (lo.min(m.log_time), hi.max(m.log_time)),
-        });
+        span_ns = Some(verify::widen_span(span_ns, m.log_time));
     }
     if let Some(r) = f.recovery.as_mut() {
         r.messages = messages;

@@ -115,6 +115,27 @@ pub struct DroppedChunk {
     pub reason: String,
 }
 
+/// `, log time LO s to HI s` for a span of log times [ns], nothing without one.
+pub(super) fn write_span(
+    f: &mut std::fmt::Formatter<'_>,
+    span_ns: Option<(u64, u64)>,
+) -> std::fmt::Result {
+    match span_ns {
+        Some((lo, hi)) => write!(
+            f,
+            ", log time {:.3} s to {:.3} s",
+            lo as f64 * 1e-9,
+            hi as f64 * 1e-9
+        ),
+        None => Ok(()),
+    }
+}
+
+/// Widens `span` [ns] to take in the log time `t` [ns].
+pub(super) fn widen_span(span: Option<(u64, u64)>, t: u64) -> (u64, u64) {
+    span.map_or((t, t), |(lo, hi)| (lo.min(t), hi.max(t)))
+}
+
 impl std::fmt::Display for DroppedChunk {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "dropped the damaged chunk at byte {}", self.offset)?;
@@ -122,14 +143,7 @@ impl std::fmt::Display for DroppedChunk {
             Some(n) => write!(f, " ({n} messages")?,
             None => write!(f, " (its message count is unknown: no message index")?,
         }
-        if let Some((lo, hi)) = self.span_ns {
-            write!(
-                f,
-                ", log time {:.3} s to {:.3} s",
-                lo as f64 * 1e-9,
-                hi as f64 * 1e-9
-            )?;
-        }
+        write_span(f, self.span_ns)?;
         write!(f, "): {}", self.reason)
     }
 }
@@ -203,7 +217,7 @@ pub(super) fn salvage(data: &[u8]) -> Option<Salvaged> {
                 for e in entries.unwrap_or_default().chunks_exact(16) {
                     let t = u64::from_le_bytes(e[..8].try_into().expect("8 bytes"));
                     *d.messages.get_or_insert(0) += 1;
-                    d.span_ns = Some(d.span_ns.map_or((t, t), |(lo, hi)| (lo.min(t), hi.max(t))));
+                    d.span_ns = Some(widen_span(d.span_ns, t));
                 }
             }
             _ => {
