@@ -1907,6 +1907,28 @@ fn write_tables(
         .expect("String");
     }
     put("pooled.csv", &table, &mut files)?;
+    // The profiles behind each condition's a, one row each, to test Eq. (19) further
+    // (h_s against h at a given slope, by position).
+    let mut profiles =
+        String::from("condition,seed,t_s,r_mm,slope,h_mm,h_s_mm,h_s_over_h,v_t0_mm_s\n");
+    for (cond, r) in record.conditions.iter().zip(&rows) {
+        for (seed, p) in &r.scaling {
+            writeln!(
+                profiles,
+                "{},{seed},{},{:.3},{},{},{},{},{}",
+                csv_text(&describe(cond)),
+                p.t,
+                p.r * 1e3,
+                p.slope,
+                p.height * 1e3,
+                p.h_s * 1e3,
+                p.h_s_over_h,
+                p.v_t0 * 1e3
+            )
+            .expect("String");
+        }
+    }
+    put("pooled_shear_band.csv", &profiles, &mut files)?;
     Ok(files)
 }
 

@@ -14,7 +14,7 @@
 
 use crate::analysis::io::Input;
 use crate::analysis::protocol::{PAPER_A, TimeSampling, paper_mu};
-use crate::analysis::shear_band::{OriginFit, ShearBandAnalysis, fit_through_origin};
+use crate::analysis::shear_band::{OriginFit, ScalingPoint, ShearBandAnalysis, fit_through_origin};
 use crate::studies::analyze::{
     MIN_SCANS, profile_figure_times, scan_at, scene_flow_config, shear_band_of,
 };
@@ -115,6 +115,8 @@ pub struct PooledRow {
     pub runs_a_reproduced: usize,
     /// Runs with an a of their own.
     pub runs_with_a: usize,
+    /// Every profile of Eq. (19), with its run's seed (`pooled_shear_band.csv`).
+    pub scaling: Vec<(u64, ScalingPoint)>,
 }
 
 /// The pooled figures of every condition into `fig_dir` (condition k, counted from
@@ -184,6 +186,11 @@ pub fn pooled_figures(
             }),
             runs_a_reproduced: pool.a_same,
             runs_with_a: pool.a_known,
+            scaling: pool
+                .shear
+                .iter()
+                .flat_map(|(seed, sb)| sb.scaling_points().iter().map(|p| (*seed, *p)))
+                .collect(),
         });
         pools.push((label, pool, a));
     }

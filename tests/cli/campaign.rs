@@ -198,6 +198,22 @@ fn a_tiny_campaign_resumes_after_ctrl_c_and_kill_and_shards_aggregate_to_the_sam
             "{pooled_csv}"
         );
     }
+    // pooled_shear_band.csv: one row per profile that entered a condition's pooled a.
+    let profiles_csv = read(&whole.join("pooled_shear_band.csv"));
+    let in_pooled: usize = rows[1..]
+        .iter()
+        .map(|r| r[col("profiles")].parse::<usize>().unwrap())
+        .sum();
+    assert!(in_pooled > 0, "{pooled_csv}");
+    assert_eq!(
+        profiles_csv.lines().count(),
+        in_pooled + 1,
+        "{profiles_csv}"
+    );
+    for l in profiles_csv.lines().skip(1) {
+        let h_s_over_h: f64 = l.rsplit(',').nth(1).unwrap().parse().unwrap();
+        assert!(h_s_over_h.is_finite() && h_s_over_h > 0.0, "{l}");
+    }
 
     // A second start without --resume is refused; with it, nothing is run again.
     let again = heapflow_run(&campaign_args(&file, &whole, &cache));
@@ -272,6 +288,7 @@ fn a_tiny_campaign_resumes_after_ctrl_c_and_kill_and_shards_aggregate_to_the_sam
     assert!(r.ok(), "{}", r.text());
     assert_eq!(read(&merged.join("summary.csv")), summary);
     assert_eq!(read(&merged.join("pooled.csv")), pooled_csv);
+    assert_eq!(read(&merged.join("pooled_shear_band.csv")), profiles_csv);
     assert_eq!(
         physics_columns(&read(&merged.join("runs.csv"))),
         physics_columns(&runs_csv)
