@@ -414,4 +414,41 @@ mod tests {
         pair(&frozen, 1e-3, 0.3, 0.0, &mut u);
         assert!((u.x - 0.3 * 1e-4).abs() < 1e-15, "{u:?}");
     }
+
+    /// Why Eq. (6) read literally stops the paper's pile (docs/reproduction.md): a spring
+    /// frozen while slipping is not unloaded when the slip reverses, so friction keeps
+    /// pushing the grain the way it now moves. Slide past the limit, reverse, and add up
+    /// the work of the tangential force on the relative motion: the rescaled spring gives
+    /// back at most the elastic energy it holds at the limit, the frozen one far more.
+    #[test]
+    fn reversed_slip_gets_back_at_most_the_spring_energy_unless_frozen() {
+        let (delta, v, dt) = (1e-3, 0.3, 1e-4);
+        let base = law(LawVariant::default());
+        let f_lim = base.mu * base.kn * delta;
+        let e_lim = 0.5 * f_lim * f_lim / base.kt;
+        let mut work = Vec::new();
+        for slip in [SlipRule::Rescale, SlipRule::Freeze] {
+            let l = law(LawVariant {
+                slip,
+                ..Default::default()
+            });
+            let mut u = nalgebra::Vector2::zeros();
+            for _ in 0..200 {
+                pair(&l, delta, v, 0.0, &mut u);
+            }
+            let w: f64 = (0..200)
+                .map(|_| pair(&l, delta, -v, 0.0, &mut u).force.x * -v * dt)
+                .sum();
+            work.push(w);
+        }
+        let (rescaled, frozen) = (work[0], work[1]);
+        assert!(rescaled <= e_lim * (1.0 + 1e-9), "{rescaled} > {e_lim}");
+        // Frozen: the full Coulomb force along the reversed slip, 200 steps long.
+        let pushed = f_lim * v * 200.0 * dt;
+        assert!(
+            (frozen - pushed).abs() < 1e-9 * pushed,
+            "{frozen} against {pushed}"
+        );
+        assert!(frozen > 6.0 * e_lim, "{frozen} against {e_lim}");
+    }
 }
