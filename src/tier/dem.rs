@@ -130,11 +130,11 @@ pub fn describe_blowup<D: Dim>(
             now,
         } => {
             let cause = if law.slip == crate::dem::contact::SlipRule::Freeze {
-                // A spring frozen beyond the Coulomb limit springs back in full once the
-                // normal force grows: energy that no force put in.
+                // A frozen spring is not unloaded when the slip reverses, so friction
+                // pushes along the motion (dem::contact's reversed-slip test).
                 "contact.slip_rule: freeze is creating energy (a tangential spring frozen \
-                 beyond the Coulomb limit releases it in full when the normal force grows; \
-                 use rescale)"
+                 beyond the Coulomb limit is not unloaded when the slip reverses, so \
+                 friction pushes the grains along their motion; use rescale)"
             } else {
                 "the time step is creating energy (too large for the contact stiffness; lower \
                  integrator.dt_over_tcol)"
