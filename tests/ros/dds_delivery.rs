@@ -124,3 +124,96 @@ fn samples_acknowledged_but_not_taken_survive_their_writer_leaving() {
         "samples taken after the writer left"
     );
 }
+
+/// What broke: `heapflow param set` under load sometimes waited its whole `--timeout`
+/// (10 s) for a service that had matched at once, then sent its request as it gave
+/// up (a capture showed the request leave 10.0 s after the matches). ros2-client's
+/// spinner records a match and then sends an event to each waiter's stream, dropping
+/// it when that stream already holds 8 unread events, and the wait looked at the
+/// matches only on an event of its own kind. Here the client's wait has its stream
+/// filled by 9 other publishers before its service appears, so without the fix it
+/// never sees the service.
+#[test]
+fn a_service_wait_sees_a_match_whose_event_was_dropped() {
+    use futures::FutureExt;
+    use ros2_client::rcl_interfaces::{GetParametersRequest, GetParametersResponse};
+    use ros2_client::{Name, QosProfile, ServiceMapping, ServiceTypeName};
+    if !inside_netns("a_service_wait_sees_a_match_whose_event_was_dropped") {
+        return;
+    }
+    const OTHERS: usize = 9;
+    let opts = || ContextOptions::new().domain_id(8);
+    let name = Name::new("/", "svc").unwrap();
+    let ty = ServiceTypeName::new("rcl_interfaces", "GetParameters");
+    let qos = QosProfile::publisher_default;
+    let ctx_a = Context::with_options(opts()).unwrap();
+    let mut a = node(&ctx_a, "waiter");
+    let subs: Vec<_> = (0..=OTHERS)
+        .map(|i| subscription::<ProfileScan>(&mut a, &format!("/t{i}")).unwrap())
+        .collect();
+    let client = a
+        .create_client::<GetParametersRequest, GetParametersResponse>(
+            ServiceMapping::Enhanced,
+            &name,
+            &ty,
+            qos(),
+            qos(),
+        )
+        .unwrap();
+    let a_spin = spawn_spinner(&mut a).unwrap();
+    let ctx_b = Context::with_options(opts()).unwrap();
+    let mut b = node(&ctx_b, "other");
+    let b_spin = spawn_spinner(&mut b).unwrap();
+    // The participants know each other before the wait starts.
+    let first = publisher::<ProfileScan>(&mut b, "/t0").unwrap();
+    wait_until("/t0 to match", || subs[0].get_publisher_count(&a) >= 1);
+
+    let mut wait = Box::pin(client.wait_for_service(&a));
+    assert!((&mut wait).now_or_never().is_none(), "no service yet");
+    let others: Vec<_> = (1..=OTHERS)
+        .map(|i| publisher::<ProfileScan>(&mut b, &format!("/t{i}")).unwrap())
+        .collect();
+    wait_until("the other publishers to match", || {
+        subs.iter().all(|s| s.get_publisher_count(&a) >= 1)
+    });
+    let _server = b
+        .create_server::<GetParametersRequest, GetParametersResponse>(
+            ServiceMapping::Enhanced,
+            &name,
+            &ty,
+            qos(),
+            qos(),
+        )
+        .unwrap();
+    // A second wait, started now, has room for the events: when it ends, both
+    // matches are recorded.
+    let t0 = Instant::now();
+    futures::executor::block_on(async {
+        futures::select! {
+            _ = client.wait_for_service(&a).fuse() => {},
+            _ = futures::FutureExt::fuse(sleep_for(Duration::from_secs(60))) => {
+                panic!("the service did not match in 60 s")
+            },
+        }
+    });
+    eprintln!("the service matched after {:?}", t0.elapsed());
+    assert!(
+        (&mut wait).now_or_never().is_some(),
+        "the first wait did not see the matched service"
+    );
+    drop((first, others));
+    a.stop_spinner();
+    b.stop_spinner();
+    a_spin.join().unwrap();
+    b_spin.join().unwrap();
+}
+
+/// A future that ends after `d` (a bound for hangs), on a thread of its own.
+async fn sleep_for(d: Duration) {
+    let (tx, rx) = futures::channel::oneshot::channel::<()>();
+    std::thread::spawn(move || {
+        std::thread::sleep(d);
+        let _ = tx.send(());
+    });
+    let _ = rx.await;
+}
