@@ -203,14 +203,17 @@ fn netns_has_only_loopback_with_multicast() {
 }
 
 /// The Cyclone peer against itself, as a check of the yardstick: what it publishes it
-/// receives, with the stamps, lengths and line it was asked for.
+/// receives, with the stamps, lengths and line it was asked for. The echo keeps the
+/// whole burst (depth 25): with `ros2 topic echo`'s depth 5, an echo starved for more
+/// than 5 samples (25 ms at 200 Hz) loses the oldest (KEEP_LAST), although its
+/// reader acknowledged them (18 of 25 once, at load average 18).
 #[test]
 fn cyclone_peer_round_trip() {
     let dir = ScratchDir::new("peer_round_trip");
     let out = run_in_netns(
         dir.path(),
         r#"
-        peer echo /profile heapflow_msgs/msg/ProfileScan --count 25 --timeout 120 \
+        peer echo /profile heapflow_msgs/msg/ProfileScan --count 25 --depth 25 --timeout 120 \
             --summary "$DIR/echo.json" --ready-file "$DIR/ready" \
             --matched-file "$DIR/matched" & E=$!
         wait_file "$DIR/ready"
