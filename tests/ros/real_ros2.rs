@@ -614,7 +614,7 @@ fn no_profile_points_on_the_graph_when_off() {
             --nodes heapflow_sim /profile=heapflow_msgs/msg/ProfileScan > "$DIR/judge.log" 2>&1 &
         J=$!
         wait_file "$DIR/ready"
-        "$HEAPFLOW" sim-node "$DIR/off.yaml" --duration 1.0 --realtime > "$DIR/sim.log" 2>&1
+        "$HEAPFLOW" sim-node "$DIR/off.yaml" --duration 2.0 --realtime > "$DIR/sim.log" 2>&1
         echo sim=$?
         touch "$DIR/stop"; wait $J; echo judge=$?"#,
     );

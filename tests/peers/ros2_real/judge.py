@@ -84,6 +84,13 @@ def graph(node):
                               for t, _ in topics}}
 
 
+def attributed(g):
+    """Whether every endpoint in graph snapshot g has its node's name."""
+    return all(e["node"] != "_NODE_NAME_UNKNOWN_"
+               for side in ("publishers", "subscriptions")
+               for eps in g[side].values() for e in eps)
+
+
 def stamp(m):
     s = getattr(getattr(m, "header", None), "stamp", None) or getattr(m, "clock", None)
     return s.sec + s.nanosec * 1e-9
@@ -179,8 +186,12 @@ def watch(node, a):
         if now >= next_snap and stop_at is None:
             next_snap = now + 0.2
             g = graph(node)
-            if want <= set(g["nodes"]):
-                snap = g                     # the latest view with every node up
+            # The latest view with every node up, preferring one in which rclpy has
+            # tied every endpoint to its node: under load an endpoint can show up
+            # before its node's discovery info, as _NODE_NAME_UNKNOWN_.
+            if want <= set(g["nodes"]) and (snap is None or attributed(g)
+                                            or not attributed(snap)):
+                snap = g
                 if a.set and "set" not in extra:
                     extra["set"] = set_param(node, a.set[0], a.set[1], float(a.set[2]))
         if stop_at is None and os.path.exists(a.stop):
