@@ -87,6 +87,7 @@ pub mod instruments;
 pub mod io;
 #[doc(hidden)]
 pub mod par;
+pub mod ranks;
 pub mod ros;
 pub mod run;
 pub mod scene;

@@ -418,10 +418,12 @@ pub fn check_output_dir(out: &Path) -> Result<(), RunError> {
 fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunReport, RunError> {
     // A bad output directory should fail before minutes of settling, but the bag is
     // only created once the scene has been accepted and the pile is ready, so a refused
-    // run leaves nothing behind.
-    check_output_dir(out)?;
-    if let Some(p) = &opts.save_pile {
-        check_pile_target(p, opts.overwrite)?;
+    // run leaves nothing behind. Under mpirun only rank 0 writes.
+    if crate::ranks::is_root() {
+        check_output_dir(out)?;
+        if let Some(p) = &opts.save_pile {
+            check_pile_target(p, opts.overwrite)?;
+        }
     }
     let mut ck = checkpointing(opts, 0, 0)?;
     let mut bar = Bar::new(opts.quiet);
@@ -439,7 +441,7 @@ fn run_dim<D: Dim>(scene: &Scene, out: &Path, opts: &RunOptions) -> Result<RunRe
         sim.save_pile(p, replace(opts.overwrite))?;
     }
     if let Some(c) = &mut ck {
-        c.grains_at_start = sim.world.grains.n_free() as u64;
+        c.grains_at_start = sim.grains_on_disk() as u64;
     }
     let interrupt = opts.interrupt.as_deref();
     let report = finish_dem(sim, scene, out, &mut bar, ck, None, interrupt)?;
@@ -481,11 +483,15 @@ fn finish_dem<D: Dim>(
     resume: Option<&BagPosition>,
     interrupt: Option<&Interrupt>,
 ) -> Result<RunReport, RunError> {
-    let grains_at_start = ck
-        .as_ref()
-        .map_or(sim.world.grains.n_free(), |c| c.grains_at_start as usize);
+    let on_disk = sim.grains_on_disk();
+    let grains_at_start = ck.as_ref().map_or(on_disk, |c| c.grains_at_start as usize);
     let steps_before = sim.run_steps();
-    let (summary, run_wall_s) = record(&mut sim, scene, out, bar, ck, resume, interrupt)?;
+    let (summary, run_wall_s) = if sim.is_root() {
+        record(&mut sim, scene, out, bar, ck, resume, interrupt)?
+    } else {
+        follow(&mut sim, out, ck)?
+    };
+    let grains_at_end = sim.grains_on_disk();
     let steps = sim.run_steps();
     let settled = sim.settled;
     Ok(RunReport {
@@ -497,13 +503,13 @@ fn finish_dem<D: Dim>(
         warnings: sim.warnings.clone(),
         tier: TierReport::Dem(DemReport {
             grains_at_start,
-            grains_at_end: sim.world.grains.n_free(),
+            grains_at_end,
             steps,
             settle_steps: settled.map_or(0, |s| s.steps),
             settle_s: settled.map_or(0.0, |s| s.time * sim.units.time_s),
             dt_s: sim.world.dt * sim.units.time_s,
             t_col_s: sim.step.t_col_min * sim.units.time_s,
-            particle_steps_per_s: (grains_at_start + sim.world.grains.n_free()) as f64
+            particle_steps_per_s: (grains_at_start + grains_at_end) as f64
                 * 0.5
                 * (steps - steps_before) as f64
                 / run_wall_s.max(1e-9),
@@ -772,6 +778,43 @@ fn record(
         Ok(()) => {}
     }
     Ok((summary, run_wall_s))
+}
+
+/// A rank other than 0 under mpirun: takes its part in every step, gather and
+/// checkpoint of rank 0's [`record`], and writes nothing. Returns an empty summary of
+/// the bag that rank 0 writes at `out`, and the run's wall time [s].
+fn follow<D: Dim>(
+    sim: &mut Simulation<D>,
+    out: &Path,
+    mut ck: Option<Checkpointing>,
+) -> Result<(BagSummary, f64), RunError> {
+    let t_run = Instant::now();
+    while !sim.finished() {
+        sim.advance().map_err(RunError::Sim)?;
+        if let Some(c) = &mut ck
+            && !sim.finished()
+            && sim.bag_time_s() >= (c.done + 1) as f64 * c.every_s
+        {
+            // Rank 0 writes the gathered state; this rank sends its share.
+            let _ = sim.encode_state();
+            c.done += 1;
+            if c.stop_after == Some(c.done) {
+                return Err(RunError::Stopped {
+                    index: c.done,
+                    bag: out.display().to_string(),
+                });
+            }
+        }
+    }
+    let summary = BagSummary {
+        dir: out.to_path_buf(),
+        mcap_path: out.to_path_buf(),
+        message_count: 0,
+        starting_time_ns: 0,
+        duration_ns: 0,
+        topics: Vec::new(),
+    };
+    Ok((summary, t_run.elapsed().as_secs_f64()))
 }
 
 /// Writes checkpoint number `c.done + 1`: the bag made durable up to now, then the

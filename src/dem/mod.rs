@@ -7,6 +7,7 @@ pub mod base;
 pub mod codec;
 pub mod contact;
 pub mod dim;
+pub mod domain;
 pub mod grains;
 pub mod layout;
 pub mod neighbours;

@@ -209,6 +209,23 @@ impl<D: Dim> NeighbourList<D> {
         self.valid = false;
     }
 
+    /// The saved history (see [`Self::invalidate`]), taken out: the decomposition
+    /// sends a migrating grain's share along and puts the rest back.
+    pub(crate) fn take_pending(&mut self) -> Vec<HistoryEntry<D>> {
+        self.pending.take().unwrap_or_default()
+    }
+
+    /// Largest squared displacement of a free grain since the last build [d^2], while
+    /// the list matches the store.
+    pub(crate) fn measured_displacement2(
+        &self,
+        grains: &Grains<D>,
+        per_task: usize,
+    ) -> Option<f64> {
+        (self.valid && self.pos_at_build.len() == grains.len())
+            .then(|| self.max_displacement2(grains, per_task))
+    }
+
     /// Largest squared displacement of a free grain since the last build [d^2].
     fn max_displacement2(&self, grains: &Grains<D>, per_task: usize) -> f64 {
         let (n0, n) = (grains.n_static, grains.len());

@@ -24,6 +24,9 @@ pub struct StageTimers {
     pub boundary: Duration,
     /// Blow-up checks.
     pub checks: Duration,
+    /// A decomposed world's ghost refresh and repartitions (the communication
+    /// included; zero in one process).
+    pub exchange: Duration,
     /// Outputs (profiles, messages), accounted by the caller.
     pub output: Duration,
 }
@@ -31,7 +34,13 @@ pub struct StageTimers {
 impl StageTimers {
     /// Sum of all stages.
     pub fn total(&self) -> Duration {
-        self.integrate + self.neighbours + self.forces + self.boundary + self.checks + self.output
+        self.integrate
+            + self.neighbours
+            + self.forces
+            + self.boundary
+            + self.checks
+            + self.exchange
+            + self.output
     }
 }
 
@@ -368,7 +377,17 @@ impl<D: Dim> World<D> {
 
     /// Advances one step (see [`super::step`]).
     pub fn step(&mut self) -> Result<(), BlowUp> {
-        super::step::run(self, false)
+        super::step::run(self, false, None)
+    }
+
+    /// [`Self::step`] (`defer`: [`Self::step_deferring_kick`]) of this rank's share of a
+    /// decomposed world, `dom` (see [`super::domain`]); every rank calls it together.
+    pub fn step_in(
+        &mut self,
+        defer: bool,
+        dom: &mut super::domain::Slabs<D>,
+    ) -> Result<(), BlowUp> {
+        super::step::run(self, defer, Some(dom))
     }
 
     /// Advances one step but leaves out its final half-step (the kick of the new
@@ -378,7 +397,7 @@ impl<D: Dim> World<D> {
     /// (or [`Self::step`] for the last step) before anything reads them. A step on which
     /// the energy balance is checked gives its final half-step anyway.
     pub fn step_deferring_kick(&mut self) -> Result<(), BlowUp> {
-        super::step::run(self, true)
+        super::step::run(self, true, None)
     }
 
     /// Gives a deferred final half-step now ([`Self::step_deferring_kick`]), and checks

@@ -1,5 +1,7 @@
 //! Parallel execution that is not DEM-specific: the thread team and its disjoint-write
-//! helpers ([`team`]), and the one pool builder ([`pool`]).
+//! helpers ([`team`]), the one pool builder ([`pool`]), and the communication trait of a
+//! run split over processes ([`comm`]).
 
+pub mod comm;
 pub mod pool;
 pub mod team;

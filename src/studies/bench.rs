@@ -53,6 +53,20 @@ pub struct Stages {
     pub checks: f64,
     /// [s] simulated instruments (profiles, vibration state, velocity profiles).
     pub output: f64,
+    /// [s] under mpirun: the ghost refresh and repartitions, communication included.
+    pub exchange: f64,
+}
+
+/// What the ranks of a decomposed bench (under mpirun) sent each other, rank 0's share.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct CommReport {
+    /// [bytes] sent per step (ghosts, migration, reductions, gathers).
+    pub bytes_per_step: f64,
+    /// [s] wall time in communication calls per step (waiting for the other ranks
+    /// included).
+    pub s_per_step: f64,
+    /// Repartitions (grain migrations and new ghosts) during the timed steps.
+    pub repartitions: u64,
 }
 
 /// What a bench measured.
@@ -108,6 +122,10 @@ pub struct BenchReport {
     /// `dem` or `ndt`; for `ndt` the grain, contact, neighbour and pile fields are 0 or
     /// empty, `steps` counts implicit steps and `dt_s` is their mean.
     pub model: String,
+    /// MPI ranks (1 without mpirun); the contact, pair and stage figures are rank 0's.
+    pub ranks: usize,
+    /// Under mpirun: the communication.
+    pub comm: Option<CommReport>,
 }
 
 /// Benches `scene` (from the file `origin`).
@@ -178,7 +196,8 @@ fn bench_dim<D: Dim>(
         let t = sim.world.time - sim.world.drive.start.unwrap_or(0.0);
         save_atomically(&opts.cache_dir, &ramped_time, format!("{t:?}\n").as_bytes())?;
     }
-    let grains = sim.world.grains.n_free();
+    let grains = sim.grains_on_disk();
+    let comm0 = sim.comm_stats();
     let timers0 = sim.world.timers;
     let steps0 = sim.world.steps;
     let builds0 = sim.world.nlist.builds;
@@ -196,12 +215,17 @@ fn bench_dim<D: Dim>(
         }
         // Grains leave only in the boundary stage of a step; counting those present
         // before each advance over-counts by at most the grains of one output period.
-        let (n, s0) = (sim.world.grains.n_free() as u64, sim.world.steps);
+        let (n, s0) = (sim.grains_on_disk() as u64, sim.world.steps);
         sim.advance()?;
         particle_steps += n * (sim.world.steps - s0);
     }
     let wall_s = t0.elapsed().as_secs_f64();
     let steps = sim.world.steps - steps0;
+    let comm = sim.comm_stats().zip(comm0).map(|(c, c0)| CommReport {
+        bytes_per_step: (c.bytes - c0.bytes) as f64 / steps.max(1) as f64,
+        s_per_step: (c.time - c0.time).as_secs_f64() / steps.max(1) as f64,
+        repartitions: c.repartitions - c0.repartitions,
+    });
     let t = &sim.world.timers;
     let d = |a: std::time::Duration, b: std::time::Duration| (a - b).as_secs_f64();
     let dt_s = sim.world.dt * sim.units.time_s;
@@ -209,7 +233,7 @@ fn bench_dim<D: Dim>(
         scene: origin.to_string(),
         dimension: scene.dimension,
         grains,
-        grains_at_end: sim.world.grains.n_free(),
+        grains_at_end: sim.grains_on_disk(),
         contacts: sim.world.nlist.active_history(),
         neighbour_pairs: sim.world.nlist.len(),
         steps,
@@ -229,6 +253,7 @@ fn bench_dim<D: Dim>(
             base: d(t.boundary, timers0.boundary),
             checks: d(t.checks, timers0.checks),
             output: d(t.output, timers0.output),
+            exchange: d(t.exchange, timers0.exchange),
         },
         peak_memory_mib: peak_memory_mib(),
         pile_cached: cached || resume,
@@ -236,6 +261,8 @@ fn bench_dim<D: Dim>(
         ramp_cached: resume,
         pile_path: pile.display().to_string(),
         model: "dem".to_string(),
+        ranks: crate::ranks::size(),
+        comm,
     })
 }
 
@@ -288,6 +315,7 @@ fn bench_ndt(scene: &Scene, origin: &str, opts: &BenchOptions) -> Result<BenchRe
             base: 0.0,
             checks: 0.0,
             output: d(sim.timers.output, timers0.output),
+            exchange: 0.0,
         },
         peak_memory_mib: peak_memory_mib(),
         pile_cached: false,
@@ -295,6 +323,8 @@ fn bench_ndt(scene: &Scene, origin: &str, opts: &BenchOptions) -> Result<BenchRe
         ramp_cached: false,
         pile_path: String::new(),
         model: "ndt".to_string(),
+        ranks: 1,
+        comm: None,
     })
 }
 
@@ -449,6 +479,16 @@ impl BenchReport {
                 (true, false) => "cached",
                 (false, false) => "settled now",
             }
-        )
+        ) + &self.comm.as_ref().map_or(String::new(), |c| {
+            format!(
+                "\nranks: {} (stages and pairs of rank 0): exchange {:.1} % of rank 0's \
+                 steps; {:.0} bytes and {:.1} us of communication per step, {} repartitions",
+                self.ranks,
+                100.0 * s.exchange / (total + s.exchange).max(1e-12),
+                c.bytes_per_step,
+                c.s_per_step * 1e6,
+                c.repartitions
+            )
+        })
     }
 }

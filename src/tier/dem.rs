@@ -8,6 +8,7 @@
 use crate::dem::base::Drive;
 use crate::dem::codec::{CodecError, Dec, Enc};
 use crate::dem::dim::{Dim, Quantity};
+use crate::dem::domain::Slabs;
 use crate::dem::grains::{GrainInit, Grains, Kind};
 use crate::dem::pile::{
     FillSpec, PileError, SettleOrigin, SettleReport, SettleSpec, Watch, random_fill, settle_watched,
@@ -34,6 +35,7 @@ use crate::units::header;
 use crate::units::stamp;
 use std::f64::consts::PI;
 use std::path::Path;
+use std::sync::{Mutex, MutexGuard};
 
 /// Version of [`Simulation::encode_state`]'s encoding (the world's has its own,
 /// [`crate::dem::state::WORLD_STATE_VERSION`]); bumped with any change to either.
@@ -72,6 +74,10 @@ pub struct Simulation<D: Dim> {
     /// `velocity_wanted` at each profile frame, so every published profile averages a
     /// whole interval).
     velocity_active: bool,
+    /// Under mpirun: this rank's share of the world and the link to the other ranks
+    /// (`world` then holds the share only). In a lock so that the gathers of
+    /// `&self` methods (states, piles) can use it.
+    slabs: Option<Mutex<Slabs<D>>>,
 }
 
 impl<D: Dim> Tier for Simulation<D> {
@@ -102,7 +108,7 @@ impl<D: Dim> Tier for Simulation<D> {
     fn ready(&self) -> String {
         format!(
             "{} grains ready ({}D)",
-            self.world.grains.n_free(),
+            self.grains_on_disk(),
             self.scene.dimension
         )
     }
@@ -469,7 +475,18 @@ impl<D: Dim> Simulation<D> {
         let total_steps = (total / tau / dt).round() as u64;
         let drive = scene_drive(scene, &units);
         world.limits.max_speed = world.speed_bound(&drive, total_steps as f64 * dt);
+        // Under mpirun every rank has built the same whole world: each keeps its slab.
+        let slabs = match crate::ranks::comm() {
+            Some(comm) => {
+                let fingerprint = crate::dem::codec::fnv1a(scene.to_yaml().as_bytes());
+                Some(Mutex::new(
+                    Slabs::split(comm, &mut world, fingerprint).map_err(SimError::Pile)?,
+                ))
+            }
+            None => None,
+        };
         Ok(Simulation {
+            slabs,
             world,
             scene: scene.clone(),
             units,
@@ -495,10 +512,14 @@ impl<D: Dim> Simulation<D> {
     /// calls, as plain bytes for a checkpoint: the world ([`crate::dem::state`]), the
     /// output schedules, the profiler's noise stream, the velocity profiles under way,
     /// the counters and the warnings. [`Self::resume`] continues from it bit for bit.
+    /// Under mpirun the world is gathered to rank 0 first (in the one-process order,
+    /// [`Slabs::gather_world`]), so a state saved on any number of ranks resumes on any
+    /// other; the other ranks get the state of their share, which nobody writes.
     pub fn encode_state(&self) -> Vec<u8> {
         let mut e = Enc::default();
         e.u32(DEM_STATE_VERSION);
-        crate::dem::state::encode(&self.world, &mut e);
+        let whole = self.slabs().and_then(|mut s| s.gather_world(&self.world));
+        crate::dem::state::encode(whole.as_ref().unwrap_or(&self.world), &mut e);
         e.opt(&self.settled, |e, s| {
             e.f64(s.time);
             e.u64(s.steps);
@@ -592,8 +613,18 @@ impl<D: Dim> Simulation<D> {
 
     /// Saves the current (settled) pile so later runs can start from it; `replace`
     /// says whether a file already at `path` may be replaced.
+    /// Under mpirun all ranks call it: the pile is gathered, and rank 0 writes it in the
+    /// one-process form.
     pub fn save_pile(&self, path: &Path, replace: Replace) -> Result<(), SimError> {
-        let bytes = snapshot::encode(&self.world, &pile_fingerprint(&self.scene));
+        let whole = match self.slabs() {
+            Some(mut s) => match s.gather_world(&self.world) {
+                Some(w) => Some(w),
+                None => return Ok(()),
+            },
+            None => None,
+        };
+        let world = whole.as_ref().unwrap_or(&self.world);
+        let bytes = snapshot::encode(world, &pile_fingerprint(&self.scene));
         crate::io::atomic::write_file(path, &bytes, replace).map_err(|error| {
             snapshot::SnapshotError::Io {
                 path: path.display().to_string(),
@@ -601,6 +632,42 @@ impl<D: Dim> Simulation<D> {
             }
         })?;
         Ok(())
+    }
+
+    /// This rank's share of a decomposed world, under mpirun.
+    fn slabs(&self) -> Option<MutexGuard<'_, Slabs<D>>> {
+        self.slabs
+            .as_ref()
+            .map(|m| m.lock().unwrap_or_else(|p| p.into_inner()))
+    }
+
+    /// Whether this process writes the outputs: rank 0 under mpirun, always in one
+    /// process.
+    pub fn is_root(&self) -> bool {
+        self.slabs().is_none_or(|s| s.rank() == 0)
+    }
+
+    /// Free grains on the disk, over all ranks (under mpirun all ranks call it
+    /// together).
+    pub fn grains_on_disk(&self) -> usize {
+        match self.slabs() {
+            Some(mut s) => s.grains_on_disk(&self.world),
+            None => self.world.grains.n_free(),
+        }
+    }
+
+    /// Grains removed at the rim since the vibration started, over all ranks.
+    fn removed_since_start(&self) -> usize {
+        let here = self.world.removed.len() - self.removed_at_start;
+        match self.slabs() {
+            Some(mut s) => s.total(here as f64) as usize,
+            None => here,
+        }
+    }
+
+    /// The decomposition's communication counters, under mpirun.
+    pub fn comm_stats(&self) -> Option<crate::dem::domain::CommStats> {
+        self.slabs().map(|s| s.stats)
     }
 
     /// Steps of the vibration run (ramp + duration).
@@ -647,10 +714,18 @@ impl<D: Dim> Simulation<D> {
             self.start();
             return Ok(self.outputs_due());
         }
+        let steps_before = self.world.steps;
         let r = self.advance_steps();
         // Whatever ends the run of steps, the velocities are whole again before anyone
-        // sees the state.
+        // sees the state. (Under mpirun the ranks agree on it when they stepped: all
+        // or none did.)
         let synced = self.world.sync_kick();
+        let synced = match self.slabs.as_mut() {
+            Some(s) if self.world.steps != steps_before => {
+                s.get_mut().unwrap_or_else(|p| p.into_inner()).agree(synced)
+            }
+            _ => synced,
+        };
         let out = r?;
         synced.map_err(|b| self.blowup(&b))?;
         Ok(out)
@@ -665,17 +740,30 @@ impl<D: Dim> Simulation<D> {
         while !self.finished() {
             let velocities_read =
                 (self.velocity.is_some() && self.velocity_active) || self.grains.is_some();
-            let stepped = if velocities_read {
-                self.world.step()
-            } else {
-                self.world.step_deferring_kick()
+            let slabs = self
+                .slabs
+                .as_mut()
+                .map(|m| m.get_mut().unwrap_or_else(|p| p.into_inner()));
+            let stepped = match (slabs, velocities_read) {
+                (Some(s), _) => self.world.step_in(!velocities_read, s),
+                (None, true) => self.world.step(),
+                (None, false) => self.world.step_deferring_kick(),
             };
             stepped.map_err(|b| self.blowup(&b))?;
             if let Some(v) = &mut self.velocity
                 && self.velocity_active
             {
                 let t0 = std::time::Instant::now();
-                v.accumulate(&self.world.grains);
+                match self.slabs.as_mut() {
+                    // Rank 0 accumulates over the gathered grains.
+                    Some(m) => {
+                        let s = m.get_mut().unwrap_or_else(|p| p.into_inner());
+                        if let Some(g) = s.mirror(&self.world) {
+                            v.accumulate(g);
+                        }
+                    }
+                    None => v.accumulate(&self.world.grains),
+                }
                 self.world.timers.output += t0.elapsed();
             }
             let out = self.outputs_due();
@@ -718,17 +806,30 @@ impl<D: Dim> Simulation<D> {
             out.push(Output::Clock(Clock { clock: stamp(t) }));
         }
         if let Some(t) = due(&mut self.vibration) {
-            out.push(Output::Vibration(self.vibration_state(t)));
+            let counts = (self.grains_on_disk(), self.removed_since_start());
+            out.push(Output::Vibration(self.vibration_state(t, counts)));
         }
+        // Under mpirun the instruments see the grains gathered on rank 0; the other
+        // ranks produce no outputs.
+        let root = self.is_root();
+        let mut mirror = self
+            .slabs
+            .as_mut()
+            .map(|m| m.get_mut().unwrap_or_else(|p| p.into_inner()));
         if let Some(t) = due(&mut self.profile) {
-            let scan = self
-                .profiler
-                .scan(&self.world.grains, &self.units, header(t, "profiler"));
-            out.push(Output::Profile(scan));
+            let grains = match mirror.as_mut() {
+                Some(s) => s.mirror(&self.world),
+                None => Some(&self.world.grains),
+            };
+            if let Some(g) = grains {
+                let scan = self.profiler.scan(g, &self.units, header(t, "profiler"));
+                out.push(Output::Profile(scan));
+            }
             // Averaged over the steps since the previous frame; at the first frame no
             // step has been taken and there is nothing to publish.
             let dt_s = self.world.dt * self.units.time_s;
             if let Some(v) = &mut self.velocity
+                && root
                 && let Some(m) = v.take(header(t, "disk"), &self.units, dt_s)
             {
                 out.push(Output::VelocityProfile(m));
@@ -736,7 +837,13 @@ impl<D: Dim> Simulation<D> {
             self.velocity_active = self.velocity_wanted;
         }
         if let Some(t) = due(&mut self.grains) {
-            out.push(Output::Grains(self.grains_cloud(t)));
+            let grains = match mirror.as_mut() {
+                Some(s) => s.mirror(&self.world),
+                None => Some(&self.world.grains),
+            };
+            if let Some(g) = grains {
+                out.push(Output::Grains(grains_cloud_of::<D>(g, &self.units, t)));
+            }
         }
         self.world.timers.output += t0.elapsed();
         out
@@ -759,7 +866,12 @@ impl<D: Dim> Simulation<D> {
                 let (a, w) = (v.amplitude_mm * 1e-3 / l, 2.0 * PI * v.frequency_hz * tau);
                 self.world.retarget_drive(a, w);
                 let left = self.total_steps.saturating_sub(self.run_steps()) as f64 * self.world.dt;
-                let bound = self.world.speed_bound(&self.world.drive, left);
+                let mut bound = self.world.speed_bound(&self.world.drive, left);
+                if let Some(mut s) = self.slabs() {
+                    let mut v = [bound];
+                    s.max(&mut v);
+                    bound = v[0];
+                }
                 self.world.limits.max_speed = self.world.limits.max_speed.max(bound);
             }
             "profiler.noise_um" => self.profiler.noise = self.scene.profiler.noise_um * 1e-6,
@@ -781,7 +893,9 @@ impl<D: Dim> Simulation<D> {
 
     /// The base's state at bag time `t_ns`, from the drive's closed form (exact at the
     /// stamp even if it falls between steps).
-    fn vibration_state(&self, t_ns: u64) -> VibrationState {
+    /// `counts`: the grains on the disk and those removed since the start, over all
+    /// ranks.
+    fn vibration_state(&self, t_ns: u64, counts: (usize, usize)) -> VibrationState {
         let (l, tau) = (self.units.length_m, self.units.time_s);
         let tb = t_ns as f64 * 1e-9;
         let drive = &self.world.drive;
@@ -799,36 +913,22 @@ impl<D: Dim> Simulation<D> {
             displacement: drive.displacement(tw) * l,
             velocity: drive.velocity(tw) * l / tau,
             phase: drive.phase_at(tw).rem_euclid(2.0 * PI),
-            grains_on_disk: self.world.grains.n_free() as u32,
-            grains_removed: (self.world.removed.len() - self.removed_at_start) as u32,
+            grains_on_disk: counts.0 as u32,
+            grains_removed: counts.1 as u32,
         }
     }
 
-    fn grains_cloud(&self, t_ns: u64) -> PointCloud2 {
-        let g = &self.world.grains;
-        let (l, v) = (self.units.length_m, self.units.velocity_m_s());
-        let pts: Vec<GrainPoint> = (g.n_static..g.len())
-            .map(|i| {
-                let p = D::xyz(&g.pos[i]);
-                let u = D::xyz(&g.vel[i]);
-                GrainPoint {
-                    x: (p[0] * l) as f32,
-                    y: (p[1] * l) as f32,
-                    z: (p[2] * l) as f32,
-                    vx: (u[0] * v) as f32,
-                    vy: (u[1] * v) as f32,
-                    vz: (u[2] * v) as f32,
-                    diameter: (2.0 * g.radius[i] * l) as f32,
-                    id: g.id[i],
-                }
-            })
-            .collect();
-        grains_cloud(header(t_ns, "disk"), &pts)
-    }
-
     /// The Eq. (13) smoothed profile of the current state: (r [m], h [m]) per 1 d bin.
+    /// Under mpirun all ranks call it together; the others get rank 0's bins empty.
     pub fn smoothed_profile(&self) -> Vec<(f64, f64)> {
-        let g = &self.world.grains;
+        let mut slabs = self.slabs();
+        let g = match slabs.as_mut() {
+            Some(s) => match s.mirror(&self.world) {
+                Some(g) => g,
+                None => return Vec::new(),
+            },
+            None => &self.world.grains,
+        };
         let l = self.units.length_m;
         let r_max = self.scene.base.radius_mm / self.scene.grain.diameter_mm;
         let tops =
@@ -839,6 +939,28 @@ impl<D: Dim> Simulation<D> {
             .map(|(k, h)| ((k as f64 + 0.5) * l, h * l))
             .collect()
     }
+}
+
+/// The grains topic's cloud of the free grains of `g` at bag time `t_ns`.
+fn grains_cloud_of<D: Dim>(g: &Grains<D>, units: &Units, t_ns: u64) -> PointCloud2 {
+    let (l, v) = (units.length_m, units.velocity_m_s());
+    let pts: Vec<GrainPoint> = (g.n_static..g.len())
+        .map(|i| {
+            let p = D::xyz(&g.pos[i]);
+            let u = D::xyz(&g.vel[i]);
+            GrainPoint {
+                x: (p[0] * l) as f32,
+                y: (p[1] * l) as f32,
+                z: (p[2] * l) as f32,
+                vx: (u[0] * v) as f32,
+                vy: (u[1] * v) as f32,
+                vz: (u[2] * v) as f32,
+                diameter: (2.0 * g.radius[i] * l) as f32,
+                id: g.id[i],
+            }
+        })
+        .collect();
+    grains_cloud(header(t_ns, "disk"), &pts)
 }
 
 /// The scene's units, time step, steps per profile period and the step aligned to it

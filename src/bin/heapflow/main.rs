@@ -474,7 +474,10 @@ fn sim(args: SimArgs) -> Result<()> {
     };
     match result {
         Ok((scene, r)) => {
-            print::run_summary(&scene, &r);
+            // Under mpirun rank 0 reports; the others wrote nothing.
+            if heapflow::ranks::is_root() {
+                print::run_summary(&scene, &r);
+            }
             Ok(())
         }
         // Asked for (tests): not a failure.
@@ -546,11 +549,22 @@ fn campaign(a: CampaignArgs) -> Result<()> {
 }
 
 fn main() {
+    // Under mpirun: join the other ranks (or refuse, in a build without MPI).
+    let ranks = match heapflow::ranks::init() {
+        Ok(g) => g,
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::exit(1);
+        }
+    };
     // Errors are for users: the message and its causes, no backtrace.
     if let Err(e) = run(Cli::parse()) {
         eprintln!("error: {e:#}");
+        // The other ranks may wait for this one in a collective operation.
+        heapflow::ranks::abort_others(1);
         std::process::exit(1);
     }
+    drop(ranks);
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -748,6 +762,10 @@ fn run(cli: Cli) -> Result<()> {
                 return Ok(());
             }
             let r = heapflow::studies::bench::bench(&sc, &origin, &opts)?;
+            // Under mpirun rank 0 reports.
+            if !heapflow::ranks::is_root() {
+                return Ok(());
+            }
             if json {
                 println!("{}", serde_json::to_string(&r).expect("plain JSON"));
             } else {

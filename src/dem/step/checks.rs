@@ -8,6 +8,7 @@
 use crate::dem::base::Drive;
 use crate::dem::contact::{collision_time, restitution};
 use crate::dem::dim::{Dim, Quantity};
+use crate::dem::domain::Slabs;
 use crate::dem::grains::Grains;
 use crate::dem::world::{BlowUp, BlowUpKind, World};
 use rayon::prelude::*;
@@ -92,50 +93,83 @@ pub(crate) fn energy_due<D: Dim>(w: &World<D>, step: u64) -> bool {
     w.limits.energy_every > 0 && step.is_multiple_of(w.limits.energy_every) && w.nlist.valid
 }
 
-/// Runs the checks due after a step.
-pub fn after_step<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
-    velocities(w)?;
-    let g = &w.grains;
-
+/// The energy balance after a step (the velocities were checked before): the base's
+/// work is integrated every step, the balance checked every `energy_every` steps. With
+/// a decomposition `dom`, the energies, the work and the grain count are summed over
+/// the ranks, so that every rank takes the same decision.
+pub fn balance<D: Dim>(w: &mut World<D>, mut dom: Option<&mut Slabs<D>>) -> Result<(), BlowUp> {
     // The energy balance: the base's power at the end of this step (the force stage
     // summed it), integrated over the step.
     let power = w.state.base_power_now;
     w.energy_input += 0.5 * (power + w.base_power) * w.dt;
     w.base_power = power;
 
-    if energy_due(w, w.steps) {
-        // (Right after a removal the list is stale and the elastic energy cannot be
-        // counted; the check waits for the rebuild.)
-        let e = w.mechanical_energy();
-        match w.energy_ref {
-            None => {
+    // (Right after a removal the list is stale and the elastic energy cannot be
+    // counted; the check waits for the rebuild, on every rank.)
+    let (e, input, n_free) = match dom.as_deref_mut() {
+        None => {
+            if !energy_due(w, w.steps) {
+                return Ok(());
+            }
+            (
+                w.mechanical_energy(),
+                w.energy_input,
+                w.grains.n_free() as f64,
+            )
+        }
+        Some(d) => {
+            let every = w.limits.energy_every;
+            if every == 0 || !w.steps.is_multiple_of(every) {
+                return Ok(());
+            }
+            let valid = w.nlist.valid;
+            let mut v = [
+                f64::from(u8::from(!valid)),
+                if valid { d.local_energy(w) } else { 0.0 },
+                w.energy_input,
+                w.grains.n_free() as f64,
+            ];
+            d.sum(&mut v);
+            if v[0] > 0.0 {
+                return Ok(());
+            }
+            (v[1], v[2], v[3])
+        }
+    };
+    let g = &w.grains;
+    match w.energy_ref {
+        None => {
+            w.energy_ref = Some((w.time, e));
+            w.energy_input = 0.0;
+        }
+        Some((_, e_ref)) => {
+            let allowed = e_ref + input;
+            // Tolerance relative to the energy scale, with a floor of one thousandth
+            // of m g d per grain so a pile at rest is not flagged for round-off.
+            let scale = e_ref.abs() + input.abs() + n_free;
+            if e > allowed + w.limits.energy_tolerance * scale {
+                let i = fastest(g);
+                let b = BlowUp {
+                    step: w.steps,
+                    time: w.time,
+                    grain: i.map(|i| g.id[i]),
+                    position: i.map(|i| D::xyz(&g.pos[i])),
+                    kind: BlowUpKind::EnergyGrowth {
+                        reference: e_ref,
+                        input,
+                        now: e,
+                    },
+                };
+                // Every rank found it: the report is the lowest rank's.
+                return match dom {
+                    Some(d) => d.agree(Err(b)),
+                    None => Err(b),
+                };
+            }
+            // Dissipation: growth is measured from the lowest balance reached.
+            if e < allowed {
                 w.energy_ref = Some((w.time, e));
                 w.energy_input = 0.0;
-            }
-            Some((_, e_ref)) => {
-                let allowed = e_ref + w.energy_input;
-                // Tolerance relative to the energy scale, with a floor of one thousandth
-                // of m g d per grain so a pile at rest is not flagged for round-off.
-                let scale = e_ref.abs() + w.energy_input.abs() + g.n_free() as f64;
-                if e > allowed + w.limits.energy_tolerance * scale {
-                    let i = fastest(g);
-                    return Err(BlowUp {
-                        step: w.steps,
-                        time: w.time,
-                        grain: i.map(|i| g.id[i]),
-                        position: i.map(|i| D::xyz(&g.pos[i])),
-                        kind: BlowUpKind::EnergyGrowth {
-                            reference: e_ref,
-                            input: w.energy_input,
-                            now: e,
-                        },
-                    });
-                }
-                // Dissipation: growth is measured from the lowest balance reached.
-                if e < allowed {
-                    w.energy_ref = Some((w.time, e));
-                    w.energy_input = 0.0;
-                }
             }
         }
     }

@@ -14,6 +14,7 @@
 
 use crate::dem::contact::{PairForce, PairIn, evaluate_lanes};
 use crate::dem::dim::{Dim, Quantity};
+use crate::dem::grains::Kind;
 use crate::dem::neighbours::max_moved2;
 use crate::dem::world::{Aside, BlockScratch, BlowUp, BlowUpKind, World};
 use crate::par::team::Disjoint;
@@ -129,9 +130,15 @@ pub fn compute<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
             *torque.at(a.j as usize) += a.torque;
         }
     };
+    let kind = &w.grains.static_kind;
     let power = |c: usize| {
         let mut p = 0.0;
         for i in c * block..((c + 1) * block).min(n0) {
+            // Only the base moves: a fixed grain's velocity is zero, and a ghost's (a
+            // decomposed world's copy of another rank's grain) is not the base's.
+            if kind[i] != Kind::Base {
+                continue;
+            }
             // SAFETY: block c's grains, which no other task writes now.
             p -= (unsafe { *force.at(i) } - gravity * mass[i]).dot(&vel[i]);
         }

@@ -14,6 +14,7 @@ pub mod integrate;
 pub mod neighbour;
 
 use super::dim::Dim;
+use super::domain::Slabs;
 use super::world::{BlowUp, World};
 use std::time::Instant;
 
@@ -58,23 +59,49 @@ pub(crate) fn over_force_blocks<T: Send>(
 }
 
 /// Makes the forces of the current state available (before the first step, after a
-/// load); the first half-step needs them.
-pub fn prime<D: Dim>(w: &mut World<D>) -> Result<(), BlowUp> {
+/// load); the first half-step needs them. With a decomposition, its ranks agree on the
+/// result.
+pub fn prime<D: Dim>(w: &mut World<D>, dom: Option<&mut Slabs<D>>) -> Result<(), BlowUp> {
     timed!(w, neighbours, neighbour::update(w, false));
-    timed!(w, forces, force::compute(w))?;
+    let r = timed!(w, forces, force::compute(w));
+    agree(dom, r)?;
     w.state.primed = true;
     Ok(())
 }
 
+/// `r` as every rank of `dom` sees it (the blow-up of the lowest rank that had one).
+fn agree<D: Dim>(dom: Option<&mut Slabs<D>>, r: Result<(), BlowUp>) -> Result<(), BlowUp> {
+    match dom {
+        Some(d) => d.agree(r),
+        None => r,
+    }
+}
+
 /// One velocity-Verlet step of `w.dt`. `defer`: leave the final half-step to the next
 /// step's first (see [`World::step_deferring_kick`]), unless the energy balance is
-/// checked at the end of this one.
-pub fn run<D: Dim>(w: &mut World<D>, defer: bool) -> Result<(), BlowUp> {
+/// checked at the end of this one. `dom`: this rank's share of a decomposed world
+/// ([`Slabs`]), whose ghosts are refreshed after the drift; `None`: the whole world.
+pub fn run<D: Dim>(
+    w: &mut World<D>,
+    defer: bool,
+    mut dom: Option<&mut Slabs<D>>,
+) -> Result<(), BlowUp> {
     if !w.state.primed {
-        prime(w)?;
+        prime(w, dom.as_deref_mut())?;
     }
     timed!(w, integrate, integrate::half_step(w));
+    if let Some(d) = dom.as_deref_mut() {
+        timed!(w, exchange, d.after_drift(w));
+    }
     timed!(w, neighbours, neighbour::update(w, true));
+    let local = local_stages(w, defer);
+    agree(dom.as_deref_mut(), local)?;
+    timed!(w, checks, checks::balance(w, dom))
+}
+
+/// The stages of a step that need no other rank: forces, boundary, final kick and the
+/// checks of the velocities.
+fn local_stages<D: Dim>(w: &mut World<D>, defer: bool) -> Result<(), BlowUp> {
     timed!(w, forces, force::compute(w))?;
     timed!(w, boundary, boundary::apply(w));
     if defer && !checks::energy_due(w, w.steps + 1) {
@@ -83,5 +110,5 @@ pub fn run<D: Dim>(w: &mut World<D>, defer: bool) -> Result<(), BlowUp> {
         timed!(w, integrate, integrate::final_step(w));
     }
     w.steps += 1;
-    timed!(w, checks, checks::after_step(w))
+    timed!(w, checks, checks::velocities(w))
 }
