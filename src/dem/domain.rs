@@ -650,7 +650,7 @@ impl<D: Dim> Slabs<D> {
         }
         let mut e = Enc::default();
         if let Err(b) = &r {
-            encode_blowup::<D>(b, &mut e);
+            encode_blowup(b, &mut e);
         }
         let n = e.0.len();
         let all = self.timed(n, |c| c.all_gather(&e.0));
@@ -798,7 +798,7 @@ impl<D: Dim> Slabs<D> {
         whole.nlist.base_margin = w.nlist.base_margin;
         whole.nlist.set_pending_history(history);
         whole.gravity = w.gravity;
-        whole.drive = w.drive.clone();
+        whole.drive = w.drive;
         whole.edge = w.edge;
         whole.time = w.time;
         whole.steps = w.steps;
@@ -830,7 +830,7 @@ impl<D: Dim> Slabs<D> {
     }
 }
 
-fn encode_blowup<D: Dim>(b: &BlowUp, e: &mut Enc) {
+fn encode_blowup(b: &BlowUp, e: &mut Enc) {
     e.u64(b.step);
     e.f64(b.time);
     e.opt(&b.grain, |e, g| e.u32(*g));

@@ -18,6 +18,7 @@ mod compare_tiers_cli;
 mod docs_cli;
 mod output_and_size_limits;
 mod plots;
+mod ranks;
 mod scene_errors;
 mod sim_e2e;
 mod tradeoff_cli;

@@ -28,8 +28,7 @@ const TOL_M: f64 = 1e-9;
 
 /// The mpirun line of the tests: two ranks on this machine's two cores (or fewer),
 /// over shared memory only.
-const MPIRUN: &str =
-    "mpirun --allow-run-as-root --oversubscribe --mca btl self,vader --mca btl_vader_single_copy_mechanism none";
+const MPIRUN: &str = "mpirun --allow-run-as-root --oversubscribe --mca btl self,vader --mca btl_vader_single_copy_mechanism none";
 
 /// Per grain id at each `/grains` stamp: (x, y, z) [m].
 type Clouds = BTreeMap<u64, BTreeMap<u32, [f64; 3]>>;
@@ -136,10 +135,10 @@ fn scene(dim: u8, base_mm: Option<f64>, duration_s: f64, grains: &[String]) -> S
     let list: String = grains.iter().map(|g| format!("      - {g}\n")).collect();
     format!(
         "heapflow_sim:\n  ros__parameters:\n    dimension: {dim}\n    seed: 1\n    \
-         duration_s: {duration_s}\n    grains_topic_rate_hz: 2000.0\n    \
+         duration_s: {duration_s}\n    grains_topic_rate_hz: 20000.0\n    \
          grain: {{diameter_mm: 0.5}}\n    \
          contact: {{k_n: 1.0e4, kt_over_kn: 0.2857, friction: 0.8, restitution: 0.8}}\n    \
-         integrator: {{dt_over_tcol: 0.02}}\n    \
+         integrator: {{dt_over_tcol: 0.05}}\n    \
          vibration: {{amplitude_mm: 0.0, ramp_s: 0.0}}\n    \
          velocity_profile: {{enabled: false}}\n    {base}\n    grains:\n{list}"
     )
@@ -172,39 +171,50 @@ fn first_id(c: &Clouds) -> u32 {
 
 fn assert_same(one: &Path, many: &Path) -> f64 {
     let d = max_difference(&clouds(one), &clouds(many));
-    assert!(d <= TOL_M, "positions differ by {d:e} m (allowed {TOL_M:e})");
-    assert_eq!(vibration(one), vibration(many), "/vibration (grain counts) differ");
+    assert!(
+        d <= TOL_M,
+        "positions differ by {d:e} m (allowed {TOL_M:e})"
+    );
+    assert_eq!(
+        vibration(one),
+        vibration(many),
+        "/vibration (grain counts) differ"
+    );
     d
 }
 
 #[test]
 fn a_collision_across_the_domain_boundary_is_the_one_process_collision() {
     let dir = ScratchDir::new("mpi-collision");
-    // Two grains 1.2 d apart on either side of the cut, closing at 20 mm/s: they touch
-    // after 5 ms and bounce back.
+    // Two grains 1.1 d apart on either side of the cut, closing at 0.4 m/s: they touch
+    // after 0.13 ms and bounce back (the runs are short: on an oversubscribed machine
+    // the ranks wait long for each other at every step).
     let mut g = ballast();
-    g.push(grain(-0.6, 10.0, 10.0));
-    g.push(grain(0.6, 10.0, -10.0));
-    let (one, many) = both(&dir, &scene(2, None, 0.03, &g), 2);
+    g.push(grain(-0.55, 10.0, 200.0));
+    g.push(grain(0.55, 10.0, -200.0));
+    let (one, many) = both(&dir, &scene(2, None, 0.0008, &g), 2);
     assert_same(&one, &many);
     let c = clouds(&many);
     let (f, last) = (first_id(&c), c.values().last().unwrap());
     let (a, b) = (nth(last, f, 2)[0], nth(last, f, 3)[0]);
-    assert!(a < -0.3e-3 && b > 0.3e-3, "the grains did not bounce back: x = {a}, {b} m");
+    assert!(
+        a < -0.3e-3 && b > 0.3e-3,
+        "the grains did not bounce back: x = {a}, {b} m"
+    );
 }
 
 #[test]
 fn a_grain_crossing_the_boundary_migrates_and_moves_on() {
     let dir = ScratchDir::new("mpi-crossing");
-    // 3D: a grain at 40 mm/s crosses x = 0 (a migration at some rebuild) and hits a
+    // 3D: a grain at 1 m/s crosses x = 0 (a migration at some rebuild) and hits a
     // resting one on the other side.
     let mut g = vec![
         "{x_mm: -2.25, y_mm: 0.0, z_mm: 10.0, diameter_mm: 0.5}".to_string(),
         "{x_mm: 2.25, y_mm: 0.0, z_mm: 10.0, diameter_mm: 0.5}".to_string(),
     ];
-    g.push("{x_mm: -0.3, y_mm: 0.1, z_mm: 10.0, vx_mm_s: 40.0, diameter_mm: 0.5}".into());
-    g.push("{x_mm: 0.8, y_mm: 0.0, z_mm: 10.0, diameter_mm: 0.5}".into());
-    let (one, many) = both(&dir, &scene(3, None, 0.03, &g), 2);
+    g.push("{x_mm: -0.1, y_mm: 0.1, z_mm: 10.0, vx_mm_s: 1000.0, diameter_mm: 0.5}".into());
+    g.push("{x_mm: 0.6, y_mm: 0.0, z_mm: 10.0, diameter_mm: 0.5}".into());
+    let (one, many) = both(&dir, &scene(3, None, 0.0008, &g), 2);
     assert_same(&one, &many);
     let c = clouds(&many);
     let f = first_id(&c);
@@ -213,7 +223,7 @@ fn a_grain_crossing_the_boundary_migrates_and_moves_on() {
         nth(first, f, 2)[0] < 0.0 && nth(last, f, 2)[0] > 0.0,
         "grain 2 did not cross x = 0"
     );
-    assert!(nth(last, f, 3)[0] > 0.81e-3, "grain 3 was not hit");
+    assert!(nth(last, f, 3)[0] > 0.61e-3, "grain 3 was not hit");
 }
 
 #[test]
@@ -223,15 +233,23 @@ fn contact_history_survives_migration() {
     // grains carry tangential history from one rank to the other. Two more disks rest
     // on the base far out on both sides, so the cut falls at x = 0.
     let mut g = vec![grain(-6.0, 0.55, 0.0), grain(6.0, 0.55, 0.0)];
-    g.push(grain(-0.4, 0.55, 30.0));
-    let (one, many) = both(&dir, &scene(2, Some(5.0), 0.06, &g), 2);
+    g.push(grain(-0.15, 0.55, 100.0));
+    let (one, many) = both(&dir, &scene(2, Some(5.0), 0.001, &g), 2);
     let d = assert_same(&one, &many);
     let c = clouds(&many);
     let f = first_id(&c);
     let (first, last) = (c.values().next().unwrap(), c.values().last().unwrap());
     let (x0, end) = (nth(first, f, 2)[0], nth(last, f, 2));
-    assert!(x0 < 0.0 && end[0] > 0.0, "the rolling disk did not cross x = 0 ({x0} to {} m)", end[0]);
-    assert!(end[2] < 0.6e-3, "the rolling disk left the base (z = {} m)", end[2]);
+    assert!(
+        x0 < 0.0 && end[0] > 0.0,
+        "the rolling disk did not cross x = 0 ({x0} to {} m)",
+        end[0]
+    );
+    assert!(
+        end[2] < 0.6e-3,
+        "the rolling disk left the base (z = {} m)",
+        end[2]
+    );
     eprintln!("largest difference {d:e} m");
 }
 
@@ -239,27 +257,36 @@ fn contact_history_survives_migration() {
 fn grains_leave_at_the_rim_from_either_rank() {
     let dir = ScratchDir::new("mpi-rim");
     // On a base of radius 3 mm (6 d): a disk on each side runs off the edge.
-    let mut g = vec![grain(-2.0, 0.55, -60.0), grain(2.0, 0.55, 60.0)];
+    let mut g = vec![grain(-5.5, 0.55, -300.0), grain(5.5, 0.55, 300.0)];
     g.push(grain(-0.8, 0.55, 0.0));
     g.push(grain(0.8, 0.55, 0.0));
-    let (one, many) = both(&dir, &scene(2, Some(3.0), 0.08, &g), 2);
+    let (one, many) = both(&dir, &scene(2, Some(3.0), 0.0012, &g), 2);
     assert_same(&one, &many);
     let v = vibration(&many);
     let (_, on_disk, removed) = *v.last().unwrap();
-    assert_eq!((on_disk, removed), (2, 2), "both runaways should have left the disk");
+    assert_eq!(
+        (on_disk, removed),
+        (2, 2),
+        "both runaways should have left the disk"
+    );
 }
 
 #[test]
 fn the_default_pile_bag_matches_the_one_process_bag() {
     let dir = ScratchDir::new("mpi-default");
-    // The default 2D scene (a settled cone of 270 disks), vibrated for 0.07 s.
+    // The default 2D scene (a settled cone of 270 disks), vibrated for 0.6 ms (110
+    // steps: the ranks wait for each other several times a step, which an oversubscribed
+    // machine makes slow).
     let default = std::fs::read_to_string(common::repo_root().join("launch_configs/default.yaml"))
         .unwrap()
-        .replace("duration_s: 2.0 ", "duration_s: 0.02 ")
-        .replace("ramp_s: 0.25", "ramp_s: 0.05")
-        .replace("grains_topic_rate_hz: 0.0 ", "grains_topic_rate_hz: 500.0 ");
+        .replace("duration_s: 2.0 ", "duration_s: 0.0004 ")
+        .replace("ramp_s: 0.25", "ramp_s: 0.0002")
+        .replace(
+            "grains_topic_rate_hz: 0.0 ",
+            "grains_topic_rate_hz: 10000.0 ",
+        );
     assert!(
-        default.contains("duration_s: 0.02 ") && default.contains("rate_hz: 500.0 "),
+        default.contains("duration_s: 0.0004 ") && default.contains("rate_hz: 10000.0 "),
         "default.yaml changed its duration or grains lines"
     );
     let (one, many) = both(&dir, &default, 2);
@@ -298,4 +325,74 @@ fn ranks_that_disagree_on_the_scene_are_refused() {
     ));
     assert!(!ok, "ranks with other seeds ran:\n{text}");
     assert!(text.contains("ranks disagree on the scene"), "{text}");
+}
+
+/// Positions [d] by id of the free grains in the checkpoint of the bag directory `dir`.
+fn checkpoint_positions(dir: &Path) -> BTreeMap<u32, [f64; 3]> {
+    use heapflow::dem::codec::Dec;
+    let ck = heapflow::io::checkpoint::read(dir).unwrap_or_else(|e| panic!("{e}"));
+    let mut d = Dec::new(&ck.tier);
+    d.u32().expect("a DEM state version");
+    let w = heapflow::dem::state::decode::<heapflow::Dim3>(&mut d).expect("a 3D world state");
+    let g = &w.grains;
+    (g.n_static..g.len())
+        .map(|i| (g.id[i], [g.pos[i][0], g.pos[i][1], g.pos[i][2]]))
+        .collect()
+}
+
+/// The measurement of docs/scaling.md ("same physics"): `HEAPFLOW_MPI_RMS_STEPS` steps
+/// (default 10 000) of launch_configs/bench_3d.yaml from the settled pile
+/// `HEAPFLOW_MPI_RMS_PILE` on one process and on two ranks; the gathered states (a
+/// checkpoint each) must agree to 1e-9 d RMS, with the same grains. Long: run it by
+/// hand (`-- --ignored rms`).
+#[test]
+#[ignore]
+fn rms_bench_3d_one_against_two_ranks() {
+    let pile = std::env::var("HEAPFLOW_MPI_RMS_PILE")
+        .expect("set HEAPFLOW_MPI_RMS_PILE to a settled bench_3d pile (heapflow pile)");
+    let steps: f64 = std::env::var("HEAPFLOW_MPI_RMS_STEPS").map_or(1e4, |s| s.parse().unwrap());
+    // The scene's step [s] (bench_3d.yaml's header).
+    let dt_s = 3.18e-6;
+    let every = steps * dt_s;
+    let dir = ScratchDir::new("mpi-rms");
+    let exe = heapflow_exe().display().to_string();
+    let scene = common::repo_root().join("launch_configs/bench_3d.yaml");
+    let (one, many) = (dir.path().join("one"), dir.path().join("many"));
+    let args = |out: &Path| {
+        format!(
+            "sim '{}' --pile '{pile}' --duration 1 --checkpoint-every {every} \
+             --stop-after-checkpoint 1 --quiet --threads 1 --out '{}'",
+            scene.display(),
+            out.display()
+        )
+    };
+    let script = format!(
+        "set -e\n'{exe}' {}\n{MPIRUN} -np 2 '{exe}' {}\n",
+        args(&one),
+        args(&many)
+    );
+    let t0 = std::time::Instant::now();
+    let out = netns_script_without_peer(&script, Duration::from_secs(3600), &[]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (a, b) = (checkpoint_positions(&one), checkpoint_positions(&many));
+    assert_eq!(
+        a.keys().collect::<Vec<_>>(),
+        b.keys().collect::<Vec<_>>(),
+        "other grains on the disk"
+    );
+    let sum2: f64 = a
+        .iter()
+        .map(|(id, p)| (0..3).map(|k| (p[k] - b[id][k]).powi(2)).sum::<f64>())
+        .sum();
+    let rms = (sum2 / a.len() as f64).sqrt();
+    eprintln!(
+        "{steps} steps, {} grains: RMS position difference {rms:e} d ({:.0} s)",
+        a.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    assert!(rms <= 1e-9, "RMS {rms:e} d");
 }

@@ -550,7 +550,7 @@ fn campaign(a: CampaignArgs) -> Result<()> {
 
 fn main() {
     // Under mpirun: join the other ranks (or refuse, in a build without MPI).
-    let ranks = match heapflow::ranks::init() {
+    let _ranks = match heapflow::ranks::init() {
         Ok(g) => g,
         Err(e) => {
             eprintln!("error: {e}");
@@ -564,7 +564,7 @@ fn main() {
         heapflow::ranks::abort_others(1);
         std::process::exit(1);
     }
-    drop(ranks);
+    // `_ranks` finalizes MPI as it goes out of scope here.
 }
 
 fn run(cli: Cli) -> Result<()> {
