@@ -135,7 +135,7 @@ fn scene(dim: u8, base_mm: Option<f64>, duration_s: f64, grains: &[String]) -> S
     let list: String = grains.iter().map(|g| format!("      - {g}\n")).collect();
     format!(
         "heapflow_sim:\n  ros__parameters:\n    dimension: {dim}\n    seed: 1\n    \
-         duration_s: {duration_s}\n    grains_topic_rate_hz: 20000.0\n    \
+         duration_s: {duration_s}\n    grains_topic_rate_hz: 10000.0\n    \
          grain: {{diameter_mm: 0.5}}\n    \
          contact: {{k_n: 1.0e4, kt_over_kn: 0.2857, friction: 0.8, restitution: 0.8}}\n    \
          integrator: {{dt_over_tcol: 0.05}}\n    \
