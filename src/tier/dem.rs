@@ -766,8 +766,11 @@ impl<D: Dim> Simulation<D> {
                 }
                 self.world.timers.output += t0.elapsed();
             }
-            let out = self.outputs_due();
-            if !out.is_empty() {
+            // Every rank stops where some output is due, whether or not it produces
+            // one (only rank 0 makes profiles and clouds): the ranks' steps and
+            // collectives stay in lockstep.
+            let (out, due) = self.outputs_due_at_step();
+            if due {
                 return Ok(out);
             }
         }
@@ -787,16 +790,25 @@ impl<D: Dim> Simulation<D> {
 
     /// Outputs whose nominal time is at most half a step from now.
     fn outputs_due(&mut self) -> Vec<Output> {
+        self.outputs_due_at_step().0
+    }
+
+    /// [`Self::outputs_due`], and whether any schedule was due: under mpirun the ranks
+    /// other than 0 produce no profiles or clouds, so an empty list does not tell them
+    /// that rank 0 stops here.
+    fn outputs_due_at_step(&mut self) -> (Vec<Output>, bool) {
         let t0 = std::time::Instant::now();
         let step_ns = self.world.dt * self.units.time_s * 1e9;
         let now_ns = self.run_steps() as f64 * step_ns;
         let end_ns = self.total_steps as f64 * step_ns + 0.5 * step_ns;
         let mut out = Vec::new();
-        let due = |s: &mut Option<Schedule>| -> Option<u64> {
+        let mut any = false;
+        let mut due = |s: &mut Option<Schedule>| -> Option<u64> {
             let s = s.as_mut()?;
             let t = s.stamp_ns(s.next);
             if (t as f64) <= now_ns + 0.5 * step_ns && (t as f64) <= end_ns {
                 s.next += 1;
+                any = true;
                 Some(t)
             } else {
                 None
@@ -846,7 +858,7 @@ impl<D: Dim> Simulation<D> {
             }
         }
         self.world.timers.output += t0.elapsed();
-        out
+        (out, any)
     }
 
     /// Applies a live parameter change (one the scene accepts as live): the vibration

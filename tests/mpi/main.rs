@@ -203,6 +203,31 @@ fn a_collision_across_the_domain_boundary_is_the_one_process_collision() {
     );
 }
 
+/// Regression: only rank 0 makes profiles and clouds, and each rank stopped stepping
+/// where its own outputs were due, so at a step with only /grains due rank 0 stopped and
+/// waited in a reduction while rank 1 stepped on and waited in a neighbour exchange:
+/// the runs hung before their first output (600 s, not one message). Now every rank
+/// stops wherever any schedule is due. /grains at 10 kHz and /vibration at 1 kHz make
+/// such steps from the first output on.
+#[test]
+fn ranks_stop_together_where_only_rank_0_has_an_output() {
+    let dir = ScratchDir::new("mpi-lockstep");
+    let mut g = ballast();
+    g.push(grain(-2.0, 10.0, 0.0));
+    g.push(grain(2.0, 10.0, 0.0));
+    let yaml = scene(2, None, 0.0005, &g).replace(
+        "    grains:\n",
+        "    vibration_rate_hz: 1000.0\n    grains:\n",
+    );
+    let (one, many) = both(&dir, &yaml, 2);
+    assert_same(&one, &many);
+    assert!(
+        clouds(&many).len() >= 5,
+        "too few /grains clouds in {}",
+        many.display()
+    );
+}
+
 #[test]
 fn a_grain_crossing_the_boundary_migrates_and_moves_on() {
     let dir = ScratchDir::new("mpi-crossing");
