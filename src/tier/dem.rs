@@ -712,7 +712,7 @@ impl<D: Dim> Simulation<D> {
     pub fn advance(&mut self) -> Result<Vec<Output>, SimError> {
         if !self.vib_started {
             self.start();
-            return Ok(self.outputs_due());
+            return Ok(self.outputs_due().0);
         }
         let steps_before = self.world.steps;
         let r = self.advance_steps();
@@ -769,7 +769,7 @@ impl<D: Dim> Simulation<D> {
             // Every rank stops where some output is due, whether or not it produces
             // one (only rank 0 makes profiles and clouds): the ranks' steps and
             // collectives stay in lockstep.
-            let (out, due) = self.outputs_due_at_step();
+            let (out, due) = self.outputs_due();
             if due {
                 return Ok(out);
             }
@@ -788,15 +788,10 @@ impl<D: Dim> Simulation<D> {
         ))
     }
 
-    /// Outputs whose nominal time is at most half a step from now.
-    fn outputs_due(&mut self) -> Vec<Output> {
-        self.outputs_due_at_step().0
-    }
-
-    /// [`Self::outputs_due`], and whether any schedule was due: under mpirun the ranks
-    /// other than 0 produce no profiles or clouds, so an empty list does not tell them
-    /// that rank 0 stops here.
-    fn outputs_due_at_step(&mut self) -> (Vec<Output>, bool) {
+    /// Outputs whose nominal time is at most half a step from now, and whether any
+    /// schedule was due: under mpirun the ranks other than 0 produce no profiles or
+    /// clouds, so an empty list does not tell them that rank 0 stops here.
+    fn outputs_due(&mut self) -> (Vec<Output>, bool) {
         let t0 = std::time::Instant::now();
         let step_ns = self.world.dt * self.units.time_s * 1e9;
         let now_ns = self.run_steps() as f64 * step_ns;

@@ -187,8 +187,7 @@ fn assert_same(one: &Path, many: &Path) -> f64 {
 fn a_collision_across_the_domain_boundary_is_the_one_process_collision() {
     let dir = ScratchDir::new("mpi-collision");
     // Two grains 1.1 d apart on either side of the cut, closing at 0.4 m/s: they touch
-    // after 0.13 ms and bounce back (the runs are short: on an oversubscribed machine
-    // the ranks wait long for each other at every step).
+    // after 0.13 ms and bounce back.
     let mut g = ballast();
     g.push(grain(-0.55, 10.0, 200.0));
     g.push(grain(0.55, 10.0, -200.0));
