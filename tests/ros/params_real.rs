@@ -146,8 +146,9 @@ stop $S sim
 /// Before RustDDS's preemptive ACKNACK was one Fast DDS takes as such, a request that
 /// reached heapflow before it knew the client's writer came again only on Fast DDS's
 /// 3 s heartbeat: 9 of 30 calls in issue 15's measurement, which this test catches.
-/// A residual 3 s call of unknown cause remains, about 1 in 600-3000 under load
-/// (docs/reliability.md); one is tolerated so that it does not make the suite flaky.
+/// A residual 3 s call of unknown cause remains (once in 5100 calls under load on
+/// 2026-12-25, docs/reliability.md); one is tolerated so that it does not make the
+/// suite flaky.
 #[test]
 fn first_calls_from_fresh_rclpy_clients_are_prompt() {
     let dir = ScratchDir::new("params_real_first_calls");
