@@ -382,6 +382,45 @@ mod tests {
         }
     }
 
+    /// Regression (found by `cargo fuzz`, fuzz/fuzz_targets/mcap.rs): a header record
+    /// whose profile string claims 0xFFFFFF04 bytes in its 8 made the MCAP reader
+    /// reserve 4 GB before reading, an abort under a 3 GB address-space limit. The
+    /// check refuses it naming the record and offset; a real bag, summary and all,
+    /// passes every field check.
+    #[test]
+    fn a_string_longer_than_its_record_is_refused_before_it_is_read() {
+        let mut bad = mcap::MAGIC.to_vec();
+        bad.push(0x01);
+        bad.extend_from_slice(&8u64.to_le_bytes());
+        bad.extend_from_slice(&0xFFFF_FF04u32.to_le_bytes());
+        bad.extend_from_slice(b"ros2");
+        let e = verify::check(Path::new("x.mcap"), &bad).unwrap_err();
+        let msg = e.to_string();
+        assert!(matches!(e, BagError::Damaged { offset: 8, .. }), "{msg}");
+        assert!(
+            msg.contains("header") && msg.contains("4294967044"),
+            "{msg}"
+        );
+        // A string map whose inner string runs past the map.
+        let mut meta = mcap::MAGIC.to_vec();
+        let mut body = Vec::new();
+        body.extend_from_slice(&1u32.to_le_bytes());
+        body.push(b'm');
+        body.extend_from_slice(&8u32.to_le_bytes());
+        body.extend_from_slice(&0x7FFF_FFFFu32.to_le_bytes());
+        body.extend_from_slice(b"keys");
+        meta.push(0x0C);
+        meta.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        meta.extend_from_slice(&body);
+        let e = verify::check(Path::new("x.mcap"), &meta).unwrap_err();
+        assert!(e.to_string().contains("map"), "{e}");
+        let tmp = TempDir::new("fields");
+        let dir = tmp.path().join("f");
+        write_small_bag(&dir);
+        let data = fs::read(dir.join("f_0.mcap")).unwrap();
+        verify::check(&dir.join("f_0.mcap"), &data).unwrap();
+    }
+
     #[test]
     fn mcap_header_profile_library_and_compressed_chunks() {
         let tmp = TempDir::new("hdr");

@@ -64,6 +64,7 @@ pub(super) fn check(path: &Path, data: &[u8]) -> Result<(), BagError> {
         }
         let end = pos + HEAD_LEN + len as usize;
         let body = &data[pos + HEAD_LEN..end];
+        check_fields(opcode, body).map_err(|d| damaged(pos, record_name(opcode), d))?;
         match opcode {
             OP_CHUNK => check_chunk(&mut zstd, body).map_err(|d| damaged(pos, "chunk", d))?,
             OP_DATA_END => {
@@ -306,7 +307,100 @@ fn check_chunk(zstd: &mut zstd::bulk::Decompressor<'_>, body: &[u8]) -> Result<(
                 "its record at uncompressed byte {pos} claims {len} bytes, {remain} remain"
             ));
         }
-        pos += HEAD_LEN + len as usize;
+        let end = pos + HEAD_LEN + len as usize;
+        check_fields(records[pos], &records[pos + HEAD_LEN..end]).map_err(|d| {
+            format!(
+                "its {} record at uncompressed byte {pos}: {d}",
+                record_name(records[pos])
+            )
+        })?;
+        pos = end;
+    }
+    Ok(())
+}
+
+/// A field of an MCAP record (the MCAP specification's layouts).
+#[derive(Clone, Copy)]
+enum Field {
+    /// A fixed-size field of this many bytes.
+    Fixed(usize),
+    /// A string or byte array: u32 length, then the bytes.
+    Bytes32,
+    /// A byte array: u64 length, then the bytes.
+    Bytes64,
+    /// A map of strings to strings: u32 length of the entries, then the entries.
+    StrMap,
+    /// A map or array of fixed-size entries: u32 length of the entries, then them.
+    FixedEntries,
+}
+
+/// The fields of the record `opcode` up to its variable tail (a message's data), or
+/// None for opcodes without length-prefixed fields or unknown to this reader.
+fn layout(opcode: u8) -> Option<&'static [Field]> {
+    use Field::*;
+    Some(match opcode {
+        0x01 => &[Bytes32, Bytes32],
+        0x03 => &[Fixed(2), Bytes32, Bytes32, Bytes32],
+        0x04 => &[Fixed(4), Bytes32, Bytes32, StrMap],
+        OP_CHUNK => &[Fixed(28), Bytes32, Bytes64],
+        OP_MESSAGE_INDEX => &[Fixed(2), FixedEntries],
+        0x08 => &[Fixed(32), FixedEntries, Fixed(8), Bytes32],
+        0x09 => &[Fixed(16), Bytes32, Bytes32, Bytes64],
+        0x0A => &[Fixed(40), Bytes32, Bytes32],
+        0x0B => &[Fixed(42), FixedEntries],
+        0x0C => &[Bytes32, StrMap],
+        0x0D => &[Fixed(16), Bytes32],
+        _ => return None,
+    })
+}
+
+/// Every length-prefixed field of the record `opcode` with contents `body` fits in it,
+/// and so does every string of its string maps: the MCAP reader sizes a buffer by such
+/// a length before it reads the bytes (a string claiming 4 GB in a 26-byte header
+/// record made `analyze` abort under a 3 GB address-space limit; found by `cargo
+/// fuzz`, docs/reliability.md). Bytes after the known fields are allowed, as the
+/// specification allows fields to be added.
+fn check_fields(opcode: u8, body: &[u8]) -> Result<(), String> {
+    let Some(fields) = layout(opcode) else {
+        return Ok(());
+    };
+    let mut at = 0usize;
+    for (i, f) in fields.iter().enumerate() {
+        let past = |n: u64, at: usize| {
+            format!(
+                "its field {} claims {n} bytes at byte {at}, {} remain in the record",
+                i + 1,
+                body.len().saturating_sub(at)
+            )
+        };
+        let (prefix, n) = match f {
+            Field::Fixed(n) => (0, *n as u64),
+            Field::Bytes64 => (8, read_u64(body, at)?),
+            Field::Bytes32 | Field::StrMap | Field::FixedEntries => {
+                (4, u64::from(read_u32(body, at)?))
+            }
+        };
+        let start = at + prefix;
+        if n > body.len().saturating_sub(start) as u64 {
+            return Err(past(n, at));
+        }
+        let end = start + n as usize;
+        if let Field::StrMap = f {
+            let map = &body[start..end];
+            let mut k = 0;
+            while k < map.len() {
+                let len = read_u32(map, k)? as usize;
+                if len > map.len() - k - 4 {
+                    return Err(format!(
+                        "a string of its field {} claims {len} bytes, {} remain in the map",
+                        i + 1,
+                        map.len() - k - 4
+                    ));
+                }
+                k += 4 + len;
+            }
+        }
+        at = end;
     }
     Ok(())
 }
@@ -314,6 +408,7 @@ fn check_chunk(zstd: &mut zstd::bulk::Decompressor<'_>, body: &[u8]) -> Result<(
 /// What a top-level record with `opcode` is, for errors.
 fn record_name(opcode: u8) -> &'static str {
     match opcode {
+        0x01 => "header",
         OP_FOOTER => "footer",
         0x03 => "schema",
         0x04 => "channel",
