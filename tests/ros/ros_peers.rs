@@ -1356,7 +1356,8 @@ fn dense_scans_keep_the_analysis_node_bounded_and_ctrl_c_ends_it() {
     let out = run_in_netns(
         dir.path(),
         r#"
-        "$HEAPFLOW" analysis-node "$DIR/analysis.yaml" > "$DIR/analysis.log" 2>&1 & A=$!
+        HEAPFLOW_LOG=rustdds=info "$HEAPFLOW" analysis-node "$DIR/analysis.yaml" \
+            > "$DIR/analysis.log" 2>&1 & A=$!
         peer nodes --until heapflow_analysis --timeout 60 > /dev/null; echo nodes=$?
         peer echo /flow heapflow_msgs/msg/FlowEstimate --count 12 --timeout 120 \
             --summary "$DIR/flow.json" --matched-file "$DIR/matched" & E=$!
@@ -1372,7 +1373,31 @@ fn dense_scans_keep_the_analysis_node_bounded_and_ctrl_c_ends_it() {
         wait $P
         "#,
     );
-    let ctx = || format!("{}\n{}", describe(&out), logs(dir.path()));
+    // Series 7 and 8 (issue 16) saw the node's /flow writer lose the echo's reader
+    // mid-run, once each in about 20 runs under load; the DDS layer's lines say why.
+    let dds_lines = || {
+        let t = std::fs::read_to_string(dir.path().join("analysis.log")).unwrap_or_default();
+        let why: Vec<&str> = t
+            .lines()
+            .filter(|l| {
+                [
+                    "reader_lost",
+                    "participant cleanup",
+                    "Dispose",
+                    "Rediscovered",
+                    "lost",
+                ]
+                .iter()
+                .any(|k| l.contains(k))
+            })
+            .collect();
+        format!(
+            "--- analysis.log: the DDS lines on losses ({} lines in all) ---\n{}",
+            t.lines().count(),
+            why.join("\n")
+        )
+    };
+    let ctx = || format!("{}\n{}\n{}", describe(&out), logs(dir.path()), dds_lines());
     for name in ["nodes", "echo", "analysis"] {
         assert_eq!(rc(&out, name), 0, "{name}\n{}", ctx());
     }
@@ -1384,6 +1409,11 @@ fn dense_scans_keep_the_analysis_node_bounded_and_ctrl_c_ends_it() {
          {exit_ms} ms after SIGINT (play still running: {playing})"
     );
     let log = std::fs::read_to_string(dir.path().join("analysis.log")).unwrap();
+    assert!(
+        log.lines().any(|l| l.contains(" rustdds::")),
+        "HEAPFLOW_LOG gave no DDS log lines\n{}",
+        ctx()
+    );
     // Finalized: the counts line comes after the last /ndt_fit was acknowledged.
     let counts = log
         .lines()
@@ -1404,6 +1434,80 @@ fn dense_scans_keep_the_analysis_node_bounded_and_ctrl_c_ends_it() {
     assert!(exit_ms < 5_000, "{exit_ms} ms after SIGINT\n{}", ctx());
     // 572 MB before the byte bound; 353-369 MB with it.
     assert!(kb < 460_000, "VmHWM {kb} kB\n{}", ctx());
+}
+
+/// What broke (issue 16): a peer whose lease ran out while it was alive (a process
+/// stopped past its 10 s lease here; in the dense-scan test's failures of series 7 and
+/// 8, a peer that a loaded machine had not heard from in time) was never matched
+/// again. Cyclone DDS resends its SPDP and SEDP samples with the sequence numbers
+/// heapflow's DDS layer already held, which discarded them as duplicates, so the lost
+/// participant stayed unknown while it went on sending. Here a Cyclone echo of
+/// /profile is stopped (SIGSTOP) until `sim-node` declares it lost, then resumed: it
+/// must be matched again and receive /profile again.
+#[test]
+fn a_peer_lost_past_its_lease_is_matched_again_when_it_returns() {
+    let dir = ScratchDir::new("ros_lease_return");
+    let out = run_in_netns(
+        dir.path(),
+        r#"
+        lines() { wc -l < "$DIR/echo.out"; }
+        HEAPFLOW_LOG=rustdds=info "$HEAPFLOW" sim-node --realtime --duration 200 --quiet \
+            > "$DIR/sim.log" 2>&1 & S=$!
+        # Not through `peer`: $! must be the Python process itself, for SIGSTOP.
+        "$PEER_PY" "$REPO/tests/peers/ros2_peer.py" echo /profile \
+            heapflow_msgs/msg/ProfileScan --count 1000000 --timeout 200 --print \
+            --first-file "$DIR/first" > "$DIR/echo.out" 2> "$DIR/echo.err" & E=$!
+        wait_file "$DIR/first"; echo first=$?
+        kill -STOP $E
+        wait_line "$DIR/sim.log" "remote_participant_lost"; echo lost=$?
+        kill -CONT $E
+        N0=$(lines)
+        R=1
+        for _ in $(seq 1200); do
+            [ "$(lines)" -ge $((N0 + 25)) ] && { R=0; break; }
+            sleep 0.05
+        done
+        echo resumed=$R
+        echo "before=$N0 after=$(lines)"
+        kill $E 2>/dev/null; wait $E
+        stop $S sim
+        "#,
+    );
+    let ctx = || {
+        let sim = std::fs::read_to_string(dir.path().join("sim.log")).unwrap_or_default();
+        let dds: Vec<&str> = sim
+            .lines()
+            .filter(|l| ["participant", "rt/profile"].iter().any(|k| l.contains(k)))
+            .collect();
+        format!(
+            "{}
+{}
+--- sim.log: participant and /profile lines ---
+{}",
+            describe(&out),
+            logs(dir.path()),
+            dds.join("\n")
+        )
+    };
+    assert_eq!(rc(&out, "first"), 0, "{}", ctx());
+    assert_eq!(rc(&out, "lost"), 0, "the lease did not run out\n{}", ctx());
+    assert_eq!(
+        rc(&out, "resumed"),
+        0,
+        "no /profile after the return\n{}",
+        ctx()
+    );
+    assert_eq!(rc(&out, "sim"), 0, "{}", ctx());
+    let sim = std::fs::read_to_string(dir.path().join("sim.log")).unwrap();
+    let matches = sim
+        .lines()
+        .filter(|l| l.contains("Matched new remote reader on topic=\"rt/profile\""))
+        .count();
+    assert!(
+        matches >= 2,
+        "the echo's reader matched {matches} times\n{}",
+        ctx()
+    );
 }
 
 /// What broke (issue 16, item 9): a parameter call to a live node now and then got no

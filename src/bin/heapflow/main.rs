@@ -557,6 +557,14 @@ fn main() {
             std::process::exit(1);
         }
     };
+    // HEAPFLOW_LOG=rustdds=info (env_logger's filter syntax): the DDS layer's log lines
+    // on stderr, e.g. why a matched reader was lost. Unset: no logger, nothing printed.
+    if let Ok(spec) = std::env::var("HEAPFLOW_LOG") {
+        env_logger::Builder::new()
+            .parse_filters(&spec)
+            .format_timestamp_millis()
+            .init();
+    }
     // Errors are for users: the message and its causes, no backtrace.
     if let Err(e) = run(Cli::parse()) {
         eprintln!("error: {e:#}");

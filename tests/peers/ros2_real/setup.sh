@@ -14,6 +14,8 @@ MSG_DIR=$(realpath "${1:?usage: setup.sh MSG_DIR}")
 HERE=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 : "${ROS2_REAL_VENV:=${TMPDIR:-/tmp}/ros2-real-venv}"
 : "${ROS2_REAL_WS:=${ROS2_REAL_VENV}-ws}"
+# Absolute: the build below runs in the workspace, and the env file outlives this cwd.
+ROS2_REAL_VENV=$(realpath -m "$ROS2_REAL_VENV") ROS2_REAL_WS=$(realpath -m "$ROS2_REAL_WS")
 export ROS2_REAL_VENV ROS2_REAL_WS
 V=$ROS2_REAL_VENV W=$ROS2_REAL_WS
 log() { echo "[setup.sh] $*" >&2; }
