@@ -228,28 +228,40 @@ impl Drive {
     }
 }
 
-/// The base grains for a disk of radius `radius` [d]: diameter 1, centres at z = -1/2 on
-/// a line (2D) or square lattice (3D) of spacing 1, centred on the axis. In 2D the row
-/// spans exactly [-R, R]; in 3D every lattice site with its centre within R carries a
-/// grain (as the LAMMPS decks' `region cylinder` does), so the jagged rim reaches R.
-/// Ids start at `first_id`.
+/// The base grains for a disk of radius `radius` [d] as the paper places them:
+/// diameter 1, without gaps ([`base_grains_spaced`] with diameter and spacing 1).
 pub fn base_grains<D: Dim>(radius: f64, first_id: u32) -> Vec<GrainInit<D>> {
+    base_grains_spaced(radius, 1.0, 1.0, first_id)
+}
+
+/// The base grains for a disk of radius `radius` [d]: diameter `diameter` [d], centres at
+/// z = -diameter/2 (tops at z = 0) on a line (2D) or square lattice (3D) of spacing
+/// `spacing` [d], centred on the axis. In 2D the row is the longest that fits in
+/// [-R, R]; in 3D every lattice site of that row's span with its centre within R
+/// carries a grain (as the LAMMPS decks' `region cylinder` does), so the jagged rim
+/// reaches R. Ids start at `first_id`.
+pub fn base_grains_spaced<D: Dim>(
+    radius: f64,
+    diameter: f64,
+    spacing: f64,
+    first_id: u32,
+) -> Vec<GrainInit<D>> {
     let mut out = Vec::new();
-    // Number of lattice sites across the disk; the row is centred on r = 0.
-    let n = (2.0 * radius + 1e-9).floor() as i64;
-    if n < 1 {
+    if 2.0 * radius + 1e-9 < diameter {
         return out;
     }
-    let offset = -0.5 * (n as f64 - 1.0);
-    let site = |k: i64| offset + k as f64;
+    // Number of lattice sites across the disk; the row is centred on r = 0.
+    let n = ((2.0 * radius - diameter) / spacing + 1e-9).floor() as i64 + 1;
+    let offset = -0.5 * (n as f64 - 1.0) * spacing;
+    let site = |k: i64| offset + k as f64 * spacing;
     let mut id = first_id;
     let mut push = |x: f64, y: f64| {
         out.push(GrainInit {
             id,
-            pos: D::vec(x, y, -0.5),
+            pos: D::vec(x, y, -0.5 * diameter),
             vel: D::vec(0.0, 0.0, 0.0),
             omega: D::ang(0.0, 0.0, 0.0),
-            diameter: 1.0,
+            diameter,
             kind: Kind::Base,
         });
         id += 1;
@@ -289,6 +301,63 @@ mod tests {
             "{}",
             b3.len()
         );
+    }
+
+    /// The paper's base as the rule stood before the layout keys: floor(2R) sites
+    /// 1 d apart across the disk, centred, unit grains with tops at z = 0 (in 3D the
+    /// square lattice's sites within R).
+    fn papers_rule<D: Dim>(radius: f64) -> Vec<(f64, f64)> {
+        let n = (2.0 * radius + 1e-9).floor() as i64;
+        let site = |k: i64| -0.5 * (n as f64 - 1.0) + k as f64;
+        let mut out = Vec::new();
+        for ky in 0..if D::D == 2 { n.min(1) } else { n } {
+            for kx in 0..n {
+                let (x, y) = (site(kx), if D::D == 2 { 0.0 } else { site(ky) });
+                if D::D == 2 || (x * x + y * y).sqrt() <= radius + 1e-9 {
+                    out.push((x, y));
+                }
+            }
+        }
+        out
+    }
+
+    fn assert_papers_rule<D: Dim>(radius: f64) {
+        let got = base_grains::<D>(radius, 3);
+        let want = papers_rule::<D>(radius);
+        assert_eq!(got.len(), want.len(), "R = {radius}, {}D", D::D);
+        for (k, (g, (x, y))) in got.iter().zip(want).enumerate() {
+            assert_eq!(g.id, 3 + k as u32);
+            assert_eq!(g.pos, D::vec(x, y, -0.5), "R = {radius}, {}D", D::D);
+            assert_eq!((g.diameter, g.kind), (1.0, Kind::Base));
+        }
+    }
+
+    /// The default layout keys give the paper's base, grain for grain and bit for bit.
+    #[test]
+    fn the_default_layout_is_the_papers_base() {
+        for r in [0.3, 0.5, 6.0, 6.3, 10.0, 20.25, 80.0] {
+            assert_papers_rule::<Dim2>(r);
+            assert_papers_rule::<Dim3>(r);
+        }
+        assert_eq!(base_grains::<Dim2>(6.3, 0).len(), 12);
+        assert_eq!(base_grains::<Dim2>(0.3, 0).len(), 0);
+    }
+
+    #[test]
+    fn a_spaced_base_keeps_its_tops_at_zero_and_fits_the_disk() {
+        let b = base_grains_spaced::<Dim2>(40.0, 0.7, 1.2, 0);
+        // (80 - 0.7) / 1.2 = 66.08: 67 sites, spanning 79.9 d with the end radii.
+        assert_eq!(b.len(), 67);
+        let last = b.last().unwrap().pos.x;
+        assert!((b[0].pos.x + last).abs() < 1e-12, "centred");
+        assert!(last + 0.35 <= 40.0 + 1e-9, "inside the disk: {last}");
+        for g in &b {
+            // A 2D position is (x, z).
+            assert!((g.pos.y + 0.35).abs() < 1e-12 && g.diameter == 0.7);
+        }
+        for w in b.windows(2) {
+            assert!((w[1].pos.x - w[0].pos.x - 1.2).abs() < 1e-12);
+        }
     }
 
     #[test]

@@ -94,6 +94,11 @@ pub struct BaseCfg {
     pub enabled: bool,
     /// Disk radius R, mm.
     pub radius_mm: f64,
+    /// Diameter of the base grains, in d (the paper's: 1).
+    pub grain_d: f64,
+    /// Centre-to-centre spacing of the base grains on their row (2D) or square
+    /// lattice (3D), in d (the paper's "without gaps": equal to `grain_d`).
+    pub spacing_d: f64,
 }
 
 /// The random fill that settles into the initial pile.
@@ -364,6 +369,8 @@ impl Scene {
             base: BaseCfg {
                 enabled: false,
                 radius_mm: 0.0,
+                grain_d: 0.0,
+                spacing_d: 0.0,
             },
             pile: PileCfg {
                 fill_slope: 0.0,
@@ -612,6 +619,38 @@ impl Scene {
                     "must be below profiler.z_max_mm ({}), got {}",
                     fmt_num(p.z_max_mm),
                     fmt_num(p.z_min_mm)
+                ),
+            ));
+        }
+        if self.base.spacing_d < self.base.grain_d {
+            return Err(SceneError::at(
+                origin,
+                "base.spacing_d",
+                format!(
+                    "must be at least base.grain_diameter_d ({} d): base grains do \
+                     not overlap, got {} d",
+                    fmt_num(self.base.grain_d),
+                    fmt_num(self.base.spacing_d)
+                ),
+            ));
+        }
+        // The widest opening between base grains: between two on the row (2D), across
+        // the diagonal of a lattice square (3D).
+        let lattice = if self.dimension == 3 {
+            2f64.sqrt()
+        } else {
+            1.0
+        };
+        let gap = lattice * self.base.spacing_d - self.base.grain_d;
+        if gap >= self.grain.size_ratio {
+            return Err(SceneError::at(
+                origin,
+                "base.spacing_d",
+                format!(
+                    "leaves openings of {} d between base grains, through which the \
+                     smallest grains (grain.size_ratio = {} d) fall",
+                    fmt_num((gap * 1e4).round() / 1e4),
+                    fmt_num(self.grain.size_ratio)
                 ),
             ));
         }

@@ -729,6 +729,24 @@ static DESCRIPTORS: &[ParamDescriptor] = &[
         |s| s.base.radius_mm
     ),
     param!(
+        "base.grain_diameter_d",
+        Double(1.0),
+        "d",
+        ParamRange::closed(0.25, 2.0),
+        FIXED,
+        "diameter of the fixed base grains (the paper: d); their tops stay at z = 0",
+        |s| s.base.grain_d
+    ),
+    param!(
+        "base.spacing_d",
+        Double(1.0),
+        "d",
+        ParamRange::closed(0.25, 4.0),
+        FIXED,
+        "centre spacing of the base grains on their row (2D) or square lattice (3D); at least base.grain_diameter_d, with gaps narrower than the smallest grain (the paper: no gaps, 1 d)",
+        |s| s.base.spacing_d
+    ),
+    param!(
         "pile.fill_slope",
         Double(0.6),
         "",

@@ -277,6 +277,20 @@ fn settle_scene<D: Dim>(
     Ok(report.map(|r| (w, r)))
 }
 
+/// The scene's base grains (none without a base), ids from 0: the one place a scene's
+/// `base.*` keys become grains, for a fresh run and for a pile being settled alike.
+fn scene_base<D: Dim>(scene: &Scene) -> Vec<GrainInit<D>> {
+    if !scene.base.enabled {
+        return Vec::new();
+    }
+    base::base_grains_spaced::<D>(
+        scene.base.radius_mm / scene.grain.diameter_mm,
+        scene.base.grain_d,
+        scene.base.spacing_d,
+        0,
+    )
+}
+
 /// `g` with the masses and inertias the scene asks for, when they are not the
 /// dimension's own.
 fn scene_body<D: Dim>(scene: &Scene, g: Grains<D>) -> Grains<D> {
@@ -340,10 +354,7 @@ impl<D: Dim> Simulation<D> {
                 w
             }
             Start::Build => {
-                let mut init: Vec<GrainInit<D>> = Vec::new();
-                if scene.base.enabled {
-                    init.extend(base::base_grains::<D>(scene.base.radius_mm / len_mm, 0));
-                }
+                let mut init = scene_base::<D>(scene);
                 let first_free = init.len() as u32;
                 match &scene.grains {
                     Some(list) => {
@@ -404,13 +415,7 @@ impl<D: Dim> Simulation<D> {
                 "this scene places explicit grains (`grains:`); it has no pile to settle".into(),
             ));
         }
-        let mut init: Vec<GrainInit<D>> = Vec::new();
-        if scene.base.enabled {
-            init.extend(base::base_grains::<D>(
-                scene.base.radius_mm / scene.grain.diameter_mm,
-                0,
-            ));
-        }
+        let init = scene_base::<D>(scene);
         let first_free = init.len() as u32;
         let grains = scene_body(scene, fill(scene, &units, first_free, init)?);
         let w = World::new(grains, step.law, dt, scene.integrator.skin_d);

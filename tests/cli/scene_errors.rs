@@ -645,3 +645,33 @@ fn model_detail_keys_are_checked() {
     );
     assert!(m.contains("2D scenes only"), "{m}");
 }
+
+/// The base grains' size and spacing (issue 14's candidate causes): both default to
+/// the paper's 1 d without gaps, and a layout that overlaps or lets the smallest grains
+/// through is refused naming `base.spacing_d`.
+#[test]
+fn base_grain_keys_are_checked() {
+    let s = parse("").unwrap();
+    assert_eq!((s.base.grain_d, s.base.spacing_d), (1.0, 1.0));
+    let s = parse("    base: {grain_diameter_d: 0.75, spacing_d: 1.0}\n").unwrap();
+    assert_eq!((s.base.grain_d, s.base.spacing_d), (0.75, 1.0));
+    let m = error_for(
+        "    base: {grain_diameter_d: 1.0, spacing_d: 0.8}\n",
+        "base.spacing_d",
+    );
+    assert!(m.contains("at least base.grain_diameter_d (1 d)"), "{m}");
+    // A 0.75 d gap in 2D passes a 0.7071 d grain.
+    let m = error_for("    base.spacing_d: 1.75\n", "base.spacing_d");
+    assert!(m.contains("openings of 0.75 d"), "{m}");
+    assert!(m.contains("grain.size_ratio = 0.7071 d"), "{m}");
+    // The same spacing's 0.5 d gap is fine in 2D; in 3D the lattice's diagonal opens
+    // 1.5 * sqrt(2) - 1 = 1.12 d.
+    parse("    base.spacing_d: 1.5\n").unwrap();
+    let m = error_for(
+        "    dimension: 3\n    base.spacing_d: 1.5\n",
+        "base.spacing_d",
+    );
+    assert!(m.contains("openings of 1.1213 d"), "{m}");
+    error_for("    base.grain_diameter_d: 0.1\n", "base.grain_diameter_d");
+    error_for("    base.spacing_d: 5\n", "base.spacing_d");
+}
