@@ -10,6 +10,7 @@
 //! - [`shear_band`]: the shear band of the velocity profiles, Eqs. (18) and (19);
 //! - [`protocol`]: the paper's times t = 0.1·√2ⁿ s and fixed mu (0.28 in 2D, 0.35 in
 //!   3D), which select the data its fits use;
+//! - [`scene_defaults`]: the positions and windows of a heapflow scene's analysis;
 //! - [`io`]: reading profile scans from bags and CSV files for offline analysis;
 //! - [`synthetic`]: piles that relax exactly by the NDT model and rough surfaces moving
 //!   at a known speed, sampled like the profiler, to validate all of the above.
@@ -20,6 +21,7 @@ pub mod flux;
 pub mod io;
 pub mod ndt;
 pub mod protocol;
+pub mod scene_defaults;
 pub mod shear_band;
 pub mod slope;
 pub mod stream;

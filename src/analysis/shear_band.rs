@@ -1,5 +1,5 @@
 //! The shear band structure of a DEM pile (paper Sec. IV B): Eq. (18)
-//! v_t = v_t0 exp(-z'/h_s) fitted to the upper half (0 <= z' < h/2) of each
+//! v_t = v_t0 exp(-z'/h_s) fitted to the upper half (0 <= z' < h/2, [`FitWindow`]) of each
 //! time-averaged velocity profile (`heapflow_msgs/msg/VelocityProfile`) with h > 5 d,
 //! and Eq. (19) h_s / h = a |grad h| through the origin over all fitted profiles. A
 //! library module (no ROS): the analysis node feeds it the profiles and the slopes it
@@ -309,9 +309,15 @@ fn check_profile(vp: &VelocityProfile) -> Result<(), ShearBandError> {
     Ok(())
 }
 
-/// Eq. (18) for position `k` of `vp`, for grains of diameter `grain_diameter` [m].
-/// `vp` must have consistent array lengths (see [`ShearBandAnalysis::add`]).
-pub fn fit_profile(vp: &VelocityProfile, k: usize, grain_diameter: f64) -> ProfileFit {
+/// Eq. (18) for position `k` of `vp`, for grains of diameter `grain_diameter` [m],
+/// over the depths of `window`. `vp` must have consistent array lengths (see
+/// [`ShearBandAnalysis::add`]).
+pub fn fit_profile(
+    vp: &VelocityProfile,
+    k: usize,
+    grain_diameter: f64,
+    window: FitWindow,
+) -> ProfileFit {
     let n = vp.n_bins as usize;
     let h = vp.height[k] as f64;
     let r = vp.r[k] as f64;
@@ -325,12 +331,47 @@ pub fn fit_profile(vp: &VelocityProfile, k: usize, grain_diameter: f64) -> Profi
     }
     let pts: Vec<(f64, f64, f64)> = (k * n..(k + 1) * n)
         .map(|i| (vp.depth[i] as f64, vp.v_t[i] as f64, vp.occupancy[i] as f64))
-        .filter(|&(z, _, _)| z >= 0.0 && z < 0.5 * h)
+        .filter(|&(z, _, _)| z >= 0.0 && z < window.limit(h, grain_diameter))
         .collect();
     ProfileFit {
         r,
         height: h,
         fit: fit_exponential(&pts).map_err(ProfileFitError::from),
+    }
+}
+
+/// The depths of a profile that Eq. (18) is fitted on.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum FitWindow {
+    /// 0 <= z' < h/2: the half nearest the surface, the paper's "upper halves".
+    #[default]
+    UpperHalf,
+    /// 0 <= z' < this many grain diameters [d] (at most h), whatever the profile's
+    /// thickness: to see whether h_s's dependence on h comes from a window that grows
+    /// with h.
+    Depth(f64),
+}
+
+impl FitWindow {
+    /// A fixed window of `z` grain diameters, refused unless `z` is a positive number:
+    /// the one check of the CLI flag, the campaign key and [`ShearBandAnalysis::with_window`].
+    pub fn depth(z: f64) -> Result<FitWindow, String> {
+        if z.is_finite() && z > 0.0 {
+            Ok(FitWindow::Depth(z))
+        } else {
+            Err(format!(
+                "the fit depth must be a positive number of grain diameters, got {z} d"
+            ))
+        }
+    }
+
+    /// [m] the depth above which bins of a profile `h` [m] thick, of grains of
+    /// diameter `d` [m], are fitted.
+    pub fn limit(self, h: f64, d: f64) -> f64 {
+        match self {
+            FitWindow::UpperHalf => 0.5 * h,
+            FitWindow::Depth(z) => (z * d).min(h),
+        }
     }
 }
 
@@ -363,7 +404,7 @@ pub struct CollapsedPoint {
     pub depth: f64,
     /// [1] v_t / v_t0.
     pub velocity: f64,
-    /// The bin was in the fitted range (0 <= z' < h/2).
+    /// The bin was in the fitted range ([`FitWindow`], e.g. 0 <= z' < h/2).
     pub fitted: bool,
 }
 
@@ -371,6 +412,7 @@ pub struct CollapsedPoint {
 #[derive(Clone, Debug)]
 pub struct ShearBandAnalysis {
     grain_diameter: f64,
+    window: FitWindow,
     scaling: Vec<ScalingPoint>,
     collapsed: Vec<CollapsedPoint>,
 }
@@ -386,9 +428,20 @@ impl ShearBandAnalysis {
         }
         Ok(ShearBandAnalysis {
             grain_diameter,
+            window: FitWindow::UpperHalf,
             scaling: Vec::new(),
             collapsed: Vec::new(),
         })
+    }
+
+    /// The same analysis fitting Eq. (18) over `window` (default: the upper half).
+    /// A fixed depth must be a positive number of grain diameters.
+    pub fn with_window(mut self, window: FitWindow) -> Result<ShearBandAnalysis, String> {
+        if let FitWindow::Depth(z) = window {
+            FitWindow::depth(z).map_err(|e| format!("shear band analysis: {e}"))?;
+        }
+        self.window = window;
+        Ok(self)
     }
 
     /// Fits Eq. (18) at every position of `vp`, adds the valid ones with a finite slope
@@ -417,7 +470,7 @@ impl ShearBandAnalysis {
             ..Default::default()
         };
         for (k, &slope) in slopes.iter().enumerate() {
-            let pf = fit_profile(vp, k, self.grain_diameter);
+            let pf = fit_profile(vp, k, self.grain_diameter, self.window);
             match pf.fit {
                 Ok(f) => {
                     msg.v_t0.push(f.v_t0 as f32);
@@ -446,7 +499,8 @@ impl ShearBandAnalysis {
                             self.collapsed.push(CollapsedPoint {
                                 depth: z / f.h_s,
                                 velocity: v / f.v_t0,
-                                fitted: z < 0.5 * pf.height && vp.occupancy[i] > 0.0,
+                                fitted: z < self.window.limit(pf.height, self.grain_diameter)
+                                    && vp.occupancy[i] > 0.0,
                             });
                         }
                     }
@@ -695,7 +749,7 @@ mod tests {
                 m.v_t[j] = (v0 * (-0.5 * h / hs).exp() * (h - z) / (0.5 * h)) as f32 * 0.3;
             }
         }
-        let f = fit_profile(&m, 0, D).fit.unwrap();
+        let f = fit_profile(&m, 0, D, FitWindow::UpperHalf).fit.unwrap();
         assert!((f.h_s / (hs * D) - 1.0).abs() < 1e-4 && (f.v_t0 / v0 - 1.0).abs() < 1e-4);
         // 0 <= z' < 15 d in 0.5 d bins.
         assert_eq!(f.n_points, 30);
@@ -720,7 +774,7 @@ mod tests {
                 deep.push((z * D, v, m.occupancy[j] as f64));
             }
         }
-        let f = fit_profile(&m, 0, D).fit.unwrap();
+        let f = fit_profile(&m, 0, D, FitWindow::UpperHalf).fit.unwrap();
         assert!((f.h_s / (upper * D) - 1.0).abs() < 1e-4, "{f:?}");
         assert_eq!(f.n_points, 24, "0 <= z' < 12 d in 0.5 d bins");
         // What the other reading would give: the lower half's own decay.
@@ -733,6 +787,52 @@ mod tests {
             (out.h_s_over_h[0] as f64 - upper / h).abs() < 1e-4,
             "{out:?}"
         );
+    }
+
+    /// A fixed window fits the same depths whatever h: on profiles of 24 d and 40 d
+    /// whose decay is 4 d down to 6 d and 12 d below, a 6 d window gives 4 d for both,
+    /// where the upper half mixes in the deeper decay more the thicker the profile.
+    #[test]
+    fn a_fixed_depth_window_fits_the_same_depths_whatever_h() {
+        let (v0, upper, lower, knee) = (5e-3, 4.0, 12.0, 6.0);
+        let mut sb = ShearBandAnalysis::new(D)
+            .unwrap()
+            .with_window(FitWindow::Depth(knee))
+            .unwrap();
+        let mut halves = Vec::new();
+        for h in [24.0, 40.0] {
+            let mut m = message(&[h], &[v0], &[upper]);
+            let at_knee = v0 * (-knee / upper).exp();
+            for j in 0..m.n_bins as usize {
+                let z = m.depth[j] as f64 / D;
+                if z >= knee && m.v_t[j].is_finite() {
+                    m.v_t[j] = (at_knee * (-(z - knee) / lower).exp()) as f32;
+                }
+            }
+            let f = fit_profile(&m, 0, D, FitWindow::Depth(knee)).fit.unwrap();
+            assert!((f.h_s / (upper * D) - 1.0).abs() < 1e-4, "h = {h} d: {f:?}");
+            assert_eq!(f.n_points, 12, "0 <= z' < 6 d in 0.5 d bins");
+            let out = sb.add(&m, &[-0.2]).unwrap();
+            assert!(
+                (out.h_s[0] as f64 / (upper * D) - 1.0).abs() < 1e-4,
+                "{out:?}"
+            );
+            halves.push(fit_profile(&m, 0, D, FitWindow::UpperHalf).fit.unwrap().h_s / D);
+        }
+        assert!(
+            halves[0] > upper * 1.05 && halves[1] > halves[0],
+            "{halves:?}"
+        );
+        // The window is capped at h, and must be a length.
+        assert_eq!(FitWindow::Depth(100.0).limit(0.01, D), 0.01);
+        assert_eq!(FitWindow::Depth(6.0).limit(0.01, D), 6.0 * D);
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            let e = ShearBandAnalysis::new(D)
+                .unwrap()
+                .with_window(FitWindow::Depth(bad))
+                .unwrap_err();
+            assert!(e.contains("fit depth"), "{e}");
+        }
     }
 
     #[test]

@@ -13,6 +13,7 @@
 
 use super::param_services::{ParamCheck, ParamHooks, ParamServices, ParamSpec, ParamThread};
 use super::{BoundedQueue, publisher, spawn_spinner, subscription};
+use crate::analysis::scene_defaults::scene_flow_config;
 use crate::analysis::shear_band::ShearBandAnalysis;
 use crate::analysis::{
     FlowAnalyzer, FlowConfig, FluxForm, Geometry, MuMode, NdtAccumulator, local_fit,
@@ -55,8 +56,10 @@ const RECENT_SCANS: usize = 500;
 /// The node's parameters (section `heapflow_analysis` of a launch file).
 #[derive(Clone, Debug, PartialEq)]
 pub struct AnalysisConfig {
-    /// The estimators' settings: positions (key `positions_mm`, default 10, 20, 30 mm),
-    /// slope half window (`half_window_mm`, 5 mm), geometry (`geometry`: `planar` or
+    /// The estimators' settings: positions (key `positions_mm`, default 10, 20, 30 mm,
+    /// scaled by R / 40 mm with the launch file's scene, as `heapflow analyze` does),
+    /// slope half window (`half_window_mm`, 5 mm; scaled down on a disk under 40 mm),
+    /// geometry (`geometry`: `planar` or
     /// `axisymmetric`; default from the launch file's `heapflow_sim.dimension`, else
     /// axisymmetric as for laboratory data), flux integrand (`flux_form`: `signed`, mass
     /// conservation, the default; or `absolute`, Eq. (15)'s |dh| literally, which
@@ -108,21 +111,26 @@ impl AnalysisConfig {
         let sim = super::launch_file::node_params(doc, crate::scene::DEFAULT_NODE_NAME, origin)
             .ok()
             .flatten();
-        if let Some(scene) = scene {
-            cfg.grain_diameter = Some(scene.grain.diameter_mm * 1e-3);
-        }
-        let dimension = match scene {
-            Some(s) => Some(i64::from(s.dimension)),
-            None => sim
-                .and_then(|m| m.get("dimension"))
-                .and_then(|v| v.as_i64()),
-        };
-        if let Some(d) = dimension {
-            cfg.flow.geometry = if d == 2 {
-                Geometry::Planar
-            } else {
-                Geometry::Axisymmetric
-            };
+        match scene {
+            Some(scene) => {
+                cfg.grain_diameter = Some(scene.grain.diameter_mm * 1e-3);
+                // The positions, windows and geometry `heapflow analyze` gives a bag of
+                // this scene, so that the live /flow of any disk is at the same r.
+                cfg.flow = scene_flow_config(scene);
+            }
+            // A heapflow_sim section that did not parse still tells the geometry.
+            None => {
+                if let Some(d) = sim
+                    .and_then(|m| m.get("dimension"))
+                    .and_then(|v| v.as_i64())
+                {
+                    cfg.flow.geometry = if d == 2 {
+                        Geometry::Planar
+                    } else {
+                        Geometry::Axisymmetric
+                    };
+                }
+            }
         }
         let Some(map) = super::launch_file::node_params(doc, NODE_NAME, origin)? else {
             return Ok(cfg);
@@ -224,7 +232,8 @@ pub fn param_spec(name: &str) -> Option<ParamSpec> {
         "positions_mm" => spec(
             "analysis positions r, from the disk's centre (a list)",
             "mm",
-            "[10, 20, 30]",
+            "[10, 20, 30] x R / 40 mm with heapflow_sim's base.radius_mm R in a launch \
+             file, else [10, 20, 30]",
             Double,
             ParamRange::open(0.0, 1e4),
             &[],
@@ -233,7 +242,8 @@ pub fn param_spec(name: &str) -> Option<ParamSpec> {
         "half_window_mm" => spec(
             "half width of the slope fit about each position",
             "mm",
-            "5",
+            "5 x min(1, R / 40 mm) with heapflow_sim's base.radius_mm R in a launch file, \
+             else 5",
             Double,
             ParamRange::open(0.0, 1e4),
             &[],

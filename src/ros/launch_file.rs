@@ -571,6 +571,61 @@ mod tests {
         )
     }
 
+    /// What was missing (issue 14): the live node kept r = 10, 20, 30 mm whatever the
+    /// disk, while `heapflow analyze` of the same scene's bag scales them with R. Both
+    /// now take the scene's positions and windows; a file without a scene keeps the
+    /// paper's.
+    #[test]
+    fn the_live_analysis_positions_scale_with_the_launch_files_disk() {
+        let sim = |r: f64| {
+            format!(
+                "heapflow_sim:\n  ros__parameters:\n    dimension: 2\n    base.radius_mm: {r}\n"
+            )
+        };
+        for (r_mm, want_mm, window_mm) in [
+            (80.0, [20.0, 40.0, 60.0], 5.0),
+            (40.0, [10.0, 20.0, 30.0], 5.0),
+            (20.0, [5.0, 10.0, 15.0], 2.5),
+        ] {
+            for cfg in [
+                LaunchFile::parse(&sim(r_mm), "t.yaml", Path::new("/cfg"))
+                    .unwrap()
+                    .analysis,
+                LaunchFile::analysis_only(&sim(r_mm), "t.yaml").unwrap(),
+            ] {
+                let got: Vec<f64> = cfg.flow.positions.iter().map(|r| r * 1e3).collect();
+                assert_eq!(got.len(), 3, "R = {r_mm} mm: {got:?}");
+                for (g, w) in got.iter().zip(want_mm) {
+                    assert!((g - w).abs() < 1e-9, "R = {r_mm} mm: {got:?}");
+                }
+                assert!(
+                    (cfg.flow.half_window * 1e3 - window_mm).abs() < 1e-9,
+                    "R = {r_mm} mm: {}",
+                    cfg.flow.half_window
+                );
+                assert_eq!(cfg.flow.geometry, crate::analysis::Geometry::Planar);
+            }
+        }
+        // A key given wins over the scene's default.
+        let text = format!(
+            "{}heapflow_analysis:\n  ros__parameters:\n    positions_mm: [12.0]\n",
+            sim(80.0)
+        );
+        let cfg = LaunchFile::analysis_only(&text, "t.yaml").unwrap();
+        assert_eq!(cfg.flow.positions, vec![0.012]);
+        // No scene: the paper's positions, axisymmetric as for laboratory data.
+        let lab = LaunchFile::analysis_only(
+            "heapflow_analysis:\n  ros__parameters:\n    mu: free\n",
+            "t.yaml",
+        )
+        .unwrap();
+        assert_eq!(
+            lab.flow.positions,
+            crate::analysis::DEM_POSITIONS_M.to_vec()
+        );
+        assert_eq!(lab.flow.geometry, crate::analysis::Geometry::Axisymmetric);
+    }
+
     #[test]
     fn without_a_launch_section_all_three_nodes_start() {
         let p = plan("heapflow_sim:\n  ros__parameters: {dimension: 2}\n").unwrap();

@@ -14,13 +14,13 @@
 
 use crate::analysis::io::Input;
 use crate::analysis::protocol::{TimeSampling, paper_mu, paper_time_tolerance};
-use crate::analysis::shear_band::ShearBandAnalysis;
+use crate::analysis::scene_defaults::scene_flow_config;
+use crate::analysis::shear_band::{FitWindow, ShearBandAnalysis};
 use crate::analysis::{
-    DEM_POSITIONS_M, FlowAnalyzer, FlowConfig, FluxForm, Geometry, HALF_WINDOW_M, LAB_POSITIONS_M,
-    MuMode, NdtAccumulator, NdtFitError, local_fit,
+    FlowAnalyzer, FlowConfig, FluxForm, Geometry, LAB_POSITIONS_M, MuMode, NdtAccumulator,
+    NdtFitError, local_fit,
 };
 use crate::io::msgs::{FlowEstimate, NdtFit, ProfileScan};
-use crate::scene::Scene;
 use crate::studies::plots;
 use crate::studies::plots::{NdtCurve, PointSet, VelocitySlopeFigure};
 use crate::studies::report::ensure_new_output_dir;
@@ -81,6 +81,9 @@ pub struct AnalyzeOptions {
     /// [s] paper time from which estimates enter the fits (default 0: the end of the
     /// vibration ramp; a CSV's times count as paper time).
     pub fit_start: Option<f64>,
+    /// The depths Eq. (18) is fitted on (default: the upper half of each profile, as
+    /// the paper).
+    pub shear_band_window: Option<FitWindow>,
 }
 
 impl AnalyzeOptions {
@@ -136,32 +139,6 @@ pub struct AnalyzeReport {
     pub files: Vec<PathBuf>,
 }
 
-/// The factor [1] a heapflow scene's analysis positions and windows are scaled by:
-/// R / 40 mm, at most 1 (the paper's positions are for R = 40 mm).
-pub fn analysis_scale(scene: &Scene) -> f64 {
-    (scene.base.radius_mm * 1e-3 / crate::analysis::slope::PAPER_RADIUS_M).min(1.0)
-}
-
-/// The analysis settings `heapflow analyze` uses for a heapflow run of `scene` with no
-/// options given: the paper's DEM positions and windows scaled by [`analysis_scale`],
-/// planar flux in 2D, axisymmetric in 3D, the signed (mass-conserving) flux.
-pub fn scene_flow_config(scene: &Scene) -> FlowConfig {
-    let scale = analysis_scale(scene);
-    let mut cfg = FlowConfig {
-        geometry: if scene.dimension == 2 {
-            Geometry::Planar
-        } else {
-            Geometry::Axisymmetric
-        },
-        flux_form: crate::analysis::FluxForm::Signed,
-        ..FlowConfig::default()
-    };
-    cfg.positions = DEM_POSITIONS_M.iter().map(|r| r * scale).collect();
-    cfg.half_window = HALF_WINDOW_M * scale;
-    cfg.surface_half_window *= scale;
-    cfg
-}
-
 /// Runs the analysis of `input` into the new directory `out`.
 pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<AnalyzeReport> {
     ensure_new_output_dir(out)?;
@@ -201,22 +178,23 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
             input.display()
         ),
     };
-    // The paper's positions and windows are for R = 40 mm; a heapflow pile of another
-    // size gets them scaled with its disk (a lab CSV keeps the paper's).
-    let scale = scene.as_ref().map_or(1.0, analysis_scale);
-    let mut cfg = FlowConfig {
-        geometry,
-        flux_form: opts.flux_form.unwrap_or(FluxForm::Signed),
-        ..FlowConfig::default()
+    // The defaults: a heapflow bag's scene's (the paper's positions and windows carried
+    // over to its disk), the paper's DEM positions for another bag, the lab's for a
+    // CSV; then what was asked.
+    let mut cfg = match (&scene, &input_data) {
+        (Some(s), _) => scene_flow_config(s),
+        (None, Input::Bag(_)) => FlowConfig::default(),
+        (None, Input::Csv { .. }) => FlowConfig {
+            positions: LAB_POSITIONS_M.to_vec(),
+            ..FlowConfig::default()
+        },
     };
-    let default_positions = match &input_data {
-        Input::Bag(b) if b.scene.is_some() => DEM_POSITIONS_M.iter().map(|r| r * scale).collect(),
-        Input::Bag(_) => DEM_POSITIONS_M.to_vec(),
-        Input::Csv { .. } => LAB_POSITIONS_M.to_vec(),
-    };
-    cfg.positions = opts.positions.clone().unwrap_or(default_positions.clone());
-    cfg.half_window = HALF_WINDOW_M * scale;
-    cfg.surface_half_window *= scale;
+    let default_positions = cfg.positions.clone();
+    cfg.geometry = geometry;
+    cfg.flux_form = opts.flux_form.unwrap_or(FluxForm::Signed);
+    if let Some(p) = &opts.positions {
+        cfg.positions = p.clone();
+    }
     cfg.validate()
         .map_err(|e| anyhow::anyhow!("analysis settings: {e}"))?;
     // The protocol's settings, for the input's dimension, where none is given.
@@ -248,6 +226,7 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
         .unwrap_or_default();
     let t0 = input_data.t0_s().unwrap_or(0.0);
     let fit_start = opts.fit_start.unwrap_or(0.0);
+    let shear_window = opts.shear_band_window.unwrap_or_default();
     // What was asked that the protocol would not have chosen.
     let overrides: Vec<&'static str> = match &proto {
         None => Vec::new(),
@@ -264,6 +243,7 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
             ("positions", cfg.positions != default_positions),
             ("flux_form", cfg.flux_form != FluxForm::Signed),
             ("fit_start", fit_start != 0.0),
+            ("shear_band_window", shear_window != FitWindow::UpperHalf),
         ]
         .into_iter()
         .filter_map(|(name, differs)| differs.then_some(name))
@@ -317,7 +297,7 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
     let surface_note = why_surface.map(|e| e.to_string());
 
     // Shear band, for DEM input with velocity profiles.
-    let shear = shear_band_of(&input_data, times, fit_start, &cfg)?;
+    let shear = shear_band_of(&input_data, times, fit_start, &cfg, shear_window)?;
 
     // Write everything beside the target, then move it into place.
     let record = Record {
@@ -329,6 +309,7 @@ pub fn analyze(input: &Path, out: &Path, opts: &AnalyzeOptions) -> Result<Analyz
         protocol: opts.protocol,
         overrides,
         mu_free: mu_free.as_ref(),
+        shear_window,
     };
     let (files, c0_profiles) = write_dir_atomically(out, |tmp| {
         write_outputs(
@@ -376,6 +357,8 @@ struct Record<'a> {
     overrides: Vec<&'static str>,
     /// The mu-free fit of the same points, and why its bulk and surface fits failed.
     mu_free: Option<&'a (NdtFit, Option<NdtFitError>, Option<NdtFitError>)>,
+    /// The depths of the Eq. (18) fits.
+    shear_window: FitWindow,
 }
 
 /// Eq. (16) fitted to the velocity profiles' v_t0 (paper Fig. 4f) with `mu` held, over
@@ -404,6 +387,7 @@ pub fn shear_band_of(
     times: TimeSampling,
     fit_start: f64,
     cfg: &FlowConfig,
+    window: FitWindow,
 ) -> Result<Option<ShearBandAnalysis>> {
     let Input::Bag(b) = input else {
         return Ok(None);
@@ -417,7 +401,9 @@ pub fn shear_band_of(
         .map(|s| s.grain.diameter_mm * 1e-3)
         .context("velocity profiles without the scene's grain diameter")?;
     let t0 = input.t0_s().unwrap_or(0.0);
-    let mut sb = ShearBandAnalysis::new(d).map_err(anyhow::Error::msg)?;
+    let mut sb = ShearBandAnalysis::new(d)
+        .and_then(|sb| sb.with_window(window))
+        .map_err(anyhow::Error::msg)?;
     // The profiles at the selected times (each one is averaged over the steps since
     // the one before, whatever is selected).
     let vp_t: Vec<f64> = vps
@@ -558,6 +544,10 @@ fn write_outputs(
         "times": record.times.name(),
         "n_scans_fitted": record.fit_times.len(),
         "protocol": record.protocol.map(Protocol::name),
+        "shear_band_window": match record.shear_window {
+            FitWindow::UpperHalf => serde_json::Value::from("upper_half"),
+            FitWindow::Depth(z) => serde_json::json!({ "depth_d": z }),
+        },
     });
     if record.times == TimeSampling::Paper {
         j["times_tolerance_s"] = record.tolerance_s.map_or(serde_json::Value::Null, json_num);

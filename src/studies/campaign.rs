@@ -14,6 +14,7 @@
 
 use crate::analysis::MuMode;
 use crate::analysis::io::Input;
+use crate::analysis::shear_band::FitWindow;
 use crate::io::pile_cache::{pile_cache_path, prepare_cached};
 use crate::par::pool::in_pool;
 use crate::run::{RunOptions, run_to_bag};
@@ -102,12 +103,18 @@ struct FileAnalysis {
     /// [s] paper time from which estimates enter the fits.
     #[serde(default)]
     fit_start_s: Option<f64>,
+    /// [d] fit Eq. (18) to the depths 0 <= z' < this many grain diameters (default:
+    /// the upper half of each profile, z' < h/2, as the paper).
+    #[serde(default)]
+    shear_band_depth_d: Option<f64>,
 }
 
 /// The revision of the campaign analysis: a status of another revision is analysed
 /// again from its bag (`--resume`). 0: before the paper's times and one analysis for
-/// both mu fits; 1: [`AnalyzeOptions::paper_protocol`] and its `mu_free` fit.
-pub const ANALYSIS_REVISION: u32 = 1;
+/// both mu fits; 1: [`AnalyzeOptions::paper_protocol`] and its `mu_free` fit; 2: the
+/// positions scaled with R on disks larger than 40 mm too
+/// ([`crate::analysis::scene_defaults::scene_positions`]).
+pub const ANALYSIS_REVISION: u32 = 2;
 
 /// How a campaign's runs are analysed (recorded in `campaign.json` and each status).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -125,6 +132,10 @@ pub struct CampaignAnalysis {
     pub flux_form: FluxChoice,
     /// [s] paper time from which estimates enter the fits.
     pub fit_start_s: f64,
+    /// [d] the depth Eq. (18) is fitted to; `None`: the upper half of each profile.
+    /// Left out of the JSON when `None`, so stores made before it stay current.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shear_band_depth_d: Option<f64>,
 }
 
 /// mu of a campaign's c and c0 fits.
@@ -172,6 +183,12 @@ impl CampaignAnalysis {
         (times, self.fit_start_s)
     }
 
+    /// The depths of the Eq. (18) fits.
+    pub fn shear_window(&self) -> FitWindow {
+        self.shear_band_depth_d
+            .map_or(FitWindow::UpperHalf, FitWindow::Depth)
+    }
+
     /// The analysis options of a run of `scene`: the paper's protocol
     /// ([`AnalyzeOptions::paper_protocol`]) with the campaign's choices over it.
     pub fn options(&self, scene: &Scene) -> AnalyzeOptions {
@@ -188,6 +205,7 @@ impl CampaignAnalysis {
             FluxChoice::Absolute => crate::analysis::FluxForm::Absolute,
         });
         o.fit_start = Some(fit_start);
+        o.shear_band_window = self.shear_band_depth_d.map(FitWindow::Depth);
         o
     }
 }
@@ -487,6 +505,11 @@ impl Campaign {
         if !(fit_start_s.is_finite() && fit_start_s >= 0.0) {
             bail!("{origin}: campaign.analysis.fit_start_s: must be >= 0 s, got {fit_start_s}");
         }
+        if let Some(z) = c.analysis.shear_band_depth_d {
+            FitWindow::depth(z).map_err(|e| {
+                anyhow::anyhow!("{origin}: campaign.analysis.shear_band_depth_d: {e}")
+            })?;
+        }
         let x = match c.x {
             Some(x) => {
                 if !(keys.contains(&x) || x == "v_vib_mm_s" || x == "gamma" || x == "seed") {
@@ -512,6 +535,7 @@ impl Campaign {
                 times: c.analysis.times.unwrap_or_default(),
                 flux_form: c.analysis.flux_form.unwrap_or_default(),
                 fit_start_s,
+                shear_band_depth_d: c.analysis.shear_band_depth_d,
             },
             bag: c.bag,
             x,
@@ -1877,6 +1901,7 @@ fn write_tables(
                         v_vib: s.v_vib_mm_s * 1e-3,
                         times: o.0,
                         fit_start: o.1,
+                        shear_window: s.analysis.shear_window(),
                         a: s.fit.a,
                     }
                 })

@@ -14,10 +14,9 @@
 
 use crate::analysis::io::Input;
 use crate::analysis::protocol::{PAPER_A, TimeSampling, paper_mu};
+use crate::analysis::scene_defaults::scene_flow_config;
 use crate::analysis::shear_band::{OriginFit, ScalingPoint, ShearBandAnalysis, fit_through_origin};
-use crate::studies::analyze::{
-    MIN_SCANS, profile_figure_times, scan_at, scene_flow_config, shear_band_of,
-};
+use crate::studies::analyze::{MIN_SCANS, profile_figure_times, scan_at, shear_band_of};
 use crate::studies::plots::{self, NdtCurve, PointSet, VelocitySlopeFigure};
 use anyhow::{Context as _, Result, anyhow};
 use std::collections::BTreeMap;
@@ -36,6 +35,8 @@ pub struct PooledRun {
     pub times: TimeSampling,
     /// [s] paper time from which they entered its fits.
     pub fit_start: f64,
+    /// The depths its Eq. (18) fits took.
+    pub shear_window: crate::analysis::shear_band::FitWindow,
     /// [1] Eq. (19)'s a its analysis found, to check the velocity profiles are read
     /// as it read them.
     pub a: Option<f64>,
@@ -266,7 +267,7 @@ fn read_condition(cond: &PooledCondition) -> Result<Pool> {
             seeds.push(s.heights.clone());
         }
         let cfg = scene_flow_config(scene);
-        if let Some(sb) = shear_band_of(&input, run.times, run.fit_start, &cfg)
+        if let Some(sb) = shear_band_of(&input, run.times, run.fit_start, &cfg, run.shear_window)
             .with_context(|| format!("{}: the velocity profiles", run.dir.display()))?
         {
             if let Some(a) = run.a {

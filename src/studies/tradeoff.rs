@@ -827,7 +827,7 @@ pub fn measure_ndt(scene: &Scene, label: &str, opts: &TradeoffOptions) -> Result
     let (t_mid, t_end) = (ramp + 0.5 * opts.vib_s, ramp + opts.vib_s);
     let mut analyzer = if opts.fit {
         Some(
-            FlowAnalyzer::new(crate::studies::analyze::scene_flow_config(scene))
+            FlowAnalyzer::new(crate::analysis::scene_defaults::scene_flow_config(scene))
                 .map_err(|e| anyhow::anyhow!("analysis settings: {e}"))?,
         )
     } else {
@@ -925,7 +925,7 @@ fn measure<D: Dim>(
 
     let mut analyzer = if opts.fit {
         Some(
-            FlowAnalyzer::new(crate::studies::analyze::scene_flow_config(scene))
+            FlowAnalyzer::new(crate::analysis::scene_defaults::scene_flow_config(scene))
                 .map_err(|e| anyhow::anyhow!("analysis settings: {e}"))?,
         )
     } else {

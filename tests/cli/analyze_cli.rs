@@ -401,6 +401,41 @@ fn a_heapflow_bag_is_analysed_with_its_scene_and_velocity_profiles() {
         assert!(free.contains_key(key), "mu_free.{key}: {p}");
     }
     assert!(free["n_points"].as_u64().unwrap() >= n, "{p}");
+    assert_eq!(p["shear_band_window"], "upper_half", "{p}");
+    // Eq. (18) over a fixed depth: recorded, and named as an override of the protocol.
+    let fixed = dir.path().join("fixed");
+    let o = heapflow_run(&[
+        "analyze",
+        bag.to_str().unwrap(),
+        "--out",
+        fixed.to_str().unwrap(),
+        "--protocol",
+        "paper",
+        "--shear-band-depth",
+        "4",
+    ]);
+    assert!(o.ok(), "{}", o.text());
+    let q = fit_json(&fixed);
+    assert_eq!(q["shear_band_window"], serde_json::json!({"depth_d": 4.0}));
+    assert_eq!(
+        q["protocol_overrides"],
+        serde_json::json!(["shear_band_window"])
+    );
+    assert_eq!(q["c"], p["c"], "the window changes only the shear band");
+    for bad in ["0", "-2", "nan"] {
+        let out_bad = dir.path().join("fixed_bad");
+        let o = heapflow_run(&[
+            "analyze",
+            bag.to_str().unwrap(),
+            "--out",
+            out_bad.to_str().unwrap(),
+            "--shear-band-depth",
+            bad,
+        ]);
+        assert_eq!(o.code(), Some(1), "{bad}: {}", o.text());
+        assert!(o.text().contains("--shear-band-depth"), "{}", o.text());
+        assert!(!out_bad.exists());
+    }
     // A bag without /profile.
     let empty = dir.path().join("empty_bag");
     heapflow::io::bag::BagWriter::create(&empty)

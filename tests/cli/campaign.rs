@@ -389,6 +389,14 @@ fn bad_campaign_files_and_shards_are_refused_naming_the_file_and_key() {
             "campaign.grid.seed",
         ),
         (
+            "a fit depth of zero",
+            format!(
+                "campaign:\n  scene: {}\n  seeds: 1\n  analysis: {{shear_band_depth_d: 0}}\n",
+                scene.display()
+            ),
+            "campaign.analysis.shear_band_depth_d",
+        ),
+        (
             "missing scene",
             "campaign:\n  scene: no-such-scene.yaml\n  seeds: 1\n".to_string(),
             "campaign.scene",
@@ -467,4 +475,32 @@ fn a_start_refused_for_a_busy_store_leaves_an_out_that_a_retry_accepts() {
     let done = heapflow_run(&args).expect_ok();
     assert!(out.join("runs.csv").is_file(), "{}", done.text());
     assert_eq!(finished_runs(&store), 1);
+}
+
+/// Every campaign file shipped in `launch_configs/campaigns/` is one `heapflow campaign`
+/// accepts: its scene, keys and analysis resolve (`--dry-run`, nothing simulated).
+#[test]
+fn every_shipped_campaign_file_resolves() {
+    let dir = ScratchDir::new("campaign-shipped");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(launch_config("campaigns"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "yaml"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 4, "{files:?}");
+    for (i, f) in files.iter().enumerate() {
+        let out = dir.path().join(format!("out{i}"));
+        let cache = dir.path().join("cache");
+        let mut args = campaign_args(f, &out, &cache);
+        args.push("--dry-run".as_ref());
+        let o = heapflow_run(&args);
+        assert!(o.ok(), "{}: {}", f.display(), o.text());
+        assert!(
+            o.stdout().contains("seed 1"),
+            "{}: {}",
+            f.display(),
+            o.text()
+        );
+    }
 }

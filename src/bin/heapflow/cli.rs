@@ -381,6 +381,15 @@ pub struct AnalyzeArgs {
     /// fit of the same points (`mu_free`). Explicit flags override it.
     #[arg(long, value_enum)]
     pub protocol: Option<ProtocolArg>,
+    /// Fit Eq. (18) to the depths 0 <= z' < D grain diameters of each velocity profile
+    /// (at most its thickness h) instead of its upper half, z' < h/2 (the paper's; the
+    /// default).
+    #[arg(
+        long = "shear-band-depth",
+        value_name = "D",
+        allow_hyphen_values = true
+    )]
+    pub shear_band_depth: Option<f64>,
 }
 
 /// Options of the ROS 2 nodes.

@@ -337,6 +337,7 @@ fn analyze(a: AnalyzeArgs) -> Result<()> {
         fit_start,
         times,
         protocol,
+        shear_band_depth,
     } = a;
     let (input, out) = (input.as_path(), out.as_path());
     let opts = heapflow::studies::analyze::AnalyzeOptions {
@@ -366,6 +367,10 @@ fn analyze(a: AnalyzeArgs) -> Result<()> {
         fit_start,
         times: times.map(Into::into),
         protocol: protocol.map(Into::into),
+        shear_band_window: shear_band_depth
+            .map(heapflow::analysis::shear_band::FitWindow::depth)
+            .transpose()
+            .map_err(|e| anyhow::anyhow!("--shear-band-depth: {e}"))?,
     };
     let r = heapflow::studies::analyze::analyze(input, out, &opts)?;
     let f = &r.fit;
