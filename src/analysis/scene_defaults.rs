@@ -27,11 +27,7 @@ pub fn scene_positions(scene: &Scene) -> Vec<f64> {
 pub fn scene_flow_config(scene: &Scene) -> FlowConfig {
     let scale = analysis_scale(scene);
     let mut cfg = FlowConfig {
-        geometry: if scene.dimension == 2 {
-            Geometry::Planar
-        } else {
-            Geometry::Axisymmetric
-        },
+        geometry: Geometry::from_dimension(scene.dimension).unwrap_or_default(),
         flux_form: FluxForm::Signed,
         ..FlowConfig::default()
     };

@@ -120,15 +120,13 @@ impl AnalysisConfig {
             }
             // A heapflow_sim section that did not parse still tells the geometry.
             None => {
-                if let Some(d) = sim
+                if let Some(g) = sim
                     .and_then(|m| m.get("dimension"))
-                    .and_then(|v| v.as_i64())
+                    .and_then(|v| v.as_u64())
+                    .and_then(|d| u8::try_from(d).ok())
+                    .and_then(Geometry::from_dimension)
                 {
-                    cfg.flow.geometry = if d == 2 {
-                        Geometry::Planar
-                    } else {
-                        Geometry::Axisymmetric
-                    };
+                    cfg.flow.geometry = g;
                 }
             }
         }

@@ -205,7 +205,7 @@ impl CampaignAnalysis {
             FluxChoice::Absolute => crate::analysis::FluxForm::Absolute,
         });
         o.fit_start = Some(fit_start);
-        o.shear_band_window = self.shear_band_depth_d.map(FitWindow::Depth);
+        o.shear_band_window = Some(self.shear_window());
         o
     }
 }
